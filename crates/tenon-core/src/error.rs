@@ -1,0 +1,50 @@
+//! The error type of `tenon-core`: every way a descriptor or a conversion can be refused.
+
+use thiserror::Error;
+
+/// Errors raised when a descriptor or value fails validation.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum CoreError {
+    /// A numeric field is outside its allowed range (or not finite).
+    #[error("{field} = {value} is invalid: {reason}")]
+    OutOfRange {
+        /// The field's name, with its unit (`hole.radius_mm`).
+        field: String,
+        /// The offending value, in the field's unit.
+        value: f64,
+        /// What the field must satisfy.
+        reason: String,
+    },
+    /// The peg does not fit the hole: the clearance is zero or negative.
+    #[error("the peg does not fit the hole: clearance {clearance_mm:.4} mm along {axis} (must be > 0)")]
+    NoClearance {
+        /// Signed clearance (hole minus peg, per side), millimetres.
+        clearance_mm: f64,
+        /// Which dimension (`radius`, `x`, `y`).
+        axis: &'static str,
+    },
+    /// A round peg was paired with a rectangular hole or the other way round.
+    #[error("peg shape {peg} does not match hole shape {hole}")]
+    ShapeMismatch {
+        /// The peg's shape name.
+        peg: &'static str,
+        /// The hole's shape name.
+        hole: &'static str,
+    },
+    /// An action index outside `0..33`.
+    #[error("action index {0} is out of range 0..33")]
+    BadActionIndex(usize),
+}
+
+/// Checks that `value` is finite and strictly positive.
+pub(crate) fn positive(field: &str, value: f64) -> Result<f64, CoreError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(value)
+    } else {
+        Err(CoreError::OutOfRange {
+            field: field.to_owned(),
+            value,
+            reason: "must be a finite number > 0".to_owned(),
+        })
+    }
+}
