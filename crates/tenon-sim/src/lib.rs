@@ -1,0 +1,24 @@
+//! tenon's built-in simulator: quasi-static compliant contact between a peg held in a gripper and
+//! a plate with a hole, precise to the micrometre, plus a model of the force/torque sensor.
+//!
+//! Main types: [`ContactSim`] (the contact solver, [`sim`]), [`SimConfig`] / [`SimParams`]
+//! ([`config`]), [`FtSensor`] ([`sensor`]), and the scripted-path runner behind `tenon probe`
+//! ([`scenario`]). Theory and the validation plan: `research/simulator.md` in the shared folder;
+//! the tests in `tests/whitney.rs` check the solver against Whitney's quasi-static closed forms.
+//!
+//! Deterministic: no hidden randomness, no threads, no hash-map iteration; the sensor's noise
+//! comes from a seeded [`tenon_core::Rng`].
+
+pub mod config;
+pub mod error;
+pub mod features;
+pub mod scenario;
+pub mod sensor;
+pub mod shapes;
+pub mod sim;
+
+pub use config::{SimConfig, SimParams};
+pub use error::SimError;
+pub use features::Feature;
+pub use sensor::{FtSensor, FtSensorConfig};
+pub use sim::{ContactSim, ContactState, FeatureContact, MoveReport, SolverStats, SubstepRecord};

@@ -1,0 +1,353 @@
+//! Analytic signed-distance functions of the plate (with its hole) and of the peg.
+//!
+//! Each query returns the signed distance (negative inside the body, metres) and the body's
+//! outward unit normal at the nearest surface point, both in the body's own frame (hole frame for
+//! the plate, peg frame for the peg; see `tenon_core::geometry`). Inside the body the distance is
+//! exact; outside it is exact for the round plate and the pegs, and a lower bound for the
+//! rectangular plate, which is all that contact detection and culling need.
+
+use nalgebra::{Vector2, Vector3};
+use tenon_core::geometry::{HoleDepth, HoleShape, HoleSpec, PegShape, PegSpec};
+
+/// A signed distance and the outward unit normal of the body at the closest surface point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SdfSample {
+    /// Signed distance, metres; negative inside the body.
+    pub distance_m: f64,
+    /// Outward unit normal of the body, in the body's frame.
+    pub normal: Vector3<f64>,
+}
+
+/// A straight boundary segment of the round plate's axisymmetric (rho, z) profile.
+#[derive(Debug, Clone, Copy)]
+struct Segment {
+    a: Vector2<f64>,
+    b: Vector2<f64>,
+    /// Outward normal in (rho, z).
+    normal: Vector2<f64>,
+}
+
+impl Segment {
+    fn new(a: Vector2<f64>, b: Vector2<f64>, normal: Vector2<f64>) -> Self {
+        Self { a, b, normal: normal.normalize() }
+    }
+
+    /// Squared distance from `q` to the segment, and the closest point's direction normal:
+    /// the segment normal when the closest point is inside the segment, else `None` (a vertex).
+    fn closest(&self, q: &Vector2<f64>) -> (f64, Vector2<f64>, bool) {
+        let ab = self.b - self.a;
+        let t = ((q - self.a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
+        let c = self.a + ab * t;
+        ((q - c).norm_squared(), c, t > 0.0 && t < 1.0)
+    }
+}
+
+/// The plate with its hole, as a signed-distance function in the hole frame.
+#[derive(Debug, Clone)]
+pub struct PlateSdf {
+    kind: PlateKind,
+}
+
+#[derive(Debug, Clone)]
+enum PlateKind {
+    /// Axisymmetric: a round hole, with optional chamfer, through or blind.
+    Round {
+        /// Boundary segments of the material in the (rho, z) half-plane.
+        segments: Vec<Segment>,
+        /// Bore radius, chamfer width and depth, bottom depth, thickness, outer radius.
+        bore_radius_m: f64,
+        chamfer_width_m: f64,
+        chamfer_depth_m: f64,
+        bottom_depth_m: f64,
+        blind: bool,
+        thickness_m: f64,
+        outer_radius_m: f64,
+    },
+    /// A sharp-edged rectangular pocket.
+    Rectangular {
+        /// Hole half-widths.
+        half_x_m: f64,
+        half_y_m: f64,
+        /// Depth of a blind hole's bottom, `None` for through.
+        blind_depth_m: Option<f64>,
+        thickness_m: f64,
+        half_width_m: f64,
+    },
+}
+
+impl PlateSdf {
+    /// The SDF of a validated hole descriptor.
+    pub fn new(hole: &HoleSpec) -> Self {
+        Self { kind: PlateKind::new(hole) }
+    }
+
+    /// Signed distance and outward normal at `p` (hole frame).
+    pub fn sample(&self, p: &Vector3<f64>) -> SdfSample {
+        self.kind.sample(p)
+    }
+}
+
+impl PlateKind {
+    fn new(hole: &HoleSpec) -> Self {
+        let t = hole.plate_thickness_m;
+        let w_out = hole.plate_half_width_m;
+        let blind = matches!(hole.depth, HoleDepth::Blind { .. });
+        let bottom = hole.bottom_depth_m();
+        match hole.shape {
+            HoleShape::Round { radius_m: r, chamfer } => {
+                let (w, h) = chamfer.map_or((0.0, 0.0), |c| (c.width_m, c.depth_m()));
+                let v = Vector2::new;
+                let mut segments = vec![
+                    // Top face, outward +z.
+                    Segment::new(v(r + w, 0.0), v(w_out, 0.0), v(0.0, 1.0)),
+                    // Outer rim of the plate, outward +rho.
+                    Segment::new(v(w_out, -t), v(w_out, 0.0), v(1.0, 0.0)),
+                    // Bore wall, outward -rho (into the hole).
+                    Segment::new(v(r, -bottom), v(r, -h), v(-1.0, 0.0)),
+                ];
+                if w > 0.0 {
+                    // Chamfer face, outward into the hole and up.
+                    segments.push(Segment::new(v(r, -h), v(r + w, 0.0), v(-h, w)));
+                }
+                if blind {
+                    segments.push(Segment::new(v(0.0, -bottom), v(r, -bottom), v(0.0, 1.0)));
+                    segments.push(Segment::new(v(0.0, -t), v(w_out, -t), v(0.0, -1.0)));
+                } else {
+                    segments.push(Segment::new(v(r, -t), v(w_out, -t), v(0.0, -1.0)));
+                }
+                PlateKind::Round {
+                    segments,
+                    bore_radius_m: r,
+                    chamfer_width_m: w,
+                    chamfer_depth_m: h,
+                    bottom_depth_m: bottom,
+                    blind,
+                    thickness_m: t,
+                    outer_radius_m: w_out,
+                }
+            }
+            HoleShape::Rectangular { half_x_m, half_y_m } => PlateKind::Rectangular {
+                half_x_m,
+                half_y_m,
+                blind_depth_m: blind.then_some(bottom),
+                thickness_m: t,
+                half_width_m: w_out,
+            },
+        }
+    }
+
+    fn sample(&self, p: &Vector3<f64>) -> SdfSample {
+        match self {
+            PlateKind::Round {
+                segments,
+                bore_radius_m,
+                chamfer_width_m,
+                chamfer_depth_m,
+                bottom_depth_m,
+                blind,
+                thickness_m,
+                outer_radius_m,
+            } => {
+                let rho = p.x.hypot(p.y);
+                let q = Vector2::new(rho, p.z);
+                let inside = {
+                    let z = p.z;
+                    let hole_rho = if z >= -chamfer_depth_m {
+                        if *chamfer_depth_m > 0.0 {
+                            bore_radius_m + chamfer_width_m * (z + chamfer_depth_m) / chamfer_depth_m
+                        } else {
+                            *bore_radius_m
+                        }
+                    } else if *blind && z < -bottom_depth_m {
+                        -1.0
+                    } else {
+                        *bore_radius_m
+                    };
+                    z < 0.0 && z > -thickness_m && rho < *outer_radius_m && rho > hole_rho
+                };
+                let mut best = (f64::INFINITY, Vector2::zeros(), Vector2::zeros(), false);
+                for s in segments {
+                    let (d2, c, interior) = s.closest(&q);
+                    if d2 < best.0 {
+                        best = (d2, c, s.normal, interior);
+                    }
+                }
+                let (d2, c, seg_normal, interior) = best;
+                let dist = d2.sqrt();
+                let n2 = if interior || dist < 1e-15 {
+                    seg_normal
+                } else if inside {
+                    (c - q) / dist
+                } else {
+                    (q - c) / dist
+                };
+                let radial = if rho > 1e-15 { Vector2::new(p.x / rho, p.y / rho) } else { Vector2::new(1.0, 0.0) };
+                SdfSample {
+                    distance_m: if inside { -dist } else { dist },
+                    normal: Vector3::new(n2.x * radial.x, n2.x * radial.y, n2.y),
+                }
+            }
+            PlateKind::Rectangular { half_x_m, half_y_m, blind_depth_m, thickness_m, half_width_m } => {
+                let half_t = 0.5 * thickness_m;
+                let slab = box_sdf(
+                    &Vector3::new(p.x, p.y, p.z + half_t),
+                    &Vector3::new(*half_width_m, *half_width_m, half_t),
+                );
+                // The pocket: |x| <= a, |y| <= b, z >= -depth (or every z for a through hole).
+                let void = {
+                    let qx = p.x.abs() - half_x_m;
+                    let qy = p.y.abs() - half_y_m;
+                    let sx = sign(p.x);
+                    let sy = sign(p.y);
+                    match blind_depth_m {
+                        None => region_sdf(&[(qx, Vector3::new(sx, 0.0, 0.0)), (qy, Vector3::new(0.0, sy, 0.0))]),
+                        Some(d) => region_sdf(&[
+                            (qx, Vector3::new(sx, 0.0, 0.0)),
+                            (qy, Vector3::new(0.0, sy, 0.0)),
+                            (-d - p.z, Vector3::new(0.0, 0.0, -1.0)),
+                        ]),
+                    }
+                };
+                if slab.distance_m >= -void.distance_m {
+                    slab
+                } else {
+                    SdfSample { distance_m: -void.distance_m, normal: -void.normal }
+                }
+            }
+        }
+    }
+}
+
+fn sign(x: f64) -> f64 {
+    if x < 0.0 { -1.0 } else { 1.0 }
+}
+
+/// Exact SDF of an axis-aligned region `{q_i <= 0}` given each `q_i` and its outward direction.
+fn region_sdf(terms: &[(f64, Vector3<f64>)]) -> SdfSample {
+    let mut outside = Vector3::zeros();
+    let mut max_q = f64::NEG_INFINITY;
+    let mut max_dir = Vector3::zeros();
+    for (q, dir) in terms {
+        if *q > 0.0 {
+            outside += dir * *q;
+        }
+        if *q > max_q {
+            max_q = *q;
+            max_dir = *dir;
+        }
+    }
+    let out_len = outside.norm();
+    if out_len > 0.0 {
+        SdfSample { distance_m: out_len, normal: outside / out_len }
+    } else {
+        SdfSample { distance_m: max_q, normal: max_dir }
+    }
+}
+
+/// Exact SDF of a box centred at the origin with half-extents `h`.
+fn box_sdf(p: &Vector3<f64>, h: &Vector3<f64>) -> SdfSample {
+    region_sdf(&[
+        (p.x.abs() - h.x, Vector3::new(sign(p.x), 0.0, 0.0)),
+        (p.y.abs() - h.y, Vector3::new(0.0, sign(p.y), 0.0)),
+        (p.z.abs() - h.z, Vector3::new(0.0, 0.0, sign(p.z))),
+    ])
+}
+
+/// The peg as a signed-distance function in the peg frame (bottom face at z = 0, top at z = L).
+#[derive(Debug, Clone, Copy)]
+pub struct PegSdf {
+    shape: PegShape,
+    length_m: f64,
+}
+
+impl PegSdf {
+    /// The SDF of a validated peg descriptor.
+    pub fn new(peg: &PegSpec) -> Self {
+        Self { shape: peg.shape, length_m: peg.length_m }
+    }
+
+    /// Signed distance and outward normal at `p` (peg frame).
+    pub fn sample(&self, p: &Vector3<f64>) -> SdfSample {
+        let half_l = 0.5 * self.length_m;
+        let qz = (p.z - half_l).abs() - half_l;
+        let nz = Vector3::new(0.0, 0.0, sign(p.z - half_l));
+        match self.shape {
+            PegShape::Round { radius_m } => {
+                let rho = p.x.hypot(p.y);
+                let radial = if rho > 1e-15 { Vector3::new(p.x / rho, p.y / rho, 0.0) } else { Vector3::x() };
+                region_sdf(&[(rho - radius_m, radial), (qz, nz)])
+            }
+            PegShape::Rectangular { half_x_m, half_y_m } => region_sdf(&[
+                (p.x.abs() - half_x_m, Vector3::new(sign(p.x), 0.0, 0.0)),
+                (p.y.abs() - half_y_m, Vector3::new(0.0, sign(p.y), 0.0)),
+                (qz, nz),
+            ]),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tenon_core::geometry::{PegHoleConfig, ShapeKind};
+
+    fn round_plate() -> PlateSdf {
+        PlateSdf::new(&PegHoleConfig::default().to_spec().unwrap().hole)
+    }
+
+    #[test]
+    fn round_plate_faces_and_normals() {
+        let plate = round_plate();
+        // Just inside the top face, far from the hole.
+        let s = plate.sample(&Vector3::new(0.03, 0.0, -1e-6));
+        assert!((s.distance_m + 1e-6).abs() < 1e-12);
+        assert!((s.normal - Vector3::z()).norm() < 1e-12);
+        // Inside the bore wall, 2 um into the material at y.
+        let s = plate.sample(&Vector3::new(0.0, 10.052e-3, -5e-3));
+        assert!((s.distance_m + 2e-6).abs() < 1e-12, "{}", s.distance_m);
+        assert!((s.normal - Vector3::new(0.0, -1.0, 0.0)).norm() < 1e-12);
+        // On the hole axis: outside, 10.05 mm from the bore.
+        let s = plate.sample(&Vector3::new(0.0, 0.0, -10e-3));
+        assert!((s.distance_m - 10.05e-3).abs() < 1e-12);
+        // On the chamfer: its normal is 45 deg up and toward the axis.
+        let s = plate.sample(&Vector3::new(10.55e-3 + 1e-6, 0.0, -0.5e-3));
+        assert!(s.distance_m < 0.0);
+        let k = std::f64::consts::FRAC_1_SQRT_2;
+        assert!((s.normal - Vector3::new(-k, 0.0, k)).norm() < 1e-9, "{:?}", s.normal);
+    }
+
+    #[test]
+    fn blind_hole_has_a_bottom() {
+        let hole = PegHoleConfig { blind_depth_mm: Some(15.0), ..Default::default() }.to_spec().unwrap().hole;
+        let plate = PlateSdf::new(&hole);
+        let s = plate.sample(&Vector3::new(0.0, 0.0, -15.001e-3));
+        assert!((s.distance_m + 1e-6).abs() < 1e-12);
+        assert!((s.normal - Vector3::z()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn rectangular_plate_walls() {
+        let cfg = PegHoleConfig { shape: ShapeKind::Rectangular, ..Default::default() };
+        let plate = PlateSdf::new(&cfg.to_spec().unwrap().hole);
+        let s = plate.sample(&Vector3::new(10.06e-3, 0.0, -5e-3));
+        assert!((s.distance_m + 0.01e-3).abs() < 1e-12);
+        assert!((s.normal - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-12);
+        let s = plate.sample(&Vector3::new(0.0, -6.06e-3, -5e-3));
+        assert!((s.normal - Vector3::new(0.0, 1.0, 0.0)).norm() < 1e-12);
+        let s = plate.sample(&Vector3::new(0.0, 0.0, -5e-3));
+        assert!(s.distance_m > 0.0);
+    }
+
+    #[test]
+    fn peg_sdf_side_bottom_and_corner() {
+        let spec = PegHoleConfig::default().to_spec().unwrap();
+        let peg = PegSdf::new(&spec.peg);
+        let s = peg.sample(&Vector3::new(9.999e-3, 0.0, 0.02));
+        assert!((s.distance_m + 1e-6).abs() < 1e-12);
+        assert!((s.normal - Vector3::x()).norm() < 1e-12);
+        let s = peg.sample(&Vector3::new(0.0, 0.0, 1e-6));
+        assert!((s.normal + Vector3::z()).norm() < 1e-12);
+        let s = peg.sample(&Vector3::new(10.003e-3, 0.0, -0.004e-3));
+        assert!((s.distance_m - 5e-6).abs() < 1e-12);
+    }
+}

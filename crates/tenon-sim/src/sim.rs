@@ -1,0 +1,848 @@
+//! The quasi-static compliant-contact simulator (approach B of `research/simulator.md`).
+//!
+//! State: the commanded TCP pose and the peg's deflection `delta = (v, w)` from its nominal pose
+//! in the gripper, taken at the compliance centre in the nominal peg frame (`v` metres, `w` a
+//! rotation vector). The peg is held by a linear 6x6 spring `K`; the spring's wrench on the peg is
+//! `-K delta`. Contacts are penalty forces at points sampled on the sharp features of both bodies
+//! ([`crate::features`]) with Coulomb friction through tangential anchors (elastic stick, plastic
+//! slip, committed after each sub-step: this gives path-dependent stick/slip, jamming, wedging and
+//! hysteresis).
+//!
+//! A TCP motion is cut into sub-steps of at most `max_substep` (50 um / 0.01 deg by default)
+//! while anything is near contact, and advanced in one stride through free space. Each sub-step
+//! solves `-K delta + W_contact(delta) = 0` by damped Newton with a consistent (non-symmetric)
+//! friction tangent, a trust region and a backtracking line search. A sub-step that ends above the
+//! residual tolerance is counted in [`SolverStats`] and reported in its [`SubstepRecord`]: never
+//! silent.
+//!
+//! Inside, everything is in the hole frame (SI); poses cross the API in the robot base frame.
+
+use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
+use serde::Serialize;
+use tenon_core::pose::{Pose, rotation_from_rotvec};
+use tenon_core::wrench::Wrench;
+
+use crate::config::SimParams;
+use crate::error::SimError;
+use crate::features::{Feature, SamplePoint, sample_points};
+use crate::shapes::{PegSdf, PlateSdf};
+
+/// Length that converts moment residuals to force-like units in the line search, metres.
+const MERIT_LENGTH_M: f64 = 0.01;
+/// Trust region of one Newton step: the largest displacement of any point of the peg, metres.
+const TRUST_DISPLACEMENT_M: f64 = 25e-6;
+/// How close to contact free-space strides may bring a point, metres.
+const FREE_SAFETY_M: f64 = 5e-6;
+/// How many times a sub-step that does not converge may be halved.
+const MAX_BISECTIONS: u32 = 6;
+/// Penetration beyond which the penalty model is no longer trusted, metres.
+const OVERLOAD_PENETRATION_M: f64 = 50e-6;
+
+/// Cumulative solver counters of a simulator instance.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct SolverStats {
+    /// Sub-steps solved.
+    pub substeps: u64,
+    /// Newton iterations over all sub-steps.
+    pub newton_iterations: u64,
+    /// Sub-steps that ended above the residual tolerance.
+    pub unconverged_substeps: u64,
+    /// Largest force residual at the end of any sub-step, N.
+    pub worst_residual_force_n: f64,
+    /// Largest moment residual at the end of any sub-step, N m.
+    pub worst_residual_torque_nm: f64,
+}
+
+/// Contact on one feature at the committed state.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FeatureContact {
+    /// The feature.
+    pub feature: Feature,
+    /// Points pressing (penetration > 0).
+    pub points_in_contact: u32,
+    /// Of those, points sliding (friction at the Coulomb limit).
+    pub points_slipping: u32,
+    /// Sum of normal force magnitudes, N.
+    pub normal_force_n: f64,
+    /// Deepest penetration, metres.
+    pub max_penetration_m: f64,
+    /// Normal-force-weighted centre of the feature's contact points, hole frame, metres (zero
+    /// when nothing touches): tells which side of the hole a contact is on.
+    pub centroid_in_hole_m: Vector3<f64>,
+}
+
+/// The contact state after a sub-step: one entry per feature that the geometry has.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ContactState {
+    /// Per-feature contact, in [`Feature::ALL`] order.
+    pub features: Vec<FeatureContact>,
+}
+
+impl ContactState {
+    /// Total number of points in contact.
+    pub fn points_in_contact(&self) -> u32 {
+        self.features.iter().map(|f| f.points_in_contact).sum()
+    }
+
+    /// The entry of one feature (zero contact if the geometry lacks it).
+    pub fn feature(&self, feature: Feature) -> FeatureContact {
+        self.features.iter().copied().find(|f| f.feature == feature).unwrap_or(FeatureContact {
+            feature,
+            points_in_contact: 0,
+            points_slipping: 0,
+            normal_force_n: 0.0,
+            max_penetration_m: 0.0,
+            centroid_in_hole_m: Vector3::zeros(),
+        })
+    }
+
+    /// Deepest penetration over all features, metres.
+    pub fn max_penetration_m(&self) -> f64 {
+        self.features.iter().map(|f| f.max_penetration_m).fold(0.0, f64::max)
+    }
+}
+
+/// What one sub-step produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SubstepRecord {
+    /// Simulated time at the end of the sub-step, seconds.
+    pub time_s: f64,
+    /// Duration of the sub-step, seconds.
+    pub dt_s: f64,
+    /// Commanded TCP pose.
+    pub base_from_tcp: Pose,
+    /// Actual peg pose (peg frame: origin at the tip centre, z up the peg).
+    pub base_from_peg: Pose,
+    /// Contact wrench on the peg, base frame, about the base origin.
+    pub wrench_on_peg_in_base: Wrench,
+    /// Newton iterations used.
+    pub iterations: u32,
+    /// Norm of the force residual at the end, N.
+    pub residual_force_n: f64,
+    /// Norm of the moment residual at the end, N m.
+    pub residual_torque_nm: f64,
+    /// True if the residual met the tolerance.
+    pub converged: bool,
+    /// Per-feature contact at the end of the sub-step.
+    pub contact: ContactState,
+}
+
+/// Summary of one commanded motion.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct MoveReport {
+    /// Sub-steps used.
+    pub substeps: u32,
+    /// Newton iterations over the sub-steps.
+    pub iterations: u32,
+    /// Sub-steps that ended above the residual tolerance.
+    pub unconverged_substeps: u32,
+    /// Simulated duration, seconds.
+    pub duration_s: f64,
+}
+
+/// A solved, not yet committed sub-step.
+#[derive(Debug, Clone, Copy)]
+struct Attempt {
+    delta: Vector6<f64>,
+    eval: Evaluation,
+    iterations: u32,
+    converged: bool,
+}
+
+/// What [`ContactSim::advance`] needs of the motion in progress.
+struct MoveCtx<'a> {
+    start: Pose,
+    target: Pose,
+    lin: f64,
+    ang: f64,
+    report: &'a mut MoveReport,
+    on_substep: &'a mut dyn FnMut(&SubstepRecord),
+}
+
+/// Per-point result of one evaluation.
+#[derive(Debug, Clone, Copy, Default)]
+struct PointState {
+    penetration_m: f64,
+    normal_force_n: f64,
+    slipping: bool,
+    /// Anchor to commit if this evaluation is accepted (other body's frame).
+    anchor_after: Vector3<f64>,
+}
+
+/// The peg's placement for a deflection, in the hole frame.
+#[derive(Debug, Clone, Copy)]
+struct Placement {
+    r_nominal: Matrix3<f64>,
+    r_peg: Matrix3<f64>,
+    t_peg: Vector3<f64>,
+    centre: Vector3<f64>,
+    left_jacobian: Matrix3<f64>,
+}
+
+/// Result of evaluating the equilibrium equations at one deflection.
+#[derive(Debug, Clone, Copy)]
+struct Evaluation {
+    residual: Vector6<f64>,
+    jacobian: Matrix6<f64>,
+    force: Vector3<f64>,
+    moment_about_centre: Vector3<f64>,
+    centre: Vector3<f64>,
+}
+
+impl Evaluation {
+    fn merit(&self) -> f64 {
+        let f = self.residual.fixed_rows::<3>(0).norm_squared();
+        let m = self.residual.fixed_rows::<3>(3).norm_squared() / (MERIT_LENGTH_M * MERIT_LENGTH_M);
+        f + m
+    }
+
+    fn residual_norms(&self) -> (f64, f64) {
+        (self.residual.fixed_rows::<3>(0).norm(), self.residual.fixed_rows::<3>(3).norm())
+    }
+}
+
+fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// Left Jacobian of SO(3) at rotation vector `w`.
+fn left_jacobian(w: &Vector3<f64>) -> Matrix3<f64> {
+    let theta = w.norm();
+    let k = skew(w);
+    let (a, b) = if theta < 1e-5 {
+        (0.5 - theta * theta / 24.0, 1.0 / 6.0 - theta * theta / 120.0)
+    } else {
+        ((1.0 - theta.cos()) / (theta * theta), (theta - theta.sin()) / (theta * theta * theta))
+    };
+    Matrix3::identity() + k * a + k * k * b
+}
+
+/// Penalty force and its derivative for a penetration, with a quadratic onset over `onset`.
+fn penalty(pen: f64, k: f64, onset: f64) -> (f64, f64) {
+    if pen <= 0.0 {
+        (0.0, 0.0)
+    } else if pen < onset {
+        (0.5 * k * pen * pen / onset, k * pen / onset)
+    } else {
+        (k * (pen - 0.5 * onset), k)
+    }
+}
+
+/// The contact simulator of one peg and hole.
+#[derive(Debug, Clone)]
+pub struct ContactSim {
+    params: SimParams,
+    plate: PlateSdf,
+    peg: PegSdf,
+    points: Vec<SamplePoint>,
+    /// Features the geometry has, in report order.
+    features_present: Vec<Feature>,
+    /// Committed friction anchors, in the other body's frame.
+    anchors: Vec<Option<Vector3<f64>>>,
+    /// Signed distance of every point at the committed state.
+    dist: Vec<f64>,
+    /// Distances at the sub-step being solved.
+    dist_scratch: Vec<f64>,
+    /// Committed per-point states of the last solve's candidates.
+    committed: Vec<(usize, PointState)>,
+    hole_from_base: Pose,
+    base_from_tcp: Pose,
+    delta: Vector6<f64>,
+    /// Contact wrench on the peg at the committed state: force and moment about the hole origin,
+    /// hole frame.
+    wrench_in_hole: Wrench,
+    stiffness_inverse: Matrix6<f64>,
+    /// Upper bound of the distance from the TCP origin to any point of the peg, metres.
+    reach_m: f64,
+    /// Upper bound of the distance from the compliance centre to any point of the peg, metres.
+    lever_m: f64,
+    time_s: f64,
+    stats: SolverStats,
+    candidates: Vec<usize>,
+    trial_anchors: Vec<Vector3<f64>>,
+    states: Vec<PointState>,
+    scratch_states: Vec<PointState>,
+}
+
+impl ContactSim {
+    /// A simulator with the TCP at `base_from_tcp` and the peg undeflected. The peg must start
+    /// clear of the plate.
+    pub fn new(params: SimParams, base_from_tcp: Pose) -> Result<Self, SimError> {
+        let points = sample_points(&params);
+        let n = points.len();
+        let stiffness_inverse = params.stiffness.try_inverse().ok_or_else(|| SimError::Config {
+            field: "compliance".into(),
+            value: f64::NAN,
+            reason: "the stiffness matrix is singular".into(),
+        })?;
+        let peg = &params.geometry.peg;
+        let r = peg.max_radius_m();
+        let tip_in_tcp = params.tcp_from_peg.transform_point(&Vector3::zeros());
+        let top_in_tcp = params.tcp_from_peg.transform_point(&Vector3::new(0.0, 0.0, peg.length_m));
+        let reach_m = tip_in_tcp.norm().max(top_in_tcp.norm()) + r;
+        let cz = params.compliance_centre_in_peg_m.z;
+        let lever_m = cz.abs().max((peg.length_m - cz).abs()).hypot(r);
+        let features_present =
+            Feature::ALL.into_iter().filter(|f| points.iter().any(|p| p.feature == *f)).collect();
+        let mut sim = Self {
+            features_present,
+            plate: PlateSdf::new(&params.geometry.hole),
+            peg: PegSdf::new(peg),
+            hole_from_base: params.base_from_hole.inverse(),
+            params,
+            points,
+            anchors: vec![None; n],
+            dist: vec![f64::INFINITY; n],
+            dist_scratch: vec![f64::INFINITY; n],
+            committed: Vec::new(),
+            base_from_tcp,
+            delta: Vector6::zeros(),
+            wrench_in_hole: Wrench::ZERO,
+            stiffness_inverse,
+            reach_m,
+            lever_m,
+            time_s: 0.0,
+            stats: SolverStats::default(),
+            candidates: Vec::new(),
+            trial_anchors: Vec::new(),
+            states: Vec::new(),
+            scratch_states: Vec::new(),
+        };
+        sim.teleport(base_from_tcp)?;
+        Ok(sim)
+    }
+
+    /// Places the TCP at a pose with the peg undeflected and every contact released, as after a
+    /// free-space move. The peg must be clear of the plate there.
+    pub fn teleport(&mut self, base_from_tcp: Pose) -> Result<(), SimError> {
+        check_finite(&base_from_tcp)?;
+        let pl = self.placement(&self.hole_from_nominal(&base_from_tcp), &Vector6::zeros());
+        let deepest = (0..self.points.len()).map(|i| self.point_distance(&pl, i)).fold(f64::INFINITY, f64::min);
+        if deepest < 0.0 {
+            return Err(SimError::StartsInCollision { penetration_um: -deepest * 1e6 });
+        }
+        self.base_from_tcp = base_from_tcp;
+        self.delta = Vector6::zeros();
+        self.anchors.iter_mut().for_each(|a| *a = None);
+        self.committed.clear();
+        self.wrench_in_hole = Wrench::ZERO;
+        self.refresh_distances();
+        Ok(())
+    }
+
+    /// The validated parameters.
+    pub fn params(&self) -> &SimParams {
+        &self.params
+    }
+
+    /// Number of contact sample points.
+    pub fn num_points(&self) -> usize {
+        self.points.len()
+    }
+
+    /// Commanded TCP pose in the base frame.
+    pub fn base_from_tcp(&self) -> Pose {
+        self.base_from_tcp
+    }
+
+    /// Pose of the hole frame in the base frame.
+    pub fn base_from_hole(&self) -> Pose {
+        self.params.base_from_hole
+    }
+
+    /// Actual peg pose in the base frame (origin at the tip centre, z up the peg).
+    pub fn base_from_peg(&self) -> Pose {
+        self.params.base_from_hole * self.hole_from_peg()
+    }
+
+    /// Actual peg pose in the hole frame.
+    pub fn hole_from_peg(&self) -> Pose {
+        let pl = self.placement(&self.hole_from_nominal(&self.base_from_tcp), &self.delta);
+        let rot = nalgebra::UnitQuaternion::from_matrix(&pl.r_peg);
+        Pose::new(pl.t_peg, rot)
+    }
+
+    /// The peg's deflection at the compliance centre, nominal peg frame: `[v (m); w (rad)]`.
+    pub fn deflection(&self) -> Vector6<f64> {
+        self.delta
+    }
+
+    /// Contact wrench on the peg, hole frame, about the hole origin.
+    pub fn wrench_on_peg_in_hole(&self) -> Wrench {
+        self.wrench_in_hole
+    }
+
+    /// Contact wrench on the peg expressed in frame `f` about f's origin, given `base_from_f`.
+    pub fn wrench_on_peg_in(&self, base_from_f: &Pose) -> Wrench {
+        let hole_from_f = self.hole_from_base * *base_from_f;
+        self.wrench_in_hole.transformed(&hole_from_f.inverse())
+    }
+
+    /// Simulated time since creation, seconds.
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    /// Cumulative solver counters.
+    pub fn stats(&self) -> SolverStats {
+        self.stats
+    }
+
+    /// Per-feature contact at the committed state.
+    pub fn contact_state(&self) -> ContactState {
+        let mut features: Vec<FeatureContact> = self
+            .features_present
+            .iter()
+            .map(|&feature| FeatureContact {
+                feature,
+                points_in_contact: 0,
+                points_slipping: 0,
+                normal_force_n: 0.0,
+                max_penetration_m: 0.0,
+                centroid_in_hole_m: Vector3::zeros(),
+            })
+            .collect();
+        let pl = self.placement(&self.hole_from_nominal(&self.base_from_tcp), &self.delta);
+        for (i, st) in &self.committed {
+            if st.penetration_m <= 0.0 {
+                continue;
+            }
+            let feature = self.points[*i].feature;
+            if let Some(fc) = features.iter_mut().find(|f| f.feature == feature) {
+                fc.points_in_contact += 1;
+                fc.points_slipping += u32::from(st.slipping);
+                fc.normal_force_n += st.normal_force_n;
+                fc.max_penetration_m = fc.max_penetration_m.max(st.penetration_m);
+                let sp = &self.points[*i];
+                let x = if sp.feature.on_peg() { pl.r_peg * sp.local_m + pl.t_peg } else { sp.local_m };
+                fc.centroid_in_hole_m += x * st.normal_force_n;
+            }
+        }
+        for fc in &mut features {
+            if fc.normal_force_n > 0.0 {
+                fc.centroid_in_hole_m /= fc.normal_force_n;
+            }
+        }
+        ContactState { features }
+    }
+
+    /// The points in contact at the committed state: feature, position in the hole frame
+    /// (metres), penetration (metres), normal force (N) and whether it slips.
+    pub fn contact_points(&self) -> Vec<(Feature, Vector3<f64>, f64, f64, bool)> {
+        let pl = self.placement(&self.hole_from_nominal(&self.base_from_tcp), &self.delta);
+        self.committed
+            .iter()
+            .filter(|(_, st)| st.penetration_m > 0.0)
+            .map(|(i, st)| {
+                let sp = &self.points[*i];
+                let x = if sp.feature.on_peg() { pl.r_peg * sp.local_m + pl.t_peg } else { sp.local_m };
+                (sp.feature, x, st.penetration_m, st.normal_force_n, st.slipping)
+            })
+            .collect()
+    }
+
+    /// Smallest signed distance of any sample point to the other body, metres.
+    pub fn min_distance_m(&self) -> f64 {
+        self.dist.iter().copied().fold(f64::INFINITY, f64::min)
+    }
+
+    /// Replaces the compliance stiffness (peg frame, at the compliance centre, SI) and re-solves
+    /// the equilibrium at the current TCP pose, keeping the friction state: how a test releases
+    /// the applied wrench, or a user models a gripper that softens.
+    pub fn set_stiffness(&mut self, stiffness: nalgebra::Matrix6<f64>) -> Result<SubstepRecord, SimError> {
+        let inverse = stiffness.try_inverse().ok_or_else(|| SimError::Config {
+            field: "compliance".into(),
+            value: f64::NAN,
+            reason: "the stiffness matrix is singular".into(),
+        })?;
+        self.params.stiffness = stiffness;
+        self.stiffness_inverse = inverse;
+        self.settle()
+    }
+
+    /// Re-solves the equilibrium at the current TCP pose (a sub-step of zero length).
+    pub fn settle(&mut self) -> Result<SubstepRecord, SimError> {
+        let tcp = self.base_from_tcp;
+        let attempt = self.solve(&tcp);
+        self.commit(tcp, attempt, 0.0)
+    }
+
+    /// Moves the TCP along a straight line (and slerp) to `target`, as a UR `moveL` does.
+    pub fn move_tcp(&mut self, target: &Pose) -> Result<MoveReport, SimError> {
+        self.move_tcp_with(target, |_| {})
+    }
+
+    /// Like [`ContactSim::move_tcp`], calling `on_substep` after every sub-step.
+    pub fn move_tcp_with(
+        &mut self,
+        target: &Pose,
+        mut on_substep: impl FnMut(&SubstepRecord),
+    ) -> Result<MoveReport, SimError> {
+        check_finite(target)?;
+        let start = self.base_from_tcp;
+        let (lin, ang) = start.distance_to(target);
+        let mut report = MoveReport::default();
+        if lin == 0.0 && ang == 0.0 {
+            return Ok(report);
+        }
+        let p = &self.params;
+        let ds_contact = (p.max_substep_m / lin.max(1e-300)).min(p.max_substep_rad / ang.max(1e-300));
+        let sweep_per_s = lin + ang * self.reach_m;
+        let mut s = 0.0;
+        let mut ctx = MoveCtx { start, target: *target, lin, ang, report: &mut report, on_substep: &mut on_substep };
+        while s < 1.0 {
+            let mut ds = ds_contact;
+            if self.committed.iter().all(|(_, st)| st.penetration_m <= 0.0) {
+                let free = (self.min_distance_m() - FREE_SAFETY_M) / sweep_per_s;
+                ds = ds.max(free);
+            }
+            if s + ds > 1.0 - 1e-9 {
+                ds = 1.0 - s;
+            }
+            self.advance(&mut ctx, s, s + ds, 0)?;
+            s += ds;
+        }
+        Ok(report)
+    }
+
+    /// Solves the sub-step from `s_from` to `s_to` of a motion; if Newton does not converge,
+    /// halves it (down to 1/64 of a sub-step) before accepting a residual.
+    fn advance(&mut self, ctx: &mut MoveCtx<'_>, s_from: f64, s_to: f64, depth: u32) -> Result<(), SimError> {
+        let tcp = if s_to >= 1.0 { ctx.target } else { ctx.start.interpolate(&ctx.target, s_to) };
+        let attempt = self.solve(&tcp);
+        if !attempt.converged && depth < MAX_BISECTIONS {
+            ctx.report.iterations += attempt.iterations;
+            let mid = 0.5 * (s_from + s_to);
+            self.advance(ctx, s_from, mid, depth + 1)?;
+            return self.advance(ctx, mid, s_to, depth + 1);
+        }
+        let ds = s_to - s_from;
+        let dt = (ctx.lin * ds / self.params.linear_speed_m_s).max(ctx.ang * ds / self.params.angular_speed_rad_s);
+        let rec = self.commit(tcp, attempt, dt)?;
+        ctx.report.substeps += 1;
+        ctx.report.iterations += rec.iterations;
+        ctx.report.unconverged_substeps += u32::from(!rec.converged);
+        ctx.report.duration_s += dt;
+        (ctx.on_substep)(&rec);
+        Ok(())
+    }
+
+    fn hole_from_nominal(&self, base_from_tcp: &Pose) -> Pose {
+        self.hole_from_base * *base_from_tcp * self.params.tcp_from_peg
+    }
+
+    fn placement(&self, hole_from_nominal: &Pose, delta: &Vector6<f64>) -> Placement {
+        let r_nominal = hole_from_nominal.rotation_matrix();
+        let t_nominal = hole_from_nominal.translation_m;
+        let v = Vector3::new(delta[0], delta[1], delta[2]);
+        let w = Vector3::new(delta[3], delta[4], delta[5]);
+        let r_w = *rotation_from_rotvec(&w).to_rotation_matrix().matrix();
+        let c = self.params.compliance_centre_in_peg_m;
+        let r_peg = r_nominal * r_w;
+        let centre = t_nominal + r_nominal * (c + v);
+        let t_peg = centre - r_peg * c;
+        Placement { r_nominal, r_peg, t_peg, centre, left_jacobian: left_jacobian(&w) }
+    }
+
+    /// Signed distance of point `i` to the other body.
+    fn point_distance(&self, pl: &Placement, i: usize) -> f64 {
+        let sp = &self.points[i];
+        if sp.feature.on_peg() {
+            self.plate.sample(&(pl.r_peg * sp.local_m + pl.t_peg)).distance_m
+        } else {
+            self.peg.sample(&(pl.r_peg.transpose() * (sp.local_m - pl.t_peg))).distance_m
+        }
+    }
+
+    /// Where point `i` sits at placement `pl`, in the other body's frame: a default anchor.
+    fn anchor_at(&self, pl: &Placement, i: usize) -> Vector3<f64> {
+        let sp = &self.points[i];
+        if sp.feature.on_peg() {
+            pl.r_peg * sp.local_m + pl.t_peg
+        } else {
+            pl.r_peg.transpose() * (sp.local_m - pl.t_peg)
+        }
+    }
+
+    fn refresh_distances(&mut self) {
+        let pl = self.placement(&self.hole_from_nominal(&self.base_from_tcp), &self.delta);
+        for i in 0..self.points.len() {
+            self.dist[i] = self.point_distance(&pl, i);
+        }
+    }
+
+    /// Residual and Jacobian of the equilibrium at `delta`, over the current candidates.
+    fn evaluate(&self, hole_from_nominal: &Pose, delta: &Vector6<f64>, states: &mut [PointState]) -> Evaluation {
+        let pl = self.placement(hole_from_nominal, delta);
+        let mu = self.params.friction;
+        let ratio = self.params.tangential_ratio;
+        let onset = self.params.onset_m;
+        let mut force = Vector3::zeros();
+        let mut moment = Vector3::zeros();
+        let (mut ja, mut jb, mut jc, mut jd) = (Matrix3::zeros(), Matrix3::zeros(), Matrix3::zeros(), Matrix3::zeros());
+        for (j, &i) in self.candidates.iter().enumerate() {
+            let sp = &self.points[i];
+            let anchor = self.trial_anchors[j];
+            let on_peg = sp.feature.on_peg();
+            // x: where the force acts; n: direction of the normal force on the peg; u: the
+            // peg material's displacement from its friction anchor.
+            let (x, sample_d, n, u) = if on_peg {
+                let x = pl.r_peg * sp.local_m + pl.t_peg;
+                let s = self.plate.sample(&x);
+                (x, s.distance_m, s.normal, x - anchor)
+            } else {
+                let e = sp.local_m;
+                let q = pl.r_peg.transpose() * (e - pl.t_peg);
+                let s = self.peg.sample(&q);
+                let xa = pl.r_peg * anchor + pl.t_peg;
+                (e, s.distance_m, -(pl.r_peg * s.normal), xa - e)
+            };
+            let pen = -sample_d;
+            if pen <= 0.0 {
+                states[j] = PointState { penetration_m: pen, normal_force_n: 0.0, slipping: false, anchor_after: anchor };
+                continue;
+            }
+            let k = sp.stiffness_n_per_m;
+            let (fnm, dfn) = penalty(pen, k, onset);
+            let kt = k * ratio;
+            let nn = n * n.transpose();
+            let proj = Matrix3::identity() - nn;
+            let ut = proj * u;
+            let limit = mu * fnm;
+            let trial_ft = -ut * kt;
+            let (ft, kc, slipping, anchor_after) = if mu == 0.0 {
+                (Vector3::zeros(), -nn * dfn, true, anchor)
+            } else if trial_ft.norm() <= limit {
+                // Stick: an elastic tangential spring to the anchor.
+                (trial_ft, -nn * dfn - proj * kt, false, anchor)
+            } else {
+                // Slip: friction at the Coulomb limit against the sliding direction, with the
+                // consistent tangent of the return mapping; the anchor follows.
+                let utn = ut.norm();
+                let uhat = ut / utn;
+                let kc = -nn * dfn + uhat * n.transpose() * (mu * dfn)
+                    - (Matrix3::identity() - uhat * uhat.transpose()) * proj * (limit / utn);
+                let back = uhat * (limit / kt);
+                let anchor_after = if on_peg { x - back } else { pl.r_peg.transpose() * (x + back - pl.t_peg) };
+                (-uhat * limit, kc, true, anchor_after)
+            };
+            let f = n * fnm + ft;
+            let r = x - pl.centre;
+            force += f;
+            moment += r.cross(&f);
+            // d(force, moment about the centre) / d(translation, rotation) of the peg.
+            let rx = skew(&r);
+            ja += kc;
+            jb -= kc * rx;
+            jc += rx * kc;
+            jd -= rx * kc * rx;
+            if on_peg {
+                jd += skew(&f) * rx;
+            } else {
+                jc += skew(&f);
+            }
+            states[j] = PointState { penetration_m: pen, normal_force_n: fnm, slipping, anchor_after };
+        }
+        let rn = pl.r_nominal;
+        let rnt = rn.transpose();
+        let spring = -(self.params.stiffness * delta);
+        let f_n = rnt * force;
+        let m_n = rnt * moment;
+        let residual = Vector6::new(
+            spring[0] + f_n.x,
+            spring[1] + f_n.y,
+            spring[2] + f_n.z,
+            spring[3] + m_n.x,
+            spring[4] + m_n.y,
+            spring[5] + m_n.z,
+        );
+        let mut jacobian = -self.params.stiffness;
+        let rot_in = rn * pl.left_jacobian;
+        let blocks = [(0, 0, rnt * ja * rn), (0, 3, rnt * jb * rot_in), (3, 0, rnt * jc * rn), (3, 3, rnt * jd * rot_in)];
+        for (r0, c0, b) in blocks {
+            let mut view = jacobian.fixed_view_mut::<3, 3>(r0, c0);
+            view += b;
+        }
+        Evaluation { residual, jacobian, force, moment_about_centre: moment, centre: pl.centre }
+    }
+
+    /// The deflection that keeps the peg where it is in the world when the TCP moves to
+    /// `base_from_tcp`: the predictor for a peg held back by contact.
+    fn world_fixed_deflection(&self, base_from_tcp: &Pose) -> Vector6<f64> {
+        let c = Pose::from_translation(self.params.compliance_centre_in_peg_m);
+        let hole_from_peg = self.hole_from_peg();
+        let e = c.inverse() * self.hole_from_nominal(base_from_tcp).inverse() * hole_from_peg * c;
+        let w = tenon_core::pose::rotvec_from_rotation(&e.rotation);
+        let v = e.translation_m;
+        Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z)
+    }
+
+    /// Solves the equilibrium at a new commanded TCP pose without committing anything.
+    fn solve(&mut self, base_from_tcp: &Pose) -> Attempt {
+        let prev = self.placement(&self.hole_from_nominal(&self.base_from_tcp), &self.delta);
+        let nominal = self.hole_from_nominal(base_from_tcp);
+        let margin = self.params.cull_margin_m;
+        self.candidates.clear();
+        self.trial_anchors.clear();
+        for i in 0..self.points.len() {
+            if self.dist[i] < margin {
+                self.candidates.push(i);
+                let a = self.anchors[i].unwrap_or_else(|| self.anchor_at(&prev, i));
+                self.trial_anchors.push(a);
+            }
+        }
+        // Two predictors: the peg carried along by the TCP (free or sliding), or held where it
+        // is (blocked); start from whichever is closer to equilibrium.
+        let mut delta = self.delta;
+        if !self.candidates.is_empty() {
+            let mut states = std::mem::take(&mut self.scratch_states);
+            states.resize(self.candidates.len(), PointState::default());
+            let fixed = self.world_fixed_deflection(base_from_tcp);
+            let carried = self.evaluate(&nominal, &delta, &mut states).merit();
+            let held = self.evaluate(&nominal, &fixed, &mut states).merit();
+            if held < carried {
+                delta = fixed;
+            }
+            self.scratch_states = states;
+        }
+        let mut iterations = 0;
+        let mut rounds = 0;
+        loop {
+            let (d, it) = self.newton(&nominal, delta);
+            delta = d;
+            iterations += it;
+            // Points that were culled must not have crossed into contact.
+            let pl = self.placement(&nominal, &delta);
+            let mut added = false;
+            for i in 0..self.points.len() {
+                let d = self.point_distance(&pl, i);
+                self.dist_scratch[i] = d;
+                if d < 0.0 && !self.candidates.contains(&i) {
+                    self.candidates.push(i);
+                    let a = self.anchors[i].unwrap_or_else(|| self.anchor_at(&prev, i));
+                    self.trial_anchors.push(a);
+                    added = true;
+                }
+            }
+            rounds += 1;
+            if !added || rounds >= 4 {
+                break;
+            }
+        }
+        // Re-evaluate at the accepted deflection, so that points added after the last Newton
+        // round count in the reported residual.
+        self.states.resize(self.candidates.len(), PointState::default());
+        let mut states = std::mem::take(&mut self.states);
+        let eval = self.evaluate(&nominal, &delta, &mut states);
+        self.states = states;
+        let (rf, rm) = eval.residual_norms();
+        let converged = rf <= self.params.residual_force_n && rm <= self.params.residual_torque_nm;
+        Attempt { delta, eval, iterations, converged }
+    }
+
+    /// Commits a solved sub-step: deflection, friction anchors, distances, contact report.
+    fn commit(&mut self, base_from_tcp: Pose, attempt: Attempt, dt: f64) -> Result<SubstepRecord, SimError> {
+        let Attempt { delta, eval, iterations, converged } = attempt;
+        self.anchors.iter_mut().for_each(|a| *a = None);
+        self.committed.clear();
+        let mut deepest: f64 = 0.0;
+        for (j, &i) in self.candidates.iter().enumerate() {
+            let st = self.states[j];
+            if st.penetration_m > 0.0 {
+                self.anchors[i] = Some(st.anchor_after);
+                deepest = deepest.max(st.penetration_m);
+            }
+            self.committed.push((i, st));
+        }
+        std::mem::swap(&mut self.dist, &mut self.dist_scratch);
+        self.delta = delta;
+        self.base_from_tcp = base_from_tcp;
+        let about_origin = eval.moment_about_centre + eval.centre.cross(&eval.force);
+        self.wrench_in_hole = Wrench::new(eval.force, about_origin);
+        self.time_s += dt;
+        let (rf, rm) = eval.residual_norms();
+        self.stats.substeps += 1;
+        self.stats.newton_iterations += u64::from(iterations);
+        if !converged {
+            self.stats.unconverged_substeps += 1;
+        }
+        self.stats.worst_residual_force_n = self.stats.worst_residual_force_n.max(rf);
+        self.stats.worst_residual_torque_nm = self.stats.worst_residual_torque_nm.max(rm);
+        if deepest > OVERLOAD_PENETRATION_M {
+            return Err(SimError::Overload { penetration_um: deepest * 1e6, force_n: eval.force.norm() });
+        }
+        Ok(SubstepRecord {
+            time_s: self.time_s,
+            dt_s: dt,
+            base_from_tcp,
+            base_from_peg: self.base_from_peg(),
+            wrench_on_peg_in_base: self.wrench_in_hole.transformed(&self.params.base_from_hole),
+            iterations,
+            residual_force_n: rf,
+            residual_torque_nm: rm,
+            converged,
+            contact: self.contact_state(),
+        })
+    }
+
+    /// Damped Newton on the current candidates from `delta`. Returns the final deflection and
+    /// the iterations used.
+    fn newton(&mut self, nominal: &Pose, mut delta: Vector6<f64>) -> (Vector6<f64>, u32) {
+        let tol_f = self.params.residual_force_n;
+        let tol_m = self.params.residual_torque_nm;
+        let n = self.candidates.len();
+        let mut states = std::mem::take(&mut self.scratch_states);
+        states.resize(n, PointState::default());
+        let mut eval = self.evaluate(nominal, &delta, &mut states);
+        let mut iterations = 0;
+        while iterations < self.params.max_iterations {
+            let (rf, rm) = eval.residual_norms();
+            if rf <= tol_f && rm <= tol_m {
+                break;
+            }
+            iterations += 1;
+            let mut step = match eval.jacobian.lu().solve(&(-eval.residual)) {
+                Some(s) if s.iter().all(|v| v.is_finite()) => s,
+                // A singular tangent: fall back to the spring alone.
+                _ => self.stiffness_inverse * eval.residual,
+            };
+            let moved = step.fixed_rows::<3>(0).norm() + step.fixed_rows::<3>(3).norm() * self.lever_m;
+            let scale = moved / TRUST_DISPLACEMENT_M;
+            if scale > 1.0 {
+                step /= scale;
+            }
+            let merit0 = eval.merit();
+            // Backtracking along the Newton step; where the tangent misleads (a point switching
+            // between stick and slip, or in and out of contact, inside the step), fall back to a
+            // relaxation step through the spring alone. Never accept a step that raises the
+            // residual: better to stop and let the caller halve the sub-step.
+            let relax = self.stiffness_inverse * eval.residual;
+            let mut accepted = None;
+            'directions: for dir in [step, relax] {
+                let mut alpha = 1.0;
+                for _ in 0..10 {
+                    let trial = delta + dir * alpha;
+                    let e = self.evaluate(nominal, &trial, &mut states);
+                    if e.merit() < merit0 {
+                        accepted = Some((trial, e));
+                        break 'directions;
+                    }
+                    alpha *= 0.5;
+                }
+            }
+            match accepted {
+                Some((d, e)) => {
+                    delta = d;
+                    eval = e;
+                }
+                None => break,
+            }
+        }
+        self.scratch_states = states;
+        (delta, iterations)
+    }
+}
+
+fn check_finite(p: &Pose) -> Result<(), SimError> {
+    if p.is_finite() { Ok(()) } else { Err(SimError::NonFinitePose(p.to_ur())) }
+}
