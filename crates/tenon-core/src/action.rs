@@ -85,7 +85,9 @@ const DIRECTIONS: [(bool, Axis, f64); 11] = [
     (true, Axis::Z, -1.0),
 ];
 
-const DIRECTION_NAMES: [&str; 11] = ["+x", "-x", "+y", "-y", "-z", "+Rx", "-Rx", "+Ry", "-Ry", "+Rz", "-Rz"];
+const DIRECTION_NAMES: [&str; 11] = [
+    "+x", "-x", "+y", "-y", "-z", "+Rx", "-Rx", "+Ry", "-Ry", "+Rz", "-Rz",
+];
 
 impl Action {
     /// The action with this index, or an error outside `0..33`.
@@ -121,9 +123,15 @@ impl Action {
     pub fn kind(self) -> ActionKind {
         let (rotation, axis, sign) = DIRECTIONS[self.direction()];
         if rotation {
-            ActionKind::Rotate { axis, angle_rad: sign * ROTATION_STEPS_DEG[self.size()].to_radians() }
+            ActionKind::Rotate {
+                axis,
+                angle_rad: sign * ROTATION_STEPS_DEG[self.size()].to_radians(),
+            }
         } else {
-            ActionKind::Translate { axis, distance_m: sign * TRANSLATION_STEPS_M[self.size()] }
+            ActionKind::Translate {
+                axis,
+                distance_m: sign * TRANSLATION_STEPS_M[self.size()],
+            }
         }
     }
 
@@ -131,8 +139,12 @@ impl Action {
     pub fn label(self) -> String {
         let name = DIRECTION_NAMES[self.direction()];
         match self.kind() {
-            ActionKind::Translate { distance_m, .. } => format!("{name} {}mm", distance_m.abs() * 1e3),
-            ActionKind::Rotate { angle_rad, .. } => format!("{name} {}deg", angle_rad.abs().to_degrees()),
+            ActionKind::Translate { distance_m, .. } => {
+                format!("{name} {}mm", distance_m.abs() * 1e3)
+            }
+            ActionKind::Rotate { angle_rad, .. } => {
+                format!("{name} {}deg", angle_rad.abs().to_degrees())
+            }
         }
     }
 }
@@ -155,13 +167,55 @@ mod tests {
     #[test]
     fn pinned_indices() {
         let t = |i: usize| Action::new(i).unwrap().kind();
-        assert_eq!(t(0), ActionKind::Translate { axis: Axis::X, distance_m: 0.1e-3 });
-        assert_eq!(t(5), ActionKind::Translate { axis: Axis::X, distance_m: -1.0e-3 });
-        assert_eq!(t(12), ActionKind::Translate { axis: Axis::Z, distance_m: -0.1e-3 });
-        assert_eq!(t(14), ActionKind::Translate { axis: Axis::Z, distance_m: -1.0e-3 });
-        assert_eq!(t(15), ActionKind::Rotate { axis: Axis::X, angle_rad: 0.05f64.to_radians() });
-        assert_eq!(t(25), ActionKind::Rotate { axis: Axis::Y, angle_rad: -0.08f64.to_radians() });
-        assert_eq!(t(32), ActionKind::Rotate { axis: Axis::Z, angle_rad: -0.1f64.to_radians() });
+        assert_eq!(
+            t(0),
+            ActionKind::Translate {
+                axis: Axis::X,
+                distance_m: 0.1e-3
+            }
+        );
+        assert_eq!(
+            t(5),
+            ActionKind::Translate {
+                axis: Axis::X,
+                distance_m: -1.0e-3
+            }
+        );
+        assert_eq!(
+            t(12),
+            ActionKind::Translate {
+                axis: Axis::Z,
+                distance_m: -0.1e-3
+            }
+        );
+        assert_eq!(
+            t(14),
+            ActionKind::Translate {
+                axis: Axis::Z,
+                distance_m: -1.0e-3
+            }
+        );
+        assert_eq!(
+            t(15),
+            ActionKind::Rotate {
+                axis: Axis::X,
+                angle_rad: 0.05f64.to_radians()
+            }
+        );
+        assert_eq!(
+            t(25),
+            ActionKind::Rotate {
+                axis: Axis::Y,
+                angle_rad: -0.08f64.to_radians()
+            }
+        );
+        assert_eq!(
+            t(32),
+            ActionKind::Rotate {
+                axis: Axis::Z,
+                angle_rad: -0.1f64.to_radians()
+            }
+        );
         assert_eq!(Action::new(14).unwrap().label(), "-z 1mm");
         assert_eq!(Action::new(15).unwrap().label(), "+Rx 0.05deg");
     }
@@ -169,7 +223,11 @@ mod tests {
     #[test]
     fn no_action_moves_up() {
         for a in Action::all() {
-            if let ActionKind::Translate { axis: Axis::Z, distance_m } = a.kind() {
+            if let ActionKind::Translate {
+                axis: Axis::Z,
+                distance_m,
+            } = a.kind()
+            {
                 assert!(distance_m < 0.0);
             }
         }

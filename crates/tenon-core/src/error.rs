@@ -16,7 +16,9 @@ pub enum CoreError {
         reason: String,
     },
     /// The peg does not fit the hole: the clearance is zero or negative.
-    #[error("the peg does not fit the hole: clearance {clearance_mm:.4} mm along {axis} (must be > 0)")]
+    #[error(
+        "the peg does not fit the hole: clearance {clearance_mm:.4} mm along {axis} (must be > 0)"
+    )]
     NoClearance {
         /// Signed clearance (hole minus peg, per side), millimetres.
         clearance_mm: f64,

@@ -154,7 +154,10 @@ impl HoleSpec {
                 let mut extent = radius_m;
                 if let Some(c) = chamfer {
                     positive("hole.chamfer.width_m", c.width_m)?;
-                    if !(c.angle_rad.is_finite() && c.angle_rad > 0.0 && c.angle_rad < 0.5 * std::f64::consts::PI) {
+                    if !(c.angle_rad.is_finite()
+                        && c.angle_rad > 0.0
+                        && c.angle_rad < 0.5 * std::f64::consts::PI)
+                    {
                         return Err(CoreError::OutOfRange {
                             field: "hole.chamfer.angle_rad".into(),
                             value: c.angle_rad,
@@ -169,7 +172,10 @@ impl HoleSpec {
                         return Err(CoreError::OutOfRange {
                             field: "hole.chamfer.width_m".into(),
                             value: c.width_m,
-                            reason: format!("the chamfer ({:.3} mm deep) must end above the hole's bottom", c.depth_m() * 1e3),
+                            reason: format!(
+                                "the chamfer ({:.3} mm deep) must end above the hole's bottom",
+                                c.depth_m() * 1e3
+                            ),
                         });
                     }
                     extent += c.width_m;
@@ -199,7 +205,12 @@ impl HoleSpec {
                 reason: "the plate must be wider than the hole".into(),
             });
         }
-        Ok(Self { shape, depth, plate_thickness_m, plate_half_width_m })
+        Ok(Self {
+            shape,
+            depth,
+            plate_thickness_m,
+            plate_half_width_m,
+        })
     }
 
     /// Depth of the hole's bottom below the top surface (the plate thickness for a through hole).
@@ -224,17 +235,33 @@ impl PegHole {
     /// Pairs a peg with a hole; the shapes must match and every clearance must be > 0.
     pub fn new(peg: PegSpec, hole: HoleSpec) -> Result<Self, CoreError> {
         match (peg.shape, hole.shape) {
-            (PegShape::Round { radius_m: r }, HoleShape::Round { radius_m: big_r, .. }) => {
+            (
+                PegShape::Round { radius_m: r },
+                HoleShape::Round {
+                    radius_m: big_r, ..
+                },
+            ) => {
                 check_clearance(big_r - r, "radius")?;
             }
             (
-                PegShape::Rectangular { half_x_m: a, half_y_m: b },
-                HoleShape::Rectangular { half_x_m: big_a, half_y_m: big_b },
+                PegShape::Rectangular {
+                    half_x_m: a,
+                    half_y_m: b,
+                },
+                HoleShape::Rectangular {
+                    half_x_m: big_a,
+                    half_y_m: big_b,
+                },
             ) => {
                 check_clearance(big_a - a, "x")?;
                 check_clearance(big_b - b, "y")?;
             }
-            (p, h) => return Err(CoreError::ShapeMismatch { peg: p.name(), hole: h.name() }),
+            (p, h) => {
+                return Err(CoreError::ShapeMismatch {
+                    peg: p.name(),
+                    hole: h.name(),
+                });
+            }
         }
         Ok(Self { peg, hole })
     }
@@ -242,10 +269,21 @@ impl PegHole {
     /// The smallest per-side clearance, metres.
     pub fn min_clearance_m(&self) -> f64 {
         match (self.peg.shape, self.hole.shape) {
-            (PegShape::Round { radius_m: r }, HoleShape::Round { radius_m: big_r, .. }) => big_r - r,
             (
-                PegShape::Rectangular { half_x_m: a, half_y_m: b },
-                HoleShape::Rectangular { half_x_m: big_a, half_y_m: big_b },
+                PegShape::Round { radius_m: r },
+                HoleShape::Round {
+                    radius_m: big_r, ..
+                },
+            ) => big_r - r,
+            (
+                PegShape::Rectangular {
+                    half_x_m: a,
+                    half_y_m: b,
+                },
+                HoleShape::Rectangular {
+                    half_x_m: big_a,
+                    half_y_m: big_b,
+                },
             ) => (big_a - a).min(big_b - b),
             _ => 0.0,
         }
@@ -256,7 +294,10 @@ fn check_clearance(c: f64, axis: &'static str) -> Result<(), CoreError> {
     if c.is_finite() && c > 0.0 {
         Ok(())
     } else {
-        Err(CoreError::NoClearance { clearance_mm: c * 1e3, axis })
+        Err(CoreError::NoClearance {
+            clearance_mm: c * 1e3,
+            axis,
+        })
     }
 }
 
@@ -336,8 +377,13 @@ impl PegHoleConfig {
                     })
                 };
                 (
-                    PegShape::Round { radius_m: self.peg_radius_mm * mm },
-                    HoleShape::Round { radius_m: self.hole_radius_mm * mm, chamfer },
+                    PegShape::Round {
+                        radius_m: self.peg_radius_mm * mm,
+                    },
+                    HoleShape::Round {
+                        radius_m: self.hole_radius_mm * mm,
+                        chamfer,
+                    },
                 )
             }
             ShapeKind::Rectangular => (
@@ -353,11 +399,16 @@ impl PegHoleConfig {
         };
         let depth = match self.blind_depth_mm {
             None => HoleDepth::Through,
-            Some(d) if d == 0.0 => HoleDepth::Through,
+            Some(0.0) => HoleDepth::Through,
             Some(d) => HoleDepth::Blind { depth_m: d * mm },
         };
         let peg = PegSpec::new(peg_shape, self.peg_length_mm * mm)?;
-        let hole = HoleSpec::new(hole_shape, depth, self.plate_thickness_mm * mm, self.plate_half_width_mm * mm)?;
+        let hole = HoleSpec::new(
+            hole_shape,
+            depth,
+            self.plate_thickness_mm * mm,
+            self.plate_half_width_mm * mm,
+        )?;
         PegHole::new(peg, hole)
     }
 }
@@ -375,9 +426,15 @@ mod tests {
     #[test]
     fn zero_or_negative_clearance_is_a_clear_error() {
         for hole in [10.0, 9.99] {
-            let cfg = PegHoleConfig { hole_radius_mm: hole, ..Default::default() };
+            let cfg = PegHoleConfig {
+                hole_radius_mm: hole,
+                ..Default::default()
+            };
             let err = cfg.to_spec().unwrap_err();
-            assert!(matches!(err, CoreError::NoClearance { axis: "radius", .. }), "{err}");
+            assert!(
+                matches!(err, CoreError::NoClearance { axis: "radius", .. }),
+                "{err}"
+            );
             assert!(err.to_string().contains("clearance"));
         }
         let rect = PegHoleConfig {
@@ -385,18 +442,33 @@ mod tests {
             hole_half_size_mm: [10.05, 6.0],
             ..Default::default()
         };
-        assert!(matches!(rect.to_spec(), Err(CoreError::NoClearance { axis: "y", .. })));
+        assert!(matches!(
+            rect.to_spec(),
+            Err(CoreError::NoClearance { axis: "y", .. })
+        ));
     }
 
     #[test]
     fn bad_numbers_are_refused() {
-        let cfg = PegHoleConfig { peg_length_mm: f64::NAN, ..Default::default() };
+        let cfg = PegHoleConfig {
+            peg_length_mm: f64::NAN,
+            ..Default::default()
+        };
         assert!(matches!(cfg.to_spec(), Err(CoreError::OutOfRange { .. })));
-        let cfg = PegHoleConfig { chamfer_angle_deg: 90.0, ..Default::default() };
+        let cfg = PegHoleConfig {
+            chamfer_angle_deg: 90.0,
+            ..Default::default()
+        };
         assert!(cfg.to_spec().is_err());
-        let cfg = PegHoleConfig { blind_depth_mm: Some(25.0), ..Default::default() };
+        let cfg = PegHoleConfig {
+            blind_depth_mm: Some(25.0),
+            ..Default::default()
+        };
         assert!(cfg.to_spec().is_err());
-        let cfg = PegHoleConfig { chamfer_width_mm: -1.0, ..Default::default() };
+        let cfg = PegHoleConfig {
+            chamfer_width_mm: -1.0,
+            ..Default::default()
+        };
         assert!(cfg.to_spec().is_err());
     }
 

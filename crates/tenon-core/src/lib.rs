@@ -20,7 +20,7 @@ pub mod wrench;
 
 pub use action::{Action, ActionKind, Axis, NUM_ACTIONS};
 pub use error::CoreError;
-pub use geometry::{Chamfer, HoleDepth, HoleShape, HoleSpec, PegShape, PegSpec, PegHole};
+pub use geometry::{Chamfer, HoleDepth, HoleShape, HoleSpec, PegHole, PegShape, PegSpec};
 pub use pose::Pose;
 pub use rng::Rng;
 pub use wrench::Wrench;

@@ -35,7 +35,10 @@ impl Pose {
 
     /// A pose from a translation (metres) and a rotation.
     pub fn new(translation_m: Vector3<f64>, rotation: UnitQuaternion<f64>) -> Self {
-        Self { translation_m, rotation }
+        Self {
+            translation_m,
+            rotation,
+        }
     }
 
     /// A pure translation, metres.
@@ -73,7 +76,10 @@ impl Pose {
     /// (unit axis times angle, radians), as RTDE's `actual_TCP_pose` and URScript's `p[...]`.
     pub fn from_ur(ur: [f64; 6]) -> Self {
         let position = Vector3::new(ur[0], ur[1], ur[2]);
-        Self::new(position, rotation_from_rotvec(&Vector3::new(ur[3], ur[4], ur[5])))
+        Self::new(
+            position,
+            rotation_from_rotvec(&Vector3::new(ur[3], ur[4], ur[5])),
+        )
     }
 
     /// The UR pose vector `[x, y, z, rx, ry, rz]` of this pose; the rotation angle is in `[0, pi]`.
@@ -85,8 +91,16 @@ impl Pose {
 
     /// Builds a pose from a position and the paper's R-P-Y angles (radians):
     /// `M = Rz(yaw) Ry(pitch) Rx(roll)`.
-    pub fn from_rpy(translation_m: Vector3<f64>, roll_rad: f64, pitch_rad: f64, yaw_rad: f64) -> Self {
-        Self::new(translation_m, rotation_from_rpy(roll_rad, pitch_rad, yaw_rad))
+    pub fn from_rpy(
+        translation_m: Vector3<f64>,
+        roll_rad: f64,
+        pitch_rad: f64,
+        yaw_rad: f64,
+    ) -> Self {
+        Self::new(
+            translation_m,
+            rotation_from_rpy(roll_rad, pitch_rad, yaw_rad),
+        )
     }
 
     /// The R-P-Y angles `(roll, pitch, yaw)` in radians, with `M = Rz(yaw) Ry(pitch) Rx(roll)`,
@@ -123,7 +137,10 @@ impl Mul for Pose {
     type Output = Pose;
     /// Composition: `a_from_b * b_from_c = a_from_c`.
     fn mul(self, rhs: Pose) -> Pose {
-        Pose::new(self.rotation * rhs.translation_m + self.translation_m, self.rotation * rhs.rotation)
+        Pose::new(
+            self.rotation * rhs.translation_m + self.translation_m,
+            self.rotation * rhs.rotation,
+        )
     }
 }
 
@@ -140,7 +157,11 @@ pub fn rotation_from_rotvec(r: &Vector3<f64>) -> UnitQuaternion<f64> {
     let angle = r.norm();
     let half = 0.5 * angle;
     // sin(half)/angle, with its Taylor series below 1e-4 rad (error < 1e-18).
-    let k = if angle < 1e-4 { 0.5 - angle * angle / 48.0 } else { half.sin() / angle };
+    let k = if angle < 1e-4 {
+        0.5 - angle * angle / 48.0
+    } else {
+        half.sin() / angle
+    };
     UnitQuaternion::new_normalize(Quaternion::new(half.cos(), r.x * k, r.y * k, r.z * k))
 }
 
@@ -214,7 +235,10 @@ mod tests {
             let r = axis * angle;
             let q = rotation_from_rotvec(&r);
             let back = rotvec_from_rotation(&q);
-            assert!((back - r).norm() <= 1e-15 + 1e-12 * angle, "angle {angle}: {back:?} vs {r:?}");
+            assert!(
+                (back - r).norm() <= 1e-15 + 1e-12 * angle,
+                "angle {angle}: {back:?} vs {r:?}"
+            );
         }
     }
 
@@ -225,7 +249,11 @@ mod tests {
             let axis = Vector3::new(-0.2, 0.9, 0.4).normalize();
             let q = rotation_from_rotvec(&(axis * angle));
             let back = rotvec_from_rotation(&q);
-            assert!((back.norm() - angle).abs() < 1e-9, "eps {eps}: norm {}", back.norm());
+            assert!(
+                (back.norm() - angle).abs() < 1e-9,
+                "eps {eps}: norm {}",
+                back.norm()
+            );
             assert!(same_rotation(&rotation_from_rotvec(&back), &q) < 1e-9);
         }
         // Exactly pi about z: a UR pose of a tool pointing straight down.
@@ -250,7 +278,9 @@ mod tests {
         let diff = m - q.to_rotation_matrix().matrix();
         assert!(diff.norm() < 1e-14);
         let (r2, p2, y2) = rpy_from_rotation(&q);
-        assert!((r2 - roll).abs() < 1e-14 && (p2 - pitch).abs() < 1e-14 && (y2 - yaw).abs() < 1e-14);
+        assert!(
+            (r2 - roll).abs() < 1e-14 && (p2 - pitch).abs() < 1e-14 && (y2 - yaw).abs() < 1e-14
+        );
     }
 
     #[test]
@@ -258,7 +288,10 @@ mod tests {
         for &pitch in &[PI / 2.0, -PI / 2.0] {
             let q = rotation_from_rpy(0.4, pitch, -0.7);
             let (r, p, y) = rpy_from_rotation(&q);
-            assert!(same_rotation(&rotation_from_rpy(r, p, y), &q) < 1e-7, "pitch {pitch}");
+            assert!(
+                same_rotation(&rotation_from_rpy(r, p, y), &q) < 1e-7,
+                "pitch {pitch}"
+            );
         }
     }
 
@@ -268,7 +301,9 @@ mod tests {
         let b = Pose::from_ur([-0.3, 0.0, 0.05, 1.0, 0.2, 0.0]);
         let p = Vector3::new(0.01, -0.02, 0.5);
         let ab = a * b;
-        assert!((ab.transform_point(&p) - a.transform_point(&b.transform_point(&p))).norm() < 1e-15);
+        assert!(
+            (ab.transform_point(&p) - a.transform_point(&b.transform_point(&p))).norm() < 1e-15
+        );
         let id = a * a.inverse();
         assert!(id.translation_m.norm() < 1e-15 && id.rotation.angle() < 1e-15);
     }

@@ -25,8 +25,16 @@ impl Rng {
     /// A generator from a 64-bit seed. Distinct seeds give independent-looking streams.
     pub fn seed_from_u64(seed: u64) -> Self {
         let mut x = seed;
-        let s = [splitmix64(&mut x), splitmix64(&mut x), splitmix64(&mut x), splitmix64(&mut x)];
-        Self { s, spare_normal: None }
+        let s = [
+            splitmix64(&mut x),
+            splitmix64(&mut x),
+            splitmix64(&mut x),
+            splitmix64(&mut x),
+        ];
+        Self {
+            s,
+            spare_normal: None,
+        }
     }
 
     /// A child generator for a named purpose (`"sensor"`, `"camera"`), so adding draws to one

@@ -55,7 +55,10 @@ impl Wrench {
 
     /// From `[Fx, Fy, Fz, Mx, My, Mz]`.
     pub fn from_array(a: [f64; 6]) -> Self {
-        Self::new(Vector3::new(a[0], a[1], a[2]), Vector3::new(a[3], a[4], a[5]))
+        Self::new(
+            Vector3::new(a[0], a[1], a[2]),
+            Vector3::new(a[3], a[4], a[5]),
+        )
     }
 
     /// As a 6-vector `[F; M]`.
@@ -112,7 +115,10 @@ mod tests {
         );
         let f_b = Vector3::new(1.0, 2.0, -3.0);
         let p_b = Vector3::new(0.02, 0.0, -0.04);
-        let direct = Wrench::from_force_at(a_from_b.transform_vector(&f_b), a_from_b.transform_point(&p_b));
+        let direct = Wrench::from_force_at(
+            a_from_b.transform_vector(&f_b),
+            a_from_b.transform_point(&p_b),
+        );
         let via = Wrench::from_force_at(f_b, p_b).transformed(&a_from_b);
         assert!((direct.to_vector6() - via.to_vector6()).norm() < 1e-14);
     }

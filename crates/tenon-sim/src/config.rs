@@ -47,7 +47,10 @@ impl PoseConfig {
         finite_all("pose.rpy_deg", &self.rpy_deg)?;
         let p = Vector3::from(self.position_mm) * 1e-3;
         let [r, pi, y] = self.rpy_deg;
-        Ok(Pose::new(p, rotation_from_rpy(r.to_radians(), pi.to_radians(), y.to_radians())))
+        Ok(Pose::new(
+            p,
+            rotation_from_rpy(r.to_radians(), pi.to_radians(), y.to_radians()),
+        ))
     }
 }
 
@@ -134,7 +137,11 @@ pub struct GraspConfig {
 
 impl Default for GraspConfig {
     fn default() -> Self {
-        Self { tcp_to_tip_mm: 40.0, offset_mm: [0.0; 3], tilt_rpy_deg: [0.0; 3] }
+        Self {
+            tcp_to_tip_mm: 40.0,
+            offset_mm: [0.0; 3],
+            tilt_rpy_deg: [0.0; 3],
+        }
     }
 }
 
@@ -181,7 +188,10 @@ pub struct MotionConfig {
 
 impl Default for MotionConfig {
     fn default() -> Self {
-        Self { linear_speed_mm_s: 10.0, angular_speed_deg_s: 5.0 }
+        Self {
+            linear_speed_mm_s: 10.0,
+            angular_speed_deg_s: 5.0,
+        }
     }
 }
 
@@ -231,7 +241,11 @@ pub struct SimParams {
 fn finite_all(field: &str, v: &[f64]) -> Result<(), SimError> {
     for x in v {
         if !x.is_finite() {
-            return Err(SimError::Config { field: field.into(), value: *x, reason: "must be finite".into() });
+            return Err(SimError::Config {
+                field: field.into(),
+                value: *x,
+                reason: "must be finite".into(),
+            });
         }
     }
     Ok(())
@@ -243,7 +257,11 @@ fn in_range(field: &str, v: f64, lo: f64, hi: f64, lo_inclusive: bool) -> Result
         Ok(v)
     } else {
         let open = if lo_inclusive { "[" } else { "(" };
-        Err(SimError::Config { field: field.into(), value: v, reason: format!("must be in {open}{lo}, {hi}]") })
+        Err(SimError::Config {
+            field: field.into(),
+            value: v,
+            reason: format!("must be in {open}{lo}, {hi}]"),
+        })
     }
 }
 
@@ -278,30 +296,95 @@ impl SimConfig {
                 k
             }
             None => {
-                let lat = in_range("compliance.lateral_n_per_mm", c.lateral_n_per_mm, 0.0, 1e6, false)? * 1e3;
-                let ax = in_range("compliance.axial_n_per_mm", c.axial_n_per_mm, 0.0, 1e6, false)? * 1e3;
-                let tilt = in_range("compliance.tilt_nm_per_rad", c.tilt_nm_per_rad, 0.0, 1e7, false)?;
-                let twist = in_range("compliance.twist_nm_per_rad", c.twist_nm_per_rad, 0.0, 1e7, false)?;
+                let lat = in_range(
+                    "compliance.lateral_n_per_mm",
+                    c.lateral_n_per_mm,
+                    0.0,
+                    1e6,
+                    false,
+                )? * 1e3;
+                let ax = in_range(
+                    "compliance.axial_n_per_mm",
+                    c.axial_n_per_mm,
+                    0.0,
+                    1e6,
+                    false,
+                )? * 1e3;
+                let tilt = in_range(
+                    "compliance.tilt_nm_per_rad",
+                    c.tilt_nm_per_rad,
+                    0.0,
+                    1e7,
+                    false,
+                )?;
+                let twist = in_range(
+                    "compliance.twist_nm_per_rad",
+                    c.twist_nm_per_rad,
+                    0.0,
+                    1e7,
+                    false,
+                )?;
                 Matrix6::from_diagonal(&nalgebra::Vector6::new(lat, lat, ax, tilt, tilt, twist))
             }
         };
-        let centre = in_range("compliance.centre_above_tip_mm", c.centre_above_tip_mm, -1e3, 1e3, true)? * 1e-3;
+        let centre = in_range(
+            "compliance.centre_above_tip_mm",
+            c.centre_above_tip_mm,
+            -1e3,
+            1e3,
+            true,
+        )? * 1e-3;
         let k = &self.contact;
         let friction = in_range("contact.friction", k.friction, 0.0, 2.0, true)?;
-        let kn = in_range("contact.normal_stiffness_n_per_mm2", k.normal_stiffness_n_per_mm2, 0.0, 1e8, false)? * 1e6;
-        let kt = in_range("contact.tangential_ratio", k.tangential_ratio, 0.0, 10.0, false)?;
+        let kn = in_range(
+            "contact.normal_stiffness_n_per_mm2",
+            k.normal_stiffness_n_per_mm2,
+            0.0,
+            1e8,
+            false,
+        )? * 1e6;
+        let kt = in_range(
+            "contact.tangential_ratio",
+            k.tangential_ratio,
+            0.0,
+            10.0,
+            false,
+        )?;
         let onset = in_range("contact.onset_um", k.onset_um, 0.0, 10.0, false)? * 1e-6;
-        let spacing = in_range("contact.point_spacing_mm", k.point_spacing_mm, 0.01, 5.0, true)? * 1e-3;
-        let vspacing = in_range("contact.vertical_edge_spacing_mm", k.vertical_edge_spacing_mm, 0.01, 10.0, true)? * 1e-3;
+        let spacing = in_range(
+            "contact.point_spacing_mm",
+            k.point_spacing_mm,
+            0.01,
+            5.0,
+            true,
+        )? * 1e-3;
+        let vspacing = in_range(
+            "contact.vertical_edge_spacing_mm",
+            k.vertical_edge_spacing_mm,
+            0.01,
+            10.0,
+            true,
+        )? * 1e-3;
         let g = &self.grasp;
         in_range("grasp.tcp_to_tip_mm", g.tcp_to_tip_mm, -1e3, 1e3, true)?;
         finite_all("grasp.offset_mm", &g.offset_mm)?;
         finite_all("grasp.tilt_rpy_deg", &g.tilt_rpy_deg)?;
         // TCP z points down onto the work, the peg's z up along the peg: a half turn about x.
-        let flip = Pose::from_rotation(nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+        let flip = Pose::from_rotation(nalgebra::UnitQuaternion::from_axis_angle(
+            &Vector3::x_axis(),
+            std::f64::consts::PI,
+        ));
         let [gr, gp, gy] = g.tilt_rpy_deg;
-        let tilt = Pose::from_rotation(rotation_from_rpy(gr.to_radians(), gp.to_radians(), gy.to_radians()));
-        let offset = Vector3::new(g.offset_mm[0], g.offset_mm[1], g.tcp_to_tip_mm + g.offset_mm[2]) * 1e-3;
+        let tilt = Pose::from_rotation(rotation_from_rpy(
+            gr.to_radians(),
+            gp.to_radians(),
+            gy.to_radians(),
+        ));
+        let offset = Vector3::new(
+            g.offset_mm[0],
+            g.offset_mm[1],
+            g.tcp_to_tip_mm + g.offset_mm[2],
+        ) * 1e-3;
         let tcp_from_peg = Pose::from_translation(offset) * tilt * flip;
         let s = &self.solver;
         let m = &self.motion;
@@ -317,15 +400,48 @@ impl SimConfig {
             vertical_edge_spacing_m: vspacing,
             tcp_from_peg,
             base_from_hole: self.hole_pose.to_pose()?,
-            max_substep_m: in_range("solver.max_substep_mm", s.max_substep_mm, 1e-4, 1.0, true)? * 1e-3,
-            max_substep_rad: in_range("solver.max_substep_deg", s.max_substep_deg, 1e-5, 1.0, true)?.to_radians(),
+            max_substep_m: in_range("solver.max_substep_mm", s.max_substep_mm, 1e-4, 1.0, true)?
+                * 1e-3,
+            max_substep_rad: in_range(
+                "solver.max_substep_deg",
+                s.max_substep_deg,
+                1e-5,
+                1.0,
+                true,
+            )?
+            .to_radians(),
             max_iterations: s.max_iterations.clamp(1, 10_000),
-            residual_force_n: in_range("solver.residual_force_n", s.residual_force_n, 0.0, 10.0, false)?,
-            residual_torque_nm: in_range("solver.residual_torque_nm", s.residual_torque_nm, 0.0, 1.0, false)?,
-            cull_margin_m: in_range("solver.cull_margin_mm", s.cull_margin_mm, 0.01, 100.0, true)? * 1e-3,
-            linear_speed_m_s: in_range("motion.linear_speed_mm_s", m.linear_speed_mm_s, 0.0, 1e4, false)? * 1e-3,
-            angular_speed_rad_s: in_range("motion.angular_speed_deg_s", m.angular_speed_deg_s, 0.0, 1e4, false)?
-                .to_radians(),
+            residual_force_n: in_range(
+                "solver.residual_force_n",
+                s.residual_force_n,
+                0.0,
+                10.0,
+                false,
+            )?,
+            residual_torque_nm: in_range(
+                "solver.residual_torque_nm",
+                s.residual_torque_nm,
+                0.0,
+                1.0,
+                false,
+            )?,
+            cull_margin_m: in_range("solver.cull_margin_mm", s.cull_margin_mm, 0.01, 100.0, true)?
+                * 1e-3,
+            linear_speed_m_s: in_range(
+                "motion.linear_speed_mm_s",
+                m.linear_speed_mm_s,
+                0.0,
+                1e4,
+                false,
+            )? * 1e-3,
+            angular_speed_rad_s: in_range(
+                "motion.angular_speed_deg_s",
+                m.angular_speed_deg_s,
+                0.0,
+                1e4,
+                false,
+            )?
+            .to_radians(),
         })
     }
 }

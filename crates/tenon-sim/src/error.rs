@@ -32,7 +32,9 @@ pub enum SimError {
     },
     /// The commanded motion pressed the peg through the plate's surface: the contact forces could
     /// no longer hold it (penetration beyond the model's validity).
-    #[error("contact overload: penetration {penetration_um:.1} um at {force_n:.1} N; the commanded motion drives the peg through the plate")]
+    #[error(
+        "contact overload: penetration {penetration_um:.1} um at {force_n:.1} N; the commanded motion drives the peg through the plate"
+    )]
     Overload {
         /// Deepest penetration, micrometres.
         penetration_um: f64,

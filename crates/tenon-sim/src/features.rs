@@ -67,8 +67,18 @@ pub struct SamplePoint {
     pub stiffness_n_per_m: f64,
 }
 
-fn circle(out: &mut Vec<SamplePoint>, feature: Feature, radius: f64, z: f64, spacing: f64, k_line: f64) {
-    let n = ((2.0 * PI * radius / spacing).ceil() as usize).div_ceil(8).max(1) * 8;
+fn circle(
+    out: &mut Vec<SamplePoint>,
+    feature: Feature,
+    radius: f64,
+    z: f64,
+    spacing: f64,
+    k_line: f64,
+) {
+    let n = ((2.0 * PI * radius / spacing).ceil() as usize)
+        .div_ceil(8)
+        .max(1)
+        * 8;
     let arc = 2.0 * PI * radius / n as f64;
     for i in 0..n {
         let a = 2.0 * PI * i as f64 / n as f64;
@@ -80,12 +90,26 @@ fn circle(out: &mut Vec<SamplePoint>, feature: Feature, radius: f64, z: f64, spa
     }
 }
 
-fn rectangle(out: &mut Vec<SamplePoint>, feature: Feature, a: f64, b: f64, z: f64, spacing: f64, k_line: f64) {
+fn rectangle(
+    out: &mut Vec<SamplePoint>,
+    feature: Feature,
+    a: f64,
+    b: f64,
+    z: f64,
+    spacing: f64,
+    k_line: f64,
+) {
     let nx = ((2.0 * a / spacing).ceil() as usize).max(1);
     let ny = ((2.0 * b / spacing).ceil() as usize).max(1);
     let (hx, hy) = (2.0 * a / nx as f64, 2.0 * b / ny as f64);
     let corner_k = k_line * 0.5 * (hx + hy);
-    let mut push = |x: f64, y: f64, k: f64| out.push(SamplePoint { feature, local_m: Vector3::new(x, y, z), stiffness_n_per_m: k });
+    let mut push = |x: f64, y: f64, k: f64| {
+        out.push(SamplePoint {
+            feature,
+            local_m: Vector3::new(x, y, z),
+            stiffness_n_per_m: k,
+        })
+    };
     for i in 0..nx {
         let k = if i == 0 { corner_k } else { k_line * hx };
         push(-a + i as f64 * hx, -b, k);
@@ -128,8 +152,22 @@ pub fn sample_points(params: &SimParams) -> Vec<SamplePoint> {
         HoleShape::Round { radius_m, chamfer } => {
             match chamfer {
                 Some(c) => {
-                    circle(&mut pts, Feature::HoleMouthEdge, radius_m + c.width_m, 0.0, h, k);
-                    circle(&mut pts, Feature::HoleBoreEdge, radius_m, -c.depth_m(), h, k);
+                    circle(
+                        &mut pts,
+                        Feature::HoleMouthEdge,
+                        radius_m + c.width_m,
+                        0.0,
+                        h,
+                        k,
+                    );
+                    circle(
+                        &mut pts,
+                        Feature::HoleBoreEdge,
+                        radius_m,
+                        -c.depth_m(),
+                        h,
+                        k,
+                    );
                 }
                 None => circle(&mut pts, Feature::HoleMouthEdge, radius_m, 0.0, h, k),
             }
@@ -138,9 +176,25 @@ pub fn sample_points(params: &SimParams) -> Vec<SamplePoint> {
             }
         }
         HoleShape::Rectangular { half_x_m, half_y_m } => {
-            rectangle(&mut pts, Feature::HoleMouthEdge, half_x_m, half_y_m, 0.0, h, k);
+            rectangle(
+                &mut pts,
+                Feature::HoleMouthEdge,
+                half_x_m,
+                half_y_m,
+                0.0,
+                h,
+                k,
+            );
             if through {
-                rectangle(&mut pts, Feature::HoleExitEdge, half_x_m, half_y_m, -t, h, k);
+                rectangle(
+                    &mut pts,
+                    Feature::HoleExitEdge,
+                    half_x_m,
+                    half_y_m,
+                    -t,
+                    h,
+                    k,
+                );
             }
         }
     }
@@ -173,7 +227,10 @@ mod tests {
     #[test]
     fn circles_are_symmetric() {
         let pts = sample_points(&SimConfig::default().to_params().unwrap());
-        let rim: Vec<_> = pts.iter().filter(|p| p.feature == Feature::PegTipRim).collect();
+        let rim: Vec<_> = pts
+            .iter()
+            .filter(|p| p.feature == Feature::PegTipRim)
+            .collect();
         assert_eq!(rim.len() % 8, 0);
         for p in &rim {
             let mirrored = Vector3::new(p.local_m.x, -p.local_m.y, p.local_m.z);

@@ -9,15 +9,14 @@
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
-use tenon_core::pose::{Pose, rotation_from_rotvec, rotation_from_rpy};
 use tenon_core::Wrench;
+use tenon_core::pose::{Pose, rotation_from_rotvec, rotation_from_rpy};
 
 use crate::config::SimConfig;
 use crate::error::SimError;
 use crate::features::Feature;
 use crate::sensor::{FtSensor, FtSensorConfig};
 use crate::sim::{ContactSim, SubstepRecord};
-
 
 /// A probe scenario, as read from TOML.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -55,7 +54,10 @@ pub struct TipPose {
 
 impl Default for TipPose {
     fn default() -> Self {
-        Self { tip_mm: [0.0, 0.0, 2.0], rpy_deg: [0.0; 3] }
+        Self {
+            tip_mm: [0.0, 0.0, 2.0],
+            rpy_deg: [0.0; 3],
+        }
     }
 }
 
@@ -64,7 +66,10 @@ impl TipPose {
         finite("start.tip_mm", &self.tip_mm)?;
         finite("start.rpy_deg", &self.rpy_deg)?;
         let [r, p, y] = self.rpy_deg.map(f64::to_radians);
-        Ok(Pose::new(Vector3::from(self.tip_mm) * 1e-3, rotation_from_rpy(r, p, y)))
+        Ok(Pose::new(
+            Vector3::from(self.tip_mm) * 1e-3,
+            rotation_from_rpy(r, p, y),
+        ))
     }
 }
 
@@ -89,7 +94,9 @@ fn finite(field: &str, v: &[f64]) -> Result<(), SimError> {
     if v.iter().all(|x| x.is_finite()) {
         Ok(())
     } else {
-        Err(SimError::Scenario(format!("{field} must be finite numbers")))
+        Err(SimError::Scenario(format!(
+            "{field} must be finite numbers"
+        )))
     }
 }
 
@@ -113,10 +120,32 @@ impl ProbeRow {
     /// CSV header for rows with these features.
     pub fn csv_header(features: &[Feature]) -> String {
         let mut cols: Vec<String> = [
-            "segment", "time_s", "tcp_x_mm", "tcp_y_mm", "tcp_z_mm", "tcp_roll_deg", "tcp_pitch_deg", "tcp_yaw_deg",
-            "peg_x_mm", "peg_y_mm", "peg_z_mm", "peg_roll_deg", "peg_pitch_deg", "peg_yaw_deg",
-            "sensor_fx_n", "sensor_fy_n", "sensor_fz_n", "sensor_mx_nm", "sensor_my_nm", "sensor_mz_nm",
-            "tip_fx_n", "tip_fy_n", "tip_fz_n", "tip_mx_nm", "tip_my_nm", "tip_mz_nm",
+            "segment",
+            "time_s",
+            "tcp_x_mm",
+            "tcp_y_mm",
+            "tcp_z_mm",
+            "tcp_roll_deg",
+            "tcp_pitch_deg",
+            "tcp_yaw_deg",
+            "peg_x_mm",
+            "peg_y_mm",
+            "peg_z_mm",
+            "peg_roll_deg",
+            "peg_pitch_deg",
+            "peg_yaw_deg",
+            "sensor_fx_n",
+            "sensor_fy_n",
+            "sensor_fz_n",
+            "sensor_mx_nm",
+            "sensor_my_nm",
+            "sensor_mz_nm",
+            "tip_fx_n",
+            "tip_fy_n",
+            "tip_fz_n",
+            "tip_mx_nm",
+            "tip_my_nm",
+            "tip_mz_nm",
         ]
         .iter()
         .map(|s| (*s).to_owned())
@@ -126,13 +155,24 @@ impl ProbeRow {
             cols.push(format!("{}_slipping", f.name()));
             cols.push(format!("{}_force_n", f.name()));
         }
-        cols.extend(["iterations", "residual_force_n", "residual_torque_nm", "converged"].map(String::from));
+        cols.extend(
+            [
+                "iterations",
+                "residual_force_n",
+                "residual_torque_nm",
+                "converged",
+            ]
+            .map(String::from),
+        );
         cols.join(",")
     }
 
     /// The row as CSV (same column order as [`ProbeRow::csv_header`]).
     pub fn to_csv(&self) -> String {
-        let mut v: Vec<String> = vec![self.segment.to_string(), format!("{:.6}", self.record.time_s)];
+        let mut v: Vec<String> = vec![
+            self.segment.to_string(),
+            format!("{:.6}", self.record.time_s),
+        ];
         for pose in [&self.record.base_from_tcp, &self.record.base_from_peg] {
             let t = pose.translation_m * 1e3;
             let (r, p, y) = pose.rpy();
@@ -140,7 +180,11 @@ impl ProbeRow {
             v.extend([r, p, y].map(|x| format!("{:.6}", x.to_degrees())));
         }
         v.extend(self.sensor.to_array().map(|x| format!("{x:.6}")));
-        v.extend(self.wrench_at_tip_in_hole.to_array().map(|x| format!("{x:.6}")));
+        v.extend(
+            self.wrench_at_tip_in_hole
+                .to_array()
+                .map(|x| format!("{x:.6}")),
+        );
         for (_, n, s, f) in &self.contact {
             v.push(n.to_string());
             v.push(s.to_string());
@@ -170,7 +214,9 @@ impl Scenario {
     pub fn from_toml(text: &str) -> Result<Self, SimError> {
         let sc: Scenario = toml::from_str(text)?;
         if sc.path.is_empty() {
-            return Err(SimError::Scenario("the path is empty: add at least one [[path]] segment".into()));
+            return Err(SimError::Scenario(
+                "the path is empty: add at least one [[path]] segment".into(),
+            ));
         }
         Ok(sc)
     }
@@ -178,7 +224,12 @@ impl Scenario {
     /// The features this scenario's geometry has, in report order.
     pub fn features(&self) -> Result<Vec<Feature>, SimError> {
         let sim = ContactSim::new(self.sim.to_params()?, self.start_tcp()?)?;
-        Ok(sim.contact_state().features.iter().map(|f| f.feature).collect())
+        Ok(sim
+            .contact_state()
+            .features
+            .iter()
+            .map(|f| f.feature)
+            .collect())
     }
 
     fn start_tcp(&self) -> Result<Pose, SimError> {
@@ -187,7 +238,10 @@ impl Scenario {
     }
 
     /// Runs the scenario, handing each row to `sink`; stops at the first error of either.
-    pub fn run<E>(&self, mut sink: impl FnMut(&ProbeRow) -> Result<(), E>) -> Result<ProbeSummary, ProbeError<E>> {
+    pub fn run<E>(
+        &self,
+        mut sink: impl FnMut(&ProbeRow) -> Result<(), E>,
+    ) -> Result<ProbeSummary, ProbeError<E>> {
         let params = self.sim.to_params()?;
         let base_from_hole = params.base_from_hole;
         let peg_from_tcp = params.tcp_from_peg.inverse();
@@ -209,21 +263,41 @@ impl Scenario {
                 sim.move_tcp_with(&target, |rec| rows.push(rec.clone()))?;
                 for rec in rows {
                     let base_from_sensor = rec.base_from_tcp * sensor.tcp_from_sensor();
-                    let truth = rec.wrench_on_peg_in_base.transformed(&base_from_sensor.inverse());
+                    let truth = rec
+                        .wrench_on_peg_in_base
+                        .transformed(&base_from_sensor.inverse());
                     let reading = sensor.read(&truth, rec.dt_s);
                     let tip_in_base = rec.base_from_peg.translation_m;
                     let tip_in_hole = base_from_hole.inverse().transform_point(&tip_in_base);
-                    let at_tip = rec.wrench_on_peg_in_base.transformed(&base_from_hole.inverse()).about(&tip_in_hole);
+                    let at_tip = rec
+                        .wrench_on_peg_in_base
+                        .transformed(&base_from_hole.inverse())
+                        .about(&tip_in_hole);
                     let contact = rec
                         .contact
                         .features
                         .iter()
-                        .map(|f| (f.feature, f.points_in_contact, f.points_slipping, f.normal_force_n))
+                        .map(|f| {
+                            (
+                                f.feature,
+                                f.points_in_contact,
+                                f.points_slipping,
+                                f.normal_force_n,
+                            )
+                        })
                         .collect();
                     summary.rows += 1;
                     summary.unconverged_substeps += u64::from(!rec.converged);
-                    summary.max_force_n = summary.max_force_n.max(rec.wrench_on_peg_in_base.force_n.norm());
-                    let row = ProbeRow { segment: index, record: rec, sensor: reading, wrench_at_tip_in_hole: at_tip, contact };
+                    summary.max_force_n = summary
+                        .max_force_n
+                        .max(rec.wrench_on_peg_in_base.force_n.norm());
+                    let row = ProbeRow {
+                        segment: index,
+                        record: rec,
+                        sensor: reading,
+                        wrench_at_tip_in_hole: at_tip,
+                        contact,
+                    };
                     sink(&row).map_err(ProbeError::Sink)?;
                 }
             }
@@ -258,7 +332,10 @@ fn next_tip(tip: &Pose, seg: &PathSegment, index: usize) -> Result<Pose, SimErro
         finite("path.by_mm", &by)?;
         finite("path.rotate_deg", &rot)?;
         let r = rotation_from_rotvec(&(Vector3::from(rot).map(f64::to_radians)));
-        Ok(Pose::new(tip.translation_m + Vector3::from(by) * 1e-3, r * tip.rotation))
+        Ok(Pose::new(
+            tip.translation_m + Vector3::from(by) * 1e-3,
+            r * tip.rotation,
+        ))
     }
 }
 

@@ -50,7 +50,10 @@ pub struct FtSensorConfig {
 impl Default for FtSensorConfig {
     fn default() -> Self {
         Self {
-            tcp_from_sensor: PoseConfig { position_mm: [0.0, 0.0, -60.0], rpy_deg: [0.0; 3] },
+            tcp_from_sensor: PoseConfig {
+                position_mm: [0.0, 0.0, -60.0],
+                rpy_deg: [0.0; 3],
+            },
             noise_force_n: 0.05,
             noise_torque_nm: 0.002,
             bias_force_n: 0.5,
@@ -97,7 +100,11 @@ fn non_negative(field: &str, v: f64) -> Result<f64, SimError> {
     if v.is_finite() && v >= 0.0 {
         Ok(v)
     } else {
-        Err(SimError::Config { field: field.into(), value: v, reason: "must be a finite number >= 0".into() })
+        Err(SimError::Config {
+            field: field.into(),
+            value: v,
+            reason: "must be a finite number >= 0".into(),
+        })
     }
 }
 
@@ -108,8 +115,14 @@ impl FtSensor {
         non_negative("sensor.noise_torque_nm", cfg.noise_torque_nm)?;
         non_negative("sensor.bias_force_n", cfg.bias_force_n)?;
         non_negative("sensor.bias_torque_nm", cfg.bias_torque_nm)?;
-        non_negative("sensor.drift_force_n_per_sqrt_s", cfg.drift_force_n_per_sqrt_s)?;
-        non_negative("sensor.drift_torque_nm_per_sqrt_s", cfg.drift_torque_nm_per_sqrt_s)?;
+        non_negative(
+            "sensor.drift_force_n_per_sqrt_s",
+            cfg.drift_force_n_per_sqrt_s,
+        )?;
+        non_negative(
+            "sensor.drift_torque_nm_per_sqrt_s",
+            cfg.drift_torque_nm_per_sqrt_s,
+        )?;
         non_negative("sensor.cutoff_hz", cfg.cutoff_hz)?;
         non_negative("sensor.tool_mass_kg", cfg.tool_mass_kg)?;
         for v in cfg.tool_com_mm {
@@ -118,7 +131,11 @@ impl FtSensor {
         let mut rng = Rng::derive(seed, "ft-sensor");
         let mut bias = [0.0; 6];
         for (i, b) in bias.iter_mut().enumerate() {
-            let s = if i < 3 { cfg.bias_force_n } else { cfg.bias_torque_nm };
+            let s = if i < 3 {
+                cfg.bias_force_n
+            } else {
+                cfg.bias_torque_nm
+            };
             *b = rng.gaussian(0.0, s);
         }
         Ok(Self {
@@ -153,14 +170,21 @@ impl FtSensor {
 
     /// One reading `dt_s` seconds after the previous one, given the true wrench.
     pub fn read(&mut self, true_wrench_in_sensor: &Wrench, dt_s: f64) -> Wrench {
-        let dt = if dt_s.is_finite() && dt_s > 0.0 { dt_s } else { 0.0 };
+        let dt = if dt_s.is_finite() && dt_s > 0.0 {
+            dt_s
+        } else {
+            0.0
+        };
         let truth = true_wrench_in_sensor.to_array();
         let mut raw = [0.0; 6];
         for i in 0..6 {
             let (drift_rate, noise) = if i < 3 {
                 (self.cfg.drift_force_n_per_sqrt_s, self.cfg.noise_force_n)
             } else {
-                (self.cfg.drift_torque_nm_per_sqrt_s, self.cfg.noise_torque_nm)
+                (
+                    self.cfg.drift_torque_nm_per_sqrt_s,
+                    self.cfg.noise_torque_nm,
+                )
             };
             self.drift[i] += self.rng.gaussian(0.0, drift_rate * dt.sqrt());
             raw[i] = truth[i] + self.bias[i] + self.drift[i] + self.rng.gaussian(0.0, noise);
@@ -210,10 +234,17 @@ mod tests {
 
     #[test]
     fn noise_statistics_match_the_config() {
-        let cfg = FtSensorConfig { cutoff_hz: 0.0, bias_force_n: 0.0, drift_force_n_per_sqrt_s: 0.0, ..Default::default() };
+        let cfg = FtSensorConfig {
+            cutoff_hz: 0.0,
+            bias_force_n: 0.0,
+            drift_force_n_per_sqrt_s: 0.0,
+            ..Default::default()
+        };
         let mut s = FtSensor::new(&cfg, 3).unwrap();
         let n = 20_000;
-        let xs: Vec<f64> = (0..n).map(|_| s.read(&Wrench::ZERO, 0.01).force_n.x).collect();
+        let xs: Vec<f64> = (0..n)
+            .map(|_| s.read(&Wrench::ZERO, 0.01).force_n.x)
+            .collect();
         let mean = xs.iter().sum::<f64>() / n as f64;
         let sd = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
         assert!(mean.abs() < 0.002, "{mean}");
@@ -222,7 +253,10 @@ mod tests {
 
     #[test]
     fn low_pass_has_the_configured_time_constant() {
-        let cfg = FtSensorConfig { cutoff_hz: 10.0, ..FtSensorConfig::ideal() };
+        let cfg = FtSensorConfig {
+            cutoff_hz: 10.0,
+            ..FtSensorConfig::ideal()
+        };
         let mut s = FtSensor::new(&cfg, 0).unwrap();
         s.read(&Wrench::ZERO, 0.001);
         let step = Wrench::from_array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
@@ -238,8 +272,13 @@ mod tests {
 
     #[test]
     fn tare_zeroes_bias() {
-        let cfg = FtSensorConfig { noise_force_n: 0.0, noise_torque_nm: 0.0, drift_force_n_per_sqrt_s: 0.0,
-            drift_torque_nm_per_sqrt_s: 0.0, ..Default::default() };
+        let cfg = FtSensorConfig {
+            noise_force_n: 0.0,
+            noise_torque_nm: 0.0,
+            drift_force_n_per_sqrt_s: 0.0,
+            drift_torque_nm_per_sqrt_s: 0.0,
+            ..Default::default()
+        };
         let mut s = FtSensor::new(&cfg, 9).unwrap();
         let before = s.read(&Wrench::ZERO, 0.01);
         assert!(before.force_n.norm() > 0.0);
@@ -254,14 +293,20 @@ mod tests {
         let mut b = FtSensor::new(&FtSensorConfig::default(), 5).unwrap();
         for _ in 0..100 {
             let (x, y) = (a.read(&Wrench::ZERO, 0.01), b.read(&Wrench::ZERO, 0.01));
-            assert_eq!(x.to_array().map(f64::to_bits), y.to_array().map(f64::to_bits));
+            assert_eq!(
+                x.to_array().map(f64::to_bits),
+                y.to_array().map(f64::to_bits)
+            );
         }
         assert!(a.drift()[0] != 0.0);
     }
 
     #[test]
     fn negative_settings_are_refused() {
-        let cfg = FtSensorConfig { noise_force_n: -1.0, ..Default::default() };
+        let cfg = FtSensorConfig {
+            noise_force_n: -1.0,
+            ..Default::default()
+        };
         assert!(FtSensor::new(&cfg, 0).is_err());
     }
 }

@@ -29,7 +29,11 @@ struct Segment {
 
 impl Segment {
     fn new(a: Vector2<f64>, b: Vector2<f64>, normal: Vector2<f64>) -> Self {
-        Self { a, b, normal: normal.normalize() }
+        Self {
+            a,
+            b,
+            normal: normal.normalize(),
+        }
     }
 
     /// Squared distance from `q` to the segment, and the closest point's direction normal:
@@ -78,7 +82,9 @@ enum PlateKind {
 impl PlateSdf {
     /// The SDF of a validated hole descriptor.
     pub fn new(hole: &HoleSpec) -> Self {
-        Self { kind: PlateKind::new(hole) }
+        Self {
+            kind: PlateKind::new(hole),
+        }
     }
 
     /// Signed distance and outward normal at `p` (hole frame).
@@ -94,7 +100,10 @@ impl PlateKind {
         let blind = matches!(hole.depth, HoleDepth::Blind { .. });
         let bottom = hole.bottom_depth_m();
         match hole.shape {
-            HoleShape::Round { radius_m: r, chamfer } => {
+            HoleShape::Round {
+                radius_m: r,
+                chamfer,
+            } => {
                 let (w, h) = chamfer.map_or((0.0, 0.0), |c| (c.width_m, c.depth_m()));
                 let v = Vector2::new;
                 let mut segments = vec![
@@ -154,7 +163,8 @@ impl PlateKind {
                     let z = p.z;
                     let hole_rho = if z >= -chamfer_depth_m {
                         if *chamfer_depth_m > 0.0 {
-                            bore_radius_m + chamfer_width_m * (z + chamfer_depth_m) / chamfer_depth_m
+                            bore_radius_m
+                                + chamfer_width_m * (z + chamfer_depth_m) / chamfer_depth_m
                         } else {
                             *bore_radius_m
                         }
@@ -181,13 +191,23 @@ impl PlateKind {
                 } else {
                     (q - c) / dist
                 };
-                let radial = if rho > 1e-15 { Vector2::new(p.x / rho, p.y / rho) } else { Vector2::new(1.0, 0.0) };
+                let radial = if rho > 1e-15 {
+                    Vector2::new(p.x / rho, p.y / rho)
+                } else {
+                    Vector2::new(1.0, 0.0)
+                };
                 SdfSample {
                     distance_m: if inside { -dist } else { dist },
                     normal: Vector3::new(n2.x * radial.x, n2.x * radial.y, n2.y),
                 }
             }
-            PlateKind::Rectangular { half_x_m, half_y_m, blind_depth_m, thickness_m, half_width_m } => {
+            PlateKind::Rectangular {
+                half_x_m,
+                half_y_m,
+                blind_depth_m,
+                thickness_m,
+                half_width_m,
+            } => {
                 let half_t = 0.5 * thickness_m;
                 let slab = box_sdf(
                     &Vector3::new(p.x, p.y, p.z + half_t),
@@ -200,7 +220,10 @@ impl PlateKind {
                     let sx = sign(p.x);
                     let sy = sign(p.y);
                     match blind_depth_m {
-                        None => region_sdf(&[(qx, Vector3::new(sx, 0.0, 0.0)), (qy, Vector3::new(0.0, sy, 0.0))]),
+                        None => region_sdf(&[
+                            (qx, Vector3::new(sx, 0.0, 0.0)),
+                            (qy, Vector3::new(0.0, sy, 0.0)),
+                        ]),
                         Some(d) => region_sdf(&[
                             (qx, Vector3::new(sx, 0.0, 0.0)),
                             (qy, Vector3::new(0.0, sy, 0.0)),
@@ -211,7 +234,10 @@ impl PlateKind {
                 if slab.distance_m >= -void.distance_m {
                     slab
                 } else {
-                    SdfSample { distance_m: -void.distance_m, normal: -void.normal }
+                    SdfSample {
+                        distance_m: -void.distance_m,
+                        normal: -void.normal,
+                    }
                 }
             }
         }
@@ -238,9 +264,15 @@ fn region_sdf(terms: &[(f64, Vector3<f64>)]) -> SdfSample {
     }
     let out_len = outside.norm();
     if out_len > 0.0 {
-        SdfSample { distance_m: out_len, normal: outside / out_len }
+        SdfSample {
+            distance_m: out_len,
+            normal: outside / out_len,
+        }
     } else {
-        SdfSample { distance_m: max_q, normal: max_dir }
+        SdfSample {
+            distance_m: max_q,
+            normal: max_dir,
+        }
     }
 }
 
@@ -263,7 +295,10 @@ pub struct PegSdf {
 impl PegSdf {
     /// The SDF of a validated peg descriptor.
     pub fn new(peg: &PegSpec) -> Self {
-        Self { shape: peg.shape, length_m: peg.length_m }
+        Self {
+            shape: peg.shape,
+            length_m: peg.length_m,
+        }
     }
 
     /// Signed distance and outward normal at `p` (peg frame).
@@ -274,7 +309,11 @@ impl PegSdf {
         match self.shape {
             PegShape::Round { radius_m } => {
                 let rho = p.x.hypot(p.y);
-                let radial = if rho > 1e-15 { Vector3::new(p.x / rho, p.y / rho, 0.0) } else { Vector3::x() };
+                let radial = if rho > 1e-15 {
+                    Vector3::new(p.x / rho, p.y / rho, 0.0)
+                } else {
+                    Vector3::x()
+                };
                 region_sdf(&[(rho - radius_m, radial), (qz, nz)])
             }
             PegShape::Rectangular { half_x_m, half_y_m } => region_sdf(&[
@@ -313,12 +352,22 @@ mod tests {
         let s = plate.sample(&Vector3::new(10.55e-3 + 1e-6, 0.0, -0.5e-3));
         assert!(s.distance_m < 0.0);
         let k = std::f64::consts::FRAC_1_SQRT_2;
-        assert!((s.normal - Vector3::new(-k, 0.0, k)).norm() < 1e-9, "{:?}", s.normal);
+        assert!(
+            (s.normal - Vector3::new(-k, 0.0, k)).norm() < 1e-9,
+            "{:?}",
+            s.normal
+        );
     }
 
     #[test]
     fn blind_hole_has_a_bottom() {
-        let hole = PegHoleConfig { blind_depth_mm: Some(15.0), ..Default::default() }.to_spec().unwrap().hole;
+        let hole = PegHoleConfig {
+            blind_depth_mm: Some(15.0),
+            ..Default::default()
+        }
+        .to_spec()
+        .unwrap()
+        .hole;
         let plate = PlateSdf::new(&hole);
         let s = plate.sample(&Vector3::new(0.0, 0.0, -15.001e-3));
         assert!((s.distance_m + 1e-6).abs() < 1e-12);
@@ -327,7 +376,10 @@ mod tests {
 
     #[test]
     fn rectangular_plate_walls() {
-        let cfg = PegHoleConfig { shape: ShapeKind::Rectangular, ..Default::default() };
+        let cfg = PegHoleConfig {
+            shape: ShapeKind::Rectangular,
+            ..Default::default()
+        };
         let plate = PlateSdf::new(&cfg.to_spec().unwrap().hole);
         let s = plate.sample(&Vector3::new(10.06e-3, 0.0, -5e-3));
         assert!((s.distance_m + 0.01e-3).abs() < 1e-12);

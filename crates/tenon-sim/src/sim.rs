@@ -88,19 +88,26 @@ impl ContactState {
 
     /// The entry of one feature (zero contact if the geometry lacks it).
     pub fn feature(&self, feature: Feature) -> FeatureContact {
-        self.features.iter().copied().find(|f| f.feature == feature).unwrap_or(FeatureContact {
-            feature,
-            points_in_contact: 0,
-            points_slipping: 0,
-            normal_force_n: 0.0,
-            max_penetration_m: 0.0,
-            centroid_in_hole_m: Vector3::zeros(),
-        })
+        self.features
+            .iter()
+            .copied()
+            .find(|f| f.feature == feature)
+            .unwrap_or(FeatureContact {
+                feature,
+                points_in_contact: 0,
+                points_slipping: 0,
+                normal_force_n: 0.0,
+                max_penetration_m: 0.0,
+                centroid_in_hole_m: Vector3::zeros(),
+            })
     }
 
     /// Deepest penetration over all features, metres.
     pub fn max_penetration_m(&self) -> f64 {
-        self.features.iter().map(|f| f.max_penetration_m).fold(0.0, f64::max)
+        self.features
+            .iter()
+            .map(|f| f.max_penetration_m)
+            .fold(0.0, f64::max)
     }
 }
 
@@ -199,7 +206,10 @@ impl Evaluation {
     }
 
     fn residual_norms(&self) -> (f64, f64) {
-        (self.residual.fixed_rows::<3>(0).norm(), self.residual.fixed_rows::<3>(3).norm())
+        (
+            self.residual.fixed_rows::<3>(0).norm(),
+            self.residual.fixed_rows::<3>(3).norm(),
+        )
     }
 }
 
@@ -212,9 +222,15 @@ fn left_jacobian(w: &Vector3<f64>) -> Matrix3<f64> {
     let theta = w.norm();
     let k = skew(w);
     let (a, b) = if theta < 1e-5 {
-        (0.5 - theta * theta / 24.0, 1.0 / 6.0 - theta * theta / 120.0)
+        (
+            0.5 - theta * theta / 24.0,
+            1.0 / 6.0 - theta * theta / 120.0,
+        )
     } else {
-        ((1.0 - theta.cos()) / (theta * theta), (theta - theta.sin()) / (theta * theta * theta))
+        (
+            (1.0 - theta.cos()) / (theta * theta),
+            (theta - theta.sin()) / (theta * theta * theta),
+        )
     };
     Matrix3::identity() + k * a + k * k * b
 }
@@ -272,20 +288,27 @@ impl ContactSim {
     pub fn new(params: SimParams, base_from_tcp: Pose) -> Result<Self, SimError> {
         let points = sample_points(&params);
         let n = points.len();
-        let stiffness_inverse = params.stiffness.try_inverse().ok_or_else(|| SimError::Config {
-            field: "compliance".into(),
-            value: f64::NAN,
-            reason: "the stiffness matrix is singular".into(),
-        })?;
+        let stiffness_inverse = params
+            .stiffness
+            .try_inverse()
+            .ok_or_else(|| SimError::Config {
+                field: "compliance".into(),
+                value: f64::NAN,
+                reason: "the stiffness matrix is singular".into(),
+            })?;
         let peg = &params.geometry.peg;
         let r = peg.max_radius_m();
         let tip_in_tcp = params.tcp_from_peg.transform_point(&Vector3::zeros());
-        let top_in_tcp = params.tcp_from_peg.transform_point(&Vector3::new(0.0, 0.0, peg.length_m));
+        let top_in_tcp = params
+            .tcp_from_peg
+            .transform_point(&Vector3::new(0.0, 0.0, peg.length_m));
         let reach_m = tip_in_tcp.norm().max(top_in_tcp.norm()) + r;
         let cz = params.compliance_centre_in_peg_m.z;
         let lever_m = cz.abs().max((peg.length_m - cz).abs()).hypot(r);
-        let features_present =
-            Feature::ALL.into_iter().filter(|f| points.iter().any(|p| p.feature == *f)).collect();
+        let features_present = Feature::ALL
+            .into_iter()
+            .filter(|f| points.iter().any(|p| p.feature == *f))
+            .collect();
         let mut sim = Self {
             features_present,
             plate: PlateSdf::new(&params.geometry.hole),
@@ -319,9 +342,13 @@ impl ContactSim {
     pub fn teleport(&mut self, base_from_tcp: Pose) -> Result<(), SimError> {
         check_finite(&base_from_tcp)?;
         let pl = self.placement(&self.hole_from_nominal(&base_from_tcp), &Vector6::zeros());
-        let deepest = (0..self.points.len()).map(|i| self.point_distance(&pl, i)).fold(f64::INFINITY, f64::min);
+        let deepest = (0..self.points.len())
+            .map(|i| self.point_distance(&pl, i))
+            .fold(f64::INFINITY, f64::min);
         if deepest < 0.0 {
-            return Err(SimError::StartsInCollision { penetration_um: -deepest * 1e6 });
+            return Err(SimError::StartsInCollision {
+                penetration_um: -deepest * 1e6,
+            });
         }
         self.base_from_tcp = base_from_tcp;
         self.delta = Vector6::zeros();
@@ -416,7 +443,11 @@ impl ContactSim {
                 fc.normal_force_n += st.normal_force_n;
                 fc.max_penetration_m = fc.max_penetration_m.max(st.penetration_m);
                 let sp = &self.points[*i];
-                let x = if sp.feature.on_peg() { pl.r_peg * sp.local_m + pl.t_peg } else { sp.local_m };
+                let x = if sp.feature.on_peg() {
+                    pl.r_peg * sp.local_m + pl.t_peg
+                } else {
+                    sp.local_m
+                };
                 fc.centroid_in_hole_m += x * st.normal_force_n;
             }
         }
@@ -437,8 +468,18 @@ impl ContactSim {
             .filter(|(_, st)| st.penetration_m > 0.0)
             .map(|(i, st)| {
                 let sp = &self.points[*i];
-                let x = if sp.feature.on_peg() { pl.r_peg * sp.local_m + pl.t_peg } else { sp.local_m };
-                (sp.feature, x, st.penetration_m, st.normal_force_n, st.slipping)
+                let x = if sp.feature.on_peg() {
+                    pl.r_peg * sp.local_m + pl.t_peg
+                } else {
+                    sp.local_m
+                };
+                (
+                    sp.feature,
+                    x,
+                    st.penetration_m,
+                    st.normal_force_n,
+                    st.slipping,
+                )
             })
             .collect()
     }
@@ -451,7 +492,10 @@ impl ContactSim {
     /// Replaces the compliance stiffness (peg frame, at the compliance centre, SI) and re-solves
     /// the equilibrium at the current TCP pose, keeping the friction state: how a test releases
     /// the applied wrench, or a user models a gripper that softens.
-    pub fn set_stiffness(&mut self, stiffness: nalgebra::Matrix6<f64>) -> Result<SubstepRecord, SimError> {
+    pub fn set_stiffness(
+        &mut self,
+        stiffness: nalgebra::Matrix6<f64>,
+    ) -> Result<SubstepRecord, SimError> {
         let inverse = stiffness.try_inverse().ok_or_else(|| SimError::Config {
             field: "compliance".into(),
             value: f64::NAN,
@@ -488,10 +532,18 @@ impl ContactSim {
             return Ok(report);
         }
         let p = &self.params;
-        let ds_contact = (p.max_substep_m / lin.max(1e-300)).min(p.max_substep_rad / ang.max(1e-300));
+        let ds_contact =
+            (p.max_substep_m / lin.max(1e-300)).min(p.max_substep_rad / ang.max(1e-300));
         let sweep_per_s = lin + ang * self.reach_m;
         let mut s = 0.0;
-        let mut ctx = MoveCtx { start, target: *target, lin, ang, report: &mut report, on_substep: &mut on_substep };
+        let mut ctx = MoveCtx {
+            start,
+            target: *target,
+            lin,
+            ang,
+            report: &mut report,
+            on_substep: &mut on_substep,
+        };
         while s < 1.0 {
             let mut ds = ds_contact;
             if self.committed.iter().all(|(_, st)| st.penetration_m <= 0.0) {
@@ -509,8 +561,18 @@ impl ContactSim {
 
     /// Solves the sub-step from `s_from` to `s_to` of a motion; if Newton does not converge,
     /// halves it (down to 1/64 of a sub-step) before accepting a residual.
-    fn advance(&mut self, ctx: &mut MoveCtx<'_>, s_from: f64, s_to: f64, depth: u32) -> Result<(), SimError> {
-        let tcp = if s_to >= 1.0 { ctx.target } else { ctx.start.interpolate(&ctx.target, s_to) };
+    fn advance(
+        &mut self,
+        ctx: &mut MoveCtx<'_>,
+        s_from: f64,
+        s_to: f64,
+        depth: u32,
+    ) -> Result<(), SimError> {
+        let tcp = if s_to >= 1.0 {
+            ctx.target
+        } else {
+            ctx.start.interpolate(&ctx.target, s_to)
+        };
         let attempt = self.solve(&tcp);
         if !attempt.converged && depth < MAX_BISECTIONS {
             ctx.report.iterations += attempt.iterations;
@@ -519,7 +581,8 @@ impl ContactSim {
             return self.advance(ctx, mid, s_to, depth + 1);
         }
         let ds = s_to - s_from;
-        let dt = (ctx.lin * ds / self.params.linear_speed_m_s).max(ctx.ang * ds / self.params.angular_speed_rad_s);
+        let dt = (ctx.lin * ds / self.params.linear_speed_m_s)
+            .max(ctx.ang * ds / self.params.angular_speed_rad_s);
         let rec = self.commit(tcp, attempt, dt)?;
         ctx.report.substeps += 1;
         ctx.report.iterations += rec.iterations;
@@ -543,16 +606,26 @@ impl ContactSim {
         let r_peg = r_nominal * r_w;
         let centre = t_nominal + r_nominal * (c + v);
         let t_peg = centre - r_peg * c;
-        Placement { r_nominal, r_peg, t_peg, centre, left_jacobian: left_jacobian(&w) }
+        Placement {
+            r_nominal,
+            r_peg,
+            t_peg,
+            centre,
+            left_jacobian: left_jacobian(&w),
+        }
     }
 
     /// Signed distance of point `i` to the other body.
     fn point_distance(&self, pl: &Placement, i: usize) -> f64 {
         let sp = &self.points[i];
         if sp.feature.on_peg() {
-            self.plate.sample(&(pl.r_peg * sp.local_m + pl.t_peg)).distance_m
+            self.plate
+                .sample(&(pl.r_peg * sp.local_m + pl.t_peg))
+                .distance_m
         } else {
-            self.peg.sample(&(pl.r_peg.transpose() * (sp.local_m - pl.t_peg))).distance_m
+            self.peg
+                .sample(&(pl.r_peg.transpose() * (sp.local_m - pl.t_peg)))
+                .distance_m
         }
     }
 
@@ -574,14 +647,24 @@ impl ContactSim {
     }
 
     /// Residual and Jacobian of the equilibrium at `delta`, over the current candidates.
-    fn evaluate(&self, hole_from_nominal: &Pose, delta: &Vector6<f64>, states: &mut [PointState]) -> Evaluation {
+    fn evaluate(
+        &self,
+        hole_from_nominal: &Pose,
+        delta: &Vector6<f64>,
+        states: &mut [PointState],
+    ) -> Evaluation {
         let pl = self.placement(hole_from_nominal, delta);
         let mu = self.params.friction;
         let ratio = self.params.tangential_ratio;
         let onset = self.params.onset_m;
         let mut force = Vector3::zeros();
         let mut moment = Vector3::zeros();
-        let (mut ja, mut jb, mut jc, mut jd) = (Matrix3::zeros(), Matrix3::zeros(), Matrix3::zeros(), Matrix3::zeros());
+        let (mut ja, mut jb, mut jc, mut jd) = (
+            Matrix3::zeros(),
+            Matrix3::zeros(),
+            Matrix3::zeros(),
+            Matrix3::zeros(),
+        );
         for (j, &i) in self.candidates.iter().enumerate() {
             let sp = &self.points[i];
             let anchor = self.trial_anchors[j];
@@ -601,7 +684,12 @@ impl ContactSim {
             };
             let pen = -sample_d;
             if pen <= 0.0 {
-                states[j] = PointState { penetration_m: pen, normal_force_n: 0.0, slipping: false, anchor_after: anchor };
+                states[j] = PointState {
+                    penetration_m: pen,
+                    normal_force_n: 0.0,
+                    slipping: false,
+                    anchor_after: anchor,
+                };
                 continue;
             }
             let k = sp.stiffness_n_per_m;
@@ -625,7 +713,11 @@ impl ContactSim {
                 let kc = -nn * dfn + uhat * n.transpose() * (mu * dfn)
                     - (Matrix3::identity() - uhat * uhat.transpose()) * proj * (limit / utn);
                 let back = uhat * (limit / kt);
-                let anchor_after = if on_peg { x - back } else { pl.r_peg.transpose() * (x + back - pl.t_peg) };
+                let anchor_after = if on_peg {
+                    x - back
+                } else {
+                    pl.r_peg.transpose() * (x + back - pl.t_peg)
+                };
                 (-uhat * limit, kc, true, anchor_after)
             };
             let f = n * fnm + ft;
@@ -643,7 +735,12 @@ impl ContactSim {
             } else {
                 jc += skew(&f);
             }
-            states[j] = PointState { penetration_m: pen, normal_force_n: fnm, slipping, anchor_after };
+            states[j] = PointState {
+                penetration_m: pen,
+                normal_force_n: fnm,
+                slipping,
+                anchor_after,
+            };
         }
         let rn = pl.r_nominal;
         let rnt = rn.transpose();
@@ -660,12 +757,23 @@ impl ContactSim {
         );
         let mut jacobian = -self.params.stiffness;
         let rot_in = rn * pl.left_jacobian;
-        let blocks = [(0, 0, rnt * ja * rn), (0, 3, rnt * jb * rot_in), (3, 0, rnt * jc * rn), (3, 3, rnt * jd * rot_in)];
+        let blocks = [
+            (0, 0, rnt * ja * rn),
+            (0, 3, rnt * jb * rot_in),
+            (3, 0, rnt * jc * rn),
+            (3, 3, rnt * jd * rot_in),
+        ];
         for (r0, c0, b) in blocks {
             let mut view = jacobian.fixed_view_mut::<3, 3>(r0, c0);
             view += b;
         }
-        Evaluation { residual, jacobian, force, moment_about_centre: moment, centre: pl.centre }
+        Evaluation {
+            residual,
+            jacobian,
+            force,
+            moment_about_centre: moment,
+            centre: pl.centre,
+        }
     }
 
     /// The deflection that keeps the peg where it is in the world when the TCP moves to
@@ -733,18 +841,34 @@ impl ContactSim {
         }
         // Re-evaluate at the accepted deflection, so that points added after the last Newton
         // round count in the reported residual.
-        self.states.resize(self.candidates.len(), PointState::default());
+        self.states
+            .resize(self.candidates.len(), PointState::default());
         let mut states = std::mem::take(&mut self.states);
         let eval = self.evaluate(&nominal, &delta, &mut states);
         self.states = states;
         let (rf, rm) = eval.residual_norms();
         let converged = rf <= self.params.residual_force_n && rm <= self.params.residual_torque_nm;
-        Attempt { delta, eval, iterations, converged }
+        Attempt {
+            delta,
+            eval,
+            iterations,
+            converged,
+        }
     }
 
     /// Commits a solved sub-step: deflection, friction anchors, distances, contact report.
-    fn commit(&mut self, base_from_tcp: Pose, attempt: Attempt, dt: f64) -> Result<SubstepRecord, SimError> {
-        let Attempt { delta, eval, iterations, converged } = attempt;
+    fn commit(
+        &mut self,
+        base_from_tcp: Pose,
+        attempt: Attempt,
+        dt: f64,
+    ) -> Result<SubstepRecord, SimError> {
+        let Attempt {
+            delta,
+            eval,
+            iterations,
+            converged,
+        } = attempt;
         self.anchors.iter_mut().for_each(|a| *a = None);
         self.committed.clear();
         let mut deepest: f64 = 0.0;
@@ -771,7 +895,10 @@ impl ContactSim {
         self.stats.worst_residual_force_n = self.stats.worst_residual_force_n.max(rf);
         self.stats.worst_residual_torque_nm = self.stats.worst_residual_torque_nm.max(rm);
         if deepest > OVERLOAD_PENETRATION_M {
-            return Err(SimError::Overload { penetration_um: deepest * 1e6, force_n: eval.force.norm() });
+            return Err(SimError::Overload {
+                penetration_um: deepest * 1e6,
+                force_n: eval.force.norm(),
+            });
         }
         Ok(SubstepRecord {
             time_s: self.time_s,
@@ -809,7 +936,8 @@ impl ContactSim {
                 // A singular tangent: fall back to the spring alone.
                 _ => self.stiffness_inverse * eval.residual,
             };
-            let moved = step.fixed_rows::<3>(0).norm() + step.fixed_rows::<3>(3).norm() * self.lever_m;
+            let moved =
+                step.fixed_rows::<3>(0).norm() + step.fixed_rows::<3>(3).norm() * self.lever_m;
             let scale = moved / TRUST_DISPLACEMENT_M;
             if scale > 1.0 {
                 step /= scale;
@@ -854,7 +982,11 @@ impl ContactSim {
 }
 
 fn check_finite(p: &Pose) -> Result<(), SimError> {
-    if p.is_finite() { Ok(()) } else { Err(SimError::NonFinitePose(p.to_ur())) }
+    if p.is_finite() {
+        Ok(())
+    } else {
+        Err(SimError::NonFinitePose(p.to_ur()))
+    }
 }
 
 #[cfg(test)]
@@ -870,22 +1002,41 @@ mod tests {
         cfg.geometry.chamfer_width_mm = 0.0;
         let params = cfg.to_params().unwrap();
         let peg_from_tcp = params.tcp_from_peg.inverse();
-        let tip = Pose::new(Vector3::new(0.0495e-3, 0.0, -0.3e-3), tenon_core::pose::rotation_from_rpy(0.0, -2f64.to_radians(), 0.0));
+        let tip = Pose::new(
+            Vector3::new(0.0495e-3, 0.0, -0.3e-3),
+            tenon_core::pose::rotation_from_rpy(0.0, -2f64.to_radians(), 0.0),
+        );
         let mut sim = ContactSim::new(params, tip * peg_from_tcp).unwrap();
         for _ in 0..70 {
             let mut t = sim.base_from_tcp();
             t.translation_m += Vector3::new(0.01e-3, 0.0, -0.05e-3);
             sim.move_tcp(&t).unwrap();
         }
-        assert!(sim.contact_state().feature(Feature::HoleMouthEdge).points_in_contact > 0);
-        assert!(sim.contact_state().feature(Feature::PegTipRim).points_in_contact > 0);
+        assert!(
+            sim.contact_state()
+                .feature(Feature::HoleMouthEdge)
+                .points_in_contact
+                > 0
+        );
+        assert!(
+            sim.contact_state()
+                .feature(Feature::PegTipRim)
+                .points_in_contact
+                > 0
+        );
         // Perturb the TCP slightly so the state is off equilibrium, then compare.
         let mut t = sim.base_from_tcp();
         t.translation_m += Vector3::new(0.3e-6, 0.2e-6, -0.5e-6);
         let prev = sim.placement(&sim.hole_from_nominal(&sim.base_from_tcp), &sim.delta);
         let nominal = sim.hole_from_nominal(&t);
-        sim.candidates = (0..sim.points.len()).filter(|&i| sim.dist[i] < 3e-4).collect();
-        sim.trial_anchors = sim.candidates.iter().map(|&i| sim.anchors[i].unwrap_or_else(|| sim.anchor_at(&prev, i))).collect();
+        sim.candidates = (0..sim.points.len())
+            .filter(|&i| sim.dist[i] < 3e-4)
+            .collect();
+        sim.trial_anchors = sim
+            .candidates
+            .iter()
+            .map(|&i| sim.anchors[i].unwrap_or_else(|| sim.anchor_at(&prev, i)))
+            .collect();
         let mut states = vec![PointState::default(); sim.candidates.len()];
         let d0 = sim.delta;
         let e0 = sim.evaluate(&nominal, &d0, &mut states);
@@ -895,7 +1046,9 @@ mod tests {
             dp[c] += h[c];
             let mut dm = d0;
             dm[c] -= h[c];
-            let fd = (sim.evaluate(&nominal, &dp, &mut states).residual - sim.evaluate(&nominal, &dm, &mut states).residual) / (2.0 * h[c]);
+            let fd = (sim.evaluate(&nominal, &dp, &mut states).residual
+                - sim.evaluate(&nominal, &dm, &mut states).residual)
+                / (2.0 * h[c]);
             let an = e0.jacobian.column(c);
             let err = (fd - an).norm() / an.norm().max(1.0);
             assert!(err < 1e-3, "column {c}: fd {fd:?} analytic {an:?}");

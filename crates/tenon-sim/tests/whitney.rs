@@ -71,7 +71,10 @@ fn second_contact(rig: &Rig, feature: Feature) -> bool {
 /// after six bisections; it is counted and reported, never silent).
 fn assert_converged(rig: &Rig) {
     let st = rig.sim.stats();
-    assert!(st.unconverged_substeps <= 1, "unconverged sub-steps: {st:?}");
+    assert!(
+        st.unconverged_substeps <= 1,
+        "unconverged sub-steps: {st:?}"
+    );
 }
 
 // 1. Free motion and centred insertion.
@@ -79,11 +82,18 @@ fn assert_converged(rig: &Rig) {
 fn free_motion_follows_the_tcp_with_zero_wrench() {
     let cfg = SimConfig::default();
     let mut rig = Rig::new(&cfg, [3.0, -2.0, 5.0], [0.0; 3]);
-    let moves: [([f64; 3], [f64; 3]); 2] = [([1.0, 2.0, 3.0], [0.5, -0.3, 10.0]), ([-4.0, 0.5, 1.0], [0.0, 0.0, -30.0])];
+    let moves: [([f64; 3], [f64; 3]); 2] = [
+        ([1.0, 2.0, 3.0], [0.5, -0.3, 10.0]),
+        ([-4.0, 0.5, 1.0], [0.0, 0.0, -30.0]),
+    ];
     for (d, rpy) in moves {
         let mut tip = rig.tip;
         tip.translation_m += nalgebra::Vector3::from(d) * MM;
-        tip.rotation = tenon_core::pose::rotation_from_rpy(rpy[0].to_radians(), rpy[1].to_radians(), rpy[2].to_radians());
+        tip.rotation = tenon_core::pose::rotation_from_rpy(
+            rpy[0].to_radians(),
+            rpy[1].to_radians(),
+            rpy[2].to_radians(),
+        );
         rig.move_tip_to(tip);
         let peg = rig.hole_from_peg();
         assert!((peg.translation_m - tip.translation_m).norm() < 1e-15);
@@ -100,7 +110,11 @@ fn centred_insertion_is_force_free_to_full_depth() {
         assert_eq!(r.sim.wrench_on_peg_in_hole().force_n.norm(), 0.0);
         assert_eq!(r.sim.contact_state().points_in_contact(), 0);
     });
-    assert!((rig.tip_m().z + 18e-3).abs() < 1e-12, "tip at {}", rig.tip_m().z);
+    assert!(
+        (rig.tip_m().z + 18e-3).abs() < 1e-12,
+        "tip at {}",
+        rig.tip_m().z
+    );
 }
 
 // 2. Blocked landing.
@@ -116,7 +130,10 @@ fn blocked_landing_follows_the_axial_stiffness() {
         tip.translation_m.z = -travel_mm * MM;
         rig.move_tip_to(tip);
         let fz = rig.sim.wrench_on_peg_in_hole().force_n.z;
-        assert!(rel(fz, k_z * travel_mm * MM) < 0.01, "travel {travel_mm} mm: Fz {fz}");
+        assert!(
+            rel(fz, k_z * travel_mm * MM) < 0.01,
+            "travel {travel_mm} mm: Fz {fz}"
+        );
     }
     let pen = rig.sim.contact_state().max_penetration_m();
     assert!(pen <= 2e-6, "penetration {pen} at 100 N");
@@ -135,7 +152,11 @@ fn sharp_edged_hole_blocks_an_offset_peg() {
     let fz = rig.sim.wrench_on_peg_in_hole().force_n.z;
     // The eccentric contact tilts the peg a little; the axial spring still carries the load.
     assert!(rel(fz, 2e4 * 5e-3) < 0.02, "Fz {fz}");
-    assert!(rig.tip_m().z > -0.1e-3, "the tip entered: z = {}", rig.tip_m().z);
+    assert!(
+        rig.tip_m().z > -0.1e-3,
+        "the tip entered: z = {}",
+        rig.tip_m().z
+    );
     assert!(rig.sim.contact_state().max_penetration_m() <= 2e-6);
     assert_converged(&rig);
 }
@@ -150,7 +171,10 @@ fn chamfer_ratio(angle_deg: f64, mu: f64) -> (f64, f64) {
     rig.descend(0.02, 80, |r| {
         let cs = r.sim.contact_state();
         let rim = cs.feature(Feature::PegTipRim);
-        if rim.points_in_contact > 0 && rim.points_slipping == rim.points_in_contact && cs.points_in_contact() == rim.points_in_contact {
+        if rim.points_in_contact > 0
+            && rim.points_slipping == rim.points_in_contact
+            && cs.points_in_contact() == rim.points_in_contact
+        {
             let s = r.support();
             ratios.push(s.fx / s.fz);
         }
@@ -166,7 +190,10 @@ fn chamfer_ratio(angle_deg: f64, mu: f64) -> (f64, f64) {
 fn chamfer_sliding_force_ratio() {
     for (angle, mu) in [(45.0, 0.3), (45.0, 0.1), (30.0, 0.3)] {
         let (sim, theory) = chamfer_ratio(angle, mu);
-        assert!(rel(sim, theory) < 0.01, "angle {angle} mu {mu}: {sim} vs {theory}");
+        assert!(
+            rel(sim, theory) < 0.01,
+            "angle {angle} mu {mu}: {sim} vs {theory}"
+        );
     }
 }
 
@@ -175,22 +202,50 @@ fn chamfer_sliding_force_ratio() {
 fn one_point_tip_on_wall_matches_the_closed_form() {
     let cfg = SimConfig::default();
     let (theta0, x0) = (0.5f64.to_radians(), 0.2e-3);
-    let mut rig = Rig::tilted(&cfg, [(x0 + L_G * theta0.sin()) / MM, 0.0, 0.5], theta0.to_degrees());
-    let n_theory = K_X * (x0 + L_G * theta0 - C_R) / (1.0 + K_X * L_G * (L_G - MU * R_PEG) / K_THETA);
+    let mut rig = Rig::tilted(
+        &cfg,
+        [(x0 + L_G * theta0.sin()) / MM, 0.0, 0.5],
+        theta0.to_degrees(),
+    );
+    let n_theory =
+        K_X * (x0 + L_G * theta0 - C_R) / (1.0 + K_X * L_G * (L_G - MU * R_PEG) / K_THETA);
     let theta_theory = theta0 - (L_G - MU * R_PEG) * n_theory / K_THETA;
     let mut samples = 0;
     rig.descend(0.5, 14, |r| {
         let l = depth(r);
-        if l < 1.0e-3 || l > 5.0e-3 {
+        if !(1.0e-3..=5.0e-3).contains(&l) {
             return;
         }
-        assert_eq!(r.sim.contact_state().feature(Feature::HoleBoreEdge).points_in_contact, 0);
+        assert_eq!(
+            r.sim
+                .contact_state()
+                .feature(Feature::HoleBoreEdge)
+                .points_in_contact,
+            0
+        );
         let s = r.support();
-        assert!(rel(s.fx, n_theory) < 0.01, "N {} vs {n_theory} at {l}", s.fx);
-        assert!(rel(s.fz, MU * n_theory) < 0.01, "Fz {} vs {}", s.fz, MU * n_theory);
-        assert!(rel(r.tilt_rad(), theta_theory) < 0.01, "tilt {} vs {theta_theory}", r.tilt_rad());
+        assert!(
+            rel(s.fx, n_theory) < 0.01,
+            "N {} vs {n_theory} at {l}",
+            s.fx
+        );
+        assert!(
+            rel(s.fz, MU * n_theory) < 0.01,
+            "Fz {} vs {}",
+            s.fz,
+            MU * n_theory
+        );
+        assert!(
+            rel(r.tilt_rad(), theta_theory) < 0.01,
+            "tilt {} vs {theta_theory}",
+            r.tilt_rad()
+        );
         assert!(rel(s.fx / s.fz, 1.0 / MU) < 0.02, "X = {}", s.fx / s.fz);
-        assert!(rel(s.m / (R_PEG * s.fz), -1.0) < 0.02, "Y = {}", s.m / (R_PEG * s.fz));
+        assert!(
+            rel(s.m / (R_PEG * s.fz), -1.0) < 0.02,
+            "Y = {}",
+            s.m / (R_PEG * s.fz)
+        );
         samples += 1;
     });
     assert!(samples >= 5);
@@ -214,13 +269,22 @@ fn one_point_bore_edge_on_peg_side() {
         let s = r.support();
         let theta = r.tilt_rad();
         let x_theory = -(1.0 - MU * theta.tan()) / (MU + theta.tan());
-        assert!(rel(s.fx / s.fz, x_theory) < 0.02, "X {} vs {x_theory}", s.fx / s.fz);
+        assert!(
+            rel(s.fx / s.fz, x_theory) < 0.02,
+            "X {} vs {x_theory}",
+            s.fx / s.fz
+        );
         // Exact statics of an edge on a side tilted by theta (small angles give 2 lambda + 1).
         let l = depth(r);
         let (c, sn) = (theta.cos(), theta.sin());
         let along = (l + R_PEG * sn) / c;
-        let y_theory = l * (c - MU * sn) / (R_PEG * (sn + MU * c)) + (R_PEG * c + along * sn) / R_PEG;
-        assert!(rel(s.m / (R_PEG * s.fz), y_theory) < 0.02, "Y {} vs {y_theory}", s.m / (R_PEG * s.fz));
+        let y_theory =
+            l * (c - MU * sn) / (R_PEG * (sn + MU * c)) + (R_PEG * c + along * sn) / R_PEG;
+        assert!(
+            rel(s.m / (R_PEG * s.fz), y_theory) < 0.02,
+            "Y {} vs {y_theory}",
+            s.m / (R_PEG * s.fz)
+        );
         samples += 1;
     });
     assert!(samples >= 3, "bore-edge-only contact seen {samples} times");
@@ -242,7 +306,10 @@ fn two_point_onset_depth_matches_geometry() {
         }
         let (l, theta) = onset.expect("no two-point contact");
         let expected = l2(theta);
-        assert!((l - expected).abs() < 0.1e-3, "theta {theta_deg}: onset at {l} vs {expected}");
+        assert!(
+            (l - expected).abs() < 0.1e-3,
+            "theta {theta_deg}: onset at {l} vs {expected}"
+        );
         assert_converged(&rig);
     }
 }
@@ -259,7 +326,10 @@ fn two_point_sliding_obeys_statics_and_the_compliance_closed_form() {
         let l = plain_depth(r);
         let cs = r.sim.contact_state();
         // Steady two-point sliding, past the onset transient.
-        if !second_contact(r, Feature::HoleMouthEdge) || cs.feature(Feature::PegTipRim).points_in_contact == 0 || l < 8e-3 {
+        if !second_contact(r, Feature::HoleMouthEdge)
+            || cs.feature(Feature::PegTipRim).points_in_contact == 0
+            || l < 8e-3
+        {
             return;
         }
         let s = r.support();
@@ -267,13 +337,23 @@ fn two_point_sliding_obeys_statics_and_the_compliance_closed_form() {
         let n2 = (s.m + MU * R_PEG * s.fx) / l;
         let n1 = s.fx + n2;
         assert!(n1 > 0.0 && n2 > 0.0);
-        assert!(rel(s.fz, MU * (n1 + n2)) < 0.03, "Fz {} vs mu(N1+N2) {} at {l}", s.fz, MU * (n1 + n2));
+        assert!(
+            rel(s.fz, MU * (n1 + n2)) < 0.03,
+            "Fz {} vs mu(N1+N2) {} at {l}",
+            s.fz,
+            MU * (n1 + n2)
+        );
         // The tilt is the geometric one at this depth.
         let theta = theta_at_depth(l);
-        assert!(rel(r.tilt_rad(), theta) < 0.03, "tilt {} vs {theta}", r.tilt_rad());
+        assert!(
+            rel(r.tilt_rad(), theta) < 0.03,
+            "tilt {} vs {theta}",
+            r.tilt_rad()
+        );
         // Compliance closed form.
         let fx = K_X * (x0 - C_R + L_G * theta);
-        let fz = (MU * fx + 2.0 * MU / l * (K_THETA * (theta0 - theta) - L_G * fx + MU * R_PEG * fx))
+        let fz = (MU * fx
+            + 2.0 * MU / l * (K_THETA * (theta0 - theta) - L_G * fx + MU * R_PEG * fx))
             / (1.0 - 2.0 * MU * L_G * theta / l);
         let m = K_THETA * (theta0 - theta) - L_G * fx + L_G * theta * fz;
         assert!(rel(s.fx, fx) < 0.03, "Fx {} vs {fx} at {l}", s.fx);
@@ -311,15 +391,26 @@ fn stiff_tilt_jams_just_past_two_point_onset() {
     let onset = onset.expect("no two-point contact");
     let (z0, f0) = jam_start.expect("no step after onset");
     let stopped = plain_depth(&rig);
-    assert!(stopped - onset < 0.5e-3, "peg went {} mm past onset", (stopped - onset) * 1e3);
+    assert!(
+        stopped - onset < 0.5e-3,
+        "peg went {} mm past onset",
+        (stopped - onset) * 1e3
+    );
     let commanded = z0 - rig.tip.translation_m.z;
     let k_measured = (rig.support().fz - f0) / commanded;
-    assert!(rel(k_measured, 2e4) < 0.05, "force grows at {k_measured} N/m");
+    assert!(
+        rel(k_measured, 2e4) < 0.05,
+        "force grows at {k_measured} N/m"
+    );
     // Jammed on the friction limit: the wrench ratio sits on the two-point line.
     let s = rig.support();
     let lambda = stopped / (2.0 * MU * R_PEG);
     let y_line = lambda - MU * (1.0 + lambda) * s.fx / s.fz;
-    assert!(rel(s.m / (R_PEG * s.fz), y_line) < 0.05, "Y {} vs line {y_line}", s.m / (R_PEG * s.fz));
+    assert!(
+        rel(s.m / (R_PEG * s.fz), y_line) < 0.05,
+        "Y {} vs line {y_line}",
+        s.m / (R_PEG * s.fz)
+    );
     assert_converged(&rig);
 }
 
@@ -334,10 +425,14 @@ fn release_after_two_point(theta_deg: f64, load_n: f64) -> (f64, f64) {
             break;
         }
     }
-    assert!(second_contact(&rig, Feature::HoleMouthEdge), "no two-point contact at {theta_deg} deg");
+    assert!(
+        second_contact(&rig, Feature::HoleMouthEdge),
+        "no two-point contact at {theta_deg} deg"
+    );
     let force = |rig: &Rig| {
         let cs = rig.sim.contact_state();
-        cs.feature(Feature::PegTipRim).normal_force_n + cs.feature(Feature::HoleMouthEdge).normal_force_n
+        cs.feature(Feature::PegTipRim).normal_force_n
+            + cs.feature(Feature::HoleMouthEdge).normal_force_n
     };
     let before = force(&rig);
     let k0 = rig.sim.params().stiffness;
@@ -356,9 +451,15 @@ fn release_after_two_point(theta_deg: f64, load_n: f64) -> (f64, f64) {
 fn wedging_persists_only_above_c_over_mu() {
     // c = (D - d)/D = 0.004975, c/mu = 0.95 deg for mu = 0.3.
     let (before, after) = release_after_two_point(2.0, 20.0);
-    assert!(after > 0.25 * before, "2 deg: the wedge released ({before} N -> {after} N)");
+    assert!(
+        after > 0.25 * before,
+        "2 deg: the wedge released ({before} N -> {after} N)"
+    );
     let (before, after) = release_after_two_point(0.5, 20.0);
-    assert!(after < 0.01 * before, "0.5 deg: contact forces stayed ({before} N -> {after} N)");
+    assert!(
+        after < 0.01 * before,
+        "0.5 deg: contact forces stayed ({before} N -> {after} N)"
+    );
 }
 
 // 10. Symmetry, hysteresis, determinism.
@@ -381,8 +482,14 @@ fn mirrored_and_rotated_starts_give_mirrored_and_rotated_wrenches() {
     // Quarter turn about z: (Fx, Fy) -> (-Fy, Fx), likewise the moment.
     let rotated = [-px[1], px[0], px[2], -px[4], px[3], px[5]];
     for i in 0..6 {
-        assert!((nx[i] - mirrored[i]).abs() < tol, "mirror component {i}: {nx:?} vs {mirrored:?}");
-        assert!((py[i] - rotated[i]).abs() < tol, "rotation component {i}: {py:?} vs {rotated:?}");
+        assert!(
+            (nx[i] - mirrored[i]).abs() < tol,
+            "mirror component {i}: {nx:?} vs {mirrored:?}"
+        );
+        assert!(
+            (py[i] - rotated[i]).abs() < tol,
+            "rotation component {i}: {py:?} vs {rotated:?}"
+        );
     }
 }
 
@@ -395,8 +502,18 @@ fn reversing_the_motion_flips_the_friction_force() {
     let down = rig.support();
     rig.move_by([0.0, 0.0, 0.5]);
     let up = rig.support();
-    assert!(rel(down.fz, MU * down.fx) < 0.02, "going down Fz {} vs mu N {}", down.fz, MU * down.fx);
-    assert!(rel(up.fz, -MU * up.fx) < 0.02, "going up Fz {} vs -mu N {}", up.fz, -MU * up.fx);
+    assert!(
+        rel(down.fz, MU * down.fx) < 0.02,
+        "going down Fz {} vs mu N {}",
+        down.fz,
+        MU * down.fx
+    );
+    assert!(
+        rel(up.fz, -MU * up.fx) < 0.02,
+        "going up Fz {} vs -mu N {}",
+        up.fz,
+        -MU * up.fx
+    );
     assert!(up.fz < 0.0 && down.fz > 0.0);
 }
 

@@ -3,8 +3,8 @@
 #![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
 
 use nalgebra::Vector3;
-use tenon_core::pose::{Pose, rotation_from_rpy};
 use tenon_core::Wrench;
+use tenon_core::pose::{Pose, rotation_from_rpy};
 use tenon_sim::{ContactSim, MoveReport, SimConfig};
 
 pub const MM: f64 = 1e-3;
@@ -34,7 +34,12 @@ impl Rig {
         let [r, p, y] = rpy_deg.map(f64::to_radians);
         let tip = Pose::new(Vector3::from(tip_mm) * MM, rotation_from_rpy(r, p, y));
         let sim = ContactSim::new(params, base_from_hole * tip * peg_from_tcp).unwrap();
-        Rig { sim, tip, peg_from_tcp, base_from_hole }
+        Rig {
+            sim,
+            tip,
+            peg_from_tcp,
+            base_from_hole,
+        }
     }
 
     /// Peg tilted by `theta_deg` with its top toward -x (Whitney's positive tilt), tip at
@@ -81,7 +86,11 @@ impl Rig {
     /// Support loads in Whitney's convention (support = -contact at equilibrium).
     pub fn support(&self) -> Support {
         let c = self.contact_at_tip();
-        Support { fx: -c.force_n.x, fz: c.force_n.z, m: c.torque_nm.y }
+        Support {
+            fx: -c.force_n.x,
+            fz: c.force_n.z,
+            m: c.torque_nm.y,
+        }
     }
 
     /// Actual tilt, Whitney's sign (top toward -x positive), radians.

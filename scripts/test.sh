@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# The project's test command: formatting, lints and the whole test suite.
+# Needs only the Rust toolchain (cargo, rustfmt, clippy); installs the components if missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+if command -v rustup >/dev/null 2>&1; then
+  rustup component add rustfmt clippy >/dev/null 2>&1 || true
+fi
+cargo fmt --all -- --check
+cargo clippy --workspace --all-targets -- -D warnings
+cargo test --workspace
