@@ -349,3 +349,55 @@ pub enum ProbeError<E> {
     #[error("writing a row failed: {0}")]
     Sink(E),
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const OK: &str = "[start]\ntip_mm = [0.0, 0.0, 1.0]\n[[path]]\nby_mm = [0.0, 0.0, -3.0]\n";
+
+    #[test]
+    fn runs_and_writes_rows() {
+        let sc = Scenario::from_toml(OK).unwrap();
+        let mut n = 0;
+        let summary = sc.run::<()>(|row| {
+            assert_eq!(
+                row.to_csv().split(',').count(),
+                ProbeRow::csv_header(&sc.features().unwrap())
+                    .split(',')
+                    .count()
+            );
+            n += 1;
+            Ok(())
+        });
+        assert_eq!(summary.unwrap().rows, n);
+        assert!(n > 0);
+    }
+
+    #[test]
+    fn bad_scenarios_are_clear_errors() {
+        assert!(matches!(
+            Scenario::from_toml("[start]\n"),
+            Err(SimError::Scenario(_))
+        ));
+        assert!(matches!(
+            Scenario::from_toml("bogus = 1\n[[path]]\nby_mm = [0.0, 0.0, 1.0]\n"),
+            Err(SimError::Toml(_))
+        ));
+        let both = "[[path]]\nby_mm = [0.0, 0.0, 1.0]\nto_tip_mm = [0.0, 0.0, 1.0]\n";
+        let sc = Scenario::from_toml(both).unwrap();
+        assert!(matches!(
+            sc.run::<()>(|_| Ok(())),
+            Err(ProbeError::Sim(SimError::Scenario(_)))
+        ));
+        let inside = "[start]\ntip_mm = [5.0, 0.0, -1.0]\n[[path]]\nby_mm = [0.0, 0.0, 1.0]\n";
+        let sc = Scenario::from_toml(inside).unwrap();
+        assert!(matches!(
+            sc.run::<()>(|_| Ok(())),
+            Err(ProbeError::Sim(SimError::StartsInCollision { .. }))
+        ));
+        let nan = "[[path]]\nby_mm = [nan, 0.0, 1.0]\n";
+        let sc = Scenario::from_toml(nan).unwrap();
+        assert!(sc.run::<()>(|_| Ok(())).is_err());
+    }
+}
