@@ -73,6 +73,13 @@ fn case(
         substeps += u64::from(sim.move_tcp(&(tip * peg_from_tcp)).unwrap().substeps);
     }
     let secs = start.elapsed().as_secs_f64();
+    let st = sim.stats();
+    eprintln!(
+        "{name}: {:.2} iterations and {:.2} evaluations per sub-step, {} candidates",
+        st.newton_iterations as f64 / st.substeps as f64,
+        st.evaluations as f64 / st.substeps as f64,
+        sim.contact_state().points_in_contact()
+    );
     (name.to_owned(), n as f64 / secs, substeps as f64 / n as f64)
 }
 

@@ -22,16 +22,19 @@ pub struct SdfSample {
 #[derive(Debug, Clone, Copy)]
 struct Segment {
     a: Vector2<f64>,
-    b: Vector2<f64>,
+    ab: Vector2<f64>,
+    inv_len2: f64,
     /// Outward normal in (rho, z).
     normal: Vector2<f64>,
 }
 
 impl Segment {
     fn new(a: Vector2<f64>, b: Vector2<f64>, normal: Vector2<f64>) -> Self {
+        let ab = b - a;
         Self {
             a,
-            b,
+            ab,
+            inv_len2: 1.0 / ab.norm_squared(),
             normal: normal.normalize(),
         }
     }
@@ -39,9 +42,8 @@ impl Segment {
     /// Squared distance from `q` to the segment, and the closest point's direction normal:
     /// the segment normal when the closest point is inside the segment, else `None` (a vertex).
     fn closest(&self, q: &Vector2<f64>) -> (f64, Vector2<f64>, bool) {
-        let ab = self.b - self.a;
-        let t = ((q - self.a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
-        let c = self.a + ab * t;
+        let t = ((q - self.a).dot(&self.ab) * self.inv_len2).clamp(0.0, 1.0);
+        let c = self.a + self.ab * t;
         ((q - c).norm_squared(), c, t > 0.0 && t < 1.0)
     }
 }
@@ -157,7 +159,7 @@ impl PlateKind {
                 thickness_m,
                 outer_radius_m,
             } => {
-                let rho = p.x.hypot(p.y);
+                let rho = (p.x * p.x + p.y * p.y).sqrt();
                 let q = Vector2::new(rho, p.z);
                 let inside = {
                     let z = p.z;
@@ -308,7 +310,7 @@ impl PegSdf {
         let nz = Vector3::new(0.0, 0.0, sign(p.z - half_l));
         match self.shape {
             PegShape::Round { radius_m } => {
-                let rho = p.x.hypot(p.y);
+                let rho = (p.x * p.x + p.y * p.y).sqrt();
                 let radial = if rho > 1e-15 {
                     Vector3::new(p.x / rho, p.y / rho, 0.0)
                 } else {

@@ -47,6 +47,8 @@ pub struct SolverStats {
     pub substeps: u64,
     /// Newton iterations over all sub-steps.
     pub newton_iterations: u64,
+    /// Evaluations of the contact equations (each a pass over a sub-step's points).
+    pub evaluations: u64,
     /// Sub-steps that ended above the residual tolerance.
     pub unconverged_substeps: u64,
     /// Largest force residual at the end of any sub-step, N.
@@ -257,10 +259,16 @@ pub struct ContactSim {
     features_present: Vec<Feature>,
     /// Committed friction anchors, in the other body's frame.
     anchors: Vec<Option<Vector3<f64>>>,
-    /// Signed distance of every point at the committed state.
+    /// Signed distance of every point at the committed state: exact for the points of the last
+    /// solve, a lower bound for the others.
     dist: Vec<f64>,
-    /// Distances at the sub-step being solved.
+    /// Distances (or lower bounds) at the sub-step being solved.
     dist_scratch: Vec<f64>,
+    /// Whether each point takes part in the sub-step being solved.
+    is_candidate: Vec<bool>,
+    /// Count of contact evaluations (interior mutability: `evaluate` is a pure function
+    /// otherwise).
+    evaluations: std::cell::Cell<u64>,
     /// Committed per-point states of the last solve's candidates.
     committed: Vec<(usize, PointState)>,
     hole_from_base: Pose,
@@ -274,6 +282,8 @@ pub struct ContactSim {
     reach_m: f64,
     /// Upper bound of the distance from the compliance centre to any point of the peg, metres.
     lever_m: f64,
+    /// Upper bound of the distance from the peg frame's origin to any point of the peg, metres.
+    peg_radius_about_origin_m: f64,
     time_s: f64,
     stats: SolverStats,
     candidates: Vec<usize>,
@@ -305,6 +315,7 @@ impl ContactSim {
         let reach_m = tip_in_tcp.norm().max(top_in_tcp.norm()) + r;
         let cz = params.compliance_centre_in_peg_m.z;
         let lever_m = cz.abs().max((peg.length_m - cz).abs()).hypot(r);
+        let peg_radius_about_origin_m = peg.length_m.hypot(r);
         let features_present = Feature::ALL
             .into_iter()
             .filter(|f| points.iter().any(|p| p.feature == *f))
@@ -319,6 +330,8 @@ impl ContactSim {
             anchors: vec![None; n],
             dist: vec![f64::INFINITY; n],
             dist_scratch: vec![f64::INFINITY; n],
+            is_candidate: vec![false; n],
+            evaluations: std::cell::Cell::new(0),
             committed: Vec::new(),
             base_from_tcp,
             delta: Vector6::zeros(),
@@ -326,6 +339,7 @@ impl ContactSim {
             stiffness_inverse,
             reach_m,
             lever_m,
+            peg_radius_about_origin_m,
             time_s: 0.0,
             stats: SolverStats::default(),
             candidates: Vec::new(),
@@ -414,7 +428,10 @@ impl ContactSim {
 
     /// Cumulative solver counters.
     pub fn stats(&self) -> SolverStats {
-        self.stats
+        SolverStats {
+            evaluations: self.evaluations.get(),
+            ..self.stats
+        }
     }
 
     /// Per-feature contact at the committed state.
@@ -615,6 +632,14 @@ impl ContactSim {
         }
     }
 
+    /// Upper bound of how far any point of the peg moves between two placements, metres.
+    fn motion_bound(&self, a: &Placement, b: &Placement) -> f64 {
+        // ||R_b - R_a||_F = 2 sqrt(2) sin(angle / 2), precise for small angles.
+        let half_sin = ((b.r_peg - a.r_peg).norm() / (2.0 * std::f64::consts::SQRT_2)).min(1.0);
+        let angle = 2.0 * half_sin.asin();
+        (b.t_peg - a.t_peg).norm() + angle * self.peg_radius_about_origin_m
+    }
+
     /// Signed distance of point `i` to the other body.
     fn point_distance(&self, pl: &Placement, i: usize) -> f64 {
         let sp = &self.points[i];
@@ -653,6 +678,7 @@ impl ContactSim {
         delta: &Vector6<f64>,
         states: &mut [PointState],
     ) -> Evaluation {
+        self.evaluations.set(self.evaluations.get() + 1);
         let pl = self.placement(hole_from_nominal, delta);
         let mu = self.params.friction;
         let ratio = self.params.tangential_ratio;
@@ -795,7 +821,8 @@ impl ContactSim {
         self.candidates.clear();
         self.trial_anchors.clear();
         for i in 0..self.points.len() {
-            if self.dist[i] < margin {
+            self.is_candidate[i] = self.dist[i] < margin;
+            if self.is_candidate[i] {
                 self.candidates.push(i);
                 let a = self.anchors[i].unwrap_or_else(|| self.anchor_at(&prev, i));
                 self.trial_anchors.push(a);
@@ -807,11 +834,13 @@ impl ContactSim {
         if !self.candidates.is_empty() {
             let mut states = std::mem::take(&mut self.scratch_states);
             states.resize(self.candidates.len(), PointState::default());
-            let fixed = self.world_fixed_deflection(base_from_tcp);
-            let carried = self.evaluate(&nominal, &delta, &mut states).merit();
-            let held = self.evaluate(&nominal, &fixed, &mut states).merit();
-            if held < carried {
-                delta = fixed;
+            let carried = self.evaluate(&nominal, &delta, &mut states);
+            let (rf, rm) = carried.residual_norms();
+            if rf > self.params.residual_force_n || rm > self.params.residual_torque_nm {
+                let fixed = self.world_fixed_deflection(base_from_tcp);
+                if self.evaluate(&nominal, &fixed, &mut states).merit() < carried.merit() {
+                    delta = fixed;
+                }
             }
             self.scratch_states = states;
         }
@@ -821,13 +850,25 @@ impl ContactSim {
             let (d, it) = self.newton(&nominal, delta);
             delta = d;
             iterations += it;
-            // Points that were culled must not have crossed into contact.
+            // Points that were culled must not have crossed into contact. Their committed
+            // distances, less how far any point of the peg can have moved, bound them from
+            // below; only those whose bound reaches the margin are measured again.
             let pl = self.placement(&nominal, &delta);
+            let moved = self.motion_bound(&prev, &pl);
             let mut added = false;
             for i in 0..self.points.len() {
-                let d = self.point_distance(&pl, i);
+                if self.is_candidate[i] {
+                    continue;
+                }
+                let bound = self.dist[i] - moved;
+                let d = if bound < margin {
+                    self.point_distance(&pl, i)
+                } else {
+                    bound
+                };
                 self.dist_scratch[i] = d;
-                if d < 0.0 && !self.candidates.contains(&i) {
+                if d < 0.0 {
+                    self.is_candidate[i] = true;
                     self.candidates.push(i);
                     let a = self.anchors[i].unwrap_or_else(|| self.anchor_at(&prev, i));
                     self.trial_anchors.push(a);
@@ -845,6 +886,9 @@ impl ContactSim {
             .resize(self.candidates.len(), PointState::default());
         let mut states = std::mem::take(&mut self.states);
         let eval = self.evaluate(&nominal, &delta, &mut states);
+        for (j, &i) in self.candidates.iter().enumerate() {
+            self.dist_scratch[i] = -states[j].penetration_m;
+        }
         self.states = states;
         let (rf, rm) = eval.residual_norms();
         let converged = rf <= self.params.residual_force_n && rm <= self.params.residual_torque_nm;
