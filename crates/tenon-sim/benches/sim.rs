@@ -89,6 +89,7 @@ fn random_episodes(cfg: &SimConfig) -> (f64, f64) {
     let mut rng = Rng::seed_from_u64(1);
     let mut steps = 0u64;
     let mut substeps = 0u64;
+    let (mut its, mut evals, mut subs, mut pts) = (0u64, 0u64, 0u64, 0u64);
     let start = Instant::now();
     for _ in 0..10 {
         let a = rng.uniform_range(0.0, std::f64::consts::TAU);
@@ -117,8 +118,19 @@ fn random_episodes(cfg: &SimConfig) -> (f64, f64) {
                 substeps += u64::from(sim.move_tcp(&(tip * peg_from_tcp)).unwrap().substeps);
             }
             steps += 1;
+            pts += u64::from(sim.contact_state().points_in_contact());
         }
+        let st = sim.stats();
+        its += st.newton_iterations;
+        evals += st.evaluations;
+        subs += st.substeps;
     }
+    eprintln!(
+        "random: {:.2} iterations, {:.2} evaluations per sub-step; {:.1} points in contact per step",
+        its as f64 / subs as f64,
+        evals as f64 / subs as f64,
+        pts as f64 / steps as f64
+    );
     (
         steps as f64 / start.elapsed().as_secs_f64(),
         substeps as f64 / steps as f64,
@@ -126,13 +138,20 @@ fn random_episodes(cfg: &SimConfig) -> (f64, f64) {
 }
 
 fn main() {
-    let cfg = SimConfig::default();
+    let mut cfg = SimConfig::default();
+    // Knobs for exploring the solver's cost, e.g. TENON_BENCH_CULL_MM=0.1.
+    if let Ok(v) = std::env::var("TENON_BENCH_CULL_MM") {
+        cfg.solver.cull_margin_mm = v.parse().unwrap();
+    }
+    if let Ok(v) = std::env::var("TENON_BENCH_ONSET_UM") {
+        cfg.contact.onset_um = v.parse().unwrap();
+    }
     let before = LIVE.load(Ordering::Relaxed);
     let (sim, _, _) = sim_at(&cfg, [0.0, 0.0, 5.0], 0.0);
     let bytes = LIVE.load(Ordering::Relaxed) - before + std::mem::size_of::<ContactSim>();
     println!("points per instance: {}", sim.num_points());
     drop(sim);
-    let mut plain = SimConfig::default();
+    let mut plain = cfg.clone();
     plain.geometry.chamfer_width_mm = 0.0;
     let rows = vec![
         case(

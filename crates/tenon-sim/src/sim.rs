@@ -168,6 +168,8 @@ struct MoveCtx<'a> {
     ang: f64,
     report: &'a mut MoveReport,
     on_substep: &'a mut dyn FnMut(&SubstepRecord),
+    /// Deflection change over the last committed sub-step of this motion, and its length.
+    last: Option<(Vector6<f64>, f64)>,
 }
 
 /// Per-point result of one evaluation.
@@ -526,7 +528,7 @@ impl ContactSim {
     /// Re-solves the equilibrium at the current TCP pose (a sub-step of zero length).
     pub fn settle(&mut self) -> Result<SubstepRecord, SimError> {
         let tcp = self.base_from_tcp;
-        let attempt = self.solve(&tcp);
+        let attempt = self.solve(&tcp, None);
         self.commit(tcp, attempt, 0.0)
     }
 
@@ -560,6 +562,7 @@ impl ContactSim {
             ang,
             report: &mut report,
             on_substep: &mut on_substep,
+            last: None,
         };
         while s < 1.0 {
             let mut ds = ds_contact;
@@ -590,14 +593,19 @@ impl ContactSim {
         } else {
             ctx.start.interpolate(&ctx.target, s_to)
         };
-        let attempt = self.solve(&tcp);
+        let ds = s_to - s_from;
+        let extrapolated = ctx
+            .last
+            .map(|(change, last_ds)| self.delta + change * (ds / last_ds));
+        let before = self.delta;
+        let attempt = self.solve(&tcp, extrapolated);
         if !attempt.converged && depth < MAX_BISECTIONS {
             ctx.report.iterations += attempt.iterations;
             let mid = 0.5 * (s_from + s_to);
             self.advance(ctx, s_from, mid, depth + 1)?;
             return self.advance(ctx, mid, s_to, depth + 1);
         }
-        let ds = s_to - s_from;
+        ctx.last = Some((attempt.delta - before, ds));
         let dt = (ctx.lin * ds / self.params.linear_speed_m_s)
             .max(ctx.ang * ds / self.params.angular_speed_rad_s);
         let rec = self.commit(tcp, attempt, dt)?;
@@ -813,8 +821,9 @@ impl ContactSim {
         Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z)
     }
 
-    /// Solves the equilibrium at a new commanded TCP pose without committing anything.
-    fn solve(&mut self, base_from_tcp: &Pose) -> Attempt {
+    /// Solves the equilibrium at a new commanded TCP pose without committing anything. On
+    /// return `self.states` holds the point states of the returned deflection.
+    fn solve(&mut self, base_from_tcp: &Pose, extrapolated: Option<Vector6<f64>>) -> Attempt {
         let prev = self.placement(&self.hole_from_nominal(&self.base_from_tcp), &self.delta);
         let nominal = self.hole_from_nominal(base_from_tcp);
         let margin = self.params.cull_margin_m;
@@ -828,28 +837,37 @@ impl ContactSim {
                 self.trial_anchors.push(a);
             }
         }
-        // Two predictors: the peg carried along by the TCP (free or sliding), or held where it
-        // is (blocked); start from whichever is closer to equilibrium.
+        let mut cur = std::mem::take(&mut self.states);
+        let mut trial = std::mem::take(&mut self.scratch_states);
+        cur.resize(self.candidates.len(), PointState::default());
+        trial.resize(self.candidates.len(), PointState::default());
+        // Predictors: the peg carried along by the TCP (free or sliding); the deflection
+        // extrapolated from the previous sub-step of this motion (exact for steady sliding and
+        // for a steadily loaded, blocked peg); the peg held where it is. Start from the best.
         let mut delta = self.delta;
-        if !self.candidates.is_empty() {
-            let mut states = std::mem::take(&mut self.scratch_states);
-            states.resize(self.candidates.len(), PointState::default());
-            let carried = self.evaluate(&nominal, &delta, &mut states);
-            let (rf, rm) = carried.residual_norms();
-            if rf > self.params.residual_force_n || rm > self.params.residual_torque_nm {
-                let fixed = self.world_fixed_deflection(base_from_tcp);
-                if self.evaluate(&nominal, &fixed, &mut states).merit() < carried.merit() {
-                    delta = fixed;
-                }
+        let mut eval = self.evaluate(&nominal, &delta, &mut cur);
+        let tol = self.params.residual_force_n.powi(2);
+        if let Some(x) = extrapolated.filter(|_| eval.merit() > tol) {
+            let e = self.evaluate(&nominal, &x, &mut trial);
+            if e.merit() < eval.merit() {
+                (delta, eval) = (x, e);
+                std::mem::swap(&mut cur, &mut trial);
             }
-            self.scratch_states = states;
+        }
+        if eval.merit() > tol {
+            let fixed = self.world_fixed_deflection(base_from_tcp);
+            let e = self.evaluate(&nominal, &fixed, &mut trial);
+            // Prefer the others unless "held" is far better: when the peg must slide, starting
+            // from "held" puts every point on the stick side of its friction cone.
+            if 10.0 * e.merit() < eval.merit() {
+                (delta, eval) = (fixed, e);
+                std::mem::swap(&mut cur, &mut trial);
+            }
         }
         let mut iterations = 0;
         let mut rounds = 0;
         loop {
-            let (d, it) = self.newton(&nominal, delta);
-            delta = d;
-            iterations += it;
+            iterations += self.newton(&nominal, &mut delta, &mut eval, &mut cur, &mut trial);
             // Points that were culled must not have crossed into contact. Their committed
             // distances, less how far any point of the peg can have moved, bound them from
             // below; only those whose bound reaches the margin are measured again.
@@ -875,21 +893,23 @@ impl ContactSim {
                     added = true;
                 }
             }
+            if !added {
+                break;
+            }
+            // The new points count from here on, in the residual too.
+            cur.resize(self.candidates.len(), PointState::default());
+            trial.resize(self.candidates.len(), PointState::default());
+            eval = self.evaluate(&nominal, &delta, &mut cur);
             rounds += 1;
-            if !added || rounds >= 4 {
+            if rounds >= 4 {
                 break;
             }
         }
-        // Re-evaluate at the accepted deflection, so that points added after the last Newton
-        // round count in the reported residual.
-        self.states
-            .resize(self.candidates.len(), PointState::default());
-        let mut states = std::mem::take(&mut self.states);
-        let eval = self.evaluate(&nominal, &delta, &mut states);
         for (j, &i) in self.candidates.iter().enumerate() {
-            self.dist_scratch[i] = -states[j].penetration_m;
+            self.dist_scratch[i] = -cur[j].penetration_m;
         }
-        self.states = states;
+        self.states = cur;
+        self.scratch_states = trial;
         let (rf, rm) = eval.residual_norms();
         let converged = rf <= self.params.residual_force_n && rm <= self.params.residual_torque_nm;
         Attempt {
@@ -958,15 +978,19 @@ impl ContactSim {
         })
     }
 
-    /// Damped Newton on the current candidates from `delta`. Returns the final deflection and
-    /// the iterations used.
-    fn newton(&mut self, nominal: &Pose, mut delta: Vector6<f64>) -> (Vector6<f64>, u32) {
+    /// Damped Newton on the current candidates, from `delta` whose evaluation is `eval` and
+    /// point states `cur`; updates all three in place and returns the iterations used. `trial`
+    /// is scratch space for line-search trials.
+    fn newton(
+        &self,
+        nominal: &Pose,
+        delta: &mut Vector6<f64>,
+        eval: &mut Evaluation,
+        cur: &mut Vec<PointState>,
+        trial: &mut Vec<PointState>,
+    ) -> u32 {
         let tol_f = self.params.residual_force_n;
         let tol_m = self.params.residual_torque_nm;
-        let n = self.candidates.len();
-        let mut states = std::mem::take(&mut self.scratch_states);
-        states.resize(n, PointState::default());
-        let mut eval = self.evaluate(nominal, &delta, &mut states);
         let mut iterations = 0;
         let mut forced = 0;
         while iterations < self.params.max_iterations {
@@ -989,39 +1013,35 @@ impl ContactSim {
             let merit0 = eval.merit();
             // Backtracking along the Newton step; where the tangent misleads (a point switching
             // between stick and slip, or in and out of contact, inside the step), fall back to a
-            // relaxation step through the spring alone. Never accept a step that raises the
-            // residual: better to stop and let the caller halve the sub-step.
+            // relaxation step through the spring alone.
             let relax = self.stiffness_inverse * eval.residual;
-            let mut accepted = None;
+            let mut accepted = false;
             'directions: for dir in [step, relax] {
                 let mut alpha = 1.0;
                 for _ in 0..8 {
-                    let trial = delta + dir * alpha;
-                    let e = self.evaluate(nominal, &trial, &mut states);
+                    let d = *delta + dir * alpha;
+                    let e = self.evaluate(nominal, &d, trial);
                     if e.merit() < merit0 {
-                        accepted = Some((trial, e));
+                        (*delta, *eval) = (d, e);
+                        std::mem::swap(cur, trial);
+                        accepted = true;
                         break 'directions;
                     }
                     alpha *= 0.5;
                 }
             }
-            match accepted {
-                Some((d, e)) => {
-                    delta = d;
-                    eval = e;
+            if !accepted {
+                // At a kink of the contact law no direction descends: take the full Newton step
+                // a few times to cross it, then give up and let the caller bisect.
+                if forced >= MAX_FORCED_STEPS {
+                    break;
                 }
-                // At a kink of the contact law no direction descends: take the full Newton
-                // step a few times to cross it, then give up and let the caller bisect.
-                None if forced < MAX_FORCED_STEPS => {
-                    forced += 1;
-                    delta += step;
-                    eval = self.evaluate(nominal, &delta, &mut states);
-                }
-                None => break,
+                forced += 1;
+                *delta += step;
+                *eval = self.evaluate(nominal, delta, cur);
             }
         }
-        self.scratch_states = states;
-        (delta, iterations)
+        iterations
     }
 }
 
