@@ -35,6 +35,9 @@ const TRUST_DISPLACEMENT_M: f64 = 25e-6;
 const FREE_SAFETY_M: f64 = 5e-6;
 /// How many non-descending Newton steps one solve may take to cross a kink of the contact law.
 const MAX_FORCED_STEPS: u32 = 3;
+/// How many times one sub-step's solve may be repeated with points found to have crossed into
+/// contact (a peg that snaps off an edge can sweep past several).
+const MAX_CONTACT_ROUNDS: u32 = 16;
 /// How many times a sub-step that does not converge may be halved.
 const MAX_BISECTIONS: u32 = 6;
 /// Penetration beyond which the penalty model is no longer trusted, metres.
@@ -268,6 +271,8 @@ pub struct ContactSim {
     dist_scratch: Vec<f64>,
     /// Whether each point takes part in the sub-step being solved.
     is_candidate: Vec<bool>,
+    /// The committed placement the sub-step being solved starts from.
+    start_placement: Placement,
     /// Count of contact evaluations (interior mutability: `evaluate` is a pure function
     /// otherwise).
     evaluations: std::cell::Cell<u64>,
@@ -333,6 +338,13 @@ impl ContactSim {
             dist: vec![f64::INFINITY; n],
             dist_scratch: vec![f64::INFINITY; n],
             is_candidate: vec![false; n],
+            start_placement: Placement {
+                r_nominal: Matrix3::identity(),
+                r_peg: Matrix3::identity(),
+                t_peg: Vector3::zeros(),
+                centre: Vector3::zeros(),
+                left_jacobian: Matrix3::identity(),
+            },
             evaluations: std::cell::Cell::new(0),
             committed: Vec::new(),
             base_from_tcp,
@@ -567,6 +579,9 @@ impl ContactSim {
         while s < 1.0 {
             let mut ds = ds_contact;
             if self.committed.iter().all(|(_, st)| st.penetration_m <= 0.0) {
+                // The culled points' distances are lower bounds that shrink with every
+                // sub-step; measure them before a free-space stride is sized by them.
+                self.refresh_distances();
                 let free = (self.min_distance_m() - FREE_SAFETY_M) / sweep_per_s;
                 ds = ds.max(free);
             }
@@ -699,9 +714,23 @@ impl ContactSim {
             Matrix3::zeros(),
             Matrix3::zeros(),
         );
+        // Every candidate's distance at the sub-step's start, less how far the peg has moved
+        // since, bounds its distance now: a point whose bound is positive cannot touch, and
+        // needs no SDF query.
+        let moved = self.motion_bound(&self.start_placement, &pl);
         for (j, &i) in self.candidates.iter().enumerate() {
-            let sp = &self.points[i];
             let anchor = self.trial_anchors[j];
+            let bound = self.dist[i] - moved;
+            if bound > 0.0 {
+                states[j] = PointState {
+                    penetration_m: -bound,
+                    normal_force_n: 0.0,
+                    slipping: false,
+                    anchor_after: anchor,
+                };
+                continue;
+            }
+            let sp = &self.points[i];
             let on_peg = sp.feature.on_peg();
             // x: where the force acts; n: direction of the normal force on the peg; u: the
             // peg material's displacement from its friction anchor.
@@ -825,6 +854,7 @@ impl ContactSim {
     /// return `self.states` holds the point states of the returned deflection.
     fn solve(&mut self, base_from_tcp: &Pose, extrapolated: Option<Vector6<f64>>) -> Attempt {
         let prev = self.placement(&self.hole_from_nominal(&self.base_from_tcp), &self.delta);
+        self.start_placement = prev;
         let nominal = self.hole_from_nominal(base_from_tcp);
         let margin = self.params.cull_margin_m;
         self.candidates.clear();
@@ -901,7 +931,7 @@ impl ContactSim {
             trial.resize(self.candidates.len(), PointState::default());
             eval = self.evaluate(&nominal, &delta, &mut cur);
             rounds += 1;
-            if rounds >= 4 {
+            if rounds >= MAX_CONTACT_ROUNDS {
                 break;
             }
         }
