@@ -874,24 +874,39 @@ impl ContactSim {
         // Predictors: the peg carried along by the TCP (free or sliding); the deflection
         // extrapolated from the previous sub-step of this motion (exact for steady sliding and
         // for a steadily loaded, blocked peg); the peg held where it is. Start from the best.
-        let mut delta = self.delta;
-        let mut eval = self.evaluate(&nominal, &delta, &mut cur);
         let tol = self.params.residual_force_n.powi(2);
-        if let Some(x) = extrapolated.filter(|_| eval.merit() > tol) {
-            let e = self.evaluate(&nominal, &x, &mut trial);
+        let (mut delta, mut eval) = match extrapolated {
+            Some(x) => {
+                let e = self.evaluate(&nominal, &x, &mut cur);
+                (x, e)
+            }
+            None => {
+                let e = self.evaluate(&nominal, &self.delta, &mut cur);
+                (self.delta, e)
+            }
+        };
+        if extrapolated.is_some() && eval.merit() > tol {
+            let e = self.evaluate(&nominal, &self.delta, &mut trial);
             if e.merit() < eval.merit() {
-                (delta, eval) = (x, e);
+                (delta, eval) = (self.delta, e);
                 std::mem::swap(&mut cur, &mut trial);
             }
         }
         if eval.merit() > tol {
             let fixed = self.world_fixed_deflection(base_from_tcp);
-            let e = self.evaluate(&nominal, &fixed, &mut trial);
-            // Prefer the others unless "held" is far better: when the peg must slide, starting
-            // from "held" puts every point on the stick side of its friction cone.
-            if 10.0 * e.merit() < eval.merit() {
-                (delta, eval) = (fixed, e);
-                std::mem::swap(&mut cur, &mut trial);
+            // "Held" leaves the contact forces as they were and stretches the spring by the
+            // sub-step, so its residual is about K (fixed - delta); skip it when that cannot be
+            // ten times better than what we have. When the peg must slide, starting from "held"
+            // puts every point on the stick side of its friction cone, so it must win clearly.
+            let stretch = self.params.stiffness * (fixed - self.delta);
+            let estimate = stretch.fixed_rows::<3>(0).norm_squared()
+                + stretch.fixed_rows::<3>(3).norm_squared() / (MERIT_LENGTH_M * MERIT_LENGTH_M);
+            if 10.0 * estimate < eval.merit() {
+                let e = self.evaluate(&nominal, &fixed, &mut trial);
+                if 10.0 * e.merit() < eval.merit() {
+                    (delta, eval) = (fixed, e);
+                    std::mem::swap(&mut cur, &mut trial);
+                }
             }
         }
         let mut iterations = 0;
