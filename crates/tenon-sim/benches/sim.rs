@@ -9,7 +9,7 @@ use std::time::Instant;
 use nalgebra::Vector3;
 use tenon_core::pose::{Pose, rotation_from_rpy};
 use tenon_core::{Action, ActionKind, Axis, Rng};
-use tenon_sim::{ContactSim, SimConfig};
+use tenon_sim::{ContactSim, SimConfig, SolverStats};
 
 /// Counts live heap bytes, to measure what one simulator instance holds.
 struct Counting;
@@ -46,7 +46,33 @@ fn sim_at(cfg: &SimConfig, tip_mm: [f64; 3], pitch_deg: f64) -> (ContactSim, Pos
     )
 }
 
-/// Steps/s for repeated moves `d_mm` (alternating sign in x/y so the peg stays put on average).
+/// One row of the table.
+struct Row {
+    name: String,
+    steps_per_s: f64,
+    substeps_per_step: f64,
+    iterations_per_substep: f64,
+    evaluations_per_substep: f64,
+    unconverged: u64,
+    substeps: u64,
+}
+
+fn row(name: &str, steps: u64, secs: f64, stats: &[SolverStats]) -> Row {
+    let sum = |f: fn(&SolverStats) -> u64| stats.iter().map(f).sum::<u64>();
+    let substeps = sum(|s| s.substeps);
+    Row {
+        name: name.to_owned(),
+        steps_per_s: steps as f64 / secs,
+        substeps_per_step: substeps as f64 / steps as f64,
+        iterations_per_substep: sum(|s| s.newton_iterations) as f64 / substeps.max(1) as f64,
+        evaluations_per_substep: sum(|s| s.evaluations) as f64 / substeps.max(1) as f64,
+        unconverged: sum(|s| s.unconverged_substeps),
+        substeps,
+    }
+}
+
+/// Repeated moves of `step_mm`, alternating in sign (along y if `lateral`, else x) so the peg
+/// stays in the same contact state, after a preparatory move `pre_mm` into it.
 fn case(
     name: &str,
     cfg: &SimConfig,
@@ -55,13 +81,13 @@ fn case(
     pre_mm: [f64; 3],
     step_mm: f64,
     lateral: bool,
-) -> (String, f64, f64) {
+) -> Row {
     let (mut sim, mut tip, peg_from_tcp) = sim_at(cfg, tip_mm, pitch);
     tip.translation_m += Vector3::from(pre_mm) * 1e-3;
     sim.move_tcp(&(tip * peg_from_tcp)).unwrap();
+    let before = sim.stats();
     let n = 400;
     let start = Instant::now();
-    let mut substeps = 0u64;
     for i in 0..n {
         let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
         let d = if lateral {
@@ -70,26 +96,26 @@ fn case(
             Vector3::new(sign * step_mm, 0.0, 0.0)
         };
         tip.translation_m += d * 1e-3;
-        substeps += u64::from(sim.move_tcp(&(tip * peg_from_tcp)).unwrap().substeps);
+        sim.move_tcp(&(tip * peg_from_tcp)).unwrap();
     }
     let secs = start.elapsed().as_secs_f64();
-    let st = sim.stats();
-    eprintln!(
-        "{name}: {:.2} iterations and {:.2} evaluations per sub-step, {} candidates",
-        st.newton_iterations as f64 / st.substeps as f64,
-        st.evaluations as f64 / st.substeps as f64,
-        sim.contact_state().points_in_contact()
-    );
-    (name.to_owned(), n as f64 / secs, substeps as f64 / n as f64)
+    let after = sim.stats();
+    let delta = SolverStats {
+        substeps: after.substeps - before.substeps,
+        newton_iterations: after.newton_iterations - before.newton_iterations,
+        evaluations: after.evaluations - before.evaluations,
+        unconverged_substeps: after.unconverged_substeps - before.unconverged_substeps,
+        ..after
+    };
+    row(name, n, secs, &[delta])
 }
 
 /// Random-action episodes on the paper's geometry: start 3 mm off the hole, 1 mm above the plate,
 /// random actions of the 33; a crude force guard (lift 1 mm when |F| > 20 N) stands in for the TCS.
-fn random_episodes(cfg: &SimConfig) -> (f64, f64) {
+fn random_episodes(cfg: &SimConfig) -> Row {
     let mut rng = Rng::seed_from_u64(1);
     let mut steps = 0u64;
-    let mut substeps = 0u64;
-    let (mut its, mut evals, mut subs, mut pts) = (0u64, 0u64, 0u64, 0u64);
+    let mut stats = Vec::new();
     let start = Instant::now();
     for _ in 0..10 {
         let a = rng.uniform_range(0.0, std::f64::consts::TAU);
@@ -112,28 +138,20 @@ fn random_episodes(cfg: &SimConfig) -> (f64, f64) {
                             * tip.rotation;
                 }
             }
-            substeps += u64::from(sim.move_tcp(&(tip * peg_from_tcp)).unwrap().substeps);
+            sim.move_tcp(&(tip * peg_from_tcp)).unwrap();
             if sim.wrench_on_peg_in_hole().force_n.norm() > 20.0 {
                 tip.translation_m.z += 1e-3;
-                substeps += u64::from(sim.move_tcp(&(tip * peg_from_tcp)).unwrap().substeps);
+                sim.move_tcp(&(tip * peg_from_tcp)).unwrap();
             }
             steps += 1;
-            pts += u64::from(sim.contact_state().points_in_contact());
         }
-        let st = sim.stats();
-        its += st.newton_iterations;
-        evals += st.evaluations;
-        subs += st.substeps;
+        stats.push(sim.stats());
     }
-    eprintln!(
-        "random: {:.2} iterations, {:.2} evaluations per sub-step; {:.1} points in contact per step",
-        its as f64 / subs as f64,
-        evals as f64 / subs as f64,
-        pts as f64 / steps as f64
-    );
-    (
-        steps as f64 / start.elapsed().as_secs_f64(),
-        substeps as f64 / steps as f64,
+    row(
+        "random-action episodes (paper geometry, 10 x 300 steps)",
+        steps,
+        start.elapsed().as_secs_f64(),
+        &stats,
     )
 }
 
@@ -153,7 +171,7 @@ fn main() {
     drop(sim);
     let mut plain = cfg.clone();
     plain.geometry.chamfer_width_mm = 0.0;
-    let rows = vec![
+    let mut rows = vec![
         case(
             "free space, 0.1 mm moves",
             &cfg,
@@ -209,13 +227,23 @@ fn main() {
             true,
         ),
     ];
-    println!("| case | RL steps/s | sub-steps/step |");
-    println!("|---|---:|---:|");
-    for (name, rate, sub) in rows {
-        println!("| {name} | {rate:.0} | {sub:.1} |");
+    rows.push(random_episodes(&cfg));
+    println!(
+        "| case | RL steps/s | sub-steps/step | Newton iterations/sub-step | evaluations/sub-step | unconverged sub-steps |"
+    );
+    println!("|---|---:|---:|---:|---:|---:|");
+    for r in rows {
+        println!(
+            "| {} | {:.0} | {:.1} | {:.2} | {:.2} | {} of {} |",
+            r.name,
+            r.steps_per_s,
+            r.substeps_per_step,
+            r.iterations_per_substep,
+            r.evaluations_per_substep,
+            r.unconverged,
+            r.substeps
+        );
     }
-    let (rate, sub) = random_episodes(&cfg);
-    println!("| random-action episodes (paper geometry, 10 x 300 steps) | {rate:.0} | {sub:.1} |");
     println!(
         "\nmemory per simulator instance: {:.1} KiB",
         bytes as f64 / 1024.0

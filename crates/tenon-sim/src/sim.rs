@@ -38,6 +38,13 @@ const MAX_FORCED_STEPS: u32 = 3;
 /// How many times one sub-step's solve may be repeated with points found to have crossed into
 /// contact (a peg that snaps off an edge can sweep past several).
 const MAX_CONTACT_ROUNDS: u32 = 16;
+/// Plain full-step Newton iterations tried before the guarded variant.
+const FULL_STEP_ITERATIONS: u32 = 30;
+/// Plain Newton gives up when its merit grows beyond this multiple of the predictor's (or of
+/// 1 N^2, if that is larger).
+const FULL_STEP_DIVERGENCE: f64 = 1e8;
+/// Iteration budget multiplier of the last attempt at a sub-step halved to the limit.
+const LAST_RESORT_EFFORT: u32 = 50;
 /// How many times a sub-step that does not converge may be halved.
 const MAX_BISECTIONS: u32 = 6;
 /// Penetration beyond which the penalty model is no longer trusted, metres.
@@ -273,6 +280,8 @@ pub struct ContactSim {
     is_candidate: Vec<bool>,
     /// The committed placement the sub-step being solved starts from.
     start_placement: Placement,
+    /// Multiplier of the guarded Newton's iteration budget (1, or more for a last resort).
+    effort: u32,
     /// Count of contact evaluations (interior mutability: `evaluate` is a pure function
     /// otherwise).
     evaluations: std::cell::Cell<u64>,
@@ -338,6 +347,7 @@ impl ContactSim {
             dist: vec![f64::INFINITY; n],
             dist_scratch: vec![f64::INFINITY; n],
             is_candidate: vec![false; n],
+            effort: 1,
             start_placement: Placement {
                 r_nominal: Matrix3::identity(),
                 r_peg: Matrix3::identity(),
@@ -613,7 +623,15 @@ impl ContactSim {
             .last
             .map(|(change, last_ds)| self.delta + change * (ds / last_ds));
         let before = self.delta;
-        let attempt = self.solve(&tcp, extrapolated);
+        let mut attempt = self.solve(&tcp, extrapolated);
+        if !attempt.converged && depth == MAX_BISECTIONS {
+            // Last resort for a sub-step already halved to 1/64: the guarded Newton crawls
+            // across a cluster of kinks slowly but surely, so give it a much larger budget.
+            ctx.report.iterations += attempt.iterations;
+            self.effort = LAST_RESORT_EFFORT;
+            attempt = self.solve(&tcp, extrapolated);
+            self.effort = 1;
+        }
         if !attempt.converged && depth < MAX_BISECTIONS {
             ctx.report.iterations += attempt.iterations;
             let mid = 0.5 * (s_from + s_to);
@@ -1023,10 +1041,75 @@ impl ContactSim {
         })
     }
 
+    /// Newton on the current candidates, from `delta` whose evaluation is `eval` and point
+    /// states `cur`; updates all three in place and returns the iterations used. `trial` is
+    /// scratch space.
+    ///
+    /// First plain Newton with full (trust-limited) steps: with a consistent tangent the
+    /// semismooth Newton usually crosses the kinks of the contact law (stick/slip, in and out of
+    /// contact) in a few steps, where a merit-decrease rule would stop at each. If that has not
+    /// converged within its budget, or diverges, the guarded variant (backtracking, relaxation,
+    /// forced steps) continues from the best iterate seen.
+    fn newton(
+        &self,
+        nominal: &Pose,
+        delta: &mut Vector6<f64>,
+        eval: &mut Evaluation,
+        cur: &mut Vec<PointState>,
+        trial: &mut Vec<PointState>,
+    ) -> u32 {
+        let tol_f = self.params.residual_force_n;
+        let tol_m = self.params.residual_torque_nm;
+        let start_merit = eval.merit();
+        // The best iterate so far lives in (delta, eval, cur); the running one in (d, e, trial).
+        let mut d = *delta;
+        let mut e = *eval;
+        let mut iterations = 0;
+        while iterations < FULL_STEP_ITERATIONS {
+            let (rf, rm) = eval.residual_norms();
+            if rf <= tol_f && rm <= tol_m {
+                return iterations;
+            }
+            // Diverging: the residual has grown far beyond both the predictor's and a newton.
+            if e.merit() > FULL_STEP_DIVERGENCE * start_merit.max(1.0) {
+                break;
+            }
+            iterations += 1;
+            let Some(step) = self.trust_limited_step(&e) else {
+                break;
+            };
+            d += step;
+            e = self.evaluate(nominal, &d, trial);
+            if e.merit() < eval.merit() {
+                (*delta, *eval) = (d, e);
+                std::mem::swap(cur, trial);
+            }
+        }
+        let (rf, rm) = eval.residual_norms();
+        if rf <= tol_f && rm <= tol_m {
+            return iterations;
+        }
+        // Continue from the best iterate with the guarded variant.
+        iterations + self.newton_guarded(nominal, delta, eval, cur, trial)
+    }
+
+    /// The Newton step at an evaluation, scaled into the trust region; `None` if singular.
+    fn trust_limited_step(&self, e: &Evaluation) -> Option<Vector6<f64>> {
+        let mut step = e.jacobian.lu().solve(&(-e.residual))?;
+        if !step.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let moved = step.fixed_rows::<3>(0).norm() + step.fixed_rows::<3>(3).norm() * self.lever_m;
+        if moved > TRUST_DISPLACEMENT_M {
+            step *= TRUST_DISPLACEMENT_M / moved;
+        }
+        Some(step)
+    }
+
     /// Damped Newton on the current candidates, from `delta` whose evaluation is `eval` and
     /// point states `cur`; updates all three in place and returns the iterations used. `trial`
     /// is scratch space for line-search trials.
-    fn newton(
+    fn newton_guarded(
         &self,
         nominal: &Pose,
         delta: &mut Vector6<f64>,
@@ -1038,7 +1121,7 @@ impl ContactSim {
         let tol_m = self.params.residual_torque_nm;
         let mut iterations = 0;
         let mut forced = 0;
-        while iterations < self.params.max_iterations {
+        while iterations < self.params.max_iterations * self.effort {
             let (rf, rm) = eval.residual_norms();
             if rf <= tol_f && rm <= tol_m {
                 break;
@@ -1078,7 +1161,7 @@ impl ContactSim {
             if !accepted {
                 // At a kink of the contact law no direction descends: take the full Newton step
                 // a few times to cross it, then give up and let the caller bisect.
-                if forced >= MAX_FORCED_STEPS {
+                if forced >= MAX_FORCED_STEPS * self.effort {
                     break;
                 }
                 forced += 1;

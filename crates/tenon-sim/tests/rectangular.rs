@@ -33,6 +33,7 @@ fn aligned_rectangular_peg_inserts_force_free() {
         assert_eq!(r.sim.wrench_on_peg_in_hole().force_n.norm(), 0.0)
     });
     assert!((rig.tip_m().z + 14e-3).abs() < 1e-12);
+    assert_eq!(rig.sim.stats().unconverged_substeps, 0);
 }
 
 #[test]
@@ -50,6 +51,8 @@ fn yaw_beyond_the_clearance_blocks_and_below_it_enters() {
     enters.descend(0.5, 12, |_| {});
     assert!(enters.tip_m().z < -5e-3, "stuck at {} m", enters.tip_m().z);
     assert!(enters.sim.wrench_on_peg_in_hole().force_n.norm() < 1e-9);
+    assert_eq!(blocked.sim.stats().unconverged_substeps, 0);
+    assert_eq!(enters.sim.stats().unconverged_substeps, 0);
 }
 
 #[test]

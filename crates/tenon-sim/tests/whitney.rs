@@ -66,15 +66,10 @@ fn second_contact(rig: &Rig, feature: Feature) -> bool {
     f.points_in_contact > 0 && f.centroid_in_hole_m.x < 0.0
 }
 
-/// Every sub-step converged, but for at most one at a contact transition (a known defect being
-/// worked on: a Newton solve that meets a kink of the contact law can end above tolerance even
-/// after six bisections; it is counted and reported, never silent).
+/// Every sub-step met the solver's residual tolerance (1 mN, 1e-6 N m).
 fn assert_converged(rig: &Rig) {
     let st = rig.sim.stats();
-    assert!(
-        st.unconverged_substeps <= 1,
-        "unconverged sub-steps: {st:?}"
-    );
+    assert_eq!(st.unconverged_substeps, 0, "unconverged sub-steps: {st:?}");
 }
 
 // 1. Free motion and centred insertion.
