@@ -171,6 +171,11 @@ fn main() {
     drop(sim);
     let mut plain = cfg.clone();
     plain.geometry.chamfer_width_mm = 0.0;
+    if std::env::var("TENON_BENCH_RANDOM_ONLY").is_ok() {
+        let r = random_episodes(&cfg);
+        println!("random-action episodes: {:.0} steps/s", r.steps_per_s);
+        return;
+    }
     let mut rows = vec![
         case(
             "free space, 0.1 mm moves",

@@ -148,6 +148,16 @@ impl PlateKind {
     }
 
     fn sample(&self, p: &Vector3<f64>) -> SdfSample {
+        self.sample_impl(p, true)
+    }
+
+    /// The round plate's distance through its whole profile, without the fast paths.
+    #[cfg(test)]
+    fn sample_general(&self, p: &Vector3<f64>) -> SdfSample {
+        self.sample_impl(p, false)
+    }
+
+    fn sample_impl(&self, p: &Vector3<f64>, fast_paths: bool) -> SdfSample {
         match self {
             PlateKind::Round {
                 segments,
@@ -160,6 +170,24 @@ impl PlateKind {
                 outer_radius_m,
             } => {
                 let rho = (p.x * p.x + p.y * p.y).sqrt();
+                if let Some(fast) = fast_paths
+                    .then(|| {
+                        round_fast_path(
+                            p,
+                            rho,
+                            *bore_radius_m,
+                            *bore_radius_m + chamfer_width_m,
+                            *chamfer_depth_m,
+                            *bottom_depth_m,
+                            *blind,
+                            *thickness_m,
+                            *outer_radius_m,
+                        )
+                    })
+                    .flatten()
+                {
+                    return fast;
+                }
                 let q = Vector2::new(rho, p.z);
                 let inside = {
                     let z = p.z;
@@ -244,6 +272,63 @@ impl PlateKind {
             }
         }
     }
+}
+
+/// The round plate's SDF in the four regions where the nearest surface is known without
+/// looking at every segment of the profile (the conditions are those under which every other
+/// segment is provably farther): above or just under the top face, and on either side of the
+/// bore wall. `None` elsewhere. `mouth` is the radius of the top of the chamfer.
+#[allow(clippy::too_many_arguments)]
+fn round_fast_path(
+    p: &Vector3<f64>,
+    rho: f64,
+    bore: f64,
+    mouth: f64,
+    chamfer_depth: f64,
+    bottom: f64,
+    blind: bool,
+    thickness: f64,
+    outer: f64,
+) -> Option<SdfSample> {
+    let z = p.z;
+    let up = Vector3::z();
+    if rho >= mouth && rho <= outer {
+        // Over the top face: closest point straight below.
+        if z >= 0.0 {
+            return Some(SdfSample {
+                distance_m: z,
+                normal: up,
+            });
+        }
+        let depth = -z;
+        if depth <= rho - mouth && depth <= outer - rho && depth <= 0.5 * thickness {
+            return Some(SdfSample {
+                distance_m: z,
+                normal: up,
+            });
+        }
+        return None;
+    }
+    if rho > 1e-12 && z <= -chamfer_depth {
+        let radial_in = Vector3::new(-p.x / rho, -p.y / rho, 0.0);
+        let gap = (rho - bore).abs();
+        let below_vertex = -chamfer_depth - z >= gap;
+        let above_floor = if blind {
+            z >= -bottom + gap
+        } else {
+            z >= -thickness + gap
+        };
+        let clear_of_rim = rho < bore || outer - rho >= gap;
+        if below_vertex && above_floor && clear_of_rim {
+            // In the bore (distance to the wall) or inside its wall (penetration).
+            let d = if rho < bore { gap } else { -gap };
+            return Some(SdfSample {
+                distance_m: d,
+                normal: radial_in,
+            });
+        }
+    }
+    None
 }
 
 fn sign(x: f64) -> f64 {
@@ -403,5 +488,78 @@ mod tests {
         assert!((s.normal + Vector3::z()).norm() < 1e-12);
         let s = peg.sample(&Vector3::new(10.003e-3, 0.0, -0.004e-3));
         assert!((s.distance_m - 5e-6).abs() < 1e-12);
+    }
+}
+
+#[cfg(test)]
+mod fast_path_tests {
+    use super::*;
+    use tenon_core::Rng;
+    use tenon_core::geometry::PegHoleConfig;
+
+    /// The fast paths must agree with the general polygon distance wherever they answer.
+    #[test]
+    fn fast_paths_match_the_general_sdf() {
+        for blind in [None, Some(15.0)] {
+            for chamfer in [0.0, 1.0] {
+                let cfg = PegHoleConfig {
+                    blind_depth_mm: blind,
+                    chamfer_width_mm: chamfer,
+                    ..Default::default()
+                };
+                let hole = cfg.to_spec().unwrap().hole;
+                let plate = PlateSdf::new(&hole);
+                let PlateKind::Round { segments, .. } = &plate.kind else {
+                    unreachable!()
+                };
+                let general = PlateSdf {
+                    kind: PlateKind::Round {
+                        segments: segments.clone(),
+                        bore_radius_m: 10.05e-3,
+                        chamfer_width_m: chamfer * 1e-3,
+                        chamfer_depth_m: chamfer * 1e-3,
+                        bottom_depth_m: hole.bottom_depth_m(),
+                        blind: blind.is_some(),
+                        thickness_m: 20e-3,
+                        outer_radius_m: 60e-3,
+                    },
+                };
+                let mut rng = Rng::seed_from_u64(11);
+                let mut answered = 0;
+                for _ in 0..200_000 {
+                    let rho = rng.uniform_range(0.0, 0.07);
+                    let a = rng.uniform_range(0.0, std::f64::consts::TAU);
+                    let p = Vector3::new(
+                        rho * a.cos(),
+                        rho * a.sin(),
+                        rng.uniform_range(-0.025, 0.005),
+                    );
+                    let Some(fast) = round_fast_path(
+                        &p,
+                        rho,
+                        10.05e-3,
+                        10.05e-3 + chamfer * 1e-3,
+                        chamfer * 1e-3,
+                        hole.bottom_depth_m(),
+                        blind.is_some(),
+                        20e-3,
+                        60e-3,
+                    ) else {
+                        continue;
+                    };
+                    answered += 1;
+                    let slow = general.kind.sample_general(&p);
+                    assert!(
+                        (fast.distance_m - slow.distance_m).abs() < 1e-12,
+                        "{p:?}: {fast:?} vs {slow:?}"
+                    );
+                    assert!(
+                        (fast.normal - slow.normal).norm() < 1e-9,
+                        "{p:?}: {fast:?} vs {slow:?}"
+                    );
+                }
+                assert!(answered > 50_000, "fast paths answered only {answered}");
+            }
+        }
     }
 }

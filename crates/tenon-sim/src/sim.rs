@@ -424,9 +424,13 @@ impl ContactSim {
 
     /// Actual peg pose in the hole frame.
     pub fn hole_from_peg(&self) -> Pose {
-        let pl = self.placement(&self.hole_from_nominal(&self.base_from_tcp), &self.delta);
-        let rot = nalgebra::UnitQuaternion::from_matrix(&pl.r_peg);
-        Pose::new(pl.t_peg, rot)
+        // Composed as quaternions: the same pose as `placement`, without converting a matrix.
+        let nominal = self.hole_from_nominal(&self.base_from_tcp);
+        let d = &self.delta;
+        let rotation = nominal.rotation * rotation_from_rotvec(&Vector3::new(d[3], d[4], d[5]));
+        let c = self.params.compliance_centre_in_peg_m;
+        let centre = nominal.transform_point(&(c + Vector3::new(d[0], d[1], d[2])));
+        Pose::new(centre - rotation * c, rotation)
     }
 
     /// The peg's deflection at the compliance centre, nominal peg frame: `[v (m); w (rad)]`.
