@@ -45,6 +45,8 @@ const FULL_STEP_ITERATIONS: u32 = 30;
 const FULL_STEP_DIVERGENCE: f64 = 1e8;
 /// Iteration budget multiplier of the last attempt at a sub-step halved to the limit.
 const LAST_RESORT_EFFORT: u32 = 50;
+/// Merit (N^2) below which the extrapolated predictor is used without trying the carried one.
+const EXTRAPOLATION_GOOD_MERIT: f64 = 1e-2;
 /// How many times a sub-step that does not converge may be halved.
 const MAX_BISECTIONS: u32 = 6;
 /// Penetration beyond which the penalty model is no longer trusted, metres.
@@ -907,7 +909,9 @@ impl ContactSim {
                 (self.delta, e)
             }
         };
-        if extrapolated.is_some() && eval.merit() > tol {
+        // A good extrapolation is kept without a second look; a poor one is compared with the
+        // carried predictor (it misleads at the start of a reversal or a new contact).
+        if extrapolated.is_some() && eval.merit() > EXTRAPOLATION_GOOD_MERIT {
             let e = self.evaluate(&nominal, &self.delta, &mut trial);
             if e.merit() < eval.merit() {
                 (delta, eval) = (self.delta, e);
