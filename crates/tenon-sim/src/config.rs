@@ -159,7 +159,10 @@ pub struct SolverConfig {
     pub residual_force_n: f64,
     /// Moment residual below which a sub-step counts as converged, N m. Default 1e-6.
     pub residual_torque_nm: f64,
-    /// Sample points closer than this to contact take part in a sub-step's solve, mm. Default 0.3.
+    /// Sample points closer than this to contact take part in a sub-step's Newton solve, mm.
+    /// Default 0.06: a little over one 50 um sub-step. Points farther away that the solved
+    /// motion brings into contact are found afterwards and the solve repeated with them, so the
+    /// margin trades speed, not correctness.
     pub cull_margin_mm: f64,
 }
 
@@ -171,7 +174,7 @@ impl Default for SolverConfig {
             max_iterations: 60,
             residual_force_n: 1e-3,
             residual_torque_nm: 1e-6,
-            cull_margin_mm: 0.3,
+            cull_margin_mm: 0.06,
         }
     }
 }

@@ -170,6 +170,8 @@ struct Attempt {
     eval: Evaluation,
     iterations: u32,
     converged: bool,
+    /// Bound of how far any point of the peg moved from the committed placement, metres.
+    moved_m: f64,
 }
 
 /// What [`ContactSim::advance`] needs of the motion in progress.
@@ -278,6 +280,15 @@ pub struct ContactSim {
     dist: Vec<f64>,
     /// Distances (or lower bounds) at the sub-step being solved.
     dist_scratch: Vec<f64>,
+    /// The sample points of each feature: a contiguous index range.
+    feature_ranges: Vec<std::ops::Range<usize>>,
+    /// Per feature, motion since its points' `dist` were last updated: their lower bounds are
+    /// `dist - slack`. Lets a feature far from contact skip all per-point work.
+    feature_slack: Vec<f64>,
+    /// Per feature, the smallest `dist` of its points (before subtracting the slack).
+    feature_min: Vec<f64>,
+    /// Per feature, whether the sub-step being solved looks at its points.
+    feature_active: Vec<bool>,
     /// Whether each point takes part in the sub-step being solved.
     is_candidate: Vec<bool>,
     /// The committed placement the sub-step being solved starts from.
@@ -334,6 +345,13 @@ impl ContactSim {
         let cz = params.compliance_centre_in_peg_m.z;
         let lever_m = cz.abs().max((peg.length_m - cz).abs()).hypot(r);
         let peg_radius_about_origin_m = peg.length_m.hypot(r);
+        let mut feature_ranges: Vec<std::ops::Range<usize>> = Vec::new();
+        for (i, p) in points.iter().enumerate() {
+            match feature_ranges.last_mut() {
+                Some(r) if points[r.start].feature == p.feature => r.end = i + 1,
+                _ => feature_ranges.push(i..i + 1),
+            }
+        }
         let features_present = Feature::ALL
             .into_iter()
             .filter(|f| points.iter().any(|p| p.feature == *f))
@@ -348,6 +366,10 @@ impl ContactSim {
             anchors: vec![None; n],
             dist: vec![f64::INFINITY; n],
             dist_scratch: vec![f64::INFINITY; n],
+            feature_slack: vec![0.0; feature_ranges.len()],
+            feature_min: vec![f64::INFINITY; feature_ranges.len()],
+            feature_active: vec![false; feature_ranges.len()],
+            feature_ranges,
             is_candidate: vec![false; n],
             effort: 1,
             start_placement: Placement {
@@ -533,7 +555,9 @@ impl ContactSim {
 
     /// Smallest signed distance of any sample point to the other body, metres.
     pub fn min_distance_m(&self) -> f64 {
-        self.dist.iter().copied().fold(f64::INFINITY, f64::min)
+        (0..self.feature_ranges.len())
+            .map(|f| self.feature_min[f] - self.feature_slack[f])
+            .fold(f64::INFINITY, f64::min)
     }
 
     /// Replaces the compliance stiffness (peg frame, at the compliance centre, SI) and re-solves
@@ -716,6 +740,26 @@ impl ContactSim {
         for i in 0..self.points.len() {
             self.dist[i] = self.point_distance(&pl, i);
         }
+        for f in 0..self.feature_ranges.len() {
+            self.feature_slack[f] = 0.0;
+            self.feature_min[f] = self.dist[self.feature_ranges[f].clone()]
+                .iter()
+                .copied()
+                .fold(f64::INFINITY, f64::min);
+        }
+    }
+
+    /// Makes feature `f`'s point distances current (folds its slack in) and marks it active.
+    fn activate_feature(&mut self, f: usize) {
+        let slack = self.feature_slack[f];
+        if slack != 0.0 {
+            for i in self.feature_ranges[f].clone() {
+                self.dist[i] -= slack;
+            }
+            self.feature_min[f] -= slack;
+            self.feature_slack[f] = 0.0;
+        }
+        self.feature_active[f] = true;
     }
 
     /// Residual and Jacobian of the equilibrium at `delta`, over the current candidates.
@@ -881,16 +925,27 @@ impl ContactSim {
         self.start_placement = prev;
         let nominal = self.hole_from_nominal(base_from_tcp);
         let margin = self.params.cull_margin_m;
+        for &i in &self.candidates {
+            self.is_candidate[i] = false;
+        }
         self.candidates.clear();
         self.trial_anchors.clear();
-        for i in 0..self.points.len() {
-            self.is_candidate[i] = self.dist[i] < margin;
-            if self.is_candidate[i] {
-                self.candidates.push(i);
-                let a = self.anchors[i].unwrap_or_else(|| self.anchor_at(&prev, i));
-                self.trial_anchors.push(a);
+        for f in 0..self.feature_ranges.len() {
+            self.feature_active[f] = false;
+            if self.feature_min[f] - self.feature_slack[f] >= margin {
+                continue;
+            }
+            self.activate_feature(f);
+            for i in self.feature_ranges[f].clone() {
+                if self.dist[i] < margin {
+                    self.is_candidate[i] = true;
+                    self.candidates.push(i);
+                    let a = self.anchors[i].unwrap_or_else(|| self.anchor_at(&prev, i));
+                    self.trial_anchors.push(a);
+                }
             }
         }
+        let mut moved;
         let mut cur = std::mem::take(&mut self.states);
         let mut trial = std::mem::take(&mut self.scratch_states);
         cur.resize(self.candidates.len(), PointState::default());
@@ -943,25 +998,34 @@ impl ContactSim {
             // distances, less how far any point of the peg can have moved, bound them from
             // below; only those whose bound reaches the margin are measured again.
             let pl = self.placement(&nominal, &delta);
-            let moved = self.motion_bound(&prev, &pl);
+            moved = self.motion_bound(&prev, &pl);
             let mut added = false;
-            for i in 0..self.points.len() {
-                if self.is_candidate[i] {
-                    continue;
+            for f in 0..self.feature_ranges.len() {
+                if !self.feature_active[f] {
+                    // Still provably clear of the margin: nothing to look at.
+                    if self.feature_min[f] - self.feature_slack[f] - moved >= margin {
+                        continue;
+                    }
+                    self.activate_feature(f);
                 }
-                let bound = self.dist[i] - moved;
-                let d = if bound < margin {
-                    self.point_distance(&pl, i)
-                } else {
-                    bound
-                };
-                self.dist_scratch[i] = d;
-                if d < 0.0 {
-                    self.is_candidate[i] = true;
-                    self.candidates.push(i);
-                    let a = self.anchors[i].unwrap_or_else(|| self.anchor_at(&prev, i));
-                    self.trial_anchors.push(a);
-                    added = true;
+                for i in self.feature_ranges[f].clone() {
+                    if self.is_candidate[i] {
+                        continue;
+                    }
+                    let bound = self.dist[i] - moved;
+                    let d = if bound < margin {
+                        self.point_distance(&pl, i)
+                    } else {
+                        bound
+                    };
+                    self.dist_scratch[i] = d;
+                    if d < 0.0 {
+                        self.is_candidate[i] = true;
+                        self.candidates.push(i);
+                        let a = self.anchors[i].unwrap_or_else(|| self.anchor_at(&prev, i));
+                        self.trial_anchors.push(a);
+                        added = true;
+                    }
                 }
             }
             if !added {
@@ -988,6 +1052,7 @@ impl ContactSim {
             eval,
             iterations,
             converged,
+            moved_m: moved,
         }
     }
 
@@ -1003,8 +1068,16 @@ impl ContactSim {
             eval,
             iterations,
             converged,
+            moved_m,
         } = attempt;
-        self.anchors.iter_mut().for_each(|a| *a = None);
+        // Only points of active features can hold anchors (the others are far from contact).
+        for f in 0..self.feature_ranges.len() {
+            if self.feature_active[f] {
+                for i in self.feature_ranges[f].clone() {
+                    self.anchors[i] = None;
+                }
+            }
+        }
         self.committed.clear();
         let mut deepest: f64 = 0.0;
         for (j, &i) in self.candidates.iter().enumerate() {
@@ -1015,7 +1088,18 @@ impl ContactSim {
             }
             self.committed.push((i, st));
         }
-        std::mem::swap(&mut self.dist, &mut self.dist_scratch);
+        for f in 0..self.feature_ranges.len() {
+            if self.feature_active[f] {
+                let range = self.feature_ranges[f].clone();
+                self.dist[range.clone()].copy_from_slice(&self.dist_scratch[range.clone()]);
+                self.feature_min[f] = self.dist[range]
+                    .iter()
+                    .copied()
+                    .fold(f64::INFINITY, f64::min);
+            } else {
+                self.feature_slack[f] += moved_m;
+            }
+        }
         self.delta = delta;
         self.base_from_tcp = base_from_tcp;
         let about_origin = eval.moment_about_centre + eval.centre.cross(&eval.force);
