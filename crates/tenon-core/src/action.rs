@@ -22,7 +22,7 @@ pub const NUM_ACTIONS: usize = 33;
 /// Translation step lengths, metres (0.1, 0.5, 1 mm).
 pub const TRANSLATION_STEPS_M: [f64; 3] = [0.1e-3, 0.5e-3, 1.0e-3];
 
-/// Rotation step lengths, degrees (0.05, 0.08, 0.1 deg); see [`Action::rotation_rad`].
+/// Rotation step lengths, degrees (0.05, 0.08, 0.1 deg); [`Action::kind`] gives them in radians.
 pub const ROTATION_STEPS_DEG: [f64; 3] = [0.05, 0.08, 0.1];
 
 /// An axis of the peg frame.

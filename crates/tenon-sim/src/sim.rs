@@ -10,10 +10,12 @@
 //!
 //! A TCP motion is cut into sub-steps of at most `max_substep` (50 um / 0.01 deg by default)
 //! while anything is near contact, and advanced in one stride through free space. Each sub-step
-//! solves `-K delta + W_contact(delta) = 0` by damped Newton with a consistent (non-symmetric)
-//! friction tangent, a trust region and a backtracking line search. A sub-step that ends above the
-//! residual tolerance is counted in [`SolverStats`] and reported in its [`SubstepRecord`]: never
-//! silent.
+//! solves `-K delta + W_contact(delta) = 0` by semismooth Newton with a consistent
+//! (non-symmetric) friction tangent in a trust region: plain full steps first, a guarded variant
+//! (backtracking, relaxation, forced steps) from the best iterate if those do not converge, then
+//! halving of the sub-step. A sub-step that still ends above the residual tolerance is counted in
+//! [`SolverStats`] and reported in its [`SubstepRecord`]: never silent. `ARCHITECTURE.md` lists
+//! the stages.
 //!
 //! Inside, everything is in the hole frame (SI); poses cross the API in the robot base frame.
 
@@ -57,9 +59,10 @@ const OVERLOAD_PENETRATION_M: f64 = 50e-6;
 pub struct SolverStats {
     /// Sub-steps solved.
     pub substeps: u64,
-    /// Newton iterations over all sub-steps.
+    /// Newton iterations of the committed sub-steps (attempts discarded by halving excluded).
     pub newton_iterations: u64,
-    /// Evaluations of the contact equations (each a pass over a sub-step's points).
+    /// Evaluations of the contact equations, all attempts included (each a pass over a
+    /// sub-step's candidate points).
     pub evaluations: u64,
     /// Sub-steps that ended above the residual tolerance.
     pub unconverged_substeps: u64,
