@@ -1222,17 +1222,10 @@ impl ContactSim {
                 break;
             }
             iterations += 1;
-            let mut step = match eval.jacobian.lu().solve(&(-eval.residual)) {
-                Some(s) if s.iter().all(|v| v.is_finite()) => s,
-                // A singular tangent: fall back to the spring alone.
-                _ => self.stiffness_inverse * eval.residual,
-            };
-            let moved =
-                step.fixed_rows::<3>(0).norm() + step.fixed_rows::<3>(3).norm() * self.lever_m;
-            let scale = moved / TRUST_DISPLACEMENT_M;
-            if scale > 1.0 {
-                step /= scale;
-            }
+            // A singular tangent: fall back to the spring alone.
+            let step = self
+                .trust_limited_step(eval)
+                .unwrap_or_else(|| self.stiffness_inverse * eval.residual);
             let merit0 = eval.merit();
             // Backtracking along the Newton step; where the tangent misleads (a point switching
             // between stick and slip, or in and out of contact, inside the step), fall back to a
