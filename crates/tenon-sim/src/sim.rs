@@ -623,9 +623,13 @@ impl ContactSim {
             let mut ds = ds_contact;
             if self.committed.iter().all(|(_, st)| st.penetration_m <= 0.0) {
                 // The culled points' distances are lower bounds that shrink with every
-                // sub-step; measure them before a free-space stride is sized by them.
-                self.refresh_distances();
-                let free = (self.min_distance_m() - FREE_SAFETY_M) / sweep_per_s;
+                // sub-step; if they are too short for the rest of the move, measure them
+                // before a free-space stride is sized by them.
+                let mut free = (self.min_distance_m() - FREE_SAFETY_M) / sweep_per_s;
+                if free < 1.0 - s {
+                    self.refresh_distances();
+                    free = (self.min_distance_m() - FREE_SAFETY_M) / sweep_per_s;
+                }
                 ds = ds.max(free);
             }
             if s + ds > 1.0 - 1e-9 {
@@ -793,12 +797,8 @@ impl ContactSim {
             let anchor = self.trial_anchors[j];
             let bound = self.dist[i] - moved;
             if bound > 0.0 {
-                states[j] = PointState {
-                    penetration_m: -bound,
-                    normal_force_n: 0.0,
-                    slipping: false,
-                    anchor_after: anchor,
-                };
+                // Readers look at the other fields only when the point presses.
+                states[j].penetration_m = -bound;
                 continue;
             }
             let sp = &self.points[i];
