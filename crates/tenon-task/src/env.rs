@@ -1,0 +1,457 @@
+//! The peg-in-hole environment: reset, step, reward (eq. 3-5), termination, preprocessing
+//! (eq. 12, 14) and episode starts, on any [`Cell`].
+//!
+//! One step: the action's target pose ([`crate::motion`]) is approached by a guarded move. The
+//! TCS judges every poll: Warning stops the move where it is, Dangerous cancels it and retreats
+//! to the Latest Safe Pose (that retreat is guarded too), ten Dangerous readings in a row abort
+//! the episode. Then reward and termination are computed:
+//! - `r_gen = -0.001` per step; `r_ext = 75 (Pz_t - Pz_t+1)` with the TCP height in metres;
+//!   `r_suc = 1 - Step_f / Step_max` on success; `r_pun` the sum of the step's TCS punishments;
+//! - terminated: success (the TCP 10 mm below its start height), failure (the peg's bottom
+//!   centre more than 10 mm from the estimated hole centre in the plate's plane), or a TCS
+//!   abort; truncated: `max_steps` reached. The two are kept apart.
+//!
+//! Observation: the TCP pose relative to the estimated hole centre (`P_t = P_xyz - P'_hole`,
+//! eq. 14, metres) and its rotation relative to the start orientation (a rotation vector,
+//! radians: continuous, where the UR rotation vector of a downward tool flips sign near pi),
+//! and the F/T reading with its value at the episode start subtracted (`F_nor = F - F_start`,
+//! eq. 12: `Fx Fy Fz Mx My`). The camera image joins it with the renderer.
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+use tenon_core::pose::{Pose, rotvec_from_rotation};
+use tenon_core::{Action, Rng, UnitQuaternion, Wrench};
+
+use crate::cell::{Cell, PollAction, SimCell, SimCellConfig};
+use crate::error::TaskError;
+use crate::motion::{ActionGeometry, target_pose};
+use crate::tcs::{Decision, Level, Tcs, TcsThresholds};
+
+/// Where episodes start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StartMode {
+    /// Always the same start, `fixed_offset_mm` from the hole centre (the paper's FT, FNT).
+    Fixed,
+    /// Uniformly within `random_radius_mm` of the hole centre (the paper's RT).
+    Random,
+}
+
+/// When `F_start` of eq. 12 is taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TareMode {
+    /// At every episode start (tenon's default: sensor drift never accumulates).
+    EachEpisode,
+    /// Once, at the first episode start (the paper's procedure).
+    Once,
+}
+
+/// Task settings, with the paper's values as defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    /// Fixed or random starts. Default fixed.
+    pub start_mode: StartMode,
+    /// Start offset of the peg's bottom centre from the hole centre for fixed starts, mm, in the
+    /// plate's plane. Default `[3, 0]`: the paper's ~3 mm RGB-D error.
+    pub fixed_offset_mm: [f64; 2],
+    /// Radius of the disc random starts are drawn from, mm. Default 4 (the paper's RT).
+    pub random_radius_mm: f64,
+    /// Height of the peg's bottom above the plate at the start, mm. Default 1.
+    pub start_height_mm: f64,
+    /// Range of the error of the hole-centre estimate used for `P_nor`, mm; each episode draws
+    /// a magnitude in it and a random direction. Default `[3, 4]`, as the paper's RGB-D estimate.
+    pub hole_estimate_error_mm: [f64; 2],
+    /// Success depth: how far the TCP must go below its start, mm. Default 10.
+    pub success_depth_mm: f64,
+    /// Failure distance of the peg's bottom centre from the estimated hole centre, mm.
+    /// Default 10.
+    pub max_offset_mm: f64,
+    /// Step limit `Step_max` (truncation). Default 5000.
+    pub max_steps: u32,
+    /// When the F/T reading is zeroed. Default each episode.
+    pub tare: TareMode,
+    /// TCS thresholds.
+    pub tcs: TcsThresholds,
+    /// General per-step reward `r_gen`. Default -0.001.
+    pub step_reward: f64,
+    /// Scale of the descent reward `r_ext`, per metre. Default 75.
+    pub descent_reward_per_m: f64,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        Self {
+            start_mode: StartMode::Fixed,
+            fixed_offset_mm: [3.0, 0.0],
+            random_radius_mm: 4.0,
+            start_height_mm: 1.0,
+            hole_estimate_error_mm: [3.0, 4.0],
+            success_depth_mm: 10.0,
+            max_offset_mm: 10.0,
+            max_steps: 5000,
+            tare: TareMode::EachEpisode,
+            tcs: TcsThresholds::default(),
+            step_reward: -0.001,
+            descent_reward_per_m: 75.0,
+        }
+    }
+}
+
+impl EnvConfig {
+    fn validate(&self) -> Result<(), TaskError> {
+        let check = |field: &str, v: f64, ok: bool| {
+            if ok && v.is_finite() {
+                Ok(())
+            } else {
+                Err(TaskError::Config {
+                    field: field.into(),
+                    value: v,
+                    reason: "out of range".into(),
+                })
+            }
+        };
+        check(
+            "random_radius_mm",
+            self.random_radius_mm,
+            self.random_radius_mm >= 0.0,
+        )?;
+        check(
+            "start_height_mm",
+            self.start_height_mm,
+            self.start_height_mm > 0.0,
+        )?;
+        let [lo, hi] = self.hole_estimate_error_mm;
+        check(
+            "hole_estimate_error_mm",
+            lo,
+            lo >= 0.0 && hi >= lo && hi.is_finite(),
+        )?;
+        check(
+            "success_depth_mm",
+            self.success_depth_mm,
+            self.success_depth_mm > 0.0,
+        )?;
+        check(
+            "max_offset_mm",
+            self.max_offset_mm,
+            self.max_offset_mm > 0.0,
+        )?;
+        check("max_steps", f64::from(self.max_steps), self.max_steps > 0)?;
+        for v in self.fixed_offset_mm {
+            check("fixed_offset_mm", v, true)?;
+        }
+        self.tcs.validate()
+    }
+}
+
+/// Where the hole is and where the peg sits on the tool, as the task needs them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TaskGeometry {
+    /// Pose of the hole frame in the base frame (the true one, in the simulator; the user's
+    /// estimate, on a robot).
+    pub base_from_hole: Pose,
+    /// CBP on the TCP's z axis.
+    pub action: ActionGeometry,
+}
+
+/// What the agent sees.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Observation {
+    /// `[x, y, z]` of the TCP relative to the estimated hole centre (metres, hole frame axes),
+    /// then the rotation vector of the TCP relative to its start orientation (radians, TCP frame).
+    pub pose: [f64; 6],
+    /// `[Fx, Fy, Fz, Mx, My]` of the F/T reading less its value at the start (N, N m).
+    pub wrench: [f64; 5],
+}
+
+/// Side information of a step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepInfo {
+    /// Level of the step's last reading.
+    pub tcs_level: Level,
+    /// The step's TCS punishments, summed (`r_pun`).
+    pub penalty: f64,
+    /// The move was stopped by a Warning.
+    pub stopped: bool,
+    /// Retreats to the Latest Safe Pose during the step.
+    pub retreats: u32,
+    /// Ten Dangerous readings in a row ended the episode.
+    pub aborted: bool,
+    /// The episode ended in success.
+    pub success: bool,
+    /// Steps taken in this episode, this one included.
+    pub steps: u32,
+    /// Distance of the peg's bottom centre from the estimated hole centre in the plate's plane,
+    /// metres.
+    pub offset_m: f64,
+    /// Every poll of the step: its level, and whether it was taken while retreating.
+    pub polls: Vec<(Level, bool)>,
+}
+
+/// The result of a step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepResult {
+    /// Observation after the step.
+    pub observation: Observation,
+    /// `r_gen + r_ext + r_suc + r_pun`.
+    pub reward: f64,
+    /// The episode ended by success, failure or TCS abort.
+    pub terminated: bool,
+    /// The episode hit the step limit.
+    pub truncated: bool,
+    /// Side information.
+    pub info: StepInfo,
+}
+
+/// The peg-in-hole task on a cell.
+#[derive(Debug)]
+pub struct PegInHoleEnv<C: Cell> {
+    cell: C,
+    cfg: EnvConfig,
+    geometry: TaskGeometry,
+    tcs: Tcs,
+    running: bool,
+    steps: u32,
+    start: Pose,
+    start_height_m: f64,
+    hole_estimate_in_base: Vector3<f64>,
+    f_start: Option<Wrench>,
+}
+
+impl PegInHoleEnv<SimCell> {
+    /// The task on the built-in simulator.
+    pub fn simulated(
+        cfg: EnvConfig,
+        cell_cfg: &SimCellConfig,
+        seed: u64,
+    ) -> Result<Self, TaskError> {
+        let params = cell_cfg.sim.to_params()?;
+        let geometry = TaskGeometry {
+            base_from_hole: params.base_from_hole,
+            action: ActionGeometry {
+                z_peg_m: params.tcp_from_peg.translation_m.z,
+            },
+        };
+        // Created clear above the hole; reset places it at each episode's start.
+        let parked = start_pose(&geometry, [0.0, 0.0], 50e-3);
+        let cell = SimCell::new(cell_cfg, parked, seed)?;
+        Self::new(cell, cfg, geometry)
+    }
+}
+
+/// The TCP pose that puts the peg's bottom centre at `offset_m` from the hole centre and
+/// `height_m` above the plate, tool pointing straight down into the hole.
+fn start_pose(geometry: &TaskGeometry, offset_m: [f64; 2], height_m: f64) -> Pose {
+    let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+    let cbp = Vector3::new(offset_m[0], offset_m[1], height_m);
+    // CBP is z_peg along the TCP's z, which points down: the TCP is z_peg above CBP.
+    let tcp_in_hole = Pose::new(cbp + Vector3::new(0.0, 0.0, geometry.action.z_peg_m), down);
+    geometry.base_from_hole * tcp_in_hole
+}
+
+impl<C: Cell> PegInHoleEnv<C> {
+    /// The task on `cell`.
+    pub fn new(cell: C, cfg: EnvConfig, geometry: TaskGeometry) -> Result<Self, TaskError>
+    where
+        TaskError: From<C::Error>,
+    {
+        cfg.validate()?;
+        let start = cell.base_from_tcp();
+        let tcs = Tcs::new(cfg.tcs, start)?;
+        Ok(Self {
+            cell,
+            cfg,
+            geometry,
+            tcs,
+            running: false,
+            steps: 0,
+            start,
+            start_height_m: 0.0,
+            hole_estimate_in_base: geometry.base_from_hole.translation_m,
+            f_start: None,
+        })
+    }
+
+    /// The cell.
+    pub fn cell(&self) -> &C {
+        &self.cell
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EnvConfig {
+        &self.cfg
+    }
+
+    /// Starts an episode; everything random in it comes from `seed`.
+    pub fn reset(&mut self, seed: u64) -> Result<Observation, TaskError>
+    where
+        TaskError: From<C::Error>,
+    {
+        let mut rng = Rng::derive(seed, "episode-start");
+        let offset = match self.cfg.start_mode {
+            StartMode::Fixed => self.cfg.fixed_offset_mm.map(|v| v * 1e-3),
+            StartMode::Random => {
+                // Uniform over the disc.
+                let r = self.cfg.random_radius_mm * 1e-3 * rng.uniform().sqrt();
+                let a = rng.uniform_range(0.0, std::f64::consts::TAU);
+                [r * a.cos(), r * a.sin()]
+            }
+        };
+        let [lo, hi] = self.cfg.hole_estimate_error_mm;
+        let e = rng.uniform_range(lo, hi.max(lo + f64::EPSILON)) * 1e-3;
+        let a = rng.uniform_range(0.0, std::f64::consts::TAU);
+        let error_in_hole = Vector3::new(e * a.cos(), e * a.sin(), 0.0);
+        let hole = self.geometry.base_from_hole;
+        self.hole_estimate_in_base = hole.translation_m + hole.transform_vector(&error_in_hole);
+        self.start = start_pose(&self.geometry, offset, self.cfg.start_height_mm * 1e-3);
+        self.cell.go_to_start(&self.start)?;
+        self.start_height_m = self.height_m();
+        if self.f_start.is_none() || self.cfg.tare == TareMode::EachEpisode {
+            self.f_start = Some(self.cell.read_wrench()?);
+        }
+        self.tcs.reset(self.start);
+        self.steps = 0;
+        self.running = true;
+        let wrench = self.cell.read_wrench()?;
+        Ok(self.observe(&wrench))
+    }
+
+    fn tared(&self, w: &Wrench) -> Wrench {
+        *w - self.f_start.unwrap_or(Wrench::ZERO)
+    }
+
+    fn observe(&self, wrench: &Wrench) -> Observation {
+        let tcp = self.cell.base_from_tcp();
+        let rel = self
+            .geometry
+            .base_from_hole
+            .inverse()
+            .transform_vector(&(tcp.translation_m - self.hole_estimate_in_base));
+        let rot = rotvec_from_rotation(&(self.start.rotation.inverse() * tcp.rotation));
+        let f = self.tared(wrench).to_array();
+        Observation {
+            pose: [rel.x, rel.y, rel.z, rot.x, rot.y, rot.z],
+            wrench: [f[0], f[1], f[2], f[3], f[4]],
+        }
+    }
+
+    /// Height of the TCP above the plate (along the hole axis), metres: the paper's `P_z`.
+    fn height_m(&self) -> f64 {
+        self.geometry
+            .base_from_hole
+            .inverse()
+            .transform_point(&self.cell.base_from_tcp().translation_m)
+            .z
+    }
+
+    /// Distance of CBP from the estimated hole centre in the plate's plane, metres.
+    fn offset_m(&self) -> f64 {
+        let tcp = self.cell.base_from_tcp();
+        let cbp = tcp.transform_point(&Vector3::new(0.0, 0.0, self.geometry.action.z_peg_m));
+        let rel = self
+            .geometry
+            .base_from_hole
+            .inverse()
+            .transform_vector(&(cbp - self.hole_estimate_in_base));
+        rel.x.hypot(rel.y)
+    }
+
+    /// Takes one of the 33 actions.
+    pub fn step(&mut self, action: Action) -> Result<StepResult, TaskError>
+    where
+        TaskError: From<C::Error>,
+    {
+        if !self.running {
+            return Err(TaskError::NotRunning);
+        }
+        let z_before = self.height_m();
+        let target = target_pose(&self.cell.base_from_tcp(), action, &self.geometry.action);
+        let mut info = StepInfo {
+            tcs_level: self.tcs.last_state(),
+            penalty: 0.0,
+            stopped: false,
+            retreats: 0,
+            aborted: false,
+            success: false,
+            steps: self.steps + 1,
+            offset_m: 0.0,
+            polls: Vec::new(),
+        };
+        let f_start = self.f_start.unwrap_or(Wrench::ZERO);
+        let mut retreat = false;
+        {
+            let tcs = &mut self.tcs;
+            let info = &mut info;
+            self.cell.move_guarded(&target, &mut |pose, w| {
+                let v = tcs.assess(&(*w - f_start), pose);
+                info.penalty += v.penalty;
+                info.tcs_level = v.level;
+                info.polls.push((v.level, false));
+                match v.decision {
+                    Decision::Continue => PollAction::Continue,
+                    Decision::Stop => {
+                        info.stopped = true;
+                        PollAction::Stop
+                    }
+                    Decision::Retreat => {
+                        retreat = true;
+                        PollAction::Stop
+                    }
+                    Decision::Abort => {
+                        info.aborted = true;
+                        PollAction::Stop
+                    }
+                }
+            })?;
+        }
+        // Back to the Latest Safe Pose, judged all the way; only an abort interrupts it.
+        while retreat && !info.aborted {
+            retreat = false;
+            info.retreats += 1;
+            let safe = self.tcs.latest_safe_pose();
+            let tcs = &mut self.tcs;
+            let info = &mut info;
+            self.cell.move_guarded(&safe, &mut |pose, w| {
+                let v = tcs.assess(&(*w - f_start), pose);
+                info.penalty += v.penalty;
+                info.tcs_level = v.level;
+                info.polls.push((v.level, true));
+                if v.decision == Decision::Abort {
+                    info.aborted = true;
+                    PollAction::Stop
+                } else {
+                    PollAction::Continue
+                }
+            })?;
+        }
+        self.steps += 1;
+        info.steps = self.steps;
+        let z_after = self.height_m();
+        let depth = self.start_height_m - z_after;
+        info.offset_m = self.offset_m();
+        info.success = !info.aborted && depth >= self.cfg.success_depth_mm * 1e-3;
+        let failed = info.offset_m > self.cfg.max_offset_mm * 1e-3;
+        let terminated = info.success || failed || info.aborted;
+        let truncated = !terminated && self.steps >= self.cfg.max_steps;
+        // Eq. 3-5.
+        let mut reward = self.cfg.step_reward
+            + self.cfg.descent_reward_per_m * (z_before - z_after)
+            + info.penalty;
+        if info.success {
+            reward += 1.0 - f64::from(self.steps) / f64::from(self.cfg.max_steps);
+        }
+        if terminated || truncated {
+            self.running = false;
+        }
+        let wrench = self.cell.read_wrench()?;
+        Ok(StepResult {
+            observation: self.observe(&wrench),
+            reward,
+            terminated,
+            truncated,
+            info,
+        })
+    }
+}

@@ -1,0 +1,24 @@
+//! The error type of `tenon-task`.
+
+use thiserror::Error;
+
+/// Everything the task layer can fail with.
+#[derive(Debug, Error)]
+pub enum TaskError {
+    /// The simulator refused a configuration or failed.
+    #[error(transparent)]
+    Sim(#[from] tenon_sim::SimError),
+    /// A configuration value is out of range.
+    #[error("task config: {field} = {value} is invalid: {reason}")]
+    Config {
+        /// Field path with unit.
+        field: String,
+        /// The offending value.
+        value: f64,
+        /// What it must satisfy.
+        reason: String,
+    },
+    /// `step` was called before `reset`, or after the episode ended.
+    #[error("the episode is not running: call reset first")]
+    NotRunning,
+}

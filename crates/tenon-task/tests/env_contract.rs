@@ -1,0 +1,273 @@
+//! The environment's contract (the spirit of stable-baselines3's `check_env`), determinism, and
+//! the TCS guarding every move on the simulator.
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+use proptest::prelude::*;
+use tenon_core::{Action, Rng};
+use tenon_task::cell::SimCellConfig;
+use tenon_task::env::{EnvConfig, StartMode, StepResult};
+use tenon_task::{Cell, Level, PegInHoleEnv, TaskError};
+
+fn env(cfg: EnvConfig) -> PegInHoleEnv<tenon_task::SimCell> {
+    PegInHoleEnv::simulated(cfg, &SimCellConfig::default(), 1).unwrap()
+}
+
+fn finite(r: &StepResult) -> bool {
+    r.reward.is_finite()
+        && r.observation.pose.iter().all(|v| v.is_finite())
+        && r.observation.wrench.iter().all(|v| v.is_finite())
+}
+
+#[test]
+fn contract_holds_over_random_episodes() {
+    let mut e = env(EnvConfig {
+        start_mode: StartMode::Random,
+        max_steps: 150,
+        ..Default::default()
+    });
+    let mut rng = Rng::seed_from_u64(3);
+    for episode in 0..3 {
+        let obs = e.reset(episode).unwrap();
+        assert!(obs.pose.iter().chain(&obs.wrench).all(|v| v.is_finite()));
+        // At the start the TCP is 1 mm + z_peg above the plate and un-rotated.
+        assert!((obs.pose[2] - 0.041).abs() < 1e-9, "{:?}", obs.pose);
+        assert!(obs.pose[3..].iter().all(|v| v.abs() < 1e-12));
+        let mut steps = 0;
+        loop {
+            let r = e
+                .step(Action::new(rng.below(33) as usize).unwrap())
+                .unwrap();
+            steps += 1;
+            assert!(finite(&r));
+            assert!(!(r.terminated && r.truncated));
+            assert_eq!(r.info.steps, steps);
+            assert!(r.info.penalty <= 0.0);
+            if r.terminated || r.truncated {
+                assert!(r.truncated == (steps == 150 && !r.terminated));
+                break;
+            }
+        }
+        assert!(matches!(
+            e.step(Action::new(0).unwrap()),
+            Err(TaskError::NotRunning)
+        ));
+    }
+}
+
+#[test]
+fn same_seed_same_bits() {
+    let run = || {
+        let mut e = env(EnvConfig {
+            start_mode: StartMode::Random,
+            max_steps: 60,
+            ..Default::default()
+        });
+        let mut rng = Rng::seed_from_u64(9);
+        let mut trace = Vec::new();
+        e.reset(5).unwrap();
+        for _ in 0..60 {
+            let r = e
+                .step(Action::new(rng.below(33) as usize).unwrap())
+                .unwrap();
+            trace.push(r.reward.to_bits());
+            trace.extend(
+                r.observation
+                    .pose
+                    .iter()
+                    .chain(&r.observation.wrench)
+                    .map(|v| v.to_bits()),
+            );
+            if r.terminated || r.truncated {
+                break;
+            }
+        }
+        trace
+    };
+    assert_eq!(run(), run());
+}
+
+#[test]
+fn a_centred_peg_pushed_down_succeeds_with_the_success_reward() {
+    let mut e = env(EnvConfig {
+        fixed_offset_mm: [0.0, 0.0],
+        ..Default::default()
+    });
+    e.reset(0).unwrap();
+    let down = Action::new(14).unwrap(); // -z 1 mm
+    let mut total = 0.0;
+    for k in 1..=10 {
+        let r = e.step(down).unwrap();
+        total += r.reward;
+        assert_eq!(r.info.penalty, 0.0);
+        if k < 10 {
+            assert!(!r.terminated, "ended at step {k}");
+            assert!(
+                (r.reward - (-0.001 + 0.075)).abs() < 1e-9,
+                "step {k}: {}",
+                r.reward
+            );
+        } else {
+            assert!(r.terminated && r.info.success);
+            let expected = -0.001 + 0.075 + (1.0 - 10.0 / 5000.0);
+            assert!((r.reward - expected).abs() < 1e-9, "{}", r.reward);
+        }
+    }
+    assert!((total - (10.0 * 0.074 + 1.0 - 0.002)).abs() < 1e-9);
+}
+
+#[test]
+fn pressing_on_the_plate_is_stopped_and_never_stays_dangerous() {
+    // 3 mm off: the peg lands on the plate. Keep pushing down.
+    let mut e = env(EnvConfig::default());
+    e.reset(0).unwrap();
+    let mut saw_stop = false;
+    let mut saw_retreat = false;
+    for _ in 0..40 {
+        let r = e.step(Action::new(14).unwrap()).unwrap();
+        saw_stop |= r.info.stopped;
+        saw_retreat |= r.info.retreats > 0;
+        assert!(!r.info.aborted);
+        if r.terminated {
+            break;
+        }
+    }
+    assert!(saw_stop || saw_retreat, "the TCS never acted");
+    // The force on the sensor stays below the dangerous level at the end of every step.
+    let r = e.step(Action::new(12).unwrap()).unwrap();
+    assert_ne!(r.info.tcs_level, Level::Dangerous);
+}
+
+#[test]
+fn wandering_off_fails_and_the_step_limit_truncates() {
+    let mut e = env(EnvConfig::default());
+    e.reset(0).unwrap();
+    let mut ended = None;
+    for k in 1..=40 {
+        let r = e.step(Action::new(2).unwrap()).unwrap(); // +x 1 mm
+        if r.terminated {
+            ended = Some((k, r.info.success, r.info.offset_m));
+            break;
+        }
+    }
+    let (k, success, offset) = ended.expect("never left the 10 mm disc");
+    assert!(!success && offset > 0.01, "step {k}: offset {offset}");
+    let mut e = env(EnvConfig {
+        max_steps: 5,
+        ..Default::default()
+    });
+    e.reset(0).unwrap();
+    for k in 1..=5 {
+        let r = e.step(Action::new(15).unwrap()).unwrap(); // a small tilt
+        assert_eq!(r.truncated, k == 5);
+        assert!(!r.terminated);
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 12, .. ProptestConfig::default() })]
+    /// After any Dangerous reading of a forward move, the very next reading belongs to a
+    /// retreat (or the episode was aborted): no action sequence stays dangerous for more than
+    /// one poll before a retreat starts.
+    #[test]
+    fn dangerous_is_followed_by_a_retreat(actions in prop::collection::vec(0usize..33, 1..40), seed in 0u64..1000) {
+        // A 10 Hz sensor reads once per millimetre, so presses jump to Dangerous often.
+        let cell = SimCellConfig { poll_rate_hz: 10.0, ..SimCellConfig::default() };
+        let cfg = EnvConfig { start_mode: StartMode::Random, ..Default::default() };
+        let mut e = PegInHoleEnv::simulated(cfg, &cell, seed).unwrap();
+        e.reset(seed).unwrap();
+        for a in actions {
+            let r = e.step(Action::new(a).unwrap()).unwrap();
+            for pair in r.info.polls.windows(2) {
+                if pair[0] == (Level::Dangerous, false) {
+                    prop_assert!(pair[1].1, "a forward poll followed a dangerous one: {:?}", r.info.polls);
+                }
+            }
+            if let Some(&(Level::Dangerous, false)) = r.info.polls.last() {
+                prop_assert!(r.info.aborted, "the step ended dangerous without a retreat");
+            }
+            if r.terminated || r.truncated {
+                break;
+            }
+        }
+    }
+}
+
+#[test]
+fn a_jump_to_dangerous_retreats_to_the_latest_safe_pose() {
+    // A slow sensor (10 Hz: one reading per millimetre of travel) lets a press go from Safe to
+    // Dangerous between two readings.
+    let cell = SimCellConfig {
+        poll_rate_hz: 10.0,
+        ..SimCellConfig::default()
+    };
+    let mut e = PegInHoleEnv::simulated(EnvConfig::default(), &cell, 1).unwrap();
+    e.reset(0).unwrap();
+    let down = Action::new(14).unwrap();
+    let first = e.step(down).unwrap(); // ends touching the plate
+    assert_eq!(first.info.polls, vec![(Level::Safe, false)]);
+    let touching = e.cell().base_from_tcp();
+    let second = e.step(down).unwrap(); // 1 mm into the plate: about 20 N
+    assert_eq!(
+        second.info.polls,
+        vec![(Level::Dangerous, false), (Level::Safe, true)]
+    );
+    assert_eq!(second.info.retreats, 1);
+    assert_eq!(second.info.penalty, tenon_task::tcs::PENALTY_TO_DANGEROUS);
+    assert!(
+        (second.reward - (-0.001 - 0.003)).abs() < 1e-12,
+        "{}",
+        second.reward
+    );
+    let back = e.cell().base_from_tcp();
+    assert!(
+        back.distance_to(&touching).0 < 1e-12,
+        "not back at the latest safe pose"
+    );
+}
+
+/// The same property over a fixed sweep of random episodes, checked to be non-vacuous: the
+/// sweep must meet Dangerous readings and retreats.
+#[test]
+fn dangerous_is_followed_by_a_retreat_in_a_sweep() {
+    let cell = SimCellConfig {
+        poll_rate_hz: 10.0,
+        ..SimCellConfig::default()
+    };
+    let cfg = EnvConfig {
+        start_mode: StartMode::Random,
+        max_steps: 120,
+        ..Default::default()
+    };
+    let mut e = PegInHoleEnv::simulated(cfg, &cell, 2).unwrap();
+    let mut rng = Rng::seed_from_u64(77);
+    let (mut dangerous, mut retreats) = (0, 0);
+    for episode in 0..6 {
+        e.reset(episode).unwrap();
+        loop {
+            // Bias toward pressing down, where contact is.
+            let a = if rng.below(3) == 0 {
+                14
+            } else {
+                rng.below(33) as usize
+            };
+            let r = e.step(Action::new(a).unwrap()).unwrap();
+            retreats += r.info.retreats;
+            for (i, poll) in r.info.polls.iter().enumerate() {
+                if *poll == (Level::Dangerous, false) {
+                    dangerous += 1;
+                    match r.info.polls.get(i + 1) {
+                        Some(next) => assert!(next.1, "forward poll after a dangerous one"),
+                        None => assert!(r.info.aborted),
+                    }
+                }
+            }
+            if r.terminated || r.truncated {
+                break;
+            }
+        }
+    }
+    assert!(
+        dangerous > 0 && retreats > 0,
+        "the sweep met no danger ({dangerous}, {retreats})"
+    );
+}
