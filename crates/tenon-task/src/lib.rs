@@ -3,7 +3,7 @@
 //! Owns: turning one of the 33 actions into a target TCP pose ([`motion`]), the three-layer
 //! cushioning structure that keeps contact gentle ([`tcs`], table 2 of the paper), the cell
 //! interface a robot or the simulator implements ([`cell`]) with the simulator's cell, and the
-//! episode logic: reward, termination and observation preprocessing ([`env`]).
+//! episode logic: reward, termination and observation preprocessing ([`mod@env`]).
 //!
 //! Must not do: learning (that is `tenon-agent`), or talk to hardware directly (cells do).
 
