@@ -99,6 +99,12 @@ impl Action {
         }
     }
 
+    /// The action with index `index % 33`: infallible, for indices that are in range by
+    /// construction (a draw below 33, an arg-max over 33 values).
+    pub fn wrapping(index: usize) -> Self {
+        Action((index % NUM_ACTIONS) as u8)
+    }
+
     /// All 33 actions in index order.
     pub fn all() -> impl Iterator<Item = Action> {
         (0..NUM_ACTIONS as u8).map(Action)

@@ -284,6 +284,11 @@ impl<C: Cell> PegInHoleEnv<C> {
         &self.cfg
     }
 
+    /// Where the hole is and where the peg sits on the tool.
+    pub fn geometry(&self) -> &TaskGeometry {
+        &self.geometry
+    }
+
     /// Starts an episode; everything random in it comes from `seed`.
     pub fn reset(&mut self, seed: u64) -> Result<Observation, TaskError>
     where

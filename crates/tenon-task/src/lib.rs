@@ -3,17 +3,22 @@
 //! Owns: turning one of the 33 actions into a target TCP pose ([`motion`]), the three-layer
 //! cushioning structure that keeps contact gentle ([`tcs`], table 2 of the paper), the cell
 //! interface a robot or the simulator implements ([`cell`]) with the simulator's cell, and the
-//! episode logic: reward, termination and observation preprocessing ([`mod@env`]).
+//! episode logic: reward, termination and observation preprocessing ([`mod@env`]); the
+//! non-learned policies ([`policy`]: random, spiral search) and the paper's evaluation protocol
+//! ([`eval`]: tables 3 and 4).
 //!
 //! Must not do: learning (that is `tenon-agent`), or talk to hardware directly (cells do).
 
 pub mod cell;
 pub mod env;
 pub mod error;
+pub mod eval;
 pub mod motion;
+pub mod policy;
 pub mod tcs;
 
 pub use cell::{Cell, PollAction, SimCell};
 pub use env::{EnvConfig, Observation, PegInHoleEnv, StartMode, StepResult};
 pub use error::TaskError;
+pub use policy::{Policy, RandomPolicy, SpiralPolicy};
 pub use tcs::{Decision, Level, Tcs, TcsThresholds};

@@ -1,0 +1,52 @@
+//! `tenon eval` end to end: both tables printed in the paper's layout, episodes written out.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use std::process::Command;
+
+#[test]
+fn eval_prints_both_tables_and_writes_the_episodes() {
+    let dir = std::env::temp_dir().join(format!("tenon-eval-test-{}", std::process::id()));
+    let run = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args([
+            "eval",
+            "--policy",
+            "spiral",
+            "--episodes",
+            "2",
+            "--max-steps",
+            "400",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let out = String::from_utf8_lossy(&run.stdout);
+    for row in [
+        "| FNT | random |",
+        "| RT | spiral |",
+        "| FT | spiral |",
+        "| circular | spiral |",
+        "| rectangular | spiral |",
+    ] {
+        assert!(out.contains(row), "missing {row} in\n{out}");
+    }
+    let csv = std::fs::read_to_string(dir.join("episodes.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 5 * 2);
+    let json = std::fs::read_to_string(dir.join("report.json")).unwrap();
+    assert!(json.contains("\"table3\"") && json.contains("\"success_interval\""));
+}
+
+#[test]
+fn eval_refuses_zero_episodes() {
+    let run = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["eval", "--episodes", "0"])
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("--episodes"));
+}

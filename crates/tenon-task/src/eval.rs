@@ -1,0 +1,340 @@
+//! The paper's evaluation protocol and its tables (tables 3 and 4).
+//!
+//! Table 3 has a row per condition: FNT, an untrained agent (the random policy) from the fixed
+//! start; RT, the policy under test from random starts within 4 mm; FT, the policy from the
+//! fixed start. Table 4 compares a round and a rectangular peg (random starts). Each row
+//! reports the average episode reward (ER), successes out of attempts with a 95% Wilson
+//! interval on the rate, and the average completion steps of the successful episodes.
+
+use serde::{Deserialize, Serialize};
+
+use crate::cell::Cell;
+use crate::env::PegInHoleEnv;
+use crate::error::TaskError;
+use crate::policy::Policy;
+
+/// One evaluated episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    /// Row of the table it belongs to (`FT`, `RT`, ...).
+    pub row: String,
+    /// Policy name.
+    pub policy: String,
+    /// Episode number within the row.
+    pub episode: u32,
+    /// Seed of the episode's start and noise.
+    pub seed: u64,
+    /// Steps taken.
+    pub steps: u32,
+    /// Sum of rewards.
+    pub reward: f64,
+    /// Reached the success depth.
+    pub success: bool,
+    /// Ended by ten Dangerous readings in a row.
+    pub aborted: bool,
+    /// Ended by the step limit.
+    pub truncated: bool,
+    /// Retreats to the Latest Safe Pose over the episode.
+    pub retreats: u32,
+    /// Distance of the peg's bottom centre from the estimated hole centre at the end, mm.
+    pub final_offset_mm: f64,
+}
+
+/// Runs `episodes` episodes of `policy`; episode `i` uses seed `seed + i`.
+pub fn run_episodes<C: Cell>(
+    env: &mut PegInHoleEnv<C>,
+    policy: &mut dyn Policy,
+    row: &str,
+    episodes: u32,
+    seed: u64,
+) -> Result<Vec<EpisodeRecord>, TaskError>
+where
+    TaskError: From<C::Error>,
+{
+    let mut out = Vec::with_capacity(episodes as usize);
+    for episode in 0..episodes {
+        let s = seed.wrapping_add(u64::from(episode));
+        let mut obs = env.reset(s)?;
+        policy.reset(s);
+        let mut rec = EpisodeRecord {
+            row: row.to_owned(),
+            policy: policy.name(),
+            episode,
+            seed: s,
+            steps: 0,
+            reward: 0.0,
+            success: false,
+            aborted: false,
+            truncated: false,
+            retreats: 0,
+            final_offset_mm: 0.0,
+        };
+        loop {
+            let r = env.step(policy.act(&obs))?;
+            rec.steps = r.info.steps;
+            rec.reward += r.reward;
+            rec.retreats += r.info.retreats;
+            rec.final_offset_mm = r.info.offset_m * 1e3;
+            obs = r.observation;
+            if r.terminated || r.truncated {
+                rec.success = r.info.success;
+                rec.aborted = r.info.aborted;
+                rec.truncated = r.truncated;
+                break;
+            }
+        }
+        out.push(rec);
+    }
+    Ok(out)
+}
+
+/// A row of a table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RowSummary {
+    /// Row name.
+    pub row: String,
+    /// Policy name.
+    pub policy: String,
+    /// Episodes run.
+    pub attempts: u32,
+    /// Successful episodes.
+    pub successes: u32,
+    /// Average episode reward (ER).
+    pub mean_reward: f64,
+    /// Success rate.
+    pub success_rate: f64,
+    /// 95% Wilson interval of the success rate.
+    pub success_interval: (f64, f64),
+    /// Average steps of the successful episodes (none if no success).
+    pub mean_completion_steps: Option<f64>,
+}
+
+/// The 95% Wilson score interval of `successes` out of `n`.
+pub fn wilson_interval(successes: u32, n: u32) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 1.0);
+    }
+    let z = 1.959_963_984_540_054_f64;
+    let (n, p) = (f64::from(n), f64::from(successes) / f64::from(n));
+    let denom = 1.0 + z * z / n;
+    let centre = (p + z * z / (2.0 * n)) / denom;
+    let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / denom;
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+/// Summarises one row's episodes.
+pub fn summarize(records: &[EpisodeRecord]) -> RowSummary {
+    let attempts = records.len() as u32;
+    let successes = records.iter().filter(|r| r.success).count() as u32;
+    let mean_reward = records.iter().map(|r| r.reward).sum::<f64>() / f64::from(attempts.max(1));
+    let done: Vec<f64> = records
+        .iter()
+        .filter(|r| r.success)
+        .map(|r| f64::from(r.steps))
+        .collect();
+    RowSummary {
+        row: records.first().map_or_else(String::new, |r| r.row.clone()),
+        policy: records
+            .first()
+            .map_or_else(String::new, |r| r.policy.clone()),
+        attempts,
+        successes,
+        mean_reward,
+        success_rate: f64::from(successes) / f64::from(attempts.max(1)),
+        success_interval: wilson_interval(successes, attempts),
+        mean_completion_steps: (!done.is_empty())
+            .then(|| done.iter().sum::<f64>() / done.len() as f64),
+    }
+}
+
+/// Table 3 in the paper's layout, with the Wilson interval added.
+pub fn format_table3(rows: &[RowSummary]) -> String {
+    let mut s = String::from(
+        "| Condition | Policy | ER | Successes/Attempts | Success rate (95% CI) | Completion steps |\n|---|---|---:|---:|---:|---:|\n",
+    );
+    for r in rows {
+        s.push_str(&format!(
+            "| {} | {} | {:.4} | {}/{} | {:.1}% ({:.1}-{:.1}%) | {} |\n",
+            r.row,
+            r.policy,
+            r.mean_reward,
+            r.successes,
+            r.attempts,
+            100.0 * r.success_rate,
+            100.0 * r.success_interval.0,
+            100.0 * r.success_interval.1,
+            r.mean_completion_steps
+                .map_or_else(|| "-".to_owned(), |v| format!("{v:.1}")),
+        ));
+    }
+    s
+}
+
+/// Table 4 in the paper's layout (episode reward and completion steps per peg), with the
+/// success counts added.
+pub fn format_table4(rows: &[RowSummary]) -> String {
+    let mut s = String::from(
+        "| Peg | Policy | ER | Completion steps | Successes/Attempts |\n|---|---|---:|---:|---:|\n",
+    );
+    for r in rows {
+        s.push_str(&format!(
+            "| {} | {} | {:.4} | {} | {}/{} |\n",
+            r.row,
+            r.policy,
+            r.mean_reward,
+            r.mean_completion_steps
+                .map_or_else(|| "-".to_owned(), |v| format!("{v:.2}")),
+            r.successes,
+            r.attempts,
+        ));
+    }
+    s
+}
+
+/// The per-episode records as CSV.
+pub fn records_csv(records: &[EpisodeRecord]) -> String {
+    let mut s = String::from(
+        "row,policy,episode,seed,steps,reward,success,aborted,truncated,retreats,final_offset_mm\n",
+    );
+    for r in records {
+        s.push_str(&format!(
+            "{},{},{},{},{},{:.6},{},{},{},{},{:.4}\n",
+            r.row,
+            r.policy,
+            r.episode,
+            r.seed,
+            r.steps,
+            r.reward,
+            u8::from(r.success),
+            u8::from(r.aborted),
+            u8::from(r.truncated),
+            r.retreats,
+            r.final_offset_mm
+        ));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wilson_matches_known_values() {
+        // 23/24: the paper's RT row. Reference values from the closed form.
+        let (lo, hi) = wilson_interval(23, 24);
+        assert!(
+            (lo - 0.7976).abs() < 1e-3 && (hi - 0.9926).abs() < 1e-3,
+            "{lo} {hi}"
+        );
+        let (lo, hi) = wilson_interval(0, 24);
+        assert!(lo.abs() < 1e-12 && (hi - 0.1380).abs() < 1e-3, "{lo} {hi}");
+        assert_eq!(wilson_interval(0, 0), (0.0, 1.0));
+    }
+
+    #[test]
+    fn summary_counts_completion_steps_of_successes_only() {
+        let rec = |success, steps, reward| EpisodeRecord {
+            row: "FT".into(),
+            policy: "p".into(),
+            episode: 0,
+            seed: 0,
+            steps,
+            reward,
+            success,
+            aborted: false,
+            truncated: !success,
+            retreats: 0,
+            final_offset_mm: 0.0,
+        };
+        let s = summarize(&[
+            rec(true, 10, 1.0),
+            rec(false, 5000, -5.0),
+            rec(true, 30, 1.5),
+        ]);
+        assert_eq!((s.successes, s.attempts), (2, 3));
+        assert_eq!(s.mean_completion_steps, Some(20.0));
+        assert!((s.mean_reward - (-2.5 / 3.0)).abs() < 1e-12);
+        assert!(format_table3(std::slice::from_ref(&s)).contains("| FT | p | -0.8333 | 2/3 |"));
+        assert!(format_table4(&[s]).contains("| 20.00 | 2/3 |"));
+    }
+}
+
+/// Tables 3 and 4 of the paper for one policy, with every episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ProtocolReport {
+    /// Rows FNT, RT, FT.
+    pub table3: Vec<RowSummary>,
+    /// Rows circular, rectangular.
+    pub table4: Vec<RowSummary>,
+    /// Every episode of every row.
+    pub records: Vec<EpisodeRecord>,
+}
+
+/// Runs the paper's protocol on the simulator: table 3 (FNT with the random policy, which is
+/// what an untrained agent does, and RT and FT with `make_policy`'s policy) on the configured
+/// peg, and table 4 (random starts) on a round and a rectangular peg. `episodes` per row; row
+/// `k` uses seeds from `seed + 1000 k`.
+pub fn paper_protocol(
+    env_cfg: &crate::env::EnvConfig,
+    cell_cfg: &crate::cell::SimCellConfig,
+    make_policy: &dyn Fn(&crate::env::TaskGeometry) -> Box<dyn Policy>,
+    episodes: u32,
+    seed: u64,
+) -> Result<ProtocolReport, TaskError> {
+    use crate::env::StartMode;
+    use tenon_core::geometry::ShapeKind;
+    let mut records = Vec::new();
+    let mut run = |row: &str,
+                   k: u64,
+                   mode: StartMode,
+                   shape: Option<ShapeKind>,
+                   untrained: bool|
+     -> Result<RowSummary, TaskError> {
+        let cfg = crate::env::EnvConfig {
+            start_mode: mode,
+            ..env_cfg.clone()
+        };
+        let mut cell = cell_cfg.clone();
+        if let Some(shape) = shape {
+            cell.sim.geometry.shape = shape;
+        }
+        let row_seed = seed.wrapping_add(1000 * k);
+        let mut env = PegInHoleEnv::simulated(cfg, &cell, row_seed)?;
+        let mut policy: Box<dyn Policy> = if untrained {
+            Box::new(crate::policy::RandomPolicy::default())
+        } else {
+            make_policy(env.geometry())
+        };
+        let rows = run_episodes(&mut env, policy.as_mut(), row, episodes, row_seed)?;
+        let summary = summarize(&rows);
+        records.extend(rows);
+        Ok(summary)
+    };
+    let table3 = vec![
+        run("FNT", 0, StartMode::Fixed, None, true)?,
+        run("RT", 1, StartMode::Random, None, false)?,
+        run("FT", 2, StartMode::Fixed, None, false)?,
+    ];
+    let table4 = vec![
+        run(
+            "circular",
+            3,
+            StartMode::Random,
+            Some(ShapeKind::Round),
+            false,
+        )?,
+        run(
+            "rectangular",
+            4,
+            StartMode::Random,
+            Some(ShapeKind::Rectangular),
+            false,
+        )?,
+    ];
+    Ok(ProtocolReport {
+        table3,
+        table4,
+        records,
+    })
+}

@@ -1,0 +1,192 @@
+//! Policies that are not learned: the random policy (what an untrained agent does) and the
+//! classical contact-model strategy a user would pick instead of learning, a spiral search.
+//!
+//! Both act through the same environment, action set and TCS as the agent.
+
+use tenon_core::{Action, Rng};
+
+use crate::env::Observation;
+
+/// Anything that picks actions from observations.
+pub trait Policy {
+    /// Called at every episode start.
+    fn reset(&mut self, seed: u64);
+    /// The next action.
+    fn act(&mut self, observation: &Observation) -> Action;
+    /// A short name for tables.
+    fn name(&self) -> String;
+}
+
+/// Uniform over the 33 actions.
+#[derive(Debug, Clone)]
+pub struct RandomPolicy {
+    rng: Rng,
+}
+
+impl Default for RandomPolicy {
+    fn default() -> Self {
+        Self {
+            rng: Rng::seed_from_u64(0),
+        }
+    }
+}
+
+impl Policy for RandomPolicy {
+    fn reset(&mut self, seed: u64) {
+        self.rng = Rng::derive(seed, "random-policy");
+    }
+
+    fn act(&mut self, _: &Observation) -> Action {
+        Action::wrapping(self.rng.below(33) as usize)
+    }
+
+    fn name(&self) -> String {
+        "random".into()
+    }
+}
+
+/// Spiral search: find the plate in small steps, then sweep an Archimedean spiral around the
+/// start while pressing lightly; where the plate gives way under the peg (it has slipped over
+/// the chamfer) or the contact pushes it sideways (an edge of the hole), follow the push and go
+/// down. Moves only by the 33 actions, under the TCS like the agent.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SpiralPolicy {
+    /// Distance between the spiral's turns, metres. Default 0.8 mm: below the 1 mm chamfer's
+    /// capture width, so no hole position is skipped.
+    pub pitch_m: f64,
+    /// Arc length per lateral step, metres. Default 0.5 mm.
+    pub step_m: f64,
+    /// Pressing force that counts as touching the plate, N. Default 1 (one 0.1 mm step of the
+    /// default compliance is 2 N; the TCS warns at 5 N).
+    pub touch_force_n: f64,
+    /// Lateral force that says an edge of the hole is pushing the peg, N. Default 1.5.
+    pub edge_force_n: f64,
+    /// Descent below the plate's height that says the peg has dropped into the chamfer or the
+    /// bore, metres. Default 0.3 mm.
+    pub drop_depth_m: f64,
+    /// Height of the TCP above the plate when the peg's bottom touches it (`z_peg` for a tool
+    /// pointing down), metres, if the cell knows the plate's height; otherwise the policy
+    /// learns it from the first touch. Default unknown.
+    pub plate_tcp_height_m: Option<f64>,
+    state: SpiralState,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct SpiralState {
+    angle_rad: f64,
+    origin: Option<[f64; 2]>,
+    surface_z: Option<f64>,
+    inserting: bool,
+}
+
+const FRESH: SpiralState = SpiralState {
+    angle_rad: 0.0,
+    origin: None,
+    surface_z: None,
+    inserting: false,
+};
+
+impl Default for SpiralPolicy {
+    fn default() -> Self {
+        Self {
+            pitch_m: 0.8e-3,
+            step_m: 0.5e-3,
+            touch_force_n: 1.0,
+            edge_force_n: 1.5,
+            drop_depth_m: 0.3e-3,
+            plate_tcp_height_m: None,
+            state: FRESH,
+        }
+    }
+}
+
+/// The translation action `3 * direction + size` (see `tenon_core::action`).
+fn translate(direction: usize, size: usize) -> Action {
+    Action::wrapping(3 * direction + size)
+}
+
+const PLUS_X: usize = 0;
+const MINUS_X: usize = 1;
+const PLUS_Y: usize = 2;
+const MINUS_Y: usize = 3;
+const DOWN: usize = 4;
+
+/// The smallest step toward `(dx, dy)` (action frame) along its larger component.
+fn toward(dx: f64, dy: f64, size: usize) -> Action {
+    if dx.abs() >= dy.abs() {
+        translate(if dx >= 0.0 { PLUS_X } else { MINUS_X }, size)
+    } else {
+        translate(if dy >= 0.0 { PLUS_Y } else { MINUS_Y }, size)
+    }
+}
+
+impl SpiralPolicy {
+    /// A spiral search that knows where the plate is: the TCP height above the plate at which
+    /// the peg's bottom touches it.
+    pub fn with_plate_height(plate_tcp_height_m: f64) -> Self {
+        Self {
+            plate_tcp_height_m: Some(plate_tcp_height_m),
+            ..Self::default()
+        }
+    }
+
+    fn spiral_step(&mut self, x: f64, y: f64, origin: [f64; 2]) -> Action {
+        // Next point of r = pitch * angle / (2 pi), one step of arc length ahead.
+        let r_now = self.pitch_m * self.state.angle_rad / std::f64::consts::TAU;
+        self.state.angle_rad += self.step_m / r_now.max(self.step_m);
+        let r = self.pitch_m * self.state.angle_rad / std::f64::consts::TAU;
+        let (dx, dy) = (
+            origin[0] + r * self.state.angle_rad.cos() - x,
+            origin[1] + r * self.state.angle_rad.sin() - y,
+        );
+        let error = dx.abs().max(dy.abs());
+        let size = if error >= 0.75e-3 {
+            2
+        } else if error >= 0.3e-3 {
+            1
+        } else {
+            0
+        };
+        toward(dx, dy, size)
+    }
+}
+
+impl Policy for SpiralPolicy {
+    fn reset(&mut self, _seed: u64) {
+        self.state = FRESH;
+    }
+
+    fn act(&mut self, obs: &Observation) -> Action {
+        let [x, y, z] = [obs.pose[0], obs.pose[1], obs.pose[2]];
+        let origin = *self.state.origin.get_or_insert([x, y]);
+        // Pressing on the plate pushes the peg up: a negative Fz in the tool-down sensor frame.
+        // The sensor's y axis is the action frame's -y.
+        let press = -obs.wrench[2];
+        let (fx, fy) = (obs.wrench[0], -obs.wrench[1]);
+        let touching = press >= self.touch_force_n;
+        if touching {
+            self.state.surface_z = Some(self.state.surface_z.map_or(z, |s: f64| s.max(z)));
+        }
+        let plate = self.plate_tcp_height_m.or(self.state.surface_z);
+        if plate.is_some_and(|surface| z < surface - self.drop_depth_m) {
+            self.state.inserting = true;
+        }
+        // An edge pushes the peg sideways: follow the push, toward the hole's axis.
+        if touching && fx.hypot(fy) >= self.edge_force_n {
+            return toward(fx, fy, 0);
+        }
+        if self.state.inserting {
+            return translate(DOWN, if touching { 0 } else { 2 });
+        }
+        if !touching {
+            // Find (or keep) the plate in the smallest steps: 2 N apart at the default
+            // compliance, well below the TCS warning level.
+            return translate(DOWN, 0);
+        }
+        self.spiral_step(x, y, origin)
+    }
+
+    fn name(&self) -> String {
+        "spiral".into()
+    }
+}

@@ -1,0 +1,63 @@
+//! The baselines through the environment and the TCS: the spiral search finds and inserts the
+//! round peg from the paper's 3 mm fixed start; the random policy does not.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use tenon_task::cell::SimCellConfig;
+use tenon_task::env::{EnvConfig, StartMode};
+use tenon_task::eval::{run_episodes, summarize};
+use tenon_task::{PegInHoleEnv, RandomPolicy, SpiralPolicy};
+
+#[test]
+fn spiral_search_inserts_from_the_fixed_and_random_starts() {
+    for mode in [StartMode::Fixed, StartMode::Random] {
+        let cfg = EnvConfig {
+            start_mode: mode,
+            ..Default::default()
+        };
+        let mut env = PegInHoleEnv::simulated(cfg, &SimCellConfig::default(), 3).unwrap();
+        let mut spiral = SpiralPolicy::with_plate_height(env.geometry().action.z_peg_m);
+        let records = run_episodes(&mut env, &mut spiral, "row", 4, 100).unwrap();
+        let s = summarize(&records);
+        assert_eq!(s.successes, 4, "{mode:?}: {records:?}");
+        assert!(records.iter().all(|r| !r.aborted));
+        assert!(s.mean_completion_steps.unwrap() < 400.0, "{s:?}");
+        assert!(s.mean_reward > 0.5, "{s:?}");
+    }
+}
+
+#[test]
+fn random_policy_rarely_succeeds() {
+    let cfg = EnvConfig {
+        max_steps: 400,
+        ..Default::default()
+    };
+    let mut env = PegInHoleEnv::simulated(cfg, &SimCellConfig::default(), 3).unwrap();
+    let records = run_episodes(&mut env, &mut RandomPolicy::default(), "FNT", 3, 7).unwrap();
+    assert_eq!(summarize(&records).successes, 0, "{records:?}");
+}
+
+#[test]
+fn the_paper_protocol_fills_both_tables() {
+    use tenon_task::eval::{format_table3, format_table4, paper_protocol};
+    let cfg = EnvConfig {
+        max_steps: 300,
+        ..Default::default()
+    };
+    let make = |g: &tenon_task::env::TaskGeometry| -> Box<dyn tenon_task::Policy> {
+        Box::new(SpiralPolicy::with_plate_height(g.action.z_peg_m))
+    };
+    let report = paper_protocol(&cfg, &SimCellConfig::default(), &make, 2, 5).unwrap();
+    let rows: Vec<&str> = report
+        .table3
+        .iter()
+        .chain(&report.table4)
+        .map(|r| r.row.as_str())
+        .collect();
+    assert_eq!(rows, ["FNT", "RT", "FT", "circular", "rectangular"]);
+    assert_eq!(report.records.len(), 10);
+    assert_eq!(report.table3[0].policy, "random");
+    assert_eq!(report.table3[2].policy, "spiral");
+    assert_eq!(report.table3[2].successes, 2, "{:?}", report.table3[2]);
+    assert!(format_table3(&report.table3).contains("| FT | spiral |"));
+    assert!(format_table4(&report.table4).contains("| rectangular | spiral |"));
+}
