@@ -5,7 +5,8 @@
 //! TCS guards every move. The simulator's cell ([`SimCell`]) runs the contact simulator and the
 //! F/T sensor model; the UR cell (its own issue) does the same over RTDE.
 
-use tenon_core::{Pose, Wrench};
+use serde::{Deserialize, Serialize};
+use tenon_core::{Pose, Rng, Wrench};
 use tenon_sim::{ContactSim, FtSensor, FtSensorConfig, SimConfig, SimError};
 
 /// What a poll callback tells the moving robot.
@@ -40,6 +41,114 @@ pub trait Cell {
 
     /// One F/T reading at the current pose, sensor frame.
     fn read_wrench(&mut self) -> Result<Wrench, Self::Error>;
+
+    /// Called before each episode with that episode's random stream: a simulated cell draws
+    /// its domain randomisation (friction, stiffness, sensor noise, grasp error) here. A real
+    /// cell has nothing to draw; the default does nothing.
+    fn begin_episode(
+        &mut self,
+        _rng: &mut Rng,
+        _randomization: &Randomization,
+    ) -> Result<(), Self::Error> {
+        Ok(())
+    }
+}
+
+/// Domain randomisation of a simulated cell, drawn anew for every episode. Every range is
+/// `[low, high]` of a uniform draw; `None` keeps the configured value.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Randomization {
+    /// Coulomb friction coefficient. Default none.
+    pub friction: Option<[f64; 2]>,
+    /// Factor on the whole compliance stiffness. Default none.
+    pub stiffness_scale: Option<[f64; 2]>,
+    /// Factor on the sensor's noise, bias and drift. Default none.
+    pub sensor_noise_scale: Option<[f64; 2]>,
+    /// Grasp error: offset of the peg in the gripper, uniform in a disc of this radius in the
+    /// TCP's x-y plane, mm. Default 0.
+    pub grasp_offset_mm: f64,
+    /// Grasp error: tilt of the peg in the gripper, uniform in magnitude up to this, about a
+    /// random horizontal axis, degrees. Default 0.
+    pub grasp_tilt_deg: f64,
+}
+
+fn draw(rng: &mut Rng, range: Option<[f64; 2]>, base: f64) -> f64 {
+    match range {
+        Some([lo, hi]) => rng.uniform_range(lo, hi.max(lo)),
+        None => base,
+    }
+}
+
+impl Randomization {
+    /// Checks the ranges.
+    pub fn validate(&self) -> Result<(), SimError> {
+        let ranges = [
+            ("friction", self.friction),
+            ("stiffness_scale", self.stiffness_scale),
+            ("sensor_noise_scale", self.sensor_noise_scale),
+        ];
+        for (name, r) in ranges {
+            if let Some([lo, hi]) = r {
+                if !(lo.is_finite() && hi.is_finite() && lo >= 0.0 && hi >= lo) {
+                    return Err(SimError::Config {
+                        field: format!("randomization.{name}"),
+                        value: lo,
+                        reason: format!("needs 0 <= low <= high, got [{lo}, {hi}]"),
+                    });
+                }
+            }
+        }
+        for (name, v) in [
+            ("grasp_offset_mm", self.grasp_offset_mm),
+            ("grasp_tilt_deg", self.grasp_tilt_deg),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(SimError::Config {
+                    field: format!("randomization.{name}"),
+                    value: v,
+                    reason: "must be >= 0".into(),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// A copy of `base` with this episode's draws applied.
+    pub fn apply(&self, base: &SimCellConfig, rng: &mut Rng) -> SimCellConfig {
+        let mut cfg = base.clone();
+        cfg.sim.contact.friction = draw(rng, self.friction, base.sim.contact.friction);
+        let k = draw(rng, self.stiffness_scale, 1.0);
+        let c = &mut cfg.sim.compliance;
+        c.lateral_n_per_mm *= k;
+        c.axial_n_per_mm *= k;
+        c.tilt_nm_per_rad *= k;
+        c.twist_nm_per_rad *= k;
+        if let Some(m) = c.matrix_si.as_mut() {
+            m.iter_mut().flatten().for_each(|v| *v *= k);
+        }
+        let noise = draw(rng, self.sensor_noise_scale, 1.0);
+        let s = &mut cfg.sensor;
+        for v in [
+            &mut s.noise_force_n,
+            &mut s.noise_torque_nm,
+            &mut s.bias_force_n,
+            &mut s.bias_torque_nm,
+            &mut s.drift_force_n_per_sqrt_s,
+            &mut s.drift_torque_nm_per_sqrt_s,
+        ] {
+            *v *= noise;
+        }
+        let r = self.grasp_offset_mm * rng.uniform().sqrt();
+        let a = rng.uniform_range(0.0, std::f64::consts::TAU);
+        cfg.sim.grasp.offset_mm[0] += r * a.cos();
+        cfg.sim.grasp.offset_mm[1] += r * a.sin();
+        let tilt = self.grasp_tilt_deg * rng.uniform();
+        let axis = rng.uniform_range(0.0, std::f64::consts::TAU);
+        cfg.sim.grasp.tilt_rpy_deg[0] += tilt * axis.cos();
+        cfg.sim.grasp.tilt_rpy_deg[1] += tilt * axis.sin();
+        cfg
+    }
 }
 
 /// Settings of the simulated cell.
@@ -66,6 +175,7 @@ impl Default for SimCellConfig {
 /// The simulator as a cell: a [`ContactSim`] and an [`FtSensor`] polled at a fixed rate.
 #[derive(Debug, Clone)]
 pub struct SimCell {
+    cfg: SimCellConfig,
     sim: ContactSim,
     sensor: FtSensor,
     poll_linear_m: f64,
@@ -90,6 +200,7 @@ impl SimCell {
         let sim = ContactSim::new(params, base_from_tcp)?;
         let sensor = FtSensor::new(&cfg.sensor, seed)?;
         Ok(Self {
+            cfg: cfg.clone(),
             sim,
             sensor,
             poll_linear_m,
@@ -153,5 +264,23 @@ impl Cell for SimCell {
 
     fn read_wrench(&mut self) -> Result<Wrench, SimError> {
         Ok(self.reading(0.01))
+    }
+
+    fn begin_episode(
+        &mut self,
+        rng: &mut Rng,
+        randomization: &Randomization,
+    ) -> Result<(), SimError> {
+        if *randomization == Randomization::default() {
+            return Ok(());
+        }
+        randomization.validate()?;
+        let cfg = randomization.apply(&self.cfg, rng);
+        let here = self.sim.base_from_tcp();
+        let base = self.cfg.clone();
+        *self = SimCell::new(&cfg, here, rng.next_u64())?;
+        // Keep the unperturbed configuration as the base of the next episode's draws.
+        self.cfg = base;
+        Ok(())
     }
 }

@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use tenon_core::pose::{Pose, rotvec_from_rotation};
 use tenon_core::{Action, Rng, UnitQuaternion, Wrench};
 
-use crate::cell::{Cell, PollAction, SimCell, SimCellConfig};
+use crate::cell::{Cell, PollAction, Randomization, SimCell, SimCellConfig};
 use crate::error::TaskError;
 use crate::motion::{ActionGeometry, target_pose};
 use crate::tcs::{Decision, Level, Tcs, TcsThresholds};
@@ -78,6 +78,8 @@ pub struct EnvConfig {
     pub step_reward: f64,
     /// Scale of the descent reward `r_ext`, per metre. Default 75.
     pub descent_reward_per_m: f64,
+    /// Domain randomisation drawn for every episode (simulated cells only). Default none.
+    pub randomization: Randomization,
 }
 
 impl Default for EnvConfig {
@@ -95,6 +97,7 @@ impl Default for EnvConfig {
             tcs: TcsThresholds::default(),
             step_reward: -0.001,
             descent_reward_per_m: 75.0,
+            randomization: Randomization::default(),
         }
     }
 }
@@ -142,6 +145,7 @@ impl EnvConfig {
         for v in self.fixed_offset_mm {
             check("fixed_offset_mm", v, true)?;
         }
+        self.randomization.validate()?;
         self.tcs.validate()
     }
 }
@@ -311,6 +315,9 @@ impl<C: Cell> PegInHoleEnv<C> {
         let hole = self.geometry.base_from_hole;
         self.hole_estimate_in_base = hole.translation_m + hole.transform_vector(&error_in_hole);
         self.start = start_pose(&self.geometry, offset, self.cfg.start_height_mm * 1e-3);
+        let mut physics = Rng::derive(seed, "randomization");
+        self.cell
+            .begin_episode(&mut physics, &self.cfg.randomization)?;
         self.cell.go_to_start(&self.start)?;
         self.start_height_m = self.height_m();
         if self.f_start.is_none() || self.cfg.tare == TareMode::EachEpisode {

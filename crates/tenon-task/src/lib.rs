@@ -17,7 +17,7 @@ pub mod motion;
 pub mod policy;
 pub mod tcs;
 
-pub use cell::{Cell, PollAction, SimCell};
+pub use cell::{Cell, PollAction, Randomization, SimCell};
 pub use env::{EnvConfig, Observation, PegInHoleEnv, StartMode, StepResult};
 pub use error::TaskError;
 pub use policy::{Policy, RandomPolicy, SpiralPolicy};

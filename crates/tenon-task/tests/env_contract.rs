@@ -271,3 +271,53 @@ fn dangerous_is_followed_by_a_retreat_in_a_sweep() {
         "the sweep met no danger ({dangerous}, {retreats})"
     );
 }
+
+#[test]
+fn randomisation_is_seeded_and_changes_the_physics() {
+    use tenon_task::Randomization;
+    let randomization = Randomization {
+        friction: Some([0.1, 0.5]),
+        stiffness_scale: Some([0.5, 2.0]),
+        sensor_noise_scale: Some([0.5, 2.0]),
+        grasp_offset_mm: 0.2,
+        grasp_tilt_deg: 0.3,
+    };
+    let cfg = EnvConfig {
+        randomization,
+        ..Default::default()
+    };
+    let press = |seed: u64| {
+        let mut e = PegInHoleEnv::simulated(cfg.clone(), &SimCellConfig::default(), 1).unwrap();
+        e.reset(seed).unwrap();
+        let mut forces = Vec::new();
+        for _ in 0..14 {
+            let r = e.step(Action::new(12).unwrap()).unwrap(); // -z 0.1 mm
+            forces.push(r.observation.wrench[2]);
+        }
+        (e.cell().sim().params().friction, forces)
+    };
+    let (mu_a, fa) = press(1);
+    let (mu_a2, fa2) = press(1);
+    let (mu_b, fb) = press(2);
+    assert_eq!(
+        (
+            mu_a.to_bits(),
+            fa.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        ),
+        (
+            mu_a2.to_bits(),
+            fa2.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        )
+    );
+    assert!((0.1..=0.5).contains(&mu_a) && (0.1..=0.5).contains(&mu_b));
+    assert_ne!(mu_a, mu_b);
+    assert_ne!(fa, fb);
+    let bad = EnvConfig {
+        randomization: Randomization {
+            friction: Some([0.5, 0.1]),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    assert!(PegInHoleEnv::simulated(bad, &SimCellConfig::default(), 1).is_err());
+}
