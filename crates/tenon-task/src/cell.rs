@@ -89,14 +89,14 @@ impl Randomization {
             ("sensor_noise_scale", self.sensor_noise_scale),
         ];
         for (name, r) in ranges {
-            if let Some([lo, hi]) = r {
-                if !(lo.is_finite() && hi.is_finite() && lo >= 0.0 && hi >= lo) {
-                    return Err(SimError::Config {
-                        field: format!("randomization.{name}"),
-                        value: lo,
-                        reason: format!("needs 0 <= low <= high, got [{lo}, {hi}]"),
-                    });
-                }
+            if let Some([lo, hi]) = r
+                && !(lo.is_finite() && hi.is_finite() && lo >= 0.0 && hi >= lo)
+            {
+                return Err(SimError::Config {
+                    field: format!("randomization.{name}"),
+                    value: lo,
+                    reason: format!("needs 0 <= low <= high, got [{lo}, {hi}]"),
+                });
             }
         }
         for (name, v) in [
