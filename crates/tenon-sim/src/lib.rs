@@ -9,9 +9,11 @@
 //! Deterministic: no hidden randomness, no threads, no hash-map iteration; the sensor's noise
 //! comes from a seeded [`tenon_core::Rng`].
 
+pub mod camera;
 pub mod config;
 pub mod error;
 pub mod features;
+pub mod png;
 pub mod scenario;
 pub mod sensor;
 pub mod shapes;

@@ -1,0 +1,38 @@
+//! `cargo bench -p tenon-sim --bench camera`: 100x100 agent frames per second, single thread.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use std::time::Instant;
+
+use nalgebra::Vector3;
+use tenon_core::Pose;
+use tenon_sim::camera::{Camera, CameraConfig};
+use tenon_sim::{ContactSim, SimConfig};
+
+fn main() {
+    println!(
+        "| peg tip offset from the hole | frames/s (100x100, noise and blur on) | black pixels |"
+    );
+    println!("|---|---:|---:|");
+    for (name, x, y) in [
+        ("centred, 1 mm above", 0.0, 0.0),
+        ("3 mm aside", 3.0, 0.0),
+        ("4 mm toward the camera", 0.0, 4.0),
+    ] {
+        let params = SimConfig::default().to_params().unwrap();
+        let down =
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let sim =
+            ContactSim::new(params, Pose::new(Vector3::new(x, y, 41.0) * 1e-3, down)).unwrap();
+        let mut cam = Camera::new(&CameraConfig::default(), &sim, 1).unwrap();
+        let n = 300;
+        let start = Instant::now();
+        let mut black = 0;
+        for _ in 0..n {
+            black = cam.render_roi(&sim).black_pixels();
+        }
+        println!(
+            "| {name} | {:.0} | {black} |",
+            n as f64 / start.elapsed().as_secs_f64()
+        );
+    }
+}

@@ -1,0 +1,873 @@
+//! The eye-in-hand camera: a pinhole camera fixed to the gripper, ray casting the plate with its
+//! hole, the peg and the gripper's three fingers.
+//!
+//! Surfaces are smooth gray metal as the paper describes them: a little diffuse light from a
+//! ring light around the lens, a specular glint, and a reflection of the room (bright overhead,
+//! dark below). No markers. Inside the hole the walls fall into shadow with depth, and a through
+//! hole shows black below. Because the camera looks from one side, a peg offset toward the
+//! camera hides the hole: the paper's blind spot, which AASM works around.
+//!
+//! The agent sees a 100x100 grayscale crop. The crop's region of interest (ROI) is given by four
+//! points in the full frame. [`Camera::render_roi`] casts one ray through each output pixel's
+//! position inside that quadrilateral (what cropping the full frame there would sample), then
+//! applies the seeded exposure, noise and blur, and quantises to `u8`. [`Camera::render_full`]
+//! renders the whole frame, for `tenon render`.
+
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use serde::{Deserialize, Serialize};
+use tenon_core::geometry::{HoleDepth, HoleShape, PegShape};
+use tenon_core::{Pose, Rng};
+
+use crate::error::SimError;
+use crate::sim::ContactSim;
+
+/// Side of the square image the agent sees, pixels.
+pub const ROI_SIZE: usize = 100;
+
+/// Intensity (0-255) below which a pixel counts as black (the hole) for AASM: 40, about a
+/// sixth of full scale. Lit metal reads above 60 with the default exposure.
+pub const BLACK_LEVEL: u8 = 40;
+
+/// Camera settings, in millimetres, degrees and pixels.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraConfig {
+    /// Full frame width and height, pixels. Default `[640, 480]`.
+    pub resolution_px: [u32; 2],
+    /// Focal length, pixels (both axes). Default 560 (about 60 deg horizontal field of view).
+    pub focal_px: f64,
+    /// Camera position in the TCP frame, mm. Default `[0, -55, 5]`: beside the gripper.
+    pub position_in_tcp_mm: [f64; 3],
+    /// Point the optical axis passes through, TCP frame, mm. Default `[0, 0, 45]`: just below
+    /// the peg's tip (the TCP's z points down the tool).
+    pub look_at_in_tcp_mm: [f64; 3],
+    /// The four ROI corners in the full frame (pixels, clockwise from top left); absent: the
+    /// projection of a 30 mm square around the peg's tip on the plate at the start height.
+    pub roi_px: Option<[[f64; 2]; 4]>,
+    /// Half-range of the per-episode exposure gain: the gain is drawn in `1 +- this`. Default 0.15.
+    pub exposure_jitter: f64,
+    /// Standard deviation of per-pixel noise, in full-scale units. Default 0.01.
+    pub noise: f64,
+    /// Standard deviation of the Gaussian blur of the crop, pixels; 0 turns it off. Default 0.6.
+    pub blur_px: f64,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self {
+            resolution_px: [640, 480],
+            focal_px: 560.0,
+            position_in_tcp_mm: [0.0, -55.0, 5.0],
+            look_at_in_tcp_mm: [0.0, 0.0, 45.0],
+            roi_px: None,
+            exposure_jitter: 0.15,
+            noise: 0.01,
+            blur_px: 0.6,
+        }
+    }
+}
+
+/// A grayscale image, row-major, `u8`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct GrayImage {
+    /// Width, pixels.
+    pub width: usize,
+    /// Height, pixels.
+    pub height: usize,
+    /// `width * height` intensities.
+    pub pixels: Vec<u8>,
+}
+
+impl GrayImage {
+    /// Pixels below [`BLACK_LEVEL`].
+    pub fn black_pixels(&self) -> usize {
+        self.pixels.iter().filter(|p| **p < BLACK_LEVEL).count()
+    }
+}
+
+/// What a ray hit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Material {
+    Plate,
+    Bore,
+    Peg,
+    Finger,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Hit {
+    t: f64,
+    normal: Vector3<f64>,
+    material: Material,
+    /// Depth below the plate's top surface, metres (0 above it).
+    depth_m: f64,
+}
+
+/// One finger of the three-finger gripper: a box in the TCP frame.
+#[derive(Debug, Clone, Copy)]
+struct Finger {
+    centre_in_tcp: Vector3<f64>,
+    /// Rotates finger-box coordinates into the TCP frame.
+    tcp_from_box: Matrix3<f64>,
+    half: Vector3<f64>,
+}
+
+/// The camera of one simulator set-up.
+#[derive(Debug, Clone)]
+pub struct Camera {
+    cfg: CameraConfig,
+    tcp_from_camera: Pose,
+    roi_px: [[f64; 2]; 4],
+    fingers: [Finger; 3],
+    gain: f64,
+    rng: Rng,
+}
+
+fn mm(v: [f64; 3]) -> Vector3<f64> {
+    Vector3::from(v) * 1e-3
+}
+
+/// Smallest `t > 0` where the ray `o + t d` meets the box `|p| <= half` (slab method), with the
+/// face normal.
+fn ray_box(o: &Vector3<f64>, d: &Vector3<f64>, half: &Vector3<f64>) -> Option<(f64, Vector3<f64>)> {
+    let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
+    let mut axis = 0;
+    for i in 0..3 {
+        if d[i].abs() < 1e-15 {
+            if o[i].abs() > half[i] {
+                return None;
+            }
+            continue;
+        }
+        let (a, b) = ((-half[i] - o[i]) / d[i], (half[i] - o[i]) / d[i]);
+        let (near, far) = if a < b { (a, b) } else { (b, a) };
+        if near > t0 {
+            t0 = near;
+            axis = i;
+        }
+        t1 = t1.min(far);
+        if t0 > t1 {
+            return None;
+        }
+    }
+    if t0 <= 1e-9 {
+        return None;
+    }
+    let mut n = Vector3::zeros();
+    n[axis] = -d[axis].signum();
+    Some((t0, n))
+}
+
+/// Whether the ray `o + t d` (unit `d`) passes within the sphere (`centre`, squared radius).
+fn ray_meets_sphere(o: &Vector3<f64>, d: &Vector3<f64>, centre: &Vector3<f64>, r2: f64) -> bool {
+    let oc = centre - o;
+    let along = oc.dot(d);
+    oc.norm_squared() - along * along <= r2 && (along >= 0.0 || oc.norm_squared() <= r2)
+}
+
+/// Roots of `a t^2 + 2 b t + c = 0`, ascending.
+fn quadratic(a: f64, b: f64, c: f64) -> Option<(f64, f64)> {
+    if a.abs() < 1e-300 {
+        return None;
+    }
+    let disc = b * b - a * c;
+    if disc < 0.0 {
+        return None;
+    }
+    let s = disc.sqrt();
+    let (r0, r1) = ((-b - s) / a, (-b + s) / a);
+    Some(if r0 < r1 { (r0, r1) } else { (r1, r0) })
+}
+
+impl Camera {
+    /// A camera for a simulator set-up, with its per-episode draws (exposure, noise) from `seed`.
+    pub fn new(cfg: &CameraConfig, sim: &ContactSim, seed: u64) -> Result<Self, SimError> {
+        let bad = |field: &str, value: f64| SimError::Config {
+            field: format!("camera.{field}"),
+            value,
+            reason: "out of range".into(),
+        };
+        let [w, h] = cfg.resolution_px;
+        if w < 16 || h < 16 || w > 8192 || h > 8192 {
+            return Err(bad("resolution_px", f64::from(w.min(h))));
+        }
+        if !(cfg.focal_px.is_finite() && cfg.focal_px > 1.0) {
+            return Err(bad("focal_px", cfg.focal_px));
+        }
+        for (name, v) in [
+            ("exposure_jitter", cfg.exposure_jitter),
+            ("noise", cfg.noise),
+            ("blur_px", cfg.blur_px),
+        ] {
+            if !(v.is_finite() && (0.0..=10.0).contains(&v)) {
+                return Err(bad(name, v));
+            }
+        }
+        if cfg.exposure_jitter >= 1.0 {
+            return Err(bad("exposure_jitter", cfg.exposure_jitter));
+        }
+        let eye = mm(cfg.position_in_tcp_mm);
+        let target = mm(cfg.look_at_in_tcp_mm);
+        let z = target - eye;
+        if !eye.iter().chain(target.iter()).all(|v| v.is_finite()) || z.norm() < 1e-6 {
+            return Err(bad("look_at_in_tcp_mm", z.norm()));
+        }
+        let z = z.normalize();
+        // Image "up" is toward the wrist (the TCP's -z); OpenCV axes: x right, y down, z ahead.
+        let up = -Vector3::z();
+        let y = (-up + z * up.dot(&z))
+            .try_normalize(1e-9)
+            .ok_or_else(|| bad("look_at_in_tcp_mm", 0.0))?;
+        let x = y.cross(&z);
+        let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
+        let tcp_from_camera = Pose::new(eye, nalgebra::UnitQuaternion::from_rotation_matrix(&rot));
+        let peg = &sim.params().geometry.peg;
+        let r = peg.max_radius_m();
+        let top_in_tcp =
+            sim.params()
+                .tcp_from_peg
+                .transform_point(&Vector3::new(0.0, 0.0, peg.length_m));
+        let fingers = std::array::from_fn(|k| {
+            let a = std::f64::consts::FRAC_PI_2 + k as f64 * std::f64::consts::TAU / 3.0;
+            let radial = Vector3::new(a.cos(), a.sin(), 0.0);
+            let tangential = Vector3::new(-a.sin(), a.cos(), 0.0);
+            Finger {
+                // Each finger clamps the top 12 mm of the peg and reaches 10 mm above it.
+                centre_in_tcp: top_in_tcp + radial * (r + 3e-3) + Vector3::new(0.0, 0.0, 1e-3),
+                tcp_from_box: Matrix3::from_columns(&[radial, tangential, Vector3::z()]),
+                half: Vector3::new(3e-3, 5e-3, 11e-3),
+            }
+        });
+        let mut cam = Self {
+            cfg: cfg.clone(),
+            tcp_from_camera,
+            roi_px: [[0.0; 2]; 4],
+            fingers,
+            gain: 1.0,
+            rng: Rng::derive(seed, "camera"),
+        };
+        cam.roi_px = match cfg.roi_px {
+            Some(q) => {
+                if !q.iter().flatten().all(|v| v.is_finite()) {
+                    return Err(bad("roi_px", f64::NAN));
+                }
+                q
+            }
+            None => cam.default_roi(sim)?,
+        };
+        cam.begin_episode();
+        Ok(cam)
+    }
+
+    /// The ROI corners in the full frame, pixels.
+    pub fn roi_px(&self) -> [[f64; 2]; 4] {
+        self.roi_px
+    }
+
+    /// Pose of the camera (OpenCV axes) in the TCP frame.
+    pub fn tcp_from_camera(&self) -> Pose {
+        self.tcp_from_camera
+    }
+
+    /// Draws this episode's exposure gain.
+    pub fn begin_episode(&mut self) {
+        let j = self.cfg.exposure_jitter;
+        self.gain = self.rng.uniform_range(1.0 - j, 1.0 + j);
+    }
+
+    /// Projects a point given in the TCP frame to pixels, if in front of the camera.
+    fn project(&self, p_in_tcp: &Vector3<f64>) -> Option<[f64; 2]> {
+        let c = self.tcp_from_camera.inverse().transform_point(p_in_tcp);
+        if c.z <= 1e-6 {
+            return None;
+        }
+        let [w, h] = self.cfg.resolution_px;
+        Some([
+            self.cfg.focal_px * c.x / c.z + 0.5 * f64::from(w),
+            self.cfg.focal_px * c.y / c.z + 0.5 * f64::from(h),
+        ])
+    }
+
+    /// The projection of a 30 mm square on the plate's plane, centred under the nominal peg tip
+    /// with the TCP where the simulator has it now.
+    fn default_roi(&self, sim: &ContactSim) -> Result<[[f64; 2]; 4], SimError> {
+        let tcp_from_hole = (sim.base_from_tcp()).inverse() * sim.base_from_hole();
+        let hole_from_tcp = tcp_from_hole.inverse();
+        let tip_in_hole = hole_from_tcp.transform_point(&sim.params().tcp_from_peg.translation_m);
+        let s = 15e-3;
+        let corners = [[-s, s], [s, s], [s, -s], [-s, -s]];
+        let mut out = [[0.0; 2]; 4];
+        for (o, [dx, dy]) in out.iter_mut().zip(corners) {
+            let p = Vector3::new(tip_in_hole.x + dx, tip_in_hole.y + dy, 0.0);
+            *o = self
+                .project(&tcp_from_hole.transform_point(&p))
+                .ok_or_else(|| SimError::Config {
+                    field: "camera.roi_px".into(),
+                    value: f64::NAN,
+                    reason: "the default region of interest is behind the camera; give roi_px"
+                        .into(),
+                })?;
+        }
+        Ok(out)
+    }
+
+    /// The full frame's pixel position of ROI output pixel `(i, j)` (bilinear in the quad).
+    fn roi_point(&self, i: usize, j: usize) -> [f64; 2] {
+        let (u, v) = (
+            (i as f64 + 0.5) / ROI_SIZE as f64,
+            (j as f64 + 0.5) / ROI_SIZE as f64,
+        );
+        let [a, b, c, d] = self.roi_px;
+        let top = [a[0] + (b[0] - a[0]) * u, a[1] + (b[1] - a[1]) * u];
+        let bottom = [d[0] + (c[0] - d[0]) * u, d[1] + (c[1] - d[1]) * u];
+        [
+            top[0] + (bottom[0] - top[0]) * v,
+            top[1] + (bottom[1] - top[1]) * v,
+        ]
+    }
+
+    /// The agent's 100x100 image of the simulator's current state.
+    pub fn render_roi(&mut self, sim: &ContactSim) -> GrayImage {
+        let scene = Scene::new(self, sim);
+        let mut img = vec![0.0f64; ROI_SIZE * ROI_SIZE];
+        for j in 0..ROI_SIZE {
+            for i in 0..ROI_SIZE {
+                let [px, py] = self.roi_point(i, j);
+                img[j * ROI_SIZE + i] = scene.radiance_at(px, py);
+            }
+        }
+        self.finish(img, ROI_SIZE, ROI_SIZE)
+    }
+
+    /// The whole frame (noise and blur included), for inspection.
+    pub fn render_full(&mut self, sim: &ContactSim) -> GrayImage {
+        let scene = Scene::new(self, sim);
+        let [w, h] = self.cfg.resolution_px.map(|v| v as usize);
+        let mut img = vec![0.0f64; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                img[y * w + x] = scene.radiance_at(x as f64 + 0.5, y as f64 + 0.5);
+            }
+        }
+        self.finish(img, w, h)
+    }
+
+    /// Exposure, noise, blur, quantisation.
+    fn finish(&mut self, mut img: Vec<f64>, w: usize, h: usize) -> GrayImage {
+        // Per-pixel noise: the sum of four uniform 16-bit draws from one random word (Irwin-Hall,
+        // close to Gaussian), scaled to the configured standard deviation; one draw per pixel
+        // keeps the crop cheap.
+        let scale = self.cfg.noise * 3f64.sqrt() / 65_535.0 / 2.0;
+        for v in img.iter_mut() {
+            let r = self.rng.next_u64();
+            let sum: u64 = (0..4).map(|k| (r >> (16 * k)) & 0xFFFF).sum();
+            *v = *v * self.gain + (sum as f64 - 2.0 * 65_535.0) * scale;
+        }
+        if self.cfg.blur_px > 0.0 {
+            img = blur(&img, w, h, self.cfg.blur_px);
+        }
+        GrayImage {
+            width: w,
+            height: h,
+            pixels: img
+                .iter()
+                .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+                .collect(),
+        }
+    }
+}
+
+/// Separable Gaussian blur with clamped edges.
+fn blur(img: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
+    let radius = (3.0 * sigma).ceil() as isize;
+    let kernel: Vec<f64> = (-radius..=radius)
+        .map(|k| (-((k * k) as f64) / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let norm: f64 = kernel.iter().sum();
+    let pass = |src: &[f64], horizontal: bool| -> Vec<f64> {
+        let mut out = vec![0.0; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0;
+                for (k, kv) in kernel.iter().enumerate() {
+                    let o = k as isize - radius;
+                    let (xx, yy) = if horizontal {
+                        ((x as isize + o).clamp(0, w as isize - 1) as usize, y)
+                    } else {
+                        (x, (y as isize + o).clamp(0, h as isize - 1) as usize)
+                    };
+                    acc += kv * src[yy * w + xx];
+                }
+                out[y * w + x] = acc / norm;
+            }
+        }
+        out
+    };
+    pass(&pass(img, true), false)
+}
+
+/// The scene in the hole frame for one frame.
+struct Scene<'a> {
+    cam: &'a Camera,
+    eye: Vector3<f64>,
+    hole_from_camera: Matrix3<f64>,
+    /// The peg frame from the hole frame as a matrix and translation, and its inverse rotation.
+    peg_rot: Matrix3<f64>,
+    peg_trans: Vector3<f64>,
+    hole_rot_from_peg: Matrix3<f64>,
+    /// Bounding sphere of the peg (centre, squared radius), hole frame.
+    peg_sphere: (Vector3<f64>, f64),
+    /// The fingers in the hole frame: centre, hole_from_box rotation, half sizes, squared
+    /// bounding radius.
+    fingers: [(Vector3<f64>, Matrix3<f64>, Vector3<f64>, f64); 3],
+    peg: PegShape,
+    peg_length: f64,
+    hole: HoleShape,
+    bottom: Option<f64>,
+    thickness: f64,
+    half_width: f64,
+    /// Round hole's chamfer width and depth (zero without one), metres.
+    chamfer: (f64, f64),
+}
+
+impl<'a> Scene<'a> {
+    fn new(cam: &'a Camera, sim: &ContactSim) -> Self {
+        let hole_from_tcp = sim.base_from_hole().inverse() * sim.base_from_tcp();
+        let hole_from_camera = hole_from_tcp * cam.tcp_from_camera;
+        let g = &sim.params().geometry;
+        let hole_from_peg = sim.hole_from_peg();
+        let peg_from_hole = hole_from_peg.inverse();
+        let half_l = 0.5 * g.peg.length_m;
+        let peg_centre = hole_from_peg.transform_point(&Vector3::new(0.0, 0.0, half_l));
+        let peg_r2 = half_l * half_l + g.peg.max_radius_m().powi(2);
+        let tcp_rot = hole_from_tcp.rotation_matrix();
+        let fingers = cam.fingers.map(|f| {
+            (
+                hole_from_tcp.transform_point(&f.centre_in_tcp),
+                tcp_rot * f.tcp_from_box,
+                f.half,
+                f.half.norm_squared(),
+            )
+        });
+        Scene {
+            cam,
+            eye: hole_from_camera.translation_m,
+            hole_from_camera: hole_from_camera.rotation_matrix(),
+            peg_rot: peg_from_hole.rotation_matrix(),
+            peg_trans: peg_from_hole.translation_m,
+            hole_rot_from_peg: hole_from_peg.rotation_matrix(),
+            peg_sphere: (peg_centre, peg_r2),
+            fingers,
+            peg: g.peg.shape,
+            peg_length: g.peg.length_m,
+            hole: g.hole.shape,
+            bottom: match g.hole.depth {
+                HoleDepth::Blind { depth_m } => Some(depth_m),
+                HoleDepth::Through => None,
+            },
+            thickness: g.hole.plate_thickness_m,
+            half_width: g.hole.plate_half_width_m,
+            chamfer: match g.hole.shape {
+                HoleShape::Round {
+                    chamfer: Some(c), ..
+                } => (c.width_m, c.depth_m()),
+                _ => (0.0, 0.0),
+            },
+        }
+    }
+
+    /// Radiance (full scale 1) seen through full-frame pixel `(px, py)`.
+    fn radiance_at(&self, px: f64, py: f64) -> f64 {
+        let [w, h] = self.cam.cfg.resolution_px;
+        let f = self.cam.cfg.focal_px;
+        let dir_cam = Vector3::new(
+            (px - 0.5 * f64::from(w)) / f,
+            (py - 0.5 * f64::from(h)) / f,
+            1.0,
+        )
+        .normalize();
+        let d = self.hole_from_camera * dir_cam;
+        match self.trace(&self.eye, &d) {
+            Some(hit) => shade(&d, &hit),
+            // Down the through hole, or off the plate onto the dark table.
+            None => 0.02,
+        }
+    }
+
+    fn trace(&self, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<Hit> {
+        let mut best: Option<Hit> = None;
+        let mut take = |hit: Hit| {
+            if best.is_none_or(|b| hit.t < b.t) {
+                best = Some(hit);
+            }
+        };
+        self.trace_plate(o, d, &mut take);
+        self.trace_peg(o, d, &mut take);
+        for (c, r, half, r2) in &self.fingers {
+            if !ray_meets_sphere(o, d, c, *r2) {
+                continue;
+            }
+            let (ol, dl) = (r.transpose() * (o - c), r.transpose() * d);
+            if let Some((t, n)) = ray_box(&ol, &dl, half) {
+                take(Hit {
+                    t,
+                    normal: r * n,
+                    material: Material::Finger,
+                    depth_m: 0.0,
+                });
+            }
+        }
+        best
+    }
+
+    fn trace_plate(&self, o: &Vector3<f64>, d: &Vector3<f64>, take: &mut impl FnMut(Hit)) {
+        let up = Vector3::z();
+        let floor = self.bottom.unwrap_or(f64::INFINITY);
+        // Top face.
+        if d.z < 0.0 && o.z > 0.0 {
+            let t = -o.z / d.z;
+            let p = o + d * t;
+            let in_plate = p.x.abs() <= self.half_width && p.y.abs() <= self.half_width;
+            let in_mouth = match self.hole {
+                HoleShape::Round { radius_m, chamfer } => {
+                    (p.x * p.x + p.y * p.y).sqrt() < radius_m + chamfer.map_or(0.0, |c| c.width_m)
+                }
+                HoleShape::Rectangular { half_x_m, half_y_m } => {
+                    p.x.abs() < half_x_m && p.y.abs() < half_y_m
+                }
+            };
+            if in_plate && !in_mouth {
+                take(Hit {
+                    t,
+                    normal: up,
+                    material: Material::Plate,
+                    depth_m: 0.0,
+                });
+                return;
+            }
+        }
+        match self.hole {
+            HoleShape::Round { radius_m, .. } => {
+                let (w, h) = self.chamfer;
+                // Chamfer cone rho = a + k z for -h <= z <= 0.
+                if h > 0.0 {
+                    let (a, k) = (radius_m + w, w / h);
+                    let qa = d.x * d.x + d.y * d.y - k * k * d.z * d.z;
+                    let qb = o.x * d.x + o.y * d.y - k * (a + k * o.z) * d.z;
+                    let qc = o.x * o.x + o.y * o.y - (a + k * o.z).powi(2);
+                    if let Some((t0, t1)) = quadratic(qa, qb, qc) {
+                        for t in [t0, t1] {
+                            let p = o + d * t;
+                            if t > 1e-9 && p.z <= 0.0 && p.z >= -h && a + k * p.z >= 0.0 {
+                                let rho = (p.x * p.x + p.y * p.y).sqrt().max(1e-12);
+                                let n = Vector3::new(-p.x / rho, -p.y / rho, k).normalize();
+                                take(Hit {
+                                    t,
+                                    normal: n,
+                                    material: Material::Bore,
+                                    depth_m: -p.z,
+                                });
+                                break;
+                            }
+                        }
+                    }
+                }
+                // Bore wall, seen from inside.
+                let qa = d.x * d.x + d.y * d.y;
+                let qb = o.x * d.x + o.y * d.y;
+                let qc = o.x * o.x + o.y * o.y - radius_m * radius_m;
+                if let Some((_, t1)) = quadratic(qa, qb, qc) {
+                    let p = o + d * t1;
+                    if t1 > 1e-9 && p.z <= -h && p.z >= -self.thickness.min(floor) {
+                        let n = Vector3::new(-p.x / radius_m, -p.y / radius_m, 0.0);
+                        take(Hit {
+                            t: t1,
+                            normal: n,
+                            material: Material::Bore,
+                            depth_m: -p.z,
+                        });
+                    }
+                }
+                if let Some(depth) = self.bottom
+                    && d.z < 0.0
+                {
+                    let t = (-depth - o.z) / d.z;
+                    let p = o + d * t;
+                    if t > 1e-9 && (p.x * p.x + p.y * p.y).sqrt() <= radius_m {
+                        take(Hit {
+                            t,
+                            normal: up,
+                            material: Material::Bore,
+                            depth_m: depth,
+                        });
+                    }
+                }
+            }
+            HoleShape::Rectangular { half_x_m, half_y_m } => {
+                let depth = self.thickness.min(floor);
+                // The four walls, seen from inside, and the floor of a blind hole.
+                for (axis, half, other_half) in
+                    [(0usize, half_x_m, half_y_m), (1, half_y_m, half_x_m)]
+                {
+                    if d[axis].abs() < 1e-15 {
+                        continue;
+                    }
+                    for s in [-1.0, 1.0] {
+                        let t = (s * half - o[axis]) / d[axis];
+                        let p = o + d * t;
+                        if t > 1e-9
+                            && p[1 - axis].abs() <= other_half
+                            && p.z <= 0.0
+                            && p.z >= -depth
+                        {
+                            let mut n = Vector3::zeros();
+                            n[axis] = -s;
+                            take(Hit {
+                                t,
+                                normal: n,
+                                material: Material::Bore,
+                                depth_m: -p.z,
+                            });
+                        }
+                    }
+                }
+                if let Some(depth) = self.bottom
+                    && d.z < 0.0
+                {
+                    let t = (-depth - o.z) / d.z;
+                    let p = o + d * t;
+                    if t > 1e-9 && p.x.abs() <= half_x_m && p.y.abs() <= half_y_m {
+                        take(Hit {
+                            t,
+                            normal: up,
+                            material: Material::Bore,
+                            depth_m: depth,
+                        });
+                    }
+                }
+            }
+        }
+    }
+
+    fn trace_peg(&self, o: &Vector3<f64>, d: &Vector3<f64>, take: &mut impl FnMut(Hit)) {
+        if !ray_meets_sphere(o, d, &self.peg_sphere.0, self.peg_sphere.1) {
+            return;
+        }
+        let ol = self.peg_rot * o + self.peg_trans;
+        let dl = self.peg_rot * d;
+        let hole_from_peg = self.hole_rot_from_peg;
+        let l = self.peg_length;
+        let found = match self.peg {
+            PegShape::Rectangular { half_x_m, half_y_m } => {
+                let c = Vector3::new(0.0, 0.0, 0.5 * l);
+                ray_box(&(ol - c), &dl, &Vector3::new(half_x_m, half_y_m, 0.5 * l))
+            }
+            PegShape::Round { radius_m } => {
+                let mut best: Option<(f64, Vector3<f64>)> = None;
+                if let Some((t0, _)) = quadratic(
+                    dl.x * dl.x + dl.y * dl.y,
+                    ol.x * dl.x + ol.y * dl.y,
+                    ol.x * ol.x + ol.y * ol.y - radius_m * radius_m,
+                ) {
+                    let p = ol + dl * t0;
+                    if t0 > 1e-9 && (0.0..=l).contains(&p.z) {
+                        best = Some((t0, Vector3::new(p.x, p.y, 0.0) / radius_m));
+                    }
+                }
+                for (z, nz) in [(0.0, -1.0), (l, 1.0)] {
+                    if dl.z.abs() > 1e-15 {
+                        let t = (z - ol.z) / dl.z;
+                        let p = ol + dl * t;
+                        if t > 1e-9
+                            && (p.x * p.x + p.y * p.y).sqrt() <= radius_m
+                            && best.is_none_or(|b| t < b.0)
+                        {
+                            best = Some((t, Vector3::new(0.0, 0.0, nz)));
+                        }
+                    }
+                }
+                best
+            }
+        };
+        if let Some((t, n)) = found {
+            let p = o + d * t;
+            take(Hit {
+                t,
+                normal: hole_from_peg * n,
+                material: Material::Peg,
+                depth_m: (-p.z).max(0.0),
+            });
+        }
+    }
+}
+
+/// Metal under a ring light at the lens, reflecting a room lit from above.
+fn shade(d: &Vector3<f64>, hit: &Hit) -> f64 {
+    let mut n = hit.normal;
+    if n.dot(d) > 0.0 {
+        n = -n;
+    }
+    let to_light = -d;
+    let (albedo, specular, mirror) = match hit.material {
+        Material::Plate | Material::Bore => (0.30, 0.45, 0.35),
+        Material::Peg => (0.38, 0.50, 0.35),
+        Material::Finger => (0.12, 0.10, 0.05),
+    };
+    let diffuse = n.dot(&to_light).max(0.0);
+    let reflected = d - n * (2.0 * d.dot(&n));
+    let glint = reflected.dot(&to_light).max(0.0).powi(40);
+    let room = 0.15 + 0.7 * reflected.z.max(0.0).powi(3);
+    let lit = albedo * (0.08 + 0.9 * diffuse) + specular * glint + mirror * room;
+    // Light reaching into the hole falls off with depth.
+    let occlusion = if hit.material == Material::Bore {
+        (-hit.depth_m / 1.5e-3).exp()
+    } else {
+        1.0
+    };
+    lit * occlusion
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::SimConfig;
+
+    fn sim_with_tip_at(x_mm: f64, y_mm: f64, z_mm: f64) -> ContactSim {
+        let params = SimConfig::default().to_params().unwrap();
+        let down =
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let tcp = Pose::new(Vector3::new(x_mm, y_mm, z_mm + 40.0) * 1e-3, down);
+        ContactSim::new(params, tcp).unwrap()
+    }
+
+    #[test]
+    fn the_hole_is_dark_and_the_plate_is_lit() {
+        let quiet = CameraConfig {
+            noise: 0.0,
+            blur_px: 0.0,
+            exposure_jitter: 0.0,
+            ..Default::default()
+        };
+        // With the peg well aside: a ray down the hole's axis sees darkness, beside it metal,
+        // and a ray into the bore at an angle meets its wall.
+        let far = sim_with_tip_at(0.0, 35.0, 5.0);
+        let cam = Camera::new(&quiet, &far, 0).unwrap();
+        let scene = Scene::new(&cam, &far);
+        let down = Vector3::new(0.0, 0.0, -1.0);
+        assert!(scene.trace(&Vector3::new(0.0, 0.0, 0.05), &down).is_none());
+        let beside = scene.trace(&Vector3::new(-0.03, 0.0, 0.05), &down).unwrap();
+        assert_eq!(beside.material, Material::Plate);
+        assert!((beside.t - 0.05).abs() < 1e-12);
+        let slanted = Vector3::new(1.0, 0.0, -1.0).normalize();
+        let wall = scene
+            .trace(&Vector3::new(0.0, 0.0, 0.001), &slanted)
+            .unwrap();
+        assert_eq!(wall.material, Material::Bore);
+        assert!(shade(&slanted, &wall) < shade(&down, &beside));
+        let sim = sim_with_tip_at(3.0, 0.0, 1.0);
+        let mut cam = Camera::new(&quiet, &sim, 0).unwrap();
+        let img = cam.render_roi(&sim);
+        assert_eq!(img.pixels.len(), ROI_SIZE * ROI_SIZE);
+        let black = img.black_pixels();
+        // The hole beside the peg is dark; the rest of the crop is peg and plate.
+        assert!(black > 300 && black < 5000, "black pixels {black}");
+        let lit = img.pixels.iter().filter(|p| **p > 60).count();
+        assert!(lit > 4000, "lit pixels {lit}");
+    }
+
+    #[test]
+    fn the_peg_hides_the_hole_when_offset_toward_the_camera() {
+        // The camera sits on the TCP's -y side, which is the hole frame's +y for a tool pointing
+        // down. Offsetting the peg toward the camera puts it between camera and hole.
+        let quiet = CameraConfig {
+            noise: 0.0,
+            blur_px: 0.0,
+            exposure_jitter: 0.0,
+            ..Default::default()
+        };
+        let count = |x: f64, y: f64| {
+            let sim = sim_with_tip_at(x, y, 1.0);
+            Camera::new(&quiet, &sim, 0)
+                .unwrap()
+                .render_roi(&sim)
+                .black_pixels()
+        };
+        let toward = count(0.0, 4.0);
+        let away = count(0.0, -4.0);
+        assert!(
+            away > 2 * toward.max(1),
+            "toward the camera {toward}, away {away}"
+        );
+    }
+
+    #[test]
+    fn same_seed_same_image_and_noise_changes_it() {
+        let sim = sim_with_tip_at(3.0, 0.0, 1.0);
+        let a = Camera::new(&CameraConfig::default(), &sim, 5)
+            .unwrap()
+            .render_roi(&sim);
+        let b = Camera::new(&CameraConfig::default(), &sim, 5)
+            .unwrap()
+            .render_roi(&sim);
+        let c = Camera::new(&CameraConfig::default(), &sim, 6)
+            .unwrap()
+            .render_roi(&sim);
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+    }
+
+    #[test]
+    fn roi_render_matches_the_full_frame_at_its_sample_points() {
+        let sim = sim_with_tip_at(2.0, -1.0, 1.0);
+        let quiet = CameraConfig {
+            noise: 0.0,
+            blur_px: 0.0,
+            exposure_jitter: 0.0,
+            ..Default::default()
+        };
+        let mut cam = Camera::new(&quiet, &sim, 0).unwrap();
+        let full = cam.render_full(&sim);
+        let roi = cam.render_roi(&sim);
+        let mut close = 0;
+        for j in (0..ROI_SIZE).step_by(7) {
+            for i in (0..ROI_SIZE).step_by(7) {
+                let [x, y] = cam.roi_point(i, j);
+                let f = full.pixels[y.floor() as usize * full.width + x.floor() as usize];
+                if (i32::from(f) - i32::from(roi.pixels[j * ROI_SIZE + i])).abs() <= 12 {
+                    close += 1;
+                }
+            }
+        }
+        // Edges between surfaces differ by up to a pixel's offset; the rest agrees.
+        assert!(close >= 190, "only {close} of 225 samples agree");
+    }
+
+    #[test]
+    fn bad_settings_are_refused() {
+        let sim = sim_with_tip_at(0.0, 0.0, 5.0);
+        for cfg in [
+            CameraConfig {
+                focal_px: -1.0,
+                ..Default::default()
+            },
+            CameraConfig {
+                resolution_px: [4, 4],
+                ..Default::default()
+            },
+            CameraConfig {
+                exposure_jitter: 1.5,
+                ..Default::default()
+            },
+            CameraConfig {
+                look_at_in_tcp_mm: [0.0, -55.0, 5.0],
+                ..Default::default()
+            },
+            CameraConfig {
+                roi_px: Some([[f64::NAN, 0.0]; 4]),
+                ..Default::default()
+            },
+        ] {
+            assert!(Camera::new(&cfg, &sim, 0).is_err(), "{cfg:?}");
+        }
+    }
+}
