@@ -406,6 +406,10 @@ fn blur(img: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
     pass(&pass(img, true), false)
 }
 
+/// A finger in the hole frame: centre, `hole_from_box` rotation, half sizes, squared bounding
+/// radius.
+type PlacedFinger = (Vector3<f64>, Matrix3<f64>, Vector3<f64>, f64);
+
 /// The scene in the hole frame for one frame.
 struct Scene<'a> {
     cam: &'a Camera,
@@ -417,9 +421,8 @@ struct Scene<'a> {
     hole_rot_from_peg: Matrix3<f64>,
     /// Bounding sphere of the peg (centre, squared radius), hole frame.
     peg_sphere: (Vector3<f64>, f64),
-    /// The fingers in the hole frame: centre, hole_from_box rotation, half sizes, squared
-    /// bounding radius.
-    fingers: [(Vector3<f64>, Matrix3<f64>, Vector3<f64>, f64); 3],
+    /// The fingers in the hole frame.
+    fingers: [PlacedFinger; 3],
     peg: PegShape,
     peg_length: f64,
     hole: HoleShape,
