@@ -158,6 +158,13 @@ fn ray_box(o: &Vector3<f64>, d: &Vector3<f64>, half: &Vector3<f64>) -> Option<(f
     Some((t0, n))
 }
 
+/// Keeps the nearer of two hits.
+fn keep(best: &mut Option<Hit>, hit: Hit) {
+    if best.is_none_or(|b| hit.t < b.t) {
+        *best = Some(hit);
+    }
+}
+
 /// Whether the ray `o + t d` (unit `d`) passes within the sphere (`centre`, squared radius).
 fn ray_meets_sphere(o: &Vector3<f64>, d: &Vector3<f64>, centre: &Vector3<f64>, r2: f64) -> bool {
     let oc = centre - o;
@@ -379,26 +386,34 @@ impl Camera {
 
 /// Separable Gaussian blur with clamped edges.
 fn blur(img: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
-    let radius = (3.0 * sigma).ceil() as isize;
-    let kernel: Vec<f64> = (-radius..=radius)
-        .map(|k| (-((k * k) as f64) / (2.0 * sigma * sigma)).exp())
+    // Two standard deviations hold 95% of the kernel's weight; the rest is below one grey level.
+    let radius = ((2.0 * sigma).ceil() as usize).min(w.min(h) / 2).max(1);
+    let mut kernel: Vec<f64> = (0..=2 * radius)
+        .map(|k| {
+            let o = k as f64 - radius as f64;
+            (-(o * o) / (2.0 * sigma * sigma)).exp()
+        })
         .collect();
     let norm: f64 = kernel.iter().sum();
-    let pass = |src: &[f64], horizontal: bool| -> Vec<f64> {
+    kernel.iter_mut().for_each(|k| *k /= norm);
+    // One pass along rows (`step` 1) or columns (`step` w); the source is padded by clamping.
+    let pass = |src: &[f64], along_rows: bool| -> Vec<f64> {
+        let (n, lines, step, line_step) = if along_rows {
+            (w, h, 1, w)
+        } else {
+            (h, w, w, 1)
+        };
         let mut out = vec![0.0; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                let mut acc = 0.0;
-                for (k, kv) in kernel.iter().enumerate() {
-                    let o = k as isize - radius;
-                    let (xx, yy) = if horizontal {
-                        ((x as isize + o).clamp(0, w as isize - 1) as usize, y)
-                    } else {
-                        (x, (y as isize + o).clamp(0, h as isize - 1) as usize)
-                    };
-                    acc += kv * src[yy * w + xx];
-                }
-                out[y * w + x] = acc / norm;
+        let mut padded = vec![0.0; n + 2 * radius];
+        for line in 0..lines {
+            let base = line * line_step;
+            for (i, p) in padded.iter_mut().enumerate() {
+                let at = i.saturating_sub(radius).min(n - 1);
+                *p = src[base + at * step];
+            }
+            for i in 0..n {
+                let window = &padded[i..i + 2 * radius + 1];
+                out[base + i * step] = window.iter().zip(&kernel).map(|(a, b)| a * b).sum();
             }
         }
         out
@@ -499,31 +514,34 @@ impl<'a> Scene<'a> {
 
     fn trace(&self, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<Hit> {
         let mut best: Option<Hit> = None;
-        let mut take = |hit: Hit| {
-            if best.is_none_or(|b| hit.t < b.t) {
-                best = Some(hit);
-            }
-        };
-        self.trace_plate(o, d, &mut take);
-        self.trace_peg(o, d, &mut take);
+        self.trace_peg(o, d, &mut best);
+        // The plate and its hole lie at or below the top plane: a peg hit before the ray reaches
+        // that plane hides them.
+        let plane_t = if d.z < 0.0 { -o.z / d.z } else { f64::INFINITY };
+        if best.is_none_or(|b| b.t > plane_t) {
+            self.trace_plate(o, d, &mut best);
+        }
         for (c, r, half, r2) in &self.fingers {
             if !ray_meets_sphere(o, d, c, *r2) {
                 continue;
             }
             let (ol, dl) = (r.transpose() * (o - c), r.transpose() * d);
             if let Some((t, n)) = ray_box(&ol, &dl, half) {
-                take(Hit {
-                    t,
-                    normal: r * n,
-                    material: Material::Finger,
-                    depth_m: 0.0,
-                });
+                keep(
+                    &mut best,
+                    Hit {
+                        t,
+                        normal: r * n,
+                        material: Material::Finger,
+                        depth_m: 0.0,
+                    },
+                );
             }
         }
         best
     }
 
-    fn trace_plate(&self, o: &Vector3<f64>, d: &Vector3<f64>, take: &mut impl FnMut(Hit)) {
+    fn trace_plate(&self, o: &Vector3<f64>, d: &Vector3<f64>, best: &mut Option<Hit>) {
         let up = Vector3::z();
         let floor = self.bottom.unwrap_or(f64::INFINITY);
         // Top face.
@@ -540,12 +558,15 @@ impl<'a> Scene<'a> {
                 }
             };
             if in_plate && !in_mouth {
-                take(Hit {
-                    t,
-                    normal: up,
-                    material: Material::Plate,
-                    depth_m: 0.0,
-                });
+                keep(
+                    best,
+                    Hit {
+                        t,
+                        normal: up,
+                        material: Material::Plate,
+                        depth_m: 0.0,
+                    },
+                );
                 return;
             }
         }
@@ -564,12 +585,15 @@ impl<'a> Scene<'a> {
                             if t > 1e-9 && p.z <= 0.0 && p.z >= -h && a + k * p.z >= 0.0 {
                                 let rho = (p.x * p.x + p.y * p.y).sqrt().max(1e-12);
                                 let n = Vector3::new(-p.x / rho, -p.y / rho, k).normalize();
-                                take(Hit {
-                                    t,
-                                    normal: n,
-                                    material: Material::Bore,
-                                    depth_m: -p.z,
-                                });
+                                keep(
+                                    best,
+                                    Hit {
+                                        t,
+                                        normal: n,
+                                        material: Material::Bore,
+                                        depth_m: -p.z,
+                                    },
+                                );
                                 break;
                             }
                         }
@@ -583,12 +607,15 @@ impl<'a> Scene<'a> {
                     let p = o + d * t1;
                     if t1 > 1e-9 && p.z <= -h && p.z >= -self.thickness.min(floor) {
                         let n = Vector3::new(-p.x / radius_m, -p.y / radius_m, 0.0);
-                        take(Hit {
-                            t: t1,
-                            normal: n,
-                            material: Material::Bore,
-                            depth_m: -p.z,
-                        });
+                        keep(
+                            best,
+                            Hit {
+                                t: t1,
+                                normal: n,
+                                material: Material::Bore,
+                                depth_m: -p.z,
+                            },
+                        );
                     }
                 }
                 if let Some(depth) = self.bottom
@@ -597,12 +624,15 @@ impl<'a> Scene<'a> {
                     let t = (-depth - o.z) / d.z;
                     let p = o + d * t;
                     if t > 1e-9 && (p.x * p.x + p.y * p.y).sqrt() <= radius_m {
-                        take(Hit {
-                            t,
-                            normal: up,
-                            material: Material::Bore,
-                            depth_m: depth,
-                        });
+                        keep(
+                            best,
+                            Hit {
+                                t,
+                                normal: up,
+                                material: Material::Bore,
+                                depth_m: depth,
+                            },
+                        );
                     }
                 }
             }
@@ -625,12 +655,15 @@ impl<'a> Scene<'a> {
                         {
                             let mut n = Vector3::zeros();
                             n[axis] = -s;
-                            take(Hit {
-                                t,
-                                normal: n,
-                                material: Material::Bore,
-                                depth_m: -p.z,
-                            });
+                            keep(
+                                best,
+                                Hit {
+                                    t,
+                                    normal: n,
+                                    material: Material::Bore,
+                                    depth_m: -p.z,
+                                },
+                            );
                         }
                     }
                 }
@@ -640,19 +673,22 @@ impl<'a> Scene<'a> {
                     let t = (-depth - o.z) / d.z;
                     let p = o + d * t;
                     if t > 1e-9 && p.x.abs() <= half_x_m && p.y.abs() <= half_y_m {
-                        take(Hit {
-                            t,
-                            normal: up,
-                            material: Material::Bore,
-                            depth_m: depth,
-                        });
+                        keep(
+                            best,
+                            Hit {
+                                t,
+                                normal: up,
+                                material: Material::Bore,
+                                depth_m: depth,
+                            },
+                        );
                     }
                 }
             }
         }
     }
 
-    fn trace_peg(&self, o: &Vector3<f64>, d: &Vector3<f64>, take: &mut impl FnMut(Hit)) {
+    fn trace_peg(&self, o: &Vector3<f64>, d: &Vector3<f64>, best: &mut Option<Hit>) {
         if !ray_meets_sphere(o, d, &self.peg_sphere.0, self.peg_sphere.1) {
             return;
         }
@@ -694,12 +730,15 @@ impl<'a> Scene<'a> {
         };
         if let Some((t, n)) = found {
             let p = o + d * t;
-            take(Hit {
-                t,
-                normal: hole_from_peg * n,
-                material: Material::Peg,
-                depth_m: (-p.z).max(0.0),
-            });
+            keep(
+                best,
+                Hit {
+                    t,
+                    normal: hole_from_peg * n,
+                    material: Material::Peg,
+                    depth_m: (-p.z).max(0.0),
+                },
+            );
         }
     }
 }
@@ -843,6 +882,25 @@ mod tests {
         }
         // Edges between surfaces differ by up to a pixel's offset; the rest agrees.
         assert!(close >= 190, "only {close} of 225 samples agree");
+    }
+
+    #[test]
+    fn blur_keeps_flat_images_and_total_light() {
+        let flat = vec![0.4; 12 * 9];
+        assert!(
+            blur(&flat, 12, 9, 0.6)
+                .iter()
+                .all(|v| (v - 0.4).abs() < 1e-12)
+        );
+        let mut dot = vec![0.0; 12 * 9];
+        dot[4 * 12 + 5] = 1.0;
+        let out = blur(&dot, 12, 9, 0.8);
+        assert!((out.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        assert!(
+            out[4 * 12 + 5] < 0.5
+                && out[4 * 12 + 6] > 0.05
+                && (out[3 * 12 + 5] - out[4 * 12 + 6]).abs() < 1e-12
+        );
     }
 
     #[test]
