@@ -42,8 +42,14 @@ pub struct CameraConfig {
     /// the peg's tip (the TCP's z points down the tool).
     pub look_at_in_tcp_mm: [f64; 3],
     /// The four ROI corners in the full frame (pixels, clockwise from top left); absent: the
-    /// projection of a 30 mm square around the peg's tip on the plate at the start height.
+    /// projection of a square of side `roi_side_mm` around the tool axis on the plate, with
+    /// the plate `roi_plane_below_tip_mm` below the peg's tip.
     pub roi_px: Option<[[f64; 2]; 4]>,
+    /// Side of the default ROI's square on the plate, mm. Default 30.
+    pub roi_side_mm: f64,
+    /// Height of the peg's tip above the plate that the default ROI is framed for, mm.
+    /// Default 1 (the task's start height).
+    pub roi_plane_below_tip_mm: f64,
     /// Half-range of the per-episode exposure gain: the gain is drawn in `1 +- this`. Default 0.15.
     pub exposure_jitter: f64,
     /// Standard deviation of per-pixel noise, in full-scale units. Default 0.01.
@@ -60,6 +66,8 @@ impl Default for CameraConfig {
             position_in_tcp_mm: [0.0, -55.0, 5.0],
             look_at_in_tcp_mm: [0.0, 0.0, 45.0],
             roi_px: None,
+            roi_side_mm: 30.0,
+            roi_plane_below_tip_mm: 1.0,
             exposure_jitter: 0.15,
             noise: 0.01,
             blur_px: 0.6,
@@ -295,19 +303,19 @@ impl Camera {
         ])
     }
 
-    /// The projection of a 30 mm square on the plate's plane, centred under the nominal peg tip
-    /// with the TCP where the simulator has it now.
+    /// The projection of a square around the tool axis on a plane normal to it, the plate as
+    /// the camera sees it when the peg's tip is `roi_plane_below_tip_mm` above the plate. The
+    /// camera rides on the gripper, so this quadrilateral is fixed in the image.
     fn default_roi(&self, sim: &ContactSim) -> Result<[[f64; 2]; 4], SimError> {
-        let tcp_from_hole = (sim.base_from_tcp()).inverse() * sim.base_from_hole();
-        let hole_from_tcp = tcp_from_hole.inverse();
-        let tip_in_hole = hole_from_tcp.transform_point(&sim.params().tcp_from_peg.translation_m);
-        let s = 15e-3;
+        let tip_in_tcp = sim.params().tcp_from_peg.translation_m;
+        let plane = tip_in_tcp + Vector3::new(0.0, 0.0, self.cfg.roi_plane_below_tip_mm * 1e-3);
+        let s = 0.5 * self.cfg.roi_side_mm * 1e-3;
+        // Clockwise from top left in the image: the image's top is away from the camera.
         let corners = [[-s, s], [s, s], [s, -s], [-s, -s]];
         let mut out = [[0.0; 2]; 4];
         for (o, [dx, dy]) in out.iter_mut().zip(corners) {
-            let p = Vector3::new(tip_in_hole.x + dx, tip_in_hole.y + dy, 0.0);
             *o = self
-                .project(&tcp_from_hole.transform_point(&p))
+                .project(&(plane + Vector3::new(dx, dy, 0.0)))
                 .ok_or_else(|| SimError::Config {
                     field: "camera.roi_px".into(),
                     value: f64::NAN,

@@ -7,6 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 use tenon_core::{Pose, Rng, Wrench};
+use tenon_sim::camera::{Camera, CameraConfig, GrayImage};
 use tenon_sim::{ContactSim, FtSensor, FtSensorConfig, SimConfig, SimError};
 
 /// What a poll callback tells the moving robot.
@@ -41,6 +42,11 @@ pub trait Cell {
 
     /// One F/T reading at the current pose, sensor frame.
     fn read_wrench(&mut self) -> Result<Wrench, Self::Error>;
+
+    /// The camera's view (the 100x100 grayscale crop the agent sees), if the cell has a camera.
+    fn capture(&mut self) -> Result<Option<GrayImage>, Self::Error> {
+        Ok(None)
+    }
 
     /// Called before each episode with that episode's random stream: a simulated cell draws
     /// its domain randomisation (friction, stiffness, sensor noise, grasp error) here. A real
@@ -160,6 +166,8 @@ pub struct SimCellConfig {
     pub sensor: FtSensorConfig,
     /// Sensor sampling rate during motion, Hz (the FT 300 streams at 100 Hz). Default 100.
     pub poll_rate_hz: f64,
+    /// The eye-in-hand camera; `None` for a cell without one. Default the standard camera.
+    pub camera: Option<CameraConfig>,
 }
 
 impl Default for SimCellConfig {
@@ -168,6 +176,7 @@ impl Default for SimCellConfig {
             sim: SimConfig::default(),
             sensor: FtSensorConfig::default(),
             poll_rate_hz: 100.0,
+            camera: Some(CameraConfig::default()),
         }
     }
 }
@@ -178,6 +187,7 @@ pub struct SimCell {
     cfg: SimCellConfig,
     sim: ContactSim,
     sensor: FtSensor,
+    camera: Option<Camera>,
     poll_linear_m: f64,
     poll_angular_rad: f64,
 }
@@ -199,10 +209,16 @@ impl SimCell {
         let poll_angular_rad = params.angular_speed_rad_s / cfg.poll_rate_hz;
         let sim = ContactSim::new(params, base_from_tcp)?;
         let sensor = FtSensor::new(&cfg.sensor, seed)?;
+        let camera = cfg
+            .camera
+            .as_ref()
+            .map(|c| Camera::new(c, &sim, seed))
+            .transpose()?;
         Ok(Self {
             cfg: cfg.clone(),
             sim,
             sensor,
+            camera,
             poll_linear_m,
             poll_angular_rad,
         })
@@ -266,11 +282,18 @@ impl Cell for SimCell {
         Ok(self.reading(0.01))
     }
 
+    fn capture(&mut self) -> Result<Option<GrayImage>, SimError> {
+        Ok(self.camera.as_mut().map(|c| c.render_roi(&self.sim)))
+    }
+
     fn begin_episode(
         &mut self,
         rng: &mut Rng,
         randomization: &Randomization,
     ) -> Result<(), SimError> {
+        if let Some(c) = self.camera.as_mut() {
+            c.begin_episode();
+        }
         if *randomization == Randomization::default() {
             return Ok(());
         }

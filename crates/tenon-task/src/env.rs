@@ -12,10 +12,15 @@
 //!   abort; truncated: `max_steps` reached. The two are kept apart.
 //!
 //! Observation: the TCP pose relative to the estimated hole centre (`P_t = P_xyz - P'_hole`,
-//! eq. 14, metres) and its rotation relative to the start orientation (a rotation vector,
-//! radians: continuous, where the UR rotation vector of a downward tool flips sign near pi),
-//! and the F/T reading with its value at the episode start subtracted (`F_nor = F - F_start`,
-//! eq. 12: `Fx Fy Fz Mx My`). The camera image joins it with the renderer.
+//! eq. 14, metres) and its rotation relative to the tool pointing straight down into the hole
+//! (a rotation vector, radians: continuous, where the UR rotation vector of a downward tool
+//! flips sign near pi), the F/T reading with its value at the episode start subtracted
+//! (`F_nor = F - F_start`, eq. 12: `Fx Fy Fz Mx My`), and the camera's 100x100 crop
+//! (`I_nor = 1 - I/256`, eq. 13, via [`Observation::image_normalized`]).
+//!
+//! AASM (section 3.2.3) runs at each reset when the cell has a camera: the wrist turns through
+//! -90, -45, 0, +45 and +90 deg and the episode starts at the angle whose image shows the most
+//! black (hole) pixels. Actions are in the tool's frame, so they turn with it.
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -80,6 +85,13 @@ pub struct EnvConfig {
     pub descent_reward_per_m: f64,
     /// Domain randomisation drawn for every episode (simulated cells only). Default none.
     pub randomization: Randomization,
+    /// AASM (section 3.2.3): before each episode, turn the last wrist through
+    /// `aasm_angles_deg` and start from the angle whose image shows the most black (hole)
+    /// pixels. Needs a camera; skipped for a rectangular peg, which any turn but a half turn
+    /// would misalign with its hole. Default on.
+    pub aasm: bool,
+    /// The wrist angles AASM tries, degrees. Default `[-90, -45, 0, 45, 90]`.
+    pub aasm_angles_deg: Vec<f64>,
 }
 
 impl Default for EnvConfig {
@@ -98,6 +110,8 @@ impl Default for EnvConfig {
             step_reward: -0.001,
             descent_reward_per_m: 75.0,
             randomization: Randomization::default(),
+            aasm: true,
+            aasm_angles_deg: vec![-90.0, -45.0, 0.0, 45.0, 90.0],
         }
     }
 }
@@ -146,6 +160,9 @@ impl EnvConfig {
             check("fixed_offset_mm", v, true)?;
         }
         self.randomization.validate()?;
+        for a in &self.aasm_angles_deg {
+            check("aasm_angles_deg", *a, a.abs() <= 360.0)?;
+        }
         self.tcs.validate()
     }
 }
@@ -158,16 +175,30 @@ pub struct TaskGeometry {
     pub base_from_hole: Pose,
     /// CBP on the TCP's z axis.
     pub action: ActionGeometry,
+    /// The peg is round (AASM may turn it about its axis).
+    pub round_peg: bool,
 }
 
 /// What the agent sees.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Observation {
+    /// The camera's 100x100 grayscale crop, row-major (`None` for a cell without a camera).
+    pub image: Option<Vec<u8>>,
     /// `[x, y, z]` of the TCP relative to the estimated hole centre (metres, hole frame axes),
-    /// then the rotation vector of the TCP relative to its start orientation (radians, TCP frame).
+    /// then the rotation vector of the TCP relative to the tool pointing straight down into the
+    /// hole (radians, in that frame; its z part is the wrist turn AASM chose).
     pub pose: [f64; 6],
     /// `[Fx, Fy, Fz, Mx, My]` of the F/T reading less its value at the start (N, N m).
     pub wrench: [f64; 5],
+}
+
+impl Observation {
+    /// The image as the network takes it, `I_nor = 1 - I / 256` (eq. 13).
+    pub fn image_normalized(&self) -> Option<Vec<f32>> {
+        self.image
+            .as_ref()
+            .map(|px| px.iter().map(|p| 1.0 - f32::from(*p) / 256.0).collect())
+    }
 }
 
 /// Side information of a step.
@@ -219,6 +250,8 @@ pub struct PegInHoleEnv<C: Cell> {
     running: bool,
     steps: u32,
     start: Pose,
+    /// The tool pointing straight down into the hole, base frame.
+    tool_down: UnitQuaternion<f64>,
     start_height_m: f64,
     hole_estimate_in_base: Vector3<f64>,
     f_start: Option<Wrench>,
@@ -237,6 +270,10 @@ impl PegInHoleEnv<SimCell> {
             action: ActionGeometry {
                 z_peg_m: params.tcp_from_peg.translation_m.z,
             },
+            round_peg: matches!(
+                params.geometry.peg.shape,
+                tenon_core::PegShape::Round { .. }
+            ),
         };
         // Created clear above the hole; reset places it at each episode's start.
         let parked = start_pose(&geometry, [0.0, 0.0], 50e-3);
@@ -272,6 +309,7 @@ impl<C: Cell> PegInHoleEnv<C> {
             running: false,
             steps: 0,
             start,
+            tool_down: start_pose(&geometry, [0.0, 0.0], 0.0).rotation,
             start_height_m: 0.0,
             hole_estimate_in_base: geometry.base_from_hole.translation_m,
             f_start: None,
@@ -319,6 +357,9 @@ impl<C: Cell> PegInHoleEnv<C> {
         self.cell
             .begin_episode(&mut physics, &self.cfg.randomization)?;
         self.cell.go_to_start(&self.start)?;
+        if self.cfg.aasm && self.geometry.round_peg {
+            self.start = self.aasm()?;
+        }
         self.start_height_m = self.height_m();
         if self.f_start.is_none() || self.cfg.tare == TareMode::EachEpisode {
             self.f_start = Some(self.cell.read_wrench()?);
@@ -327,26 +368,57 @@ impl<C: Cell> PegInHoleEnv<C> {
         self.steps = 0;
         self.running = true;
         let wrench = self.cell.read_wrench()?;
-        Ok(self.observe(&wrench))
+        self.observe(&wrench)
+    }
+
+    /// AASM: the start pose turned about the tool axis to the angle whose image shows the
+    /// most black pixels (ties keep the earlier angle). The TCP ends there. Without a camera,
+    /// the start is kept.
+    fn aasm(&mut self) -> Result<Pose, TaskError>
+    where
+        TaskError: From<C::Error>,
+    {
+        let mut best: Option<(usize, Pose)> = None;
+        for angle in self.cfg.aasm_angles_deg.clone() {
+            let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), angle.to_radians());
+            let pose = Pose::new(self.start.translation_m, self.start.rotation * turn);
+            self.cell.go_to_start(&pose)?;
+            let Some(image) = self.cell.capture()? else {
+                self.cell.go_to_start(&self.start)?;
+                return Ok(self.start);
+            };
+            let black = image.black_pixels();
+            if best.is_none_or(|(b, _)| black > b) {
+                best = Some((black, pose));
+            }
+        }
+        let chosen = best.map_or(self.start, |(_, p)| p);
+        self.cell.go_to_start(&chosen)?;
+        Ok(chosen)
     }
 
     fn tared(&self, w: &Wrench) -> Wrench {
         *w - self.f_start.unwrap_or(Wrench::ZERO)
     }
 
-    fn observe(&self, wrench: &Wrench) -> Observation {
+    fn observe(&mut self, wrench: &Wrench) -> Result<Observation, TaskError>
+    where
+        TaskError: From<C::Error>,
+    {
+        let image = self.cell.capture()?.map(|img| img.pixels);
         let tcp = self.cell.base_from_tcp();
         let rel = self
             .geometry
             .base_from_hole
             .inverse()
             .transform_vector(&(tcp.translation_m - self.hole_estimate_in_base));
-        let rot = rotvec_from_rotation(&(self.start.rotation.inverse() * tcp.rotation));
+        let rot = rotvec_from_rotation(&(self.tool_down.inverse() * tcp.rotation));
         let f = self.tared(wrench).to_array();
-        Observation {
+        Ok(Observation {
+            image,
             pose: [rel.x, rel.y, rel.z, rot.x, rot.y, rot.z],
             wrench: [f[0], f[1], f[2], f[3], f[4]],
-        }
+        })
     }
 
     /// Height of the TCP above the plate (along the hole axis), metres: the paper's `P_z`.
@@ -459,7 +531,7 @@ impl<C: Cell> PegInHoleEnv<C> {
         }
         let wrench = self.cell.read_wrench()?;
         Ok(StepResult {
-            observation: self.observe(&wrench),
+            observation: self.observe(&wrench)?,
             reward,
             terminated,
             truncated,

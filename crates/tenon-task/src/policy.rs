@@ -120,6 +120,14 @@ fn toward(dx: f64, dy: f64, size: usize) -> Action {
     }
 }
 
+/// A hole-frame displacement expressed along the action frame's x and y, for a tool turned by
+/// `yaw` about its axis from pointing straight down (the action frame's x is then at `-yaw`
+/// in the plate's plane, its y at `90 deg - yaw`).
+fn to_action_frame(dx: f64, dy: f64, yaw: f64) -> (f64, f64) {
+    let (c, s) = (yaw.cos(), yaw.sin());
+    (dx * c - dy * s, dx * s + dy * c)
+}
+
 impl SpiralPolicy {
     /// A spiral search that knows where the plate is: the TCP height above the plate at which
     /// the peg's bottom touches it.
@@ -130,14 +138,15 @@ impl SpiralPolicy {
         }
     }
 
-    fn spiral_step(&mut self, x: f64, y: f64, origin: [f64; 2]) -> Action {
+    fn spiral_step(&mut self, x: f64, y: f64, yaw: f64, origin: [f64; 2]) -> Action {
         // Next point of r = pitch * angle / (2 pi), one step of arc length ahead.
         let r_now = self.pitch_m * self.state.angle_rad / std::f64::consts::TAU;
         self.state.angle_rad += self.step_m / r_now.max(self.step_m);
         let r = self.pitch_m * self.state.angle_rad / std::f64::consts::TAU;
-        let (dx, dy) = (
+        let (dx, dy) = to_action_frame(
             origin[0] + r * self.state.angle_rad.cos() - x,
             origin[1] + r * self.state.angle_rad.sin() - y,
+            yaw,
         );
         let error = dx.abs().max(dy.abs());
         let size = if error >= 0.75e-3 {
@@ -183,7 +192,8 @@ impl Policy for SpiralPolicy {
             // compliance, well below the TCS warning level.
             return translate(DOWN, 0);
         }
-        self.spiral_step(x, y, origin)
+        // The wrist's turn from pointing straight down (AASM), for small tilts.
+        self.spiral_step(x, y, obs.pose[5], origin)
     }
 
     fn name(&self) -> String {

@@ -29,9 +29,21 @@ fn contract_holds_over_random_episodes() {
     for episode in 0..3 {
         let obs = e.reset(episode).unwrap();
         assert!(obs.pose.iter().chain(&obs.wrench).all(|v| v.is_finite()));
-        // At the start the TCP is 1 mm + z_peg above the plate and un-rotated.
+        // At the start the TCP is 1 mm + z_peg above the plate, pointing straight down, turned
+        // about the tool axis by one of AASM's angles.
         assert!((obs.pose[2] - 0.041).abs() < 1e-9, "{:?}", obs.pose);
-        assert!(obs.pose[3..].iter().all(|v| v.abs() < 1e-12));
+        assert!(obs.pose[3].abs() < 1e-12 && obs.pose[4].abs() < 1e-12);
+        let turn = obs.pose[5].to_degrees();
+        assert!(
+            [-90.0, -45.0, 0.0, 45.0, 90.0]
+                .iter()
+                .any(|a| (a - turn).abs() < 1e-9),
+            "turn {turn}"
+        );
+        let image = obs.image.as_ref().expect("the simulated cell has a camera");
+        assert_eq!(image.len(), 100 * 100);
+        let normalized = obs.image_normalized().unwrap();
+        assert!(normalized.iter().all(|v| *v > 0.0 && *v <= 1.0));
         let mut steps = 0;
         loop {
             let r = e
@@ -70,6 +82,7 @@ fn same_seed_same_bits() {
                 .step(Action::new(rng.below(33) as usize).unwrap())
                 .unwrap();
             trace.push(r.reward.to_bits());
+            trace.extend(r.observation.image.iter().flatten().map(|p| u64::from(*p)));
             trace.extend(
                 r.observation
                     .pose
@@ -320,4 +333,38 @@ fn randomisation_is_seeded_and_changes_the_physics() {
         ..Default::default()
     };
     assert!(PegInHoleEnv::simulated(bad, &SimCellConfig::default(), 1).is_err());
+}
+
+#[test]
+fn aasm_turns_the_wrist_to_see_the_hole() {
+    // The camera looks from the tool's -y side, the plate's +y for a downward tool: a start 4 mm
+    // toward +y puts the peg between camera and hole (the blind spot).
+    let blind = EnvConfig {
+        fixed_offset_mm: [0.0, 4.0],
+        aasm: false,
+        ..Default::default()
+    };
+    let seeing = EnvConfig {
+        aasm: true,
+        ..blind.clone()
+    };
+    let black = |cfg: EnvConfig| {
+        let mut e = PegInHoleEnv::simulated(cfg, &SimCellConfig::default(), 1).unwrap();
+        let obs = e.reset(0).unwrap();
+        let px = obs.image.unwrap();
+        (
+            px.iter()
+                .filter(|p| **p < tenon_sim::camera::BLACK_LEVEL)
+                .count(),
+            obs.pose[5],
+        )
+    };
+    let (without, turn0) = black(blind);
+    let (with, turn) = black(seeing);
+    assert_eq!(turn0, 0.0);
+    assert!(
+        with > without,
+        "AASM saw {with} black pixels, the plain start {without}"
+    );
+    assert!(turn.abs() > 0.1, "AASM kept the blind angle");
 }
