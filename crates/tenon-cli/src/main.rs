@@ -35,6 +35,9 @@ enum Command {
         #[arg(long)]
         seed: Option<u64>,
     },
+    /// Render what the eye-in-hand camera sees: the agent's 100x100 crop and the full frame
+    /// with the region of interest drawn.
+    Render(RenderArgs),
     /// Evaluate a policy with the paper's protocol on the simulator: table 3 (FNT, RT, FT) and
     /// table 4 (round and rectangular peg), with 95% Wilson intervals on the success rates.
     Eval {
@@ -59,6 +62,24 @@ enum Command {
     },
 }
 
+/// What `tenon render` draws.
+#[derive(Debug, Clone, clap::Args)]
+struct RenderArgs {
+    /// Output PNG of the agent's 100x100 view; the full frame with the ROI drawn goes beside it
+    /// as `<stem>-full.png`.
+    #[arg(long)]
+    out: PathBuf,
+    /// Peg tip position relative to the hole centre, mm (x, y, height above the plate).
+    #[arg(long, num_args = 3, default_values_t = [3.0, 0.0, 1.0], allow_hyphen_values = true)]
+    tip_mm: Vec<f64>,
+    /// Wrist turn about the tool axis, degrees (as AASM would set it).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    wrist_deg: f64,
+    /// Seed of exposure and noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
 /// Policies `tenon eval` can run.
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 enum PolicyArg {
@@ -73,6 +94,63 @@ enum PolicyArg {
 enum ProtocolArg {
     /// Tables 3 and 4 of the paper.
     Paper,
+}
+
+fn render(args: &RenderArgs) -> Result<()> {
+    use tenon_core::{Pose, UnitQuaternion, Vector3};
+    use tenon_sim::camera::{Camera, CameraConfig};
+    use tenon_sim::{ContactSim, SimConfig};
+    let [x, y, z] = [args.tip_mm[0], args.tip_mm[1], args.tip_mm[2]];
+    let params = SimConfig::default()
+        .to_params()
+        .context("the default simulator")?;
+    let z_peg = params.tcp_from_peg.translation_m.z;
+    let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+        * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), args.wrist_deg.to_radians());
+    let tcp =
+        params.base_from_hole * Pose::new(Vector3::new(x * 1e-3, y * 1e-3, z * 1e-3 + z_peg), down);
+    let sim =
+        ContactSim::new(params, tcp).context("placing the peg (it must be clear of the plate)")?;
+    let mut cam = Camera::new(&CameraConfig::default(), &sim, args.seed).context("the camera")?;
+    let roi = cam.render_roi(&sim);
+    std::fs::write(
+        &args.out,
+        tenon_sim::png::encode(roi.width, roi.height, 1, &roi.pixels),
+    )
+    .with_context(|| format!("writing {}", args.out.display()))?;
+    let full = cam.render_full(&sim);
+    let mut rgb: Vec<u8> = full.pixels.iter().flat_map(|p| [*p, *p, *p]).collect();
+    let quad = cam.roi_px();
+    for k in 0..4 {
+        let (a, b) = (quad[k], quad[(k + 1) % 4]);
+        let steps = ((b[0] - a[0]).abs().max((b[1] - a[1]).abs()).ceil() as usize).max(1);
+        for s in 0..=steps {
+            let t = s as f64 / steps as f64;
+            let (px, py) = (a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t);
+            if px >= 0.0 && py >= 0.0 && (px as usize) < full.width && (py as usize) < full.height {
+                let i = 3 * (py as usize * full.width + px as usize);
+                rgb[i..i + 3].copy_from_slice(&[255, 40, 40]);
+            }
+        }
+    }
+    let stem = args
+        .out
+        .file_stem()
+        .map_or_else(|| "frame".into(), |s| s.to_string_lossy().into_owned());
+    let full_path = args.out.with_file_name(format!("{stem}-full.png"));
+    std::fs::write(
+        &full_path,
+        tenon_sim::png::encode(full.width, full.height, 3, &rgb),
+    )
+    .with_context(|| format!("writing {}", full_path.display()))?;
+    println!(
+        "wrote {} ({} black pixels of {}) and {}",
+        args.out.display(),
+        roi.black_pixels(),
+        roi.pixels.len(),
+        full_path.display()
+    );
+    Ok(())
 }
 
 fn eval(
@@ -166,6 +244,7 @@ fn main() -> ExitCode {
             out,
             seed,
         } => probe(scenario, out, *seed),
+        Command::Render(args) => render(args),
         Command::Eval {
             policy,
             protocol,

@@ -50,3 +50,41 @@ fn eval_refuses_zero_episodes() {
     assert!(!run.status.success());
     assert!(String::from_utf8_lossy(&run.stderr).contains("--episodes"));
 }
+
+#[test]
+fn render_writes_both_images() {
+    let dir = std::env::temp_dir().join(format!("tenon-render-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("view.png");
+    let run = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args([
+            "render",
+            "--tip-mm",
+            "3",
+            "0",
+            "1",
+            "--wrist-deg",
+            "-45",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    for path in [out.clone(), dir.join("view-full.png")] {
+        let png = std::fs::read(&path).unwrap();
+        assert_eq!(&png[1..4], b"PNG", "{}", path.display());
+    }
+    // Inside the plate: a clear error, no panic.
+    let bad = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["render", "--tip-mm", "30", "0", "-2", "--out"])
+        .arg(dir.join("bad.png"))
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("clear of the plate"));
+}
