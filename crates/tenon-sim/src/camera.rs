@@ -129,6 +129,9 @@ pub struct Camera {
     fingers: [Finger; 3],
     gain: f64,
     rng: Rng,
+    /// Unit ray directions (camera frame) through the ROI's output pixels: fixed, since the
+    /// ROI is fixed in the image.
+    roi_rays: Vec<Vector3<f64>>,
 }
 
 fn mm(v: [f64; 3]) -> Vector3<f64> {
@@ -260,6 +263,7 @@ impl Camera {
             fingers,
             gain: 1.0,
             rng: Rng::derive(seed, "camera"),
+            roi_rays: Vec::new(),
         };
         cam.roi_px = match cfg.roi_px {
             Some(q) => {
@@ -270,6 +274,12 @@ impl Camera {
             }
             None => cam.default_roi(sim)?,
         };
+        cam.roi_rays = (0..ROI_SIZE * ROI_SIZE)
+            .map(|k| {
+                let [px, py] = cam.roi_point(k % ROI_SIZE, k / ROI_SIZE);
+                cam.pixel_ray(px, py)
+            })
+            .collect();
         cam.begin_episode();
         Ok(cam)
     }
@@ -326,6 +336,18 @@ impl Camera {
         Ok(out)
     }
 
+    /// Unit direction (camera frame) of the ray through full-frame pixel `(px, py)`.
+    fn pixel_ray(&self, px: f64, py: f64) -> Vector3<f64> {
+        let [w, h] = self.cfg.resolution_px;
+        let f = self.cfg.focal_px;
+        Vector3::new(
+            (px - 0.5 * f64::from(w)) / f,
+            (py - 0.5 * f64::from(h)) / f,
+            1.0,
+        )
+        .normalize()
+    }
+
     /// The full frame's pixel position of ROI output pixel `(i, j)` (bilinear in the quad).
     fn roi_point(&self, i: usize, j: usize) -> [f64; 2] {
         let (u, v) = (
@@ -344,13 +366,11 @@ impl Camera {
     /// The agent's 100x100 image of the simulator's current state.
     pub fn render_roi(&mut self, sim: &ContactSim) -> GrayImage {
         let scene = Scene::new(self, sim);
-        let mut img = vec![0.0f64; ROI_SIZE * ROI_SIZE];
-        for j in 0..ROI_SIZE {
-            for i in 0..ROI_SIZE {
-                let [px, py] = self.roi_point(i, j);
-                img[j * ROI_SIZE + i] = scene.radiance_at(px, py);
-            }
-        }
+        let img: Vec<f64> = self
+            .roi_rays
+            .iter()
+            .map(|dir| scene.radiance_along(dir))
+            .collect();
         self.finish(img, ROI_SIZE, ROI_SIZE)
     }
 
@@ -444,6 +464,8 @@ struct Scene<'a> {
     hole_rot_from_peg: Matrix3<f64>,
     /// Bounding sphere of the peg (centre, squared radius), hole frame.
     peg_sphere: (Vector3<f64>, f64),
+    /// The camera's position in the peg frame.
+    eye_in_peg: Vector3<f64>,
     /// The fingers in the hole frame.
     fingers: [PlacedFinger; 3],
     peg: PegShape,
@@ -483,6 +505,7 @@ impl<'a> Scene<'a> {
             peg_trans: peg_from_hole.translation_m,
             hole_rot_from_peg: hole_from_peg.rotation_matrix(),
             peg_sphere: (peg_centre, peg_r2),
+            eye_in_peg: peg_from_hole.transform_point(&hole_from_camera.translation_m),
             fingers,
             peg: g.peg.shape,
             peg_length: g.peg.length_m,
@@ -504,14 +527,11 @@ impl<'a> Scene<'a> {
 
     /// Radiance (full scale 1) seen through full-frame pixel `(px, py)`.
     fn radiance_at(&self, px: f64, py: f64) -> f64 {
-        let [w, h] = self.cam.cfg.resolution_px;
-        let f = self.cam.cfg.focal_px;
-        let dir_cam = Vector3::new(
-            (px - 0.5 * f64::from(w)) / f,
-            (py - 0.5 * f64::from(h)) / f,
-            1.0,
-        )
-        .normalize();
+        self.radiance_along(&self.cam.pixel_ray(px, py))
+    }
+
+    /// Radiance along the camera-frame unit direction `dir_cam`.
+    fn radiance_along(&self, dir_cam: &Vector3<f64>) -> f64 {
         let d = self.hole_from_camera * dir_cam;
         match self.trace(&self.eye, &d) {
             Some(hit) => shade(&d, &hit),
@@ -700,7 +720,12 @@ impl<'a> Scene<'a> {
         if !ray_meets_sphere(o, d, &self.peg_sphere.0, self.peg_sphere.1) {
             return;
         }
-        let ol = self.peg_rot * o + self.peg_trans;
+        // Every ray leaves the camera: its origin in the peg frame is the frame's constant.
+        let ol = if *o == self.eye {
+            self.eye_in_peg
+        } else {
+            self.peg_rot * o + self.peg_trans
+        };
         let dl = self.peg_rot * d;
         let hole_from_peg = self.hole_rot_from_peg;
         let l = self.peg_length;
