@@ -424,29 +424,23 @@ fn blur(img: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
         .collect();
     let norm: f64 = kernel.iter().sum();
     kernel.iter_mut().for_each(|k| *k /= norm);
-    // One pass along rows (`step` 1) or columns (`step` w); the source is padded by clamping.
-    let pass = |src: &[f64], along_rows: bool| -> Vec<f64> {
-        let (n, lines, step, line_step) = if along_rows {
-            (w, h, 1, w)
-        } else {
-            (h, w, w, 1)
-        };
+    // Blur along rows, then transpose; twice. Rows are contiguous, so each window is one slice.
+    let rows_then_transpose = |src: &[f64], w: usize, h: usize| -> Vec<f64> {
         let mut out = vec![0.0; w * h];
-        let mut padded = vec![0.0; n + 2 * radius];
-        for line in 0..lines {
-            let base = line * line_step;
-            for (i, p) in padded.iter_mut().enumerate() {
-                let at = i.saturating_sub(radius).min(n - 1);
-                *p = src[base + at * step];
-            }
-            for i in 0..n {
-                let window = &padded[i..i + 2 * radius + 1];
-                out[base + i * step] = window.iter().zip(&kernel).map(|(a, b)| a * b).sum();
+        let mut padded = vec![0.0; w + 2 * radius];
+        for y in 0..h {
+            let row = &src[y * w..(y + 1) * w];
+            padded[radius..radius + w].copy_from_slice(row);
+            padded[..radius].fill(row[0]);
+            padded[radius + w..].fill(row[w - 1]);
+            for (x, window) in padded.windows(2 * radius + 1).enumerate() {
+                out[x * h + y] = window.iter().zip(&kernel).map(|(a, b)| a * b).sum();
             }
         }
         out
     };
-    pass(&pass(img, true), false)
+    let once = rows_then_transpose(img, w, h);
+    rows_then_transpose(&once, h, w)
 }
 
 /// A finger in the hole frame: centre, `hole_from_box` rotation, half sizes, squared bounding
