@@ -176,11 +176,35 @@ fn keep(best: &mut Option<Hit>, hit: Hit) {
     }
 }
 
-/// Whether the ray `o + t d` (unit `d`) passes within the sphere (`centre`, squared radius).
-fn ray_meets_sphere(o: &Vector3<f64>, d: &Vector3<f64>, centre: &Vector3<f64>, r2: f64) -> bool {
-    let oc = centre - o;
-    let along = oc.dot(d);
-    oc.norm_squared() - along * along <= r2 && (along >= 0.0 || oc.norm_squared() <= r2)
+/// A bounding sphere seen from a fixed ray origin: the offset to its centre, that offset's
+/// squared length, and the squared radius.
+#[derive(Debug, Clone, Copy)]
+struct Bound {
+    offset: Vector3<f64>,
+    offset2: f64,
+    r2: f64,
+}
+
+impl Bound {
+    fn new(origin: &Vector3<f64>, centre: &Vector3<f64>, r2: f64) -> Self {
+        let offset = centre - origin;
+        Self {
+            offset,
+            offset2: offset.norm_squared(),
+            r2,
+        }
+    }
+
+    /// Whether a ray from the origin along unit `d` passes within the sphere.
+    fn meets(&self, d: &Vector3<f64>) -> bool {
+        let along = self.offset.dot(d);
+        self.offset2 - along * along <= self.r2 && (along >= 0.0 || self.offset2 <= self.r2)
+    }
+
+    /// The same test for a ray from another origin.
+    fn meets_from(&self, origin_shift: &Vector3<f64>, d: &Vector3<f64>) -> bool {
+        Bound::new(origin_shift, &self.offset, self.r2).meets(d)
+    }
 }
 
 /// Roots of `a t^2 + 2 b t + c = 0`, ascending.
@@ -443,9 +467,9 @@ fn blur(img: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
     rows_then_transpose(&once, h, w)
 }
 
-/// A finger in the hole frame: centre, `hole_from_box` rotation, half sizes, squared bounding
-/// radius.
-type PlacedFinger = (Vector3<f64>, Matrix3<f64>, Vector3<f64>, f64);
+/// A finger in the hole frame: centre, `hole_from_box` rotation, half sizes, bounding sphere
+/// seen from the camera.
+type PlacedFinger = (Vector3<f64>, Matrix3<f64>, Vector3<f64>, Bound);
 
 /// The scene in the hole frame for one frame.
 struct Scene<'a> {
@@ -457,7 +481,8 @@ struct Scene<'a> {
     peg_trans: Vector3<f64>,
     hole_rot_from_peg: Matrix3<f64>,
     /// Bounding sphere of the peg (centre, squared radius), hole frame.
-    peg_sphere: (Vector3<f64>, f64),
+    /// The peg's bounding sphere seen from the camera.
+    peg_bound: Bound,
     /// The camera's position in the peg frame.
     eye_in_peg: Vector3<f64>,
     /// The fingers in the hole frame.
@@ -483,12 +508,14 @@ impl<'a> Scene<'a> {
         let peg_centre = hole_from_peg.transform_point(&Vector3::new(0.0, 0.0, half_l));
         let peg_r2 = half_l * half_l + g.peg.max_radius_m().powi(2);
         let tcp_rot = hole_from_tcp.rotation_matrix();
+        let eye = hole_from_camera.translation_m;
         let fingers = cam.fingers.map(|f| {
+            let centre = hole_from_tcp.transform_point(&f.centre_in_tcp);
             (
-                hole_from_tcp.transform_point(&f.centre_in_tcp),
+                centre,
                 tcp_rot * f.tcp_from_box,
                 f.half,
-                f.half.norm_squared(),
+                Bound::new(&eye, &centre, f.half.norm_squared()),
             )
         });
         Scene {
@@ -498,7 +525,7 @@ impl<'a> Scene<'a> {
             peg_rot: peg_from_hole.rotation_matrix(),
             peg_trans: peg_from_hole.translation_m,
             hole_rot_from_peg: hole_from_peg.rotation_matrix(),
-            peg_sphere: (peg_centre, peg_r2),
+            peg_bound: Bound::new(&hole_from_camera.translation_m, &peg_centre, peg_r2),
             eye_in_peg: peg_from_hole.transform_point(&hole_from_camera.translation_m),
             fingers,
             peg: g.peg.shape,
@@ -543,8 +570,13 @@ impl<'a> Scene<'a> {
         if best.is_none_or(|b| b.t > plane_t) {
             self.trace_plate(o, d, &mut best);
         }
-        for (c, r, half, r2) in &self.fingers {
-            if !ray_meets_sphere(o, d, c, *r2) {
+        for (c, r, half, bound) in &self.fingers {
+            let meets = if *o == self.eye {
+                bound.meets(d)
+            } else {
+                bound.meets_from(&(o - self.eye), d)
+            };
+            if !meets {
                 continue;
             }
             let (ol, dl) = (r.transpose() * (o - c), r.transpose() * d);
@@ -711,7 +743,12 @@ impl<'a> Scene<'a> {
     }
 
     fn trace_peg(&self, o: &Vector3<f64>, d: &Vector3<f64>, best: &mut Option<Hit>) {
-        if !ray_meets_sphere(o, d, &self.peg_sphere.0, self.peg_sphere.1) {
+        let meets = if *o == self.eye {
+            self.peg_bound.meets(d)
+        } else {
+            self.peg_bound.meets_from(&(o - self.eye), d)
+        };
+        if !meets {
             return;
         }
         // Every ray leaves the camera: its origin in the peg frame is the frame's constant.
