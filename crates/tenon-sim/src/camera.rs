@@ -430,7 +430,7 @@ impl Camera {
             height: h,
             pixels: img
                 .iter()
-                .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+                .map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
                 .collect(),
         }
     }
@@ -777,8 +777,11 @@ impl<'a> Scene<'a> {
                         best = Some((t0, Vector3::new(p.x, p.y, 0.0) / radius_m));
                     }
                 }
+                // A cap faces away from a viewpoint on the peg's side of its plane, where the
+                // side hides it: test only caps the ray's origin is outside of.
                 for (z, nz) in [(0.0, -1.0), (l, 1.0)] {
-                    if dl.z.abs() > 1e-15 {
+                    let outside = if nz < 0.0 { ol.z < z } else { ol.z > z };
+                    if outside && dl.z.abs() > 1e-15 {
                         let t = (z - ol.z) / dl.z;
                         let p = ol + dl * t;
                         if t > 1e-9
@@ -821,7 +824,10 @@ fn shade(d: &Vector3<f64>, hit: &Hit) -> f64 {
     };
     let diffuse = n.dot(&to_light).max(0.0);
     let reflected = d - n * (2.0 * d.dot(&n));
-    let glint = reflected.dot(&to_light).max(0.0).powi(40);
+    // x^40 by squaring: x^8 * x^32.
+    let x = reflected.dot(&to_light).max(0.0);
+    let x8 = (x * x).powi(2).powi(2);
+    let glint = x8 * x8.powi(2).powi(2);
     let room = 0.15 + 0.7 * reflected.z.max(0.0).powi(3);
     let lit = albedo * (0.08 + 0.9 * diffuse) + specular * glint + mirror * room;
     // Light reaching into the hole falls off with depth.
