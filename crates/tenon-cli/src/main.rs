@@ -59,6 +59,9 @@ enum Command {
         /// Folder for episodes.csv and report.json (created if missing).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Also write traces.csv (every step: action, reward, TCS level, pose, wrench) to --out.
+        #[arg(long, requires = "out")]
+        traces: bool,
     },
 }
 
@@ -159,6 +162,7 @@ fn eval(
     seed: u64,
     max_steps: u32,
     out: Option<&PathBuf>,
+    traces: bool,
 ) -> Result<()> {
     use tenon_task::cell::SimCellConfig;
     use tenon_task::env::{EnvConfig, TaskGeometry};
@@ -177,8 +181,15 @@ fn eval(
             PolicyArg::Spiral => Box::new(SpiralPolicy::with_plate_height(g.action.z_peg_m)),
         }
     };
-    let report = paper_protocol(&env, &SimCellConfig::default(), &make, episodes, seed)
-        .context("running the evaluation")?;
+    let report = paper_protocol(
+        &env,
+        &SimCellConfig::default(),
+        &make,
+        episodes,
+        seed,
+        traces,
+    )
+    .context("running the evaluation")?;
     println!(
         "Table 3 (FNT: untrained, i.e. random, fixed start; RT: random starts within 4 mm; FT: fixed 3 mm start)\n"
     );
@@ -190,6 +201,12 @@ fn eval(
         let csv = dir.join("episodes.csv");
         std::fs::write(&csv, records_csv(&report.records))
             .with_context(|| format!("writing {}", csv.display()))?;
+        if traces {
+            let path = dir.join("traces.csv");
+            std::fs::write(&path, tenon_task::eval::traces_csv(&report.traces))
+                .with_context(|| format!("writing {}", path.display()))?;
+            println!("wrote {}", path.display());
+        }
         let json = dir.join("report.json");
         let text = serde_json::to_string_pretty(&report).context("encoding the report")?;
         std::fs::write(&json, text).with_context(|| format!("writing {}", json.display()))?;
@@ -252,8 +269,11 @@ fn main() -> ExitCode {
             seed,
             max_steps,
             out,
+            traces,
         } => match protocol {
-            ProtocolArg::Paper => eval(*policy, *episodes, *seed, *max_steps, out.as_ref()),
+            ProtocolArg::Paper => {
+                eval(*policy, *episodes, *seed, *max_steps, out.as_ref(), *traces)
+            }
         },
     };
     match result {

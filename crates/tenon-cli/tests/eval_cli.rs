@@ -15,6 +15,7 @@ fn eval_prints_both_tables_and_writes_the_episodes() {
             "2",
             "--max-steps",
             "400",
+            "--traces",
             "--out",
         ])
         .arg(&dir)
@@ -37,6 +38,10 @@ fn eval_prints_both_tables_and_writes_the_episodes() {
     }
     let csv = std::fs::read_to_string(dir.join("episodes.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 5 * 2);
+    let traces =
+        std::fs::read_to_string(dir.join("traces.csv")).unwrap_or_else(|e| panic!("{e}: {out}"));
+    assert!(traces.starts_with("row,episode,step,action,reward,tcs_level"));
+    assert!(traces.lines().count() > 10);
     let json = std::fs::read_to_string(dir.join("report.json")).unwrap();
     assert!(json.contains("\"table3\"") && json.contains("\"success_interval\""));
 }

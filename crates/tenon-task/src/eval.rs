@@ -40,6 +40,30 @@ pub struct EpisodeRecord {
     pub final_offset_mm: f64,
 }
 
+/// One step of an evaluated episode, for traces and plots (the paper's fig. 12 plots the F/T
+/// reading of such traces against the TCS zones).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepTrace {
+    /// Row of the table.
+    pub row: String,
+    /// Episode number within the row.
+    pub episode: u32,
+    /// Step number, from 1.
+    pub step: u32,
+    /// The action's index (see `tenon_core::action`).
+    pub action: usize,
+    /// The step's reward.
+    pub reward: f64,
+    /// Level of the step's last F/T reading.
+    pub tcs_level: crate::tcs::Level,
+    /// Retreats during the step.
+    pub retreats: u32,
+    /// Observation after the step: pose (m, rad) and wrench (N, N m), as the agent sees them.
+    pub pose: [f64; 6],
+    /// `[Fx, Fy, Fz, Mx, My]`, start value subtracted.
+    pub wrench: [f64; 5],
+}
+
 /// Runs `episodes` episodes of `policy`; episode `i` uses seed `seed + i`.
 pub fn run_episodes<C: Cell>(
     env: &mut PegInHoleEnv<C>,
@@ -47,6 +71,21 @@ pub fn run_episodes<C: Cell>(
     row: &str,
     episodes: u32,
     seed: u64,
+) -> Result<Vec<EpisodeRecord>, TaskError>
+where
+    TaskError: From<C::Error>,
+{
+    run_episodes_traced(env, policy, row, episodes, seed, None)
+}
+
+/// [`run_episodes`], appending every step to `traces` when given.
+pub fn run_episodes_traced<C: Cell>(
+    env: &mut PegInHoleEnv<C>,
+    policy: &mut dyn Policy,
+    row: &str,
+    episodes: u32,
+    seed: u64,
+    mut traces: Option<&mut Vec<StepTrace>>,
 ) -> Result<Vec<EpisodeRecord>, TaskError>
 where
     TaskError: From<C::Error>,
@@ -70,7 +109,21 @@ where
             final_offset_mm: 0.0,
         };
         loop {
-            let r = env.step(policy.act(&obs))?;
+            let action = policy.act(&obs);
+            let r = env.step(action)?;
+            if let Some(t) = traces.as_deref_mut() {
+                t.push(StepTrace {
+                    row: row.to_owned(),
+                    episode,
+                    step: r.info.steps,
+                    action: action.index(),
+                    reward: r.reward,
+                    tcs_level: r.info.tcs_level,
+                    retreats: r.info.retreats,
+                    pose: r.observation.pose,
+                    wrench: r.observation.wrench,
+                });
+            }
             rec.steps = r.info.steps;
             rec.reward += r.reward;
             rec.retreats += r.info.retreats;
@@ -191,6 +244,24 @@ pub fn format_table4(rows: &[RowSummary]) -> String {
     s
 }
 
+/// Step traces as CSV (metres, radians, newtons, newton metres).
+pub fn traces_csv(traces: &[StepTrace]) -> String {
+    let mut s = String::from(
+        "row,episode,step,action,reward,tcs_level,retreats,x_m,y_m,z_m,rx_rad,ry_rad,rz_rad,fx_n,fy_n,fz_n,mx_nm,my_nm\n",
+    );
+    for t in traces {
+        s.push_str(&format!(
+            "{},{},{},{},{:.6},{:?},{}",
+            t.row, t.episode, t.step, t.action, t.reward, t.tcs_level, t.retreats
+        ));
+        for v in t.pose.iter().chain(&t.wrench) {
+            s.push_str(&format!(",{v:.6e}"));
+        }
+        s.push('\n');
+    }
+    s
+}
+
 /// The per-episode records as CSV.
 pub fn records_csv(records: &[EpisodeRecord]) -> String {
     let mut s = String::from(
@@ -269,6 +340,9 @@ pub struct ProtocolReport {
     pub table4: Vec<RowSummary>,
     /// Every episode of every row.
     pub records: Vec<EpisodeRecord>,
+    /// Every step of every episode, when asked for.
+    #[serde(skip)]
+    pub traces: Vec<StepTrace>,
 }
 
 /// Runs the paper's protocol on the simulator: table 3 (FNT with the random policy, which is
@@ -281,10 +355,12 @@ pub fn paper_protocol(
     make_policy: &dyn Fn(&crate::env::TaskGeometry) -> Box<dyn Policy>,
     episodes: u32,
     seed: u64,
+    with_traces: bool,
 ) -> Result<ProtocolReport, TaskError> {
     use crate::env::StartMode;
     use tenon_core::geometry::ShapeKind;
     let mut records = Vec::new();
+    let mut traces = Vec::new();
     let mut run = |row: &str,
                    k: u64,
                    mode: StartMode,
@@ -306,7 +382,8 @@ pub fn paper_protocol(
         } else {
             make_policy(env.geometry())
         };
-        let rows = run_episodes(&mut env, policy.as_mut(), row, episodes, row_seed)?;
+        let sink = if with_traces { Some(&mut traces) } else { None };
+        let rows = run_episodes_traced(&mut env, policy.as_mut(), row, episodes, row_seed, sink)?;
         let summary = summarize(&rows);
         records.extend(rows);
         Ok(summary)
@@ -336,5 +413,6 @@ pub fn paper_protocol(
         table3,
         table4,
         records,
+        traces,
     })
 }

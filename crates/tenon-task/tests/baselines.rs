@@ -46,7 +46,12 @@ fn the_paper_protocol_fills_both_tables() {
     let make = |g: &tenon_task::env::TaskGeometry| -> Box<dyn tenon_task::Policy> {
         Box::new(SpiralPolicy::with_plate_height(g.action.z_peg_m))
     };
-    let report = paper_protocol(&cfg, &SimCellConfig::default(), &make, 2, 5).unwrap();
+    let report = paper_protocol(&cfg, &SimCellConfig::default(), &make, 2, 5, true).unwrap();
+    // One trace row per step of every episode.
+    let steps: u32 = report.records.iter().map(|r| r.steps).sum();
+    assert_eq!(report.traces.len() as u32, steps);
+    let csv = tenon_task::eval::traces_csv(&report.traces);
+    assert_eq!(csv.lines().count() as u32, steps + 1);
     let rows: Vec<&str> = report
         .table3
         .iter()
