@@ -448,17 +448,25 @@ fn blur(img: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
         .collect();
     let norm: f64 = kernel.iter().sum();
     kernel.iter_mut().for_each(|k| *k /= norm);
-    // Blur along rows, then transpose; twice. Rows are contiguous, so each window is one slice.
+    // Blur along rows, then transpose; twice. Each tap is one pass over a contiguous row, which
+    // the compiler vectorises.
     let rows_then_transpose = |src: &[f64], w: usize, h: usize| -> Vec<f64> {
         let mut out = vec![0.0; w * h];
         let mut padded = vec![0.0; w + 2 * radius];
+        let mut row_out = vec![0.0; w];
         for y in 0..h {
             let row = &src[y * w..(y + 1) * w];
             padded[radius..radius + w].copy_from_slice(row);
             padded[..radius].fill(row[0]);
             padded[radius + w..].fill(row[w - 1]);
-            for (x, window) in padded.windows(2 * radius + 1).enumerate() {
-                out[x * h + y] = window.iter().zip(&kernel).map(|(a, b)| a * b).sum();
+            row_out.fill(0.0);
+            for (k, kv) in kernel.iter().enumerate() {
+                for (o, p) in row_out.iter_mut().zip(&padded[k..k + w]) {
+                    *o += kv * p;
+                }
+            }
+            for (x, v) in row_out.iter().enumerate() {
+                out[x * h + y] = *v;
             }
         }
         out
