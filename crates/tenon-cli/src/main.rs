@@ -9,6 +9,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use tenon_sim::scenario::{ProbeError, ProbeRow, Scenario};
 
+mod plot;
+
 #[derive(Parser)]
 #[command(
     name = "tenon",
@@ -34,6 +36,16 @@ enum Command {
         /// Override the scenario's sensor-noise seed.
         #[arg(long)]
         seed: Option<u64>,
+    },
+    /// Plot an evaluation run (a `tenon eval --out` folder): fig11.png (reward and completion
+    /// steps per episode) and, with `--traces`, fig12.png (F/T of the row's first episode in the
+    /// TCS zones).
+    Plot {
+        /// The run folder.
+        run: PathBuf,
+        /// The table row to plot (FNT, RT, FT, circular, rectangular).
+        #[arg(long, default_value = "RT")]
+        row: String,
     },
     /// Render what the eye-in-hand camera sees: the agent's 100x100 crop and the full frame
     /// with the region of interest drawn.
@@ -262,6 +274,11 @@ fn main() -> ExitCode {
             seed,
         } => probe(scenario, out, *seed),
         Command::Render(args) => render(args),
+        Command::Plot { run, row } => plot::plot(run, row).map(|files| {
+            for f in files {
+                println!("wrote {}", f.display());
+            }
+        }),
         Command::Eval {
             policy,
             protocol,

@@ -44,6 +44,28 @@ fn eval_prints_both_tables_and_writes_the_episodes() {
     assert!(traces.lines().count() > 10);
     let json = std::fs::read_to_string(dir.join("report.json")).unwrap();
     assert!(json.contains("\"table3\"") && json.contains("\"success_interval\""));
+    // Plot the run: both figures, as PNG.
+    let plot = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["plot", "--row", "FT"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        plot.status.success(),
+        "{}",
+        String::from_utf8_lossy(&plot.stderr)
+    );
+    for fig in ["fig11.png", "fig12.png"] {
+        let png = std::fs::read(dir.join(fig)).unwrap();
+        assert_eq!(&png[1..4], b"PNG");
+    }
+    let none = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["plot", "--row", "XX"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!none.status.success());
+    assert!(String::from_utf8_lossy(&none.stderr).contains("no episodes of row XX"));
 }
 
 #[test]
