@@ -207,6 +207,18 @@ impl Bound {
     }
 }
 
+/// The smaller root of `a t^2 + 2 b t + c = 0` (`a > 0`), with one division.
+fn near_root(a: f64, b: f64, c: f64) -> Option<f64> {
+    if a < 1e-300 {
+        return None;
+    }
+    let disc = b * b - a * c;
+    if disc < 0.0 {
+        return None;
+    }
+    Some((-b - disc.sqrt()) / a)
+}
+
 /// Roots of `a t^2 + 2 b t + c = 0`, ascending.
 fn quadratic(a: f64, b: f64, c: f64) -> Option<(f64, f64)> {
     if a.abs() < 1e-300 {
@@ -612,8 +624,9 @@ impl<'a> Scene<'a> {
             let p = o + d * t;
             let in_plate = p.x.abs() <= self.half_width && p.y.abs() <= self.half_width;
             let in_mouth = match self.hole {
-                HoleShape::Round { radius_m, chamfer } => {
-                    (p.x * p.x + p.y * p.y).sqrt() < radius_m + chamfer.map_or(0.0, |c| c.width_m)
+                HoleShape::Round { radius_m, .. } => {
+                    let mouth = radius_m + self.chamfer.0;
+                    p.x * p.x + p.y * p.y < mouth * mouth
                 }
                 HoleShape::Rectangular { half_x_m, half_y_m } => {
                     p.x.abs() < half_x_m && p.y.abs() < half_y_m
@@ -775,7 +788,7 @@ impl<'a> Scene<'a> {
             }
             PegShape::Round { radius_m } => {
                 let mut best: Option<(f64, Vector3<f64>)> = None;
-                if let Some((t0, _)) = quadratic(
+                if let Some(t0) = near_root(
                     dl.x * dl.x + dl.y * dl.y,
                     ol.x * dl.x + ol.y * dl.y,
                     ol.x * ol.x + ol.y * ol.y - radius_m * radius_m,
