@@ -21,6 +21,11 @@ use tenon_core::{Pose, Rng};
 use crate::error::SimError;
 use crate::sim::ContactSim;
 
+/// Largest radiance spread (full scale 1) among a pixel's four neighbours for which the
+/// checkerboard renderer takes their mean instead of tracing it: about 8 grey levels (the
+/// mean of smooth shading errs by far less; a test holds it within 3 levels of tracing).
+const INTERPOLATE_SPREAD: f64 = 0.03;
+
 /// Side of the square image the agent sees, pixels.
 pub const ROI_SIZE: usize = 100;
 
@@ -402,10 +407,58 @@ impl Camera {
     /// The agent's 100x100 image of the simulator's current state.
     pub fn render_roi(&mut self, sim: &ContactSim) -> GrayImage {
         let scene = Scene::new(self, sim);
-        let img: Vec<f64> = self
+        let n = ROI_SIZE;
+        // Checkerboard: trace the even pixels; an odd pixel whose four neighbours all saw the
+        // same surface with nearly the same radiance (within INTERPOLATE_SPREAD) takes their
+        // mean; where surfaces meet or shading changes fast (a glint, the hole's shadow), it is
+        // traced too.
+        let mut img = vec![0.0f64; n * n];
+        let mut surface = vec![0u8; n * n];
+        for j in 0..n {
+            for i in (j % 2..n).step_by(2) {
+                (img[j * n + i], surface[j * n + i]) =
+                    scene.radiance_and_surface(&self.roi_rays[j * n + i]);
+            }
+        }
+        for j in 0..n {
+            for i in ((j + 1) % 2..n).step_by(2) {
+                let k = j * n + i;
+                let neighbours = [
+                    (i > 0).then(|| k - 1),
+                    (i + 1 < n).then(|| k + 1),
+                    (j > 0).then(|| k - n),
+                    (j + 1 < n).then(|| k + n),
+                ];
+                let mut same = true;
+                let mut first = None;
+                let (mut sum, mut count) = (0.0, 0.0);
+                let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+                for m in neighbours.into_iter().flatten() {
+                    let s0 = *first.get_or_insert(surface[m]);
+                    same &= surface[m] == s0;
+                    sum += img[m];
+                    count += 1.0;
+                    lo = lo.min(img[m]);
+                    hi = hi.max(img[m]);
+                }
+                img[k] = if same && count >= 3.0 && hi - lo <= INTERPOLATE_SPREAD {
+                    sum / count
+                } else {
+                    scene.radiance_and_surface(&self.roi_rays[k]).0
+                };
+            }
+        }
+        self.finish(img, ROI_SIZE, ROI_SIZE)
+    }
+
+    /// The agent's view with every pixel traced (no checkerboard interpolation), for tests.
+    #[cfg(test)]
+    fn render_roi_exact(&mut self, sim: &ContactSim) -> GrayImage {
+        let scene = Scene::new(self, sim);
+        let img = self
             .roi_rays
             .iter()
-            .map(|dir| scene.radiance_along(dir))
+            .map(|d| scene.radiance_along(d))
             .collect();
         self.finish(img, ROI_SIZE, ROI_SIZE)
     }
@@ -573,11 +626,17 @@ impl<'a> Scene<'a> {
 
     /// Radiance along the camera-frame unit direction `dir_cam`.
     fn radiance_along(&self, dir_cam: &Vector3<f64>) -> f64 {
+        self.radiance_and_surface(dir_cam).0
+    }
+
+    /// Radiance along `dir_cam`, and which surface it came from (`Material as u8`, or 255 for
+    /// none).
+    fn radiance_and_surface(&self, dir_cam: &Vector3<f64>) -> (f64, u8) {
         let d = self.hole_from_camera * dir_cam;
         match self.trace(&self.eye, &d) {
-            Some(hit) => shade(&d, &hit),
+            Some(hit) => (shade(&d, &hit), hit.material as u8),
             // Down the through hole, or off the plate onto the dark table.
-            None => 0.02,
+            None => (0.02, u8::MAX),
         }
     }
 
@@ -973,6 +1032,36 @@ mod tests {
         }
         // Edges between surfaces differ by up to a pixel's offset; the rest agrees.
         assert!(close >= 190, "only {close} of 225 samples agree");
+    }
+
+    #[test]
+    fn checkerboard_interpolation_matches_tracing_every_pixel() {
+        let quiet = CameraConfig {
+            noise: 0.0,
+            blur_px: 0.0,
+            exposure_jitter: 0.0,
+            ..Default::default()
+        };
+        for (x, y) in [(3.0, 0.0), (0.0, 4.0), (-2.0, -3.0)] {
+            let sim = sim_with_tip_at(x, y, 1.0);
+            let fast = Camera::new(&quiet, &sim, 0).unwrap().render_roi(&sim);
+            let exact = Camera::new(&quiet, &sim, 0).unwrap().render_roi_exact(&sim);
+            let worst = fast
+                .pixels
+                .iter()
+                .zip(&exact.pixels)
+                .map(|(a, b)| (i32::from(*a) - i32::from(*b)).abs())
+                .max()
+                .unwrap();
+            assert!(
+                worst <= 3,
+                "({x}, {y}): a pixel differs by {worst} grey levels"
+            );
+            assert_eq!(
+                fast.black_pixels().abs_diff(exact.black_pixels()) <= 20,
+                true
+            );
+        }
     }
 
     #[test]
