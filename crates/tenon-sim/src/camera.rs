@@ -1057,10 +1057,7 @@ mod tests {
                 worst <= 3,
                 "({x}, {y}): a pixel differs by {worst} grey levels"
             );
-            assert_eq!(
-                fast.black_pixels().abs_diff(exact.black_pixels()) <= 20,
-                true
-            );
+            assert!(fast.black_pixels().abs_diff(exact.black_pixels()) <= 20);
         }
     }
 
