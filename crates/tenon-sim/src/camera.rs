@@ -752,23 +752,7 @@ impl<'a> Scene<'a> {
                         );
                     }
                 }
-                if let Some(depth) = self.bottom
-                    && d.z < 0.0
-                {
-                    let t = (-depth - o.z) / d.z;
-                    let p = o + d * t;
-                    if t > 1e-9 && (p.x * p.x + p.y * p.y).sqrt() <= radius_m {
-                        keep(
-                            best,
-                            Hit {
-                                t,
-                                normal: up,
-                                material: Material::Bore,
-                                depth_m: depth,
-                            },
-                        );
-                    }
-                }
+                self.floor_hit(o, d, |p| p.x * p.x + p.y * p.y <= radius_m * radius_m, best);
             }
             HoleShape::Rectangular { half_x_m, half_y_m } => {
                 let depth = self.thickness.min(floor);
@@ -801,23 +785,39 @@ impl<'a> Scene<'a> {
                         }
                     }
                 }
-                if let Some(depth) = self.bottom
-                    && d.z < 0.0
-                {
-                    let t = (-depth - o.z) / d.z;
-                    let p = o + d * t;
-                    if t > 1e-9 && p.x.abs() <= half_x_m && p.y.abs() <= half_y_m {
-                        keep(
-                            best,
-                            Hit {
-                                t,
-                                normal: up,
-                                material: Material::Bore,
-                                depth_m: depth,
-                            },
-                        );
-                    }
-                }
+                self.floor_hit(
+                    o,
+                    d,
+                    |p| p.x.abs() <= half_x_m && p.y.abs() <= half_y_m,
+                    best,
+                );
+            }
+        }
+    }
+
+    /// The floor of a blind hole, where `inside` says a point of its plane is within the hole.
+    fn floor_hit(
+        &self,
+        o: &Vector3<f64>,
+        d: &Vector3<f64>,
+        inside: impl Fn(&Vector3<f64>) -> bool,
+        best: &mut Option<Hit>,
+    ) {
+        if let Some(depth) = self.bottom
+            && d.z < 0.0
+        {
+            let t = (-depth - o.z) / d.z;
+            let p = o + d * t;
+            if t > 1e-9 && inside(&p) {
+                keep(
+                    best,
+                    Hit {
+                        t,
+                        normal: Vector3::z(),
+                        material: Material::Bore,
+                        depth_m: depth,
+                    },
+                );
             }
         }
     }
@@ -1059,6 +1059,25 @@ mod tests {
             );
             assert!(fast.black_pixels().abs_diff(exact.black_pixels()) <= 20);
         }
+    }
+
+    #[test]
+    fn a_blind_hole_shows_its_dark_floor() {
+        let mut cfg = SimConfig::default();
+        cfg.geometry.blind_depth_mm = Some(12.0);
+        let params = cfg.to_params().unwrap();
+        let down =
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let sim =
+            ContactSim::new(params, Pose::new(Vector3::new(0.0, 0.035, 0.045), down)).unwrap();
+        let cam = Camera::new(&CameraConfig::default(), &sim, 0).unwrap();
+        let scene = Scene::new(&cam, &sim);
+        let hit = scene
+            .trace(&Vector3::new(0.0, 0.0, 0.05), &Vector3::new(0.0, 0.0, -1.0))
+            .unwrap();
+        assert_eq!(hit.material, Material::Bore);
+        assert!((hit.t - 0.062).abs() < 1e-12 && (hit.depth_m - 0.012).abs() < 1e-12);
+        assert!(shade(&Vector3::new(0.0, 0.0, -1.0), &hit) < 0.01);
     }
 
     #[test]
