@@ -24,7 +24,7 @@ fn main() {
         let sim =
             ContactSim::new(params, Pose::new(Vector3::new(x, y, 41.0) * 1e-3, down)).unwrap();
         let mut cam = Camera::new(&CameraConfig::default(), &sim, 1).unwrap();
-        let n = 300;
+        let n = 2000;
         let start = Instant::now();
         let mut black = 0;
         for _ in 0..n {

@@ -22,8 +22,8 @@ use crate::error::SimError;
 use crate::sim::ContactSim;
 
 /// Largest radiance spread (full scale 1) among a pixel's four neighbours for which the
-/// checkerboard renderer takes their mean instead of tracing it: about 8 grey levels (the
-/// mean of smooth shading errs by far less; a test holds it within 3 levels of tracing).
+/// adaptive renderer takes their mean instead of tracing it: about 8 grey levels (the mean of
+/// smooth shading errs by far less; a test holds it within 3 levels of tracing).
 const INTERPOLATE_SPREAD: f64 = 0.03;
 
 /// Side of the square image the agent sees, pixels.
@@ -408,50 +408,57 @@ impl Camera {
     pub fn render_roi(&mut self, sim: &ContactSim) -> GrayImage {
         let scene = Scene::new(self, sim);
         let n = ROI_SIZE;
-        // Checkerboard: trace the even pixels; an odd pixel whose four neighbours all saw the
-        // same surface with nearly the same radiance (within INTERPOLATE_SPREAD) takes their
-        // mean; where surfaces meet or shading changes fast (a glint, the hole's shadow), it is
-        // traced too.
+        // Adaptive subsampling in three passes: trace the pixels with both coordinates even;
+        // then the pixels with both odd, from their four diagonal neighbours; then the rest, from
+        // their four axis neighbours. A pixel whose neighbours all saw the same surface with
+        // nearly the same radiance (within INTERPOLATE_SPREAD) takes their mean; where surfaces
+        // meet or shading changes fast (an edge, a glint, the hole's shadow), it is traced. The
+        // pixels of one pass depend only on earlier passes: each pass first interpolates what
+        // it can, then traces the rest.
         let mut img = vec![0.0f64; n * n];
         let mut surface = vec![0u8; n * n];
-        for j in 0..n {
-            for i in (j % 2..n).step_by(2) {
+        for j in (0..n).step_by(2) {
+            for i in (0..n).step_by(2) {
                 (img[j * n + i], surface[j * n + i]) =
                     scene.radiance_and_surface(&self.roi_rays[j * n + i]);
             }
         }
-        for j in 0..n {
-            for i in ((j + 1) % 2..n).step_by(2) {
-                let k = j * n + i;
-                let neighbours = [
-                    (i > 0).then(|| k - 1),
-                    (i + 1 < n).then(|| k + 1),
-                    (j > 0).then(|| k - n),
-                    (j + 1 < n).then(|| k + n),
-                ];
-                let mut same = true;
-                let mut first = None;
-                let (mut sum, mut count) = (0.0, 0.0);
-                let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-                for m in neighbours.into_iter().flatten() {
-                    let s0 = *first.get_or_insert(surface[m]);
-                    same &= surface[m] == s0;
-                    sum += img[m];
-                    count += 1.0;
-                    lo = lo.min(img[m]);
-                    hi = hi.max(img[m]);
-                }
-                img[k] = if same && count >= 3.0 && hi - lo <= INTERPOLATE_SPREAD {
-                    sum / count
-                } else {
-                    scene.radiance_and_surface(&self.roi_rays[k]).0
+        let mut to_trace = Vec::with_capacity(n * n / 2);
+        for (offsets, first_column) in [
+            ([(-1, -1), (1, -1), (-1, 1), (1, 1)], [None, Some(1)]),
+            ([(-1, 0), (1, 0), (0, -1), (0, 1)], [Some(1), Some(0)]),
+        ] {
+            to_trace.clear();
+            for j in 0..n {
+                // Which columns of row j this pass fills, if any.
+                let Some(start) = first_column[j % 2] else {
+                    continue;
                 };
+                for i in (start..n).step_by(2) {
+                    let k = j * n + i;
+                    let found = if i > 0 && j > 0 && i + 1 < n && j + 1 < n {
+                        interpolate4(
+                            &img,
+                            &surface,
+                            offsets.map(|(di, dj)| k.wrapping_add_signed(di + dj * n as isize)),
+                        )
+                    } else {
+                        interpolate_edge(&img, &surface, n, i, j, &offsets)
+                    };
+                    match found {
+                        Some(v) => (img[k], surface[k]) = v,
+                        None => to_trace.push(k),
+                    }
+                }
+            }
+            for &k in &to_trace {
+                (img[k], surface[k]) = scene.radiance_and_surface(&self.roi_rays[k]);
             }
         }
         self.finish(img, ROI_SIZE, ROI_SIZE)
     }
 
-    /// The agent's view with every pixel traced (no checkerboard interpolation), for tests.
+    /// The agent's view with every pixel traced (no interpolation), for tests.
     #[cfg(test)]
     fn render_roi_exact(&mut self, sim: &ContactSim) -> GrayImage {
         let scene = Scene::new(self, sim);
@@ -501,6 +508,47 @@ impl Camera {
     }
 }
 
+/// The mean of four traced neighbours `nb` and their surface, if they all saw the same surface
+/// within INTERPOLATE_SPREAD of each other.
+#[inline]
+fn interpolate4(img: &[f64], surface: &[u8], nb: [usize; 4]) -> Option<(f64, u8)> {
+    let s = surface[nb[0]];
+    if nb[1..].iter().any(|&m| surface[m] != s) {
+        return None;
+    }
+    let [a, b, c, d] = nb.map(|m| img[m]);
+    let lo = a.min(b).min(c.min(d));
+    let hi = a.max(b).max(c.max(d));
+    (hi - lo <= INTERPOLATE_SPREAD).then_some((((a + b) + (c + d)) * 0.25, s))
+}
+
+/// [`interpolate4`] for pixel `(i, j)` on the border of the `n`x`n` grid: from the neighbours
+/// at `offsets` inside it, at least three.
+fn interpolate_edge(
+    img: &[f64],
+    surface: &[u8],
+    n: usize,
+    i: usize,
+    j: usize,
+    offsets: &[(isize, isize); 4],
+) -> Option<(f64, u8)> {
+    let inside: Vec<usize> = offsets
+        .iter()
+        .filter_map(|&(di, dj)| {
+            let (x, y) = (i.checked_add_signed(di)?, j.checked_add_signed(dj)?);
+            (x < n && y < n).then_some(y * n + x)
+        })
+        .collect();
+    let s = surface[*inside.first()?];
+    if inside.len() < 3 || inside.iter().any(|&m| surface[m] != s) {
+        return None;
+    }
+    let values = inside.iter().map(|&m| img[m]);
+    let lo = values.clone().fold(f64::INFINITY, f64::min);
+    let hi = values.clone().fold(f64::NEG_INFINITY, f64::max);
+    (hi - lo <= INTERPOLATE_SPREAD).then(|| (values.sum::<f64>() / inside.len() as f64, s))
+}
+
 /// Separable Gaussian blur with clamped edges.
 fn blur(img: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
     // Two standard deviations hold 95% of the kernel's weight; the rest is below one grey level.
@@ -513,31 +561,30 @@ fn blur(img: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
         .collect();
     let norm: f64 = kernel.iter().sum();
     kernel.iter_mut().for_each(|k| *k /= norm);
-    // Blur along rows, then transpose; twice. Each tap is one pass over a contiguous row, which
-    // the compiler vectorises.
-    let rows_then_transpose = |src: &[f64], w: usize, h: usize| -> Vec<f64> {
-        let mut out = vec![0.0; w * h];
-        let mut padded = vec![0.0; w + 2 * radius];
-        let mut row_out = vec![0.0; w];
-        for y in 0..h {
-            let row = &src[y * w..(y + 1) * w];
-            padded[radius..radius + w].copy_from_slice(row);
-            padded[..radius].fill(row[0]);
-            padded[radius + w..].fill(row[w - 1]);
-            row_out.fill(0.0);
-            for (k, kv) in kernel.iter().enumerate() {
-                for (o, p) in row_out.iter_mut().zip(&padded[k..k + w]) {
-                    *o += kv * p;
-                }
-            }
-            for (x, v) in row_out.iter().enumerate() {
-                out[x * h + y] = *v;
+    // Along rows, then along columns; each tap is one pass over a contiguous row, which the
+    // compiler vectorises.
+    let mut rows = vec![0.0; w * h];
+    let mut padded = vec![0.0; w + 2 * radius];
+    for (row, out) in img.chunks_exact(w).zip(rows.chunks_exact_mut(w)) {
+        padded[radius..radius + w].copy_from_slice(row);
+        padded[..radius].fill(row[0]);
+        padded[radius + w..].fill(row[w - 1]);
+        for (k, kv) in kernel.iter().enumerate() {
+            for (o, p) in out.iter_mut().zip(&padded[k..k + w]) {
+                *o += kv * p;
             }
         }
-        out
-    };
-    let once = rows_then_transpose(img, w, h);
-    rows_then_transpose(&once, h, w)
+    }
+    let mut out = vec![0.0; w * h];
+    for (y, out_row) in out.chunks_exact_mut(w).enumerate() {
+        for (k, kv) in kernel.iter().enumerate() {
+            let src = (y + k).saturating_sub(radius).min(h - 1);
+            for (o, p) in out_row.iter_mut().zip(&rows[src * w..(src + 1) * w]) {
+                *o += kv * p;
+            }
+        }
+    }
+    out
 }
 
 /// A finger in the hole frame: centre, `hole_from_box` rotation, half sizes, bounding sphere
@@ -1035,7 +1082,7 @@ mod tests {
     }
 
     #[test]
-    fn checkerboard_interpolation_matches_tracing_every_pixel() {
+    fn adaptive_interpolation_matches_tracing_every_pixel() {
         let quiet = CameraConfig {
             noise: 0.0,
             blur_px: 0.0,
