@@ -484,16 +484,20 @@ impl Camera {
     }
 
     /// Exposure, noise, blur, quantisation.
-    fn finish(&mut self, mut img: Vec<f64>, w: usize, h: usize) -> GrayImage {
+    fn finish(&mut self, img: Vec<f64>, w: usize, h: usize) -> GrayImage {
         // Per-pixel noise: the sum of four uniform 16-bit draws from one random word (Irwin-Hall,
         // close to Gaussian), scaled to the configured standard deviation; one draw per pixel
-        // keeps the crop cheap.
+        // keeps the crop cheap. From here on single precision is plenty for 8-bit output, and
+        // twice as many lanes for the blur.
         let scale = self.cfg.noise * 3f64.sqrt() / 65_535.0 / 2.0;
-        for v in img.iter_mut() {
-            let r = self.rng.next_u64();
-            let sum: u64 = (0..4).map(|k| (r >> (16 * k)) & 0xFFFF).sum();
-            *v = *v * self.gain + (sum as f64 - 2.0 * 65_535.0) * scale;
-        }
+        let mut img: Vec<f32> = img
+            .iter()
+            .map(|v| {
+                let r = self.rng.next_u64();
+                let sum: u64 = (0..4).map(|k| (r >> (16 * k)) & 0xFFFF).sum();
+                (v * self.gain + (sum as f64 - 2.0 * 65_535.0) * scale) as f32
+            })
+            .collect();
         if self.cfg.blur_px > 0.0 {
             img = blur(&img, w, h, self.cfg.blur_px);
         }
@@ -550,17 +554,17 @@ fn interpolate_edge(
 }
 
 /// Separable Gaussian blur with clamped edges.
-fn blur(img: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
+fn blur(img: &[f32], w: usize, h: usize, sigma: f64) -> Vec<f32> {
     // Two standard deviations hold 95% of the kernel's weight; the rest is below one grey level.
     let radius = ((2.0 * sigma).ceil() as usize).min(w.min(h) / 2).max(1);
-    let mut kernel: Vec<f64> = (0..=2 * radius)
+    let kernel: Vec<f64> = (0..=2 * radius)
         .map(|k| {
             let o = k as f64 - radius as f64;
             (-(o * o) / (2.0 * sigma * sigma)).exp()
         })
         .collect();
     let norm: f64 = kernel.iter().sum();
-    kernel.iter_mut().for_each(|k| *k /= norm);
+    let kernel: Vec<f32> = kernel.iter().map(|k| (k / norm) as f32).collect();
     // Along rows, then along columns; each tap is one pass over a contiguous row, which the
     // compiler vectorises.
     let mut rows = vec![0.0; w * h];
@@ -1129,20 +1133,20 @@ mod tests {
 
     #[test]
     fn blur_keeps_flat_images_and_total_light() {
-        let flat = vec![0.4; 12 * 9];
+        let flat = vec![0.4f32; 12 * 9];
         assert!(
             blur(&flat, 12, 9, 0.6)
                 .iter()
-                .all(|v| (v - 0.4).abs() < 1e-12)
+                .all(|v| (v - 0.4).abs() < 1e-6)
         );
-        let mut dot = vec![0.0; 12 * 9];
+        let mut dot = vec![0.0f32; 12 * 9];
         dot[4 * 12 + 5] = 1.0;
         let out = blur(&dot, 12, 9, 0.8);
-        assert!((out.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        assert!((out.iter().sum::<f32>() - 1.0).abs() < 1e-6);
         assert!(
             out[4 * 12 + 5] < 0.5
                 && out[4 * 12 + 6] > 0.05
-                && (out[3 * 12 + 5] - out[4 * 12 + 6]).abs() < 1e-12
+                && (out[3 * 12 + 5] - out[4 * 12 + 6]).abs() < 1e-7
         );
     }
 
