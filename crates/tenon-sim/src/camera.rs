@@ -955,10 +955,15 @@ fn shade(d: &Vector3<f64>, hit: &Hit) -> f64 {
     };
     let diffuse = n.dot(&to_light).max(0.0);
     let reflected = d - n * (2.0 * d.dot(&n));
-    // x^40 by squaring: x^8 * x^32.
-    let x = reflected.dot(&to_light).max(0.0);
-    let x8 = (x * x).powi(2).powi(2);
-    let glint = x8 * x8.powi(2).powi(2);
+    // x^40 by squaring: x^8 * x^32; below x = 0.7 it is under 1e-6 (a 4,000th of a grey
+    // level), and most rays skip the chain of multiplications.
+    let x = reflected.dot(&to_light);
+    let glint = if x > 0.7 {
+        let x8 = (x * x).powi(2).powi(2);
+        x8 * x8.powi(2).powi(2)
+    } else {
+        0.0
+    };
     let room = 0.15 + 0.7 * reflected.z.max(0.0).powi(3);
     let lit = albedo * (0.08 + 0.9 * diffuse) + specular * glint + mirror * room;
     // Light reaching into the hole falls off with depth.
