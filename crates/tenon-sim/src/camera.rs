@@ -485,19 +485,25 @@ impl Camera {
 
     /// Exposure, noise, blur, quantisation.
     fn finish(&mut self, img: Vec<f64>, w: usize, h: usize) -> GrayImage {
-        // Per-pixel noise: the sum of four uniform 16-bit draws from one random word (Irwin-Hall,
-        // close to Gaussian), scaled to the configured standard deviation; one draw per pixel
-        // keeps the crop cheap. From here on single precision is plenty for 8-bit output, and
-        // twice as many lanes for the blur.
-        let scale = self.cfg.noise * 3f64.sqrt() / 65_535.0 / 2.0;
-        let mut img: Vec<f32> = img
-            .iter()
-            .map(|v| {
-                let r = self.rng.next_u64();
-                let sum: u64 = (0..4).map(|k| (r >> (16 * k)) & 0xFFFF).sum();
-                (v * self.gain + (sum as f64 - 2.0 * 65_535.0) * scale) as f32
-            })
-            .collect();
+        // Per-pixel noise: the sum of four uniform 8-bit draws (Irwin-Hall, close to Gaussian),
+        // scaled to the configured standard deviation; one random word serves two pixels. From
+        // here on single precision is plenty for 8-bit output, and twice as many lanes for the
+        // blur.
+        let sum_std = (4.0 * (256.0f64 * 256.0 - 1.0) / 12.0).sqrt();
+        let scale = (self.cfg.noise / sum_std) as f32;
+        let gain = self.gain;
+        let mut img: Vec<f32> = img.iter().map(|v| (v * gain) as f32).collect();
+        for pair in img.chunks_mut(2) {
+            let r = self.rng.next_u64();
+            // Bytes summed pairwise in four 16-bit lanes, then in two 32-bit lanes: one sum of
+            // four bytes per pixel.
+            let twos = (r & 0x00FF_00FF_00FF_00FF) + ((r >> 8) & 0x00FF_00FF_00FF_00FF);
+            let fours = (twos & 0x0000_FFFF_0000_FFFF) + ((twos >> 16) & 0x0000_FFFF_0000_FFFF);
+            let sums = [fours & 0xFFFF_FFFF, fours >> 32];
+            for (v, sum) in pair.iter_mut().zip(sums) {
+                *v += (sum as i32 - 510) as f32 * scale;
+            }
+        }
         if self.cfg.blur_px > 0.0 {
             img = blur(&img, w, h, self.cfg.blur_px);
         }
@@ -1134,6 +1140,32 @@ mod tests {
         assert_eq!(hit.material, Material::Bore);
         assert!((hit.t - 0.062).abs() < 1e-12 && (hit.depth_m - 0.012).abs() < 1e-12);
         assert!(shade(&Vector3::new(0.0, 0.0, -1.0), &hit) < 0.01);
+    }
+
+    #[test]
+    fn noise_has_the_configured_standard_deviation() {
+        let sim = sim_with_tip_at(0.0, 0.0, 5.0);
+        for noise in [0.01, 0.03] {
+            let cfg = CameraConfig {
+                noise,
+                blur_px: 0.0,
+                ..Default::default()
+            };
+            let mut cam = Camera::new(&cfg, &sim, 3).unwrap();
+            let level = 0.5 / cam.gain;
+            let out = cam.finish(vec![level; 101 * 99], 101, 99);
+            let values: Vec<f64> = out.pixels.iter().map(|&p| f64::from(p) / 255.0).collect();
+            let mean = values.iter().sum::<f64>() / values.len() as f64;
+            let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64;
+            // Quantisation adds a variance of 1/12 grey level squared.
+            let expected = (noise * noise + (1.0 / 255.0f64).powi(2) / 12.0).sqrt();
+            assert!((mean - 0.5).abs() < 0.002, "mean {mean}");
+            assert!(
+                (var.sqrt() / expected - 1.0).abs() < 0.05,
+                "noise {noise}: std {} against {expected}",
+                var.sqrt()
+            );
+        }
     }
 
     #[test]
