@@ -994,14 +994,19 @@ mod tests {
         ContactSim::new(params, tcp).unwrap()
     }
 
-    #[test]
-    fn the_hole_is_dark_and_the_plate_is_lit() {
-        let quiet = CameraConfig {
+    /// The default camera without noise, blur or exposure jitter.
+    fn quiet() -> CameraConfig {
+        CameraConfig {
             noise: 0.0,
             blur_px: 0.0,
             exposure_jitter: 0.0,
             ..Default::default()
-        };
+        }
+    }
+
+    #[test]
+    fn the_hole_is_dark_and_the_plate_is_lit() {
+        let quiet = quiet();
         // With the peg well aside: a ray down the hole's axis sees darkness, beside it metal,
         // and a ray into the bore at an angle meets its wall.
         let far = sim_with_tip_at(0.0, 35.0, 5.0);
@@ -1033,12 +1038,7 @@ mod tests {
     fn the_peg_hides_the_hole_when_offset_toward_the_camera() {
         // The camera sits on the TCP's -y side, which is the hole frame's +y for a tool pointing
         // down. Offsetting the peg toward the camera puts it between camera and hole.
-        let quiet = CameraConfig {
-            noise: 0.0,
-            blur_px: 0.0,
-            exposure_jitter: 0.0,
-            ..Default::default()
-        };
+        let quiet = quiet();
         let count = |x: f64, y: f64| {
             let sim = sim_with_tip_at(x, y, 1.0);
             Camera::new(&quiet, &sim, 0)
@@ -1073,12 +1073,7 @@ mod tests {
     #[test]
     fn roi_render_matches_the_full_frame_at_its_sample_points() {
         let sim = sim_with_tip_at(2.0, -1.0, 1.0);
-        let quiet = CameraConfig {
-            noise: 0.0,
-            blur_px: 0.0,
-            exposure_jitter: 0.0,
-            ..Default::default()
-        };
+        let quiet = quiet();
         let mut cam = Camera::new(&quiet, &sim, 0).unwrap();
         let full = cam.render_full(&sim);
         let roi = cam.render_roi(&sim);
@@ -1098,12 +1093,7 @@ mod tests {
 
     #[test]
     fn adaptive_interpolation_matches_tracing_every_pixel() {
-        let quiet = CameraConfig {
-            noise: 0.0,
-            blur_px: 0.0,
-            exposure_jitter: 0.0,
-            ..Default::default()
-        };
+        let quiet = quiet();
         for (x, y) in [(3.0, 0.0), (0.0, 4.0), (-2.0, -3.0)] {
             let sim = sim_with_tip_at(x, y, 1.0);
             let fast = Camera::new(&quiet, &sim, 0).unwrap().render_roi(&sim);
