@@ -542,13 +542,18 @@ fn interpolate_edge(
     j: usize,
     offsets: &[(isize, isize); 4],
 ) -> Option<(f64, u8)> {
-    let inside: Vec<usize> = offsets
-        .iter()
-        .filter_map(|&(di, dj)| {
-            let (x, y) = (i.checked_add_signed(di)?, j.checked_add_signed(dj)?);
-            (x < n && y < n).then_some(y * n + x)
-        })
-        .collect();
+    let mut nb = [0usize; 4];
+    let mut len = 0;
+    for &(di, dj) in offsets {
+        if let (Some(x), Some(y)) = (i.checked_add_signed(di), j.checked_add_signed(dj))
+            && x < n
+            && y < n
+        {
+            nb[len] = y * n + x;
+            len += 1;
+        }
+    }
+    let inside = &nb[..len];
     let s = surface[*inside.first()?];
     if inside.len() < 3 || inside.iter().any(|&m| surface[m] != s) {
         return None;
