@@ -1,30 +1,27 @@
 //! `tenon eval` end to end: both tables printed in the paper's layout, episodes written out.
 #![allow(clippy::unwrap_used, missing_docs)]
 
-use std::process::Command;
+mod common;
+
+use common::{run_ok, tenon};
 
 #[test]
 fn eval_prints_both_tables_and_writes_the_episodes() {
     let dir = std::env::temp_dir().join(format!("tenon-eval-test-{}", std::process::id()));
-    let run = Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args([
-            "eval",
-            "--policy",
-            "spiral",
-            "--episodes",
-            "2",
-            "--max-steps",
-            "400",
-            "--traces",
-            "--out",
-        ])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+    let run = run_ok(
+        tenon()
+            .args([
+                "eval",
+                "--policy",
+                "spiral",
+                "--episodes",
+                "2",
+                "--max-steps",
+                "400",
+                "--traces",
+                "--out",
+            ])
+            .arg(&dir),
     );
     let out = String::from_utf8_lossy(&run.stdout);
     for row in [
@@ -45,21 +42,12 @@ fn eval_prints_both_tables_and_writes_the_episodes() {
     let json = std::fs::read_to_string(dir.join("report.json")).unwrap();
     assert!(json.contains("\"table3\"") && json.contains("\"success_interval\""));
     // Plot the run: both figures, as PNG.
-    let plot = Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args(["plot", "--row", "FT"])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    assert!(
-        plot.status.success(),
-        "{}",
-        String::from_utf8_lossy(&plot.stderr)
-    );
+    run_ok(tenon().args(["plot", "--row", "FT"]).arg(&dir));
     for fig in ["fig11.png", "fig12.png"] {
         let png = std::fs::read(dir.join(fig)).unwrap();
         assert_eq!(&png[1..4], b"PNG");
     }
-    let none = Command::new(env!("CARGO_BIN_EXE_tenon"))
+    let none = tenon()
         .args(["plot", "--row", "XX"])
         .arg(&dir)
         .output()
@@ -70,10 +58,7 @@ fn eval_prints_both_tables_and_writes_the_episodes() {
 
 #[test]
 fn eval_refuses_zero_episodes() {
-    let run = Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args(["eval", "--episodes", "0"])
-        .output()
-        .unwrap();
+    let run = tenon().args(["eval", "--episodes", "0"]).output().unwrap();
     assert!(!run.status.success());
     assert!(String::from_utf8_lossy(&run.stderr).contains("--episodes"));
 }
@@ -83,31 +68,26 @@ fn render_writes_both_images() {
     let dir = std::env::temp_dir().join(format!("tenon-render-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("view.png");
-    let run = Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args([
-            "render",
-            "--tip-mm",
-            "3",
-            "0",
-            "1",
-            "--wrist-deg",
-            "-45",
-            "--out",
-        ])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+    run_ok(
+        tenon()
+            .args([
+                "render",
+                "--tip-mm",
+                "3",
+                "0",
+                "1",
+                "--wrist-deg",
+                "-45",
+                "--out",
+            ])
+            .arg(&out),
     );
     for path in [out.clone(), dir.join("view-full.png")] {
         let png = std::fs::read(&path).unwrap();
         assert_eq!(&png[1..4], b"PNG", "{}", path.display());
     }
     // Inside the plate: a clear error, no panic.
-    let bad = Command::new(env!("CARGO_BIN_EXE_tenon"))
+    let bad = tenon()
         .args(["render", "--tip-mm", "30", "0", "-2", "--out"])
         .arg(dir.join("bad.png"))
         .output()

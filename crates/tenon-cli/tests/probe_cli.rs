@@ -3,11 +3,9 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
 
-fn tenon() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_tenon"))
-}
+use common::{run_ok, tenon};
 
 fn example() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../examples/probe-tilted-insertion.toml")
@@ -23,17 +21,12 @@ fn scratch(name: &str) -> PathBuf {
 fn example_scenario_writes_a_reproducible_trace() {
     let (a, b) = (scratch("a.csv"), scratch("b.csv"));
     for out in [&a, &b] {
-        let run = tenon()
-            .args(["probe", "--scenario"])
-            .arg(example())
-            .arg("--out")
-            .arg(out)
-            .output()
-            .unwrap();
-        assert!(
-            run.status.success(),
-            "{}",
-            String::from_utf8_lossy(&run.stderr)
+        let run = run_ok(
+            tenon()
+                .args(["probe", "--scenario"])
+                .arg(example())
+                .arg("--out")
+                .arg(out),
         );
         let stdout = String::from_utf8_lossy(&run.stdout);
         assert!(

@@ -1,0 +1,20 @@
+//! Helpers shared by the CLI's end-to-end tests.
+#![allow(clippy::unwrap_used, dead_code)]
+
+use std::process::{Command, Output};
+
+/// The `tenon` binary under test.
+pub fn tenon() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_tenon"))
+}
+
+/// Runs `cmd`, asserting that it succeeds (its stderr is the failure message).
+pub fn run_ok(cmd: &mut Command) -> Output {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
