@@ -181,6 +181,19 @@ fn keep(best: &mut Option<Hit>, hit: Hit) {
     }
 }
 
+/// [`keep`] for a hit inside the hole (chamfer, wall or floor) at `depth_m` below the top.
+fn keep_bore(best: &mut Option<Hit>, t: f64, normal: Vector3<f64>, depth_m: f64) {
+    keep(
+        best,
+        Hit {
+            t,
+            normal,
+            material: Material::Bore,
+            depth_m,
+        },
+    );
+}
+
 /// A bounding sphere seen from a fixed ray origin: the offset to its centre, that offset's
 /// squared length, and the squared radius.
 #[derive(Debug, Clone, Copy)]
@@ -781,15 +794,7 @@ impl<'a> Scene<'a> {
                             if t > 1e-9 && p.z <= 0.0 && p.z >= -h && a + k * p.z >= 0.0 {
                                 let rho = (p.x * p.x + p.y * p.y).sqrt().max(1e-12);
                                 let n = Vector3::new(-p.x / rho, -p.y / rho, k).normalize();
-                                keep(
-                                    best,
-                                    Hit {
-                                        t,
-                                        normal: n,
-                                        material: Material::Bore,
-                                        depth_m: -p.z,
-                                    },
-                                );
+                                keep_bore(best, t, n, -p.z);
                                 break;
                             }
                         }
@@ -803,15 +808,7 @@ impl<'a> Scene<'a> {
                     let p = o + d * t1;
                     if t1 > 1e-9 && p.z <= -h && p.z >= -self.thickness.min(floor) {
                         let n = Vector3::new(-p.x / radius_m, -p.y / radius_m, 0.0);
-                        keep(
-                            best,
-                            Hit {
-                                t: t1,
-                                normal: n,
-                                material: Material::Bore,
-                                depth_m: -p.z,
-                            },
-                        );
+                        keep_bore(best, t1, n, -p.z);
                     }
                 }
                 self.floor_hit(o, d, |p| p.x * p.x + p.y * p.y <= radius_m * radius_m, best);
@@ -835,15 +832,7 @@ impl<'a> Scene<'a> {
                         {
                             let mut n = Vector3::zeros();
                             n[axis] = -s;
-                            keep(
-                                best,
-                                Hit {
-                                    t,
-                                    normal: n,
-                                    material: Material::Bore,
-                                    depth_m: -p.z,
-                                },
-                            );
+                            keep_bore(best, t, n, -p.z);
                         }
                     }
                 }
@@ -871,15 +860,7 @@ impl<'a> Scene<'a> {
             let t = (-depth - o.z) / d.z;
             let p = o + d * t;
             if t > 1e-9 && inside(&p) {
-                keep(
-                    best,
-                    Hit {
-                        t,
-                        normal: Vector3::z(),
-                        material: Material::Bore,
-                        depth_m: depth,
-                    },
-                );
+                keep_bore(best, t, Vector3::z(), depth);
             }
         }
     }
