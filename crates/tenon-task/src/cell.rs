@@ -190,6 +190,8 @@ pub struct SimCell {
     camera: Option<Camera>,
     poll_linear_m: f64,
     poll_angular_rad: f64,
+    /// Where the cell was made, clear of contact; each episode's cell is made there again.
+    parked: Pose,
 }
 
 impl SimCell {
@@ -221,6 +223,7 @@ impl SimCell {
             camera,
             poll_linear_m,
             poll_angular_rad,
+            parked: base_from_tcp,
         })
     }
 
@@ -291,19 +294,22 @@ impl Cell for SimCell {
         rng: &mut Rng,
         randomization: &Randomization,
     ) -> Result<(), SimError> {
+        let cfg = if *randomization == Randomization::default() {
+            self.cfg.clone()
+        } else {
+            randomization.validate()?;
+            randomization.apply(&self.cfg, rng)
+        };
+        // A new cell every episode, its sensor and camera seeded from the episode's stream:
+        // an episode is then a function of its seed alone, not of the episodes before it,
+        // which is what lets training resume mid-episode by replaying its actions.
+        let base = self.cfg.clone();
+        *self = SimCell::new(&cfg, self.parked, rng.next_u64())?;
+        // Keep the unperturbed configuration as the base of the next episode's draws.
+        self.cfg = base;
         if let Some(c) = self.camera.as_mut() {
             c.begin_episode();
         }
-        if *randomization == Randomization::default() {
-            return Ok(());
-        }
-        randomization.validate()?;
-        let cfg = randomization.apply(&self.cfg, rng);
-        let here = self.sim.base_from_tcp();
-        let base = self.cfg.clone();
-        *self = SimCell::new(&cfg, here, rng.next_u64())?;
-        // Keep the unperturbed configuration as the base of the next episode's draws.
-        self.cfg = base;
         Ok(())
     }
 }

@@ -6,7 +6,7 @@ use proptest::prelude::*;
 use tenon_core::{Action, Rng};
 use tenon_task::cell::SimCellConfig;
 use tenon_task::env::{EnvConfig, StartMode, StepResult};
-use tenon_task::{Cell, Level, PegInHoleEnv, TaskError};
+use tenon_task::{Cell, Level, PegInHoleEnv, SimCell, TaskError};
 
 fn env(cfg: EnvConfig) -> PegInHoleEnv<tenon_task::SimCell> {
     PegInHoleEnv::simulated(cfg, &SimCellConfig::default(), 1).unwrap()
@@ -97,6 +97,45 @@ fn same_seed_same_bits() {
         trace
     };
     assert_eq!(run(), run());
+}
+
+/// Training resumes mid-episode by resetting with the episode's seed and replaying its
+/// actions, which needs an episode to depend on its seed alone, not on the episodes before it.
+#[test]
+fn an_episode_depends_on_its_seed_alone() {
+    let cfg = EnvConfig {
+        start_mode: StartMode::Random,
+        max_steps: 40,
+        ..Default::default()
+    };
+    let episode = |e: &mut PegInHoleEnv<SimCell>, seed: u64| {
+        let mut rng = Rng::seed_from_u64(seed);
+        let first = e.reset(seed).unwrap();
+        let mut trace: Vec<u64> = first
+            .image
+            .iter()
+            .flatten()
+            .map(|p| u64::from(*p))
+            .collect();
+        for _ in 0..40 {
+            let r = e
+                .step(Action::new(rng.below(33) as usize).unwrap())
+                .unwrap();
+            trace.push(r.reward.to_bits());
+            trace.extend(r.observation.image.iter().flatten().map(|p| u64::from(*p)));
+            trace.extend(r.observation.wrench.iter().map(|v| v.to_bits()));
+            if r.terminated || r.truncated {
+                break;
+            }
+        }
+        trace
+    };
+    let mut fresh = env(cfg.clone());
+    let alone = episode(&mut fresh, 21);
+    let mut used = env(cfg);
+    episode(&mut used, 3);
+    episode(&mut used, 4);
+    assert_eq!(episode(&mut used, 21), alone);
 }
 
 #[test]

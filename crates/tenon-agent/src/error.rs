@@ -1,0 +1,45 @@
+//! The agent's error type.
+
+use thiserror::Error;
+
+/// Everything that can go wrong in the agent.
+#[derive(Debug, Error)]
+pub enum AgentError {
+    /// A configuration value is out of range or inconsistent.
+    #[error("invalid agent configuration: {0}")]
+    Config(String),
+    /// A checkpoint is unreadable, corrupt, truncated, of another version or of another network.
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
+    /// The experience log is unreadable or corrupt.
+    #[error("experience log: {0}")]
+    ExperienceLog(String),
+    /// An observation does not fit the network (no image, wrong size, non-finite values).
+    #[error("observation: {0}")]
+    Observation(String),
+    /// The tensor backend failed.
+    #[error("tensor backend: {0}")]
+    Backend(String),
+    /// The environment failed.
+    #[error(transparent)]
+    Task(#[from] tenon_task::TaskError),
+    /// A file could not be read or written.
+    #[error("{context}: {source}")]
+    Io {
+        /// What was being done, with the path.
+        context: String,
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl AgentError {
+    /// Wraps an I/O error with what was being done.
+    pub fn io(context: impl Into<String>, source: std::io::Error) -> Self {
+        Self::Io {
+            context: context.into(),
+            source,
+        }
+    }
+}

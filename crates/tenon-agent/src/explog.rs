@@ -1,0 +1,373 @@
+//! The experience log: every reset and step, appended to a file as it happens.
+//!
+//! Robot time is the scarce thing, so experience is written before anything else uses it: the
+//! trainer appends a record, then feeds the replay buffer. A crash (even SIGKILL) loses at most
+//! the record being written: each record is one `write` call, so the kernel has every earlier
+//! one; a torn last record fails its length or CRC and is cut off when the log is reopened.
+//! (Power loss needs `fsync`: [`ExperienceLog::sync`] runs at every checkpoint.)
+//!
+//! ```text
+//! file   = magic "TENONXP1" | version u32 LE | record*
+//! record = payload length u32 LE | CRC-32 of payload u32 LE | payload
+//! payload (reset) = 0u8 | obs
+//! payload (step)  = 1u8 | action u8 | flags u8 (1 terminated, 2 truncated) | reward f32 LE | obs
+//! obs    = 11 x f32 LE (pose, wrench; SI) | 10 000 pixels u8
+//! ```
+
+use std::fs::{File, OpenOptions};
+use std::io::{Read, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+
+use crate::error::AgentError;
+use crate::network::{IMAGE_PIXELS, VECTOR_LEN};
+use crate::replay::{Experience, StoredObs};
+
+const MAGIC: &[u8; 8] = b"TENONXP1";
+const VERSION: u32 = 1;
+const HEADER_LEN: u64 = 12;
+const OBS_LEN: usize = VECTOR_LEN * 4 + IMAGE_PIXELS;
+const RESET_LEN: usize = 1 + OBS_LEN;
+const STEP_LEN: usize = 1 + 1 + 1 + 4 + OBS_LEN;
+
+/// Encodes one record's payload.
+pub fn encode(record: &Experience) -> Vec<u8> {
+    let mut out = Vec::with_capacity(STEP_LEN);
+    let obs = match record {
+        Experience::Reset(obs) => {
+            out.push(0);
+            obs
+        }
+        Experience::Step {
+            action,
+            reward,
+            terminated,
+            truncated,
+            next,
+        } => {
+            out.push(1);
+            out.push(*action);
+            out.push(u8::from(*terminated) | (u8::from(*truncated) << 1));
+            out.extend_from_slice(&reward.to_le_bytes());
+            next
+        }
+    };
+    for v in &obs.vector {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out.extend_from_slice(&obs.image);
+    out
+}
+
+fn f32_at(bytes: &[u8], at: usize) -> Option<f32> {
+    let b: [u8; 4] = bytes.get(at..at + 4)?.try_into().ok()?;
+    Some(f32::from_le_bytes(b))
+}
+
+fn decode_obs(bytes: &[u8]) -> Option<StoredObs> {
+    if bytes.len() != OBS_LEN {
+        return None;
+    }
+    let mut vector = [0.0; VECTOR_LEN];
+    for (i, v) in vector.iter_mut().enumerate() {
+        *v = f32_at(bytes, 4 * i)?;
+    }
+    Some(StoredObs {
+        image: bytes.get(VECTOR_LEN * 4..)?.to_vec(),
+        vector,
+    })
+}
+
+/// Decodes one record's payload; `None` when it is not a well-formed record.
+pub fn decode(payload: &[u8]) -> Option<Experience> {
+    match (payload.first()?, payload.len()) {
+        (0, RESET_LEN) => Some(Experience::Reset(decode_obs(payload.get(1..)?)?)),
+        (1, STEP_LEN) => {
+            let flags = *payload.get(2)?;
+            if flags > 3 {
+                return None;
+            }
+            Some(Experience::Step {
+                action: *payload.get(1)?,
+                terminated: flags & 1 != 0,
+                truncated: flags & 2 != 0,
+                reward: f32_at(payload, 3)?,
+                next: decode_obs(payload.get(7..)?)?,
+            })
+        }
+        _ => None,
+    }
+}
+
+/// What reading a log found.
+#[derive(Debug)]
+pub struct LogContents {
+    /// Every whole record, in order.
+    pub records: Vec<Experience>,
+    /// Bytes after the last whole record (a record torn by a crash); 0 for a clean log.
+    pub torn_tail_bytes: u64,
+    /// Byte length of the whole records with the header.
+    pub good_len: u64,
+}
+
+/// An open log, appending.
+#[derive(Debug)]
+pub struct ExperienceLog {
+    path: PathBuf,
+    file: File,
+    records: u64,
+}
+
+impl ExperienceLog {
+    /// Creates a new, empty log; an error if the file exists.
+    pub fn create(path: &Path) -> Result<Self, AgentError> {
+        let mut file = OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|e| AgentError::io(format!("creating {}", path.display()), e))?;
+        let mut header = Vec::with_capacity(12);
+        header.extend_from_slice(MAGIC);
+        header.extend_from_slice(&VERSION.to_le_bytes());
+        file.write_all(&header)
+            .and_then(|()| file.sync_all())
+            .map_err(|e| AgentError::io(format!("writing {}", path.display()), e))?;
+        Ok(Self {
+            path: path.to_owned(),
+            file,
+            records: 0,
+        })
+    }
+
+    /// Reads every whole record of the log at `path`. A torn tail is reported, not an error;
+    /// a bad header, or a bad record followed by more data, is.
+    pub fn read(path: &Path) -> Result<LogContents, AgentError> {
+        let mut bytes = Vec::new();
+        File::open(path)
+            .and_then(|mut f| f.read_to_end(&mut bytes))
+            .map_err(|e| AgentError::io(format!("reading {}", path.display()), e))?;
+        let name = path.display();
+        if bytes.len() < 12 || &bytes[..8] != MAGIC {
+            return Err(AgentError::ExperienceLog(format!(
+                "{name} is not a tenon experience log"
+            )));
+        }
+        let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
+        if version != VERSION {
+            return Err(AgentError::ExperienceLog(format!(
+                "{name} has format version {version}; this tenon reads version {VERSION}"
+            )));
+        }
+        let mut at = 12_usize;
+        let mut records = Vec::new();
+        while at < bytes.len() {
+            let whole = bytes.get(at..at + 8).and_then(|h| {
+                let len = u32::from_le_bytes([h[0], h[1], h[2], h[3]]) as usize;
+                let crc = u32::from_le_bytes([h[4], h[5], h[6], h[7]]);
+                let payload = bytes.get(at + 8..at + 8 + len)?;
+                (crc32fast::hash(payload) == crc).then_some((len, payload))
+            });
+            let decoded = whole.and_then(|(len, p)| decode(p).map(|r| (len, r)));
+            match decoded {
+                Some((len, record)) => {
+                    records.push(record);
+                    at += 8 + len;
+                }
+                None => {
+                    // Only the last record can be torn: a record a crash cut short is followed
+                    // by nothing. Anything else is damage, and refusing it loses nothing.
+                    let tail = bytes.len() - at;
+                    if tail > 8 + STEP_LEN {
+                        return Err(AgentError::ExperienceLog(format!(
+                            "{name}: record {} at byte {at} is corrupt, with {tail} bytes after it",
+                            records.len()
+                        )));
+                    }
+                    break;
+                }
+            }
+        }
+        Ok(LogContents {
+            records,
+            torn_tail_bytes: (bytes.len() - at) as u64,
+            good_len: at as u64,
+        })
+    }
+
+    /// Opens an existing log to append, cutting a torn tail; returns its records too.
+    pub fn open(path: &Path) -> Result<(Self, LogContents), AgentError> {
+        let contents = Self::read(path)?;
+        let mut file = OpenOptions::new()
+            .write(true)
+            .open(path)
+            .map_err(|e| AgentError::io(format!("opening {}", path.display()), e))?;
+        if contents.torn_tail_bytes > 0 {
+            tracing::warn!(
+                bytes = contents.torn_tail_bytes,
+                "cutting a torn record off the end of {}",
+                path.display()
+            );
+            file.set_len(contents.good_len)
+                .and_then(|()| file.sync_all())
+                .map_err(|e| AgentError::io(format!("truncating {}", path.display()), e))?;
+        }
+        file.seek(SeekFrom::Start(contents.good_len.max(HEADER_LEN)))
+            .map_err(|e| AgentError::io(format!("seeking {}", path.display()), e))?;
+        let log = Self {
+            path: path.to_owned(),
+            file,
+            records: contents.records.len() as u64,
+        };
+        Ok((log, contents))
+    }
+
+    /// Appends one record with a single write.
+    pub fn append(&mut self, record: &Experience) -> Result<(), AgentError> {
+        let payload = encode(record);
+        let mut buf = Vec::with_capacity(payload.len() + 8);
+        // Payloads are 10 kB; the length always fits.
+        #[allow(clippy::cast_possible_truncation)]
+        buf.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+        buf.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+        buf.extend_from_slice(&payload);
+        self.file
+            .write_all(&buf)
+            .map_err(|e| AgentError::io(format!("appending to {}", self.path.display()), e))?;
+        self.records += 1;
+        Ok(())
+    }
+
+    /// Flushes the log to the disk.
+    pub fn sync(&mut self) -> Result<(), AgentError> {
+        self.file
+            .sync_data()
+            .map_err(|e| AgentError::io(format!("syncing {}", self.path.display()), e))
+    }
+
+    /// Records in the log.
+    pub fn records(&self) -> u64 {
+        self.records
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn obs(tag: u8) -> StoredObs {
+        StoredObs {
+            image: (0..IMAGE_PIXELS)
+                .map(|i| (i as u8).wrapping_add(tag))
+                .collect(),
+            vector: [f32::from(tag) * 0.5; VECTOR_LEN],
+        }
+    }
+
+    fn records() -> Vec<Experience> {
+        vec![
+            Experience::Reset(obs(1)),
+            Experience::Step {
+                action: 14,
+                reward: -0.25,
+                terminated: false,
+                truncated: true,
+                next: obs(2),
+            },
+            Experience::Step {
+                action: 3,
+                reward: 1.5,
+                terminated: true,
+                truncated: false,
+                next: obs(3),
+            },
+        ]
+    }
+
+    fn temp(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("tenon-explog-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
+        dir.join("experience.log")
+    }
+
+    #[test]
+    fn records_round_trip() {
+        for r in records() {
+            assert_eq!(decode(&encode(&r)), Some(r));
+        }
+    }
+
+    #[test]
+    fn a_log_reads_back_what_was_appended_and_appends_after_reopening() {
+        let path = temp("roundtrip");
+        let mut log = ExperienceLog::create(&path).unwrap_or_else(|e| panic!("{e}"));
+        for r in &records()[..2] {
+            log.append(r).unwrap_or_else(|e| panic!("{e}"));
+        }
+        drop(log);
+        let (mut log, got) = ExperienceLog::open(&path).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(got.records, records()[..2]);
+        log.append(&records()[2]).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(log.records(), 3);
+        let all = ExperienceLog::read(&path).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(all.records, records());
+        assert_eq!(all.torn_tail_bytes, 0);
+        assert!(
+            ExperienceLog::create(&path).is_err(),
+            "never overwrites a log"
+        );
+    }
+
+    #[test]
+    fn a_torn_last_record_is_cut_and_the_rest_kept() {
+        let path = temp("torn");
+        let mut log = ExperienceLog::create(&path).unwrap_or_else(|e| panic!("{e}"));
+        for r in &records() {
+            log.append(r).unwrap_or_else(|e| panic!("{e}"));
+        }
+        drop(log);
+        let full = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+        // Cut the last record at every kind of place: in its header, in its payload.
+        for cut in [1_u64, 7, 9, 500, 10_000] {
+            let f = OpenOptions::new()
+                .write(true)
+                .open(&path)
+                .unwrap_or_else(|e| panic!("{e}"));
+            f.set_len(full - cut).unwrap_or_else(|e| panic!("{e}"));
+            let got = ExperienceLog::read(&path).unwrap_or_else(|e| panic!("cut {cut}: {e}"));
+            assert_eq!(got.records, records()[..2], "cut {cut}");
+            assert!(got.torn_tail_bytes > 0);
+        }
+        let (_, got) = ExperienceLog::open(&path).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(got.records.len(), 2);
+        let after = ExperienceLog::read(&path).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(after.torn_tail_bytes, 0, "open cut the tail");
+    }
+
+    #[test]
+    fn damage_in_the_middle_and_foreign_files_are_errors() {
+        let path = temp("damage");
+        let mut log = ExperienceLog::create(&path).unwrap_or_else(|e| panic!("{e}"));
+        for r in &records() {
+            log.append(r).unwrap_or_else(|e| panic!("{e}"));
+        }
+        drop(log);
+        let mut bytes = std::fs::read(&path).unwrap_or_default();
+        bytes[12 + 8 + 100] ^= 0xff;
+        std::fs::write(&path, &bytes).unwrap_or_else(|e| panic!("{e}"));
+        let err = ExperienceLog::read(&path)
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("corrupt"), "{err}");
+        std::fs::write(&path, b"not a log at all").unwrap_or_else(|e| panic!("{e}"));
+        assert!(ExperienceLog::read(&path).is_err());
+        let mut bytes = Vec::from(&MAGIC[..]);
+        bytes.extend_from_slice(&9_u32.to_le_bytes());
+        std::fs::write(&path, &bytes).unwrap_or_else(|e| panic!("{e}"));
+        let err = ExperienceLog::read(&path)
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("version 9"), "{err}");
+    }
+}

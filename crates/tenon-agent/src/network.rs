@@ -1,0 +1,442 @@
+//! The MS-Dueling-DQN of the paper's fig. 5, in burn.
+//!
+//! ```text
+//! image 1x100x100 -> conv -> conv -> conv -> flatten -> FC ─┐
+//!                                          pose (6) ─────────┼─ concat -> MLP -> value (1)
+//!                                        wrench (5) ─────────┘                -> advantage (33)
+//! Q = V + A - mean(A)                                                           (eq. 8)
+//! ```
+//!
+//! The paper gives no sizes; [`NetworkConfig::paper`] takes those of the measurement in
+//! `research/learning-stack.md` (an Atari-style CNN, 256-wide layers), [`NetworkConfig::fast`]
+//! a network about a fifth of its cost per sample. Weights are initialised from our own seeded
+//! RNG (uniform in `±1/sqrt(fan_in)`, PyTorch's default for these layers), so a seed gives the
+//! same network on every backend.
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+use tenon_core::{NUM_ACTIONS, Rng};
+
+use crate::error::AgentError;
+
+/// Side of the square image the network takes (the task's ROI crop).
+pub const IMAGE_SIDE: usize = 100;
+/// Pixels of one image.
+pub const IMAGE_PIXELS: usize = IMAGE_SIDE * IMAGE_SIDE;
+/// Length of the vector input: pose (6) then wrench (5).
+pub const VECTOR_LEN: usize = 11;
+
+/// One convolution layer, without padding.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConvLayer {
+    /// Output channels.
+    pub channels: usize,
+    /// Square kernel side, pixels.
+    pub kernel: usize,
+    /// Stride, pixels.
+    pub stride: usize,
+}
+
+/// Sizes of the network and the scaling of its vector inputs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetworkConfig {
+    /// The convolutions on the image, in order (ReLU after each).
+    pub conv: Vec<ConvLayer>,
+    /// Width of the FC layer after the flattened convolutions.
+    pub image_features: usize,
+    /// Widths of the MLP after the concatenation (ReLU after each).
+    pub hidden: Vec<usize>,
+    /// Multiplies `[x, y, z, rx, ry, rz]` of the pose (metres, radians) before the network.
+    /// The paper's preset feeds SI values (1.0); `fast` feeds millimetres and degrees.
+    pub pose_scale: [f64; 6],
+    /// Multiplies `[Fx, Fy, Fz, Mx, My]` (N, N m) before the network.
+    pub wrench_scale: [f64; 5],
+}
+
+impl NetworkConfig {
+    /// The sizes of the measurement in learning-stack.md: conv 8x8/4 32, 4x4/2 64, 3x3/1 64,
+    /// FC 256, MLP 256; raw SI inputs as eq. 12-14 define them.
+    pub fn paper() -> Self {
+        Self {
+            conv: vec![
+                ConvLayer {
+                    channels: 32,
+                    kernel: 8,
+                    stride: 4,
+                },
+                ConvLayer {
+                    channels: 64,
+                    kernel: 4,
+                    stride: 2,
+                },
+                ConvLayer {
+                    channels: 64,
+                    kernel: 3,
+                    stride: 1,
+                },
+            ],
+            image_features: 256,
+            hidden: vec![256],
+            pose_scale: [1.0; 6],
+            wrench_scale: [1.0; 5],
+        }
+    }
+
+    /// A narrower CNN (16, 32, 32 channels, last stride 2) and 128-wide layers: about a fifth
+    /// of the paper network's multiply-adds per sample. Inputs in millimetres, degrees, tens of
+    /// newtons and newton metres, so that each is of order one.
+    pub fn fast() -> Self {
+        Self {
+            conv: vec![
+                ConvLayer {
+                    channels: 16,
+                    kernel: 8,
+                    stride: 4,
+                },
+                ConvLayer {
+                    channels: 32,
+                    kernel: 4,
+                    stride: 2,
+                },
+                ConvLayer {
+                    channels: 32,
+                    kernel: 3,
+                    stride: 2,
+                },
+            ],
+            image_features: 128,
+            hidden: vec![128],
+            pose_scale: [1e3, 1e3, 1e3, 57.3, 57.3, 57.3],
+            wrench_scale: [0.1, 0.1, 0.1, 1.0, 1.0],
+        }
+    }
+
+    /// Side of the last feature map, or an error when a layer does not fit.
+    pub fn feature_side(&self) -> Result<usize, AgentError> {
+        let mut side = IMAGE_SIDE;
+        for (i, c) in self.conv.iter().enumerate() {
+            if c.channels == 0 || c.kernel == 0 || c.stride == 0 || c.kernel > side {
+                return Err(AgentError::Config(format!(
+                    "network: conv layer {i} ({c:?}) does not fit a {side}x{side} input"
+                )));
+            }
+            side = (side - c.kernel) / c.stride + 1;
+        }
+        Ok(side)
+    }
+
+    /// Checks the sizes.
+    pub fn validate(&self) -> Result<(), AgentError> {
+        self.feature_side()?;
+        if self.conv.is_empty() {
+            return Err(AgentError::Config("network: no conv layer".into()));
+        }
+        if self.image_features == 0 || self.hidden.contains(&0) {
+            return Err(AgentError::Config(
+                "network: layer widths must be at least 1".into(),
+            ));
+        }
+        let finite = self
+            .pose_scale
+            .iter()
+            .chain(&self.wrench_scale)
+            .all(|s| s.is_finite() && *s > 0.0);
+        if !finite {
+            return Err(AgentError::Config(
+                "network: input scales must be finite and > 0".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Parameters on the host: `(shape, values)` per float tensor, in the module's visit order.
+pub type HostParams = Vec<(Vec<usize>, Vec<f32>)>;
+
+/// The network.
+#[derive(Module, Debug)]
+pub struct QNet {
+    conv: Vec<Conv2d>,
+    image_fc: Linear,
+    hidden: Vec<Linear>,
+    value: Linear,
+    advantage: Linear,
+}
+
+impl QNet {
+    /// A network with its weights drawn from `seed`.
+    pub fn new(cfg: &NetworkConfig, seed: u64, device: &Device) -> Result<Self, AgentError> {
+        cfg.validate()?;
+        let side = cfg.feature_side()?;
+        let mut channels = 1;
+        let mut conv = Vec::with_capacity(cfg.conv.len());
+        for c in &cfg.conv {
+            conv.push(
+                Conv2dConfig::new([channels, c.channels], [c.kernel, c.kernel])
+                    .with_stride([c.stride, c.stride])
+                    .init(device),
+            );
+            channels = c.channels;
+        }
+        let flat = channels * side * side;
+        let image_fc = LinearConfig::new(flat, cfg.image_features).init(device);
+        let mut width = cfg.image_features + VECTOR_LEN;
+        let mut hidden = Vec::with_capacity(cfg.hidden.len());
+        for h in &cfg.hidden {
+            hidden.push(LinearConfig::new(width, *h).init(device));
+            width = *h;
+        }
+        let net = Self {
+            conv,
+            image_fc,
+            hidden,
+            value: LinearConfig::new(width, 1).init(device),
+            advantage: LinearConfig::new(width, NUM_ACTIONS).init(device),
+        };
+        let mut init = SeededInit {
+            rng: Rng::derive(seed, "network-init"),
+            fan_in: 1,
+        };
+        Ok(net.map(&mut init))
+    }
+
+    /// Q values `[batch, 33]` of images `[batch, 1, 100, 100]` (already `I_nor`) and vectors
+    /// `[batch, 11]` (already scaled).
+    pub fn forward(&self, image: Tensor<4>, vector: Tensor<2>) -> Tensor<2> {
+        let mut x = image;
+        for c in &self.conv {
+            x = relu(c.forward(x));
+        }
+        let x: Tensor<2> = x.flatten(1, 3);
+        let x = relu(self.image_fc.forward(x));
+        let mut x = Tensor::cat(vec![x, vector], 1);
+        for h in &self.hidden {
+            x = relu(h.forward(x));
+        }
+        let value = self.value.forward(x.clone());
+        let advantage = self.advantage.forward(x);
+        // Eq. 8: Q = V + A - mean(A).
+        let mean = advantage.clone().mean_dim(1);
+        advantage.sub(mean).add(value)
+    }
+
+    /// Every float parameter, in visit order, as `(shape, values)`.
+    pub fn export(&self) -> Result<HostParams, AgentError> {
+        let mut v = Exporter {
+            out: Vec::new(),
+            error: None,
+        };
+        self.visit(&mut v);
+        match v.error {
+            Some(e) => Err(e),
+            None => Ok(v.out),
+        }
+    }
+
+    /// Replaces every parameter with `params` (from [`QNet::export`] of a network of the same
+    /// configuration).
+    pub fn import(
+        self,
+        params: &[(Vec<usize>, Vec<f32>)],
+        device: &Device,
+    ) -> Result<Self, AgentError> {
+        let mut m = Importer {
+            params,
+            index: 0,
+            device: device.clone(),
+            error: None,
+        };
+        let net = self.map(&mut m);
+        if let Some(e) = m.error {
+            return Err(e);
+        }
+        if m.index != params.len() {
+            return Err(AgentError::Checkpoint(format!(
+                "network has {} parameter tensors, the checkpoint {}",
+                m.index,
+                params.len()
+            )));
+        }
+        Ok(net)
+    }
+}
+
+struct SeededInit {
+    rng: Rng,
+    fan_in: usize,
+}
+
+impl ModuleMapper for SeededInit {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, tensor, mapper) = param.consume();
+        let dims = tensor.dims();
+        // Visit order is weight then bias in each layer: a weight sets the fan-in its bias uses.
+        // burn keeps a Linear weight as [in, out] and a conv weight as [out, in, k, k].
+        match D {
+            2 => self.fan_in = dims[0],
+            4 => self.fan_in = dims[1] * dims[2] * dims[3],
+            _ => {}
+        }
+        #[allow(clippy::cast_precision_loss)]
+        let bound = 1.0 / (self.fan_in.max(1) as f64).sqrt();
+        let n: usize = dims.iter().product();
+        #[allow(clippy::cast_possible_truncation)]
+        let values: Vec<f32> = (0..n)
+            .map(|_| self.rng.uniform_range(-bound, bound) as f32)
+            .collect();
+        let require_grad = tensor.is_require_grad();
+        let mut fresh = Tensor::<D>::from_data(TensorData::new(values, dims), &tensor.device());
+        if require_grad {
+            fresh = fresh.require_grad();
+        }
+        Param::from_mapped_value(id, fresh, mapper)
+    }
+}
+
+struct Exporter {
+    out: HostParams,
+    error: Option<AgentError>,
+}
+
+impl ModuleVisitor for Exporter {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let t = param.val();
+        let dims = t.dims().to_vec();
+        match crate::nadam::to_host(t) {
+            Ok(v) => self.out.push((dims, v)),
+            Err(e) => {
+                self.error.get_or_insert(e);
+            }
+        }
+    }
+}
+
+struct Importer<'a> {
+    params: &'a [(Vec<usize>, Vec<f32>)],
+    index: usize,
+    device: Device,
+    error: Option<AgentError>,
+}
+
+impl ModuleMapper for Importer<'_> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let index = self.index;
+        self.index += 1;
+        let (id, tensor, mapper) = param.consume();
+        let dims = tensor.dims();
+        let Some((shape, values)) = self.params.get(index) else {
+            return Param::from_mapped_value(id, tensor, mapper);
+        };
+        let n: usize = dims.iter().product();
+        if shape.as_slice() != dims.as_slice() || values.len() != n {
+            self.error.get_or_insert(AgentError::Checkpoint(format!(
+                "parameter {index}: the network has shape {dims:?}, the checkpoint {shape:?} \
+                 with {} values",
+                values.len()
+            )));
+            return Param::from_mapped_value(id, tensor, mapper);
+        }
+        let require_grad = tensor.is_require_grad();
+        let mut fresh = Tensor::<D>::from_data(TensorData::new(values.clone(), dims), &self.device);
+        if require_grad {
+            fresh = fresh.require_grad();
+        }
+        Param::from_mapped_value(id, fresh, mapper)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn batch(n: usize, device: &Device) -> (Tensor<4>, Tensor<2>) {
+        let img: Vec<f32> = (0..n * IMAGE_PIXELS)
+            .map(|i| ((i * 7919) % 256) as f32 / 256.0)
+            .collect();
+        let vec: Vec<f32> = (0..n * VECTOR_LEN).map(|i| (i as f32) * 0.01).collect();
+        (
+            Tensor::from_data(TensorData::new(img, [n, 1, IMAGE_SIDE, IMAGE_SIDE]), device),
+            Tensor::from_data(TensorData::new(vec, [n, VECTOR_LEN]), device),
+        )
+    }
+
+    #[test]
+    fn feature_sides_of_the_presets() {
+        assert_eq!(NetworkConfig::paper().feature_side().ok(), Some(9));
+        assert_eq!(NetworkConfig::fast().feature_side().ok(), Some(5));
+    }
+
+    #[test]
+    fn a_layer_that_does_not_fit_is_refused() {
+        let mut cfg = NetworkConfig::fast();
+        cfg.conv.push(ConvLayer {
+            channels: 8,
+            kernel: 9,
+            stride: 1,
+        });
+        assert!(QNet::new(&cfg, 0, &Device::flex()).is_err());
+    }
+
+    #[test]
+    fn q_is_value_plus_centred_advantage() {
+        let dev = Device::flex();
+        let net = QNet::new(&NetworkConfig::fast(), 3, &dev).unwrap_or_else(|e| panic!("{e}"));
+        let (img, vec) = batch(2, &dev);
+        let q = net.forward(img.clone(), vec.clone());
+        assert_eq!(q.dims(), [2, NUM_ACTIONS]);
+        // Recompute the heads by hand from the features.
+        let mut x = img;
+        for c in &net.conv {
+            x = relu(c.forward(x));
+        }
+        let x = relu(net.image_fc.forward(x.flatten(1, 3)));
+        let mut x = Tensor::cat(vec![x, vec], 1);
+        for h in &net.hidden {
+            x = relu(h.forward(x));
+        }
+        let v = crate::nadam::to_host(net.value.forward(x.clone())).unwrap_or_default();
+        let a = crate::nadam::to_host(net.advantage.forward(x)).unwrap_or_default();
+        let q = crate::nadam::to_host(q).unwrap_or_default();
+        for b in 0..2 {
+            let row = &a[b * NUM_ACTIONS..(b + 1) * NUM_ACTIONS];
+            let mean = row.iter().sum::<f32>() / NUM_ACTIONS as f32;
+            for k in 0..NUM_ACTIONS {
+                let want = v[b] + row[k] - mean;
+                assert!((q[b * NUM_ACTIONS + k] - want).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn the_seed_fixes_the_weights_and_export_import_round_trips() {
+        let dev = Device::flex();
+        let cfg = NetworkConfig::fast();
+        let a = QNet::new(&cfg, 11, &dev).unwrap_or_else(|e| panic!("{e}"));
+        let b = QNet::new(&cfg, 11, &dev).unwrap_or_else(|e| panic!("{e}"));
+        let c = QNet::new(&cfg, 12, &dev).unwrap_or_else(|e| panic!("{e}"));
+        let pa = a.export().unwrap_or_default();
+        assert_eq!(pa, b.export().unwrap_or_default());
+        assert_ne!(pa, c.export().unwrap_or_default());
+        let restored = c.import(&pa, &dev).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(restored.export().unwrap_or_default(), pa);
+        // Bounds: every weight within 1/sqrt(fan_in) of zero.
+        let (shape, w) = &pa[0];
+        let fan_in = (shape[1] * shape[2] * shape[3]) as f32;
+        assert!(w.iter().all(|x| x.abs() <= 1.0 / fan_in.sqrt()));
+    }
+
+    #[test]
+    fn importing_another_network_is_an_error() {
+        let dev = Device::flex();
+        let fast = QNet::new(&NetworkConfig::fast(), 1, &dev).unwrap_or_else(|e| panic!("{e}"));
+        let paper = QNet::new(&NetworkConfig::paper(), 1, &dev).unwrap_or_else(|e| panic!("{e}"));
+        let p = paper.export().unwrap_or_default();
+        assert!(fast.import(&p, &dev).is_err());
+    }
+}

@@ -1,0 +1,598 @@
+//! N-step replay with stable-baselines3's semantics.
+//!
+//! One-step transitions are stored; the k-step return is built when a batch is sampled, from
+//! the sampled transition forward, stopping at the first terminal *or* truncation, with a
+//! discount per sample (`g^m` for an `m`-step window, `0` after a terminal). A truncated
+//! window bootstraps from the state the episode was cut in: a time limit is not a terminal.
+//!
+//! Every observation is stored once, as `u8` pixels plus 11 floats, in a ring of states; a
+//! transition refers to its state and next state by id. An episode of `T` steps takes `T + 1`
+//! states, so the state ring holds `capacity + capacity / 8` (enough for episodes of 8 steps
+//! or more on average; shorter ones make the state ring, not the transition count, the limit).
+//! 1e5 transitions take about 1.13 GB ([`ReplayBuffer::bytes_for`]).
+//!
+//! The buffer is a pure function of the sequence of [`Experience`] records pushed into it, so
+//! the experience log rebuilds it exactly on resume.
+
+use serde::{Deserialize, Serialize};
+use tenon_core::{NUM_ACTIONS, Rng};
+
+use crate::error::AgentError;
+use crate::learner::{ObsBatch, TrainBatch};
+use crate::network::{IMAGE_PIXELS, VECTOR_LEN};
+
+/// An observation as stored: pixels and the pose/wrench vector (SI).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredObs {
+    /// 100x100 pixels, row-major.
+    pub image: Vec<u8>,
+    /// `[x, y, z, rx, ry, rz, Fx, Fy, Fz, Mx, My]`.
+    pub vector: [f32; VECTOR_LEN],
+}
+
+impl StoredObs {
+    /// From the task's observation; an error when it has no image or one of the wrong size, or
+    /// a value that is not finite.
+    pub fn from_observation(obs: &tenon_task::Observation) -> Result<Self, AgentError> {
+        let image = obs.image.as_ref().ok_or_else(|| {
+            AgentError::Observation("the agent needs a camera image; the cell gave none".into())
+        })?;
+        if image.len() != IMAGE_PIXELS {
+            return Err(AgentError::Observation(format!(
+                "image of {} pixels, the network takes {IMAGE_PIXELS}",
+                image.len()
+            )));
+        }
+        let mut vector = [0.0_f32; VECTOR_LEN];
+        for (v, x) in vector.iter_mut().zip(obs.pose.iter().chain(&obs.wrench)) {
+            if !x.is_finite() {
+                return Err(AgentError::Observation(format!(
+                    "pose/wrench value {x} is not finite"
+                )));
+            }
+            #[allow(clippy::cast_possible_truncation)]
+            let x32 = *x as f32;
+            *v = x32;
+        }
+        Ok(Self {
+            image: image.clone(),
+            vector,
+        })
+    }
+
+    /// A batch of one.
+    pub fn to_batch(&self) -> ObsBatch {
+        ObsBatch {
+            images: self.image.clone(),
+            vectors: self.vector.to_vec(),
+        }
+    }
+}
+
+/// What the buffer is fed, one record per environment event.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Experience {
+    /// An episode starts in this observation.
+    Reset(StoredObs),
+    /// A step of the open episode.
+    Step {
+        /// Action index 0..33.
+        action: u8,
+        /// The step's reward.
+        reward: f32,
+        /// The episode ended in a terminal state (success, failure, TCS abort).
+        terminated: bool,
+        /// The episode was cut (step limit, or an interruption).
+        truncated: bool,
+        /// The observation after the step.
+        next: StoredObs,
+    },
+}
+
+/// Size and return horizon.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReplayConfig {
+    /// Transitions kept. Default 1e5 (table 1).
+    pub capacity: usize,
+    /// Steps `k` of the return. Default 4 (table 1).
+    pub n_step: usize,
+    /// Discount `g`. Default 0.95 (table 1).
+    pub gamma: f64,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        Self {
+            capacity: 100_000,
+            n_step: 4,
+            gamma: 0.95,
+        }
+    }
+}
+
+impl ReplayConfig {
+    /// Checks the values.
+    pub fn validate(&self) -> Result<(), AgentError> {
+        if self.capacity < 2 || self.n_step == 0 || !(0.0..=1.0).contains(&self.gamma) {
+            return Err(AgentError::Config(format!(
+                "replay: capacity must be >= 2, n_step >= 1, gamma in [0, 1]; got {self:?}"
+            )));
+        }
+        Ok(())
+    }
+}
+
+const TERMINATED: u8 = 1;
+const TRUNCATED: u8 = 2;
+
+/// The buffer.
+#[derive(Debug, Clone)]
+pub struct ReplayBuffer {
+    cfg: ReplayConfig,
+    state_capacity: usize,
+    images: Vec<u8>,
+    vectors: Vec<f32>,
+    /// Id of the next state written; state `s` lives in slot `s % state_capacity`.
+    states_written: u64,
+    t_state: Vec<u64>,
+    t_next: Vec<u64>,
+    t_action: Vec<u8>,
+    t_reward: Vec<f32>,
+    t_flags: Vec<u8>,
+    /// Id of the next transition written.
+    transitions_written: u64,
+    /// Oldest transition still whole (its states not overwritten).
+    oldest: u64,
+    /// The state the open episode is in.
+    current: Option<u64>,
+}
+
+fn slot(id: u64, cap: usize) -> usize {
+    // cap fits usize, so the remainder does too.
+    #[allow(clippy::cast_possible_truncation)]
+    let s = (id % cap as u64) as usize;
+    s
+}
+
+impl ReplayBuffer {
+    /// An empty buffer; memory grows as it fills.
+    pub fn new(cfg: ReplayConfig) -> Result<Self, AgentError> {
+        cfg.validate()?;
+        Ok(Self {
+            cfg,
+            state_capacity: cfg.capacity + cfg.capacity / 8 + 1,
+            images: Vec::new(),
+            vectors: Vec::new(),
+            states_written: 0,
+            t_state: Vec::new(),
+            t_next: Vec::new(),
+            t_action: Vec::new(),
+            t_reward: Vec::new(),
+            t_flags: Vec::new(),
+            transitions_written: 0,
+            oldest: 0,
+            current: None,
+        })
+    }
+
+    /// Bytes a full buffer of `capacity` transitions takes.
+    pub fn bytes_for(capacity: usize) -> usize {
+        let states = capacity + capacity / 8 + 1;
+        states * (IMAGE_PIXELS + VECTOR_LEN * 4) + capacity * (8 + 8 + 1 + 4 + 1)
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ReplayConfig {
+        &self.cfg
+    }
+
+    /// Transitions that can be sampled.
+    pub fn len(&self) -> usize {
+        // Bounded by the capacity.
+        #[allow(clippy::cast_possible_truncation)]
+        let n = (self.transitions_written - self.oldest) as usize;
+        n
+    }
+
+    /// Nothing to sample yet.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Transitions pushed since the buffer was made.
+    pub fn transitions_written(&self) -> u64 {
+        self.transitions_written
+    }
+
+    /// An episode is open (a reset without its last step yet).
+    pub fn episode_open(&self) -> bool {
+        self.current.is_some()
+    }
+
+    /// The observation the open episode is in.
+    pub fn current_observation(&self) -> Option<StoredObs> {
+        self.current.map(|s| self.state(s))
+    }
+
+    fn push_state(&mut self, obs: &StoredObs) -> u64 {
+        let id = self.states_written;
+        let s = slot(id, self.state_capacity);
+        if self.vectors.len() < self.state_capacity * VECTOR_LEN {
+            self.images.extend_from_slice(&obs.image);
+            self.vectors.extend_from_slice(&obs.vector);
+        } else {
+            self.images[s * IMAGE_PIXELS..(s + 1) * IMAGE_PIXELS].copy_from_slice(&obs.image);
+            self.vectors[s * VECTOR_LEN..(s + 1) * VECTOR_LEN].copy_from_slice(&obs.vector);
+        }
+        self.states_written += 1;
+        // Transitions whose state has just been overwritten are gone.
+        let first_state = self
+            .states_written
+            .saturating_sub(self.state_capacity as u64);
+        while self.oldest < self.transitions_written
+            && self.t_state[slot(self.oldest, self.cfg.capacity)] < first_state
+        {
+            self.oldest += 1;
+        }
+        id
+    }
+
+    fn state(&self, id: u64) -> StoredObs {
+        let s = slot(id, self.state_capacity);
+        let mut vector = [0.0; VECTOR_LEN];
+        vector.copy_from_slice(&self.vectors[s * VECTOR_LEN..(s + 1) * VECTOR_LEN]);
+        StoredObs {
+            image: self.images[s * IMAGE_PIXELS..(s + 1) * IMAGE_PIXELS].to_vec(),
+            vector,
+        }
+    }
+
+    fn append_state(&self, id: u64, out: &mut ObsBatch) {
+        let s = slot(id, self.state_capacity);
+        out.images
+            .extend_from_slice(&self.images[s * IMAGE_PIXELS..(s + 1) * IMAGE_PIXELS]);
+        out.vectors
+            .extend_from_slice(&self.vectors[s * VECTOR_LEN..(s + 1) * VECTOR_LEN]);
+    }
+
+    /// Feeds one record. A step with no open episode, or an action out of range, is an error
+    /// and changes nothing.
+    pub fn push(&mut self, record: &Experience) -> Result<(), AgentError> {
+        match record {
+            Experience::Reset(obs) => {
+                check_obs(obs)?;
+                let id = self.push_state(obs);
+                self.current = Some(id);
+            }
+            Experience::Step {
+                action,
+                reward,
+                terminated,
+                truncated,
+                next,
+            } => {
+                let Some(state) = self.current else {
+                    return Err(AgentError::ExperienceLog(
+                        "a step with no episode open (missing reset)".into(),
+                    ));
+                };
+                if usize::from(*action) >= NUM_ACTIONS || !reward.is_finite() {
+                    return Err(AgentError::ExperienceLog(format!(
+                        "step with action {action} and reward {reward}"
+                    )));
+                }
+                check_obs(next)?;
+                let next_id = self.push_state(next);
+                let t = slot(self.transitions_written, self.cfg.capacity);
+                let flags =
+                    (u8::from(*terminated) * TERMINATED) | (u8::from(*truncated) * TRUNCATED);
+                if self.t_state.len() < self.cfg.capacity {
+                    self.t_state.push(state);
+                    self.t_next.push(next_id);
+                    self.t_action.push(*action);
+                    self.t_reward.push(*reward);
+                    self.t_flags.push(flags);
+                } else {
+                    self.t_state[t] = state;
+                    self.t_next[t] = next_id;
+                    self.t_action[t] = *action;
+                    self.t_reward[t] = *reward;
+                    self.t_flags[t] = flags;
+                }
+                self.transitions_written += 1;
+                let first = self
+                    .transitions_written
+                    .saturating_sub(self.cfg.capacity as u64);
+                self.oldest = self.oldest.max(first);
+                self.current = if *terminated || *truncated {
+                    None
+                } else {
+                    Some(next_id)
+                };
+            }
+        }
+        Ok(())
+    }
+
+    /// The n-step window from transition `g`: (return, bootstrap discount, bootstrap state).
+    fn window(&self, g: u64) -> (f64, f64, u64) {
+        let cap = self.cfg.capacity;
+        let mut ret = 0.0;
+        let mut discount = 1.0;
+        let mut j = g;
+        loop {
+            let t = slot(j, cap);
+            ret += discount * f64::from(self.t_reward[t]);
+            discount *= self.cfg.gamma;
+            let flags = self.t_flags[t];
+            if flags & TERMINATED != 0 {
+                return (ret, 0.0, self.t_next[t]);
+            }
+            let last = j + 1 >= self.transitions_written
+                || j + 1 - g >= self.cfg.n_step as u64
+                || flags & TRUNCATED != 0
+                // The next transition starts elsewhere: an episode end the flags do not show.
+                || self.t_state[slot(j + 1, cap)] != self.t_next[t];
+            if last {
+                return (ret, discount, self.t_next[t]);
+            }
+            j += 1;
+        }
+    }
+
+    /// `batch` transitions drawn uniformly, with their n-step returns; an error when empty.
+    pub fn sample(&self, batch: usize, rng: &mut Rng) -> Result<TrainBatch, AgentError> {
+        if self.is_empty() {
+            return Err(AgentError::Config("sampling an empty replay buffer".into()));
+        }
+        let mut out = TrainBatch::default();
+        out.obs.images.reserve(batch * IMAGE_PIXELS);
+        out.next.images.reserve(batch * IMAGE_PIXELS);
+        for _ in 0..batch {
+            let g = self.oldest + rng.below(self.len() as u64);
+            let (ret, discount, next) = self.window(g);
+            let t = slot(g, self.cfg.capacity);
+            self.append_state(self.t_state[t], &mut out.obs);
+            self.append_state(next, &mut out.next);
+            out.actions.push(u32::from(self.t_action[t]));
+            #[allow(clippy::cast_possible_truncation)]
+            {
+                out.returns.push(ret as f32);
+                out.bootstrap_discount.push(discount as f32);
+            }
+        }
+        Ok(out)
+    }
+}
+
+fn check_obs(obs: &StoredObs) -> Result<(), AgentError> {
+    if obs.image.len() != IMAGE_PIXELS || obs.vector.iter().any(|v| !v.is_finite()) {
+        return Err(AgentError::Observation(format!(
+            "stored observation with {} pixels or a non-finite value",
+            obs.image.len()
+        )));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn obs(tag: u8) -> StoredObs {
+        StoredObs {
+            image: vec![tag; IMAGE_PIXELS],
+            vector: [f32::from(tag); VECTOR_LEN],
+        }
+    }
+
+    fn step(tag: u8, reward: f32, terminated: bool, truncated: bool) -> Experience {
+        Experience::Step {
+            action: tag % 33,
+            reward,
+            terminated,
+            truncated,
+            next: obs(tag),
+        }
+    }
+
+    fn buffer(capacity: usize, n_step: usize, gamma: f64) -> ReplayBuffer {
+        ReplayBuffer::new(ReplayConfig {
+            capacity,
+            n_step,
+            gamma,
+        })
+        .unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    fn feed(b: &mut ReplayBuffer, records: &[Experience]) {
+        for r in records {
+            b.push(r).unwrap_or_else(|e| panic!("{e}"));
+        }
+    }
+
+    /// Returns of every stored transition by id, oldest first, as (return, discount, next tag).
+    fn windows(b: &ReplayBuffer) -> Vec<(f64, f64, u8)> {
+        (b.oldest..b.transitions_written)
+            .map(|g| {
+                let (r, d, next) = b.window(g);
+                (r, d, b.state(next).image[0])
+            })
+            .collect()
+    }
+
+    fn close(a: &[(f64, f64, u8)], b: &[(f64, f64, u8)]) {
+        assert_eq!(a.len(), b.len(), "{a:?} vs {b:?}");
+        for (x, y) in a.iter().zip(b) {
+            assert!(
+                (x.0 - y.0).abs() < 1e-6 && (x.1 - y.1).abs() < 1e-9 && x.2 == y.2,
+                "{a:?} vs {b:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn three_step_returns_inside_an_episode_and_up_to_a_terminal() {
+        let mut b = buffer(100, 3, 0.5);
+        // s0 -1-> s1 -2-> s2 -3-> s3 -4-> s4 (terminal)
+        feed(
+            &mut b,
+            &[
+                Experience::Reset(obs(0)),
+                step(1, 1.0, false, false),
+                step(2, 2.0, false, false),
+                step(3, 3.0, false, false),
+                step(4, 4.0, true, false),
+            ],
+        );
+        close(
+            &windows(&b),
+            &[
+                (1.0 + 0.5 * 2.0 + 0.25 * 3.0, 0.125, 3),
+                (2.0 + 0.5 * 3.0 + 0.25 * 4.0, 0.0, 4),
+                (3.0 + 0.5 * 4.0, 0.0, 4),
+                (4.0, 0.0, 4),
+            ],
+        );
+    }
+
+    #[test]
+    fn a_truncation_bootstraps_from_the_state_it_cut_in() {
+        let mut b = buffer(100, 4, 0.9);
+        feed(
+            &mut b,
+            &[
+                Experience::Reset(obs(0)),
+                step(1, 1.0, false, false),
+                step(2, 1.0, false, true),
+                // The next episode must not leak into the windows of the first.
+                Experience::Reset(obs(10)),
+                step(11, 5.0, false, false),
+            ],
+        );
+        close(
+            &windows(&b),
+            &[
+                (1.9, 0.81, 2),
+                (1.0, 0.9, 2),
+                // The newest transition bootstraps from its own next state.
+                (5.0, 0.9, 11),
+            ],
+        );
+    }
+
+    #[test]
+    fn one_step_is_plain_q_learning() {
+        let mut b = buffer(100, 1, 0.95);
+        feed(
+            &mut b,
+            &[
+                Experience::Reset(obs(0)),
+                step(1, 0.5, false, false),
+                step(2, -1.0, true, false),
+            ],
+        );
+        close(&windows(&b), &[(0.5, 0.95, 1), (-1.0, 0.0, 2)]);
+    }
+
+    #[test]
+    fn the_ring_keeps_the_newest_transitions_and_their_states() {
+        let mut b = buffer(4, 2, 0.5);
+        let mut records = vec![Experience::Reset(obs(0))];
+        for k in 1..=9 {
+            records.push(step(k, f32::from(k), false, false));
+        }
+        feed(&mut b, &records);
+        assert_eq!(b.len(), 4);
+        // Transitions 6..9 (rewards 6..9); each window sees the next reward unless newest.
+        close(
+            &windows(&b),
+            &[
+                (6.0 + 3.5, 0.25, 7),
+                (7.0 + 4.0, 0.25, 8),
+                (8.0 + 4.5, 0.25, 9),
+                (9.0, 0.5, 9),
+            ],
+        );
+        // And the stored states are the right ones.
+        let t = slot(b.oldest, 4);
+        assert_eq!(b.state(b.t_state[t]).image[0], 5);
+    }
+
+    #[test]
+    fn short_episodes_make_the_state_ring_the_limit() {
+        let mut b = buffer(8, 1, 0.5);
+        for k in 0..40_u8 {
+            feed(
+                &mut b,
+                &[Experience::Reset(obs(k)), step(k, 1.0, true, false)],
+            );
+        }
+        // 10 state slots hold 5 one-step episodes.
+        assert_eq!(b.len(), 5);
+        for g in b.oldest..b.transitions_written {
+            let t = slot(g, 8);
+            let s = b.state(b.t_state[t]).image[0];
+            let n = b.state(b.t_next[t]).image[0];
+            assert_eq!(s, n, "state and next of one episode");
+        }
+    }
+
+    #[test]
+    fn sampling_covers_the_buffer_and_is_seeded() {
+        let mut b = buffer(100, 2, 0.5);
+        let mut records = vec![Experience::Reset(obs(0))];
+        for k in 1..=20 {
+            records.push(step(k, f32::from(k), k % 7 == 0, false));
+            if k % 7 == 0 {
+                records.push(Experience::Reset(obs(100 + k)));
+            }
+        }
+        feed(&mut b, &records);
+        let s1 = b
+            .sample(64, &mut Rng::seed_from_u64(3))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let s2 = b
+            .sample(64, &mut Rng::seed_from_u64(3))
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(s1, s2);
+        assert_eq!(s1.obs.len(), 64);
+        assert_eq!(s1.next.images.len(), 64 * IMAGE_PIXELS);
+        // Every sampled return is one of the buffer's windows.
+        let all = windows(&b);
+        for i in 0..64 {
+            let r = f64::from(s1.returns[i]);
+            assert!(all.iter().any(|w| (w.0 - r).abs() < 1e-5), "{r}");
+        }
+    }
+
+    #[test]
+    fn bad_records_are_refused_and_change_nothing() {
+        let mut b = buffer(10, 2, 0.5);
+        assert!(b.push(&step(1, 1.0, false, false)).is_err());
+        assert!(b.sample(1, &mut Rng::seed_from_u64(0)).is_err());
+        feed(&mut b, &[Experience::Reset(obs(0))]);
+        let mut bad = obs(1);
+        bad.image.pop();
+        assert!(b.push(&Experience::Reset(bad)).is_err());
+        assert!(
+            b.push(&Experience::Step {
+                action: 33,
+                reward: 0.0,
+                terminated: false,
+                truncated: false,
+                next: obs(2)
+            })
+            .is_err()
+        );
+        assert!(b.push(&step(1, f32::NAN, false, false)).is_err());
+        assert_eq!(b.len(), 0);
+        assert_eq!(b.current_observation().map(|o| o.image[0]), Some(0));
+    }
+
+    #[test]
+    fn a_full_paper_buffer_fits_in_one_and_a_half_gigabytes() {
+        assert!(ReplayBuffer::bytes_for(100_000) < 1_500_000_000);
+    }
+}
