@@ -13,8 +13,11 @@ pub mod checkpoint;
 pub mod error;
 pub mod explog;
 pub mod learner;
+pub mod metrics;
 pub mod nadam;
 pub mod network;
+pub mod policy;
 pub mod replay;
+pub mod trainer;
 
 pub use error::AgentError;

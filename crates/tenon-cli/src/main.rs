@@ -1,6 +1,7 @@
-//! The `tenon` binary. Subcommands so far: `probe` (run a scripted TCP path on the contact
-//! simulator and write a per-sub-step trace) and `eval` (the paper's evaluation tables for a
-//! policy on the simulator). Training and the hardware commands come with their issues.
+//! The `tenon` binary: `train` (the agent on the simulator, resumable), `eval` (the paper's
+//! evaluation tables for a baseline or a trained checkpoint), `probe` (a scripted TCP path on
+//! the contact simulator), `render` (the camera's view) and `plot` (figures of an evaluation).
+//! The hardware commands come with their issues.
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
@@ -50,12 +51,19 @@ enum Command {
     /// Render what the eye-in-hand camera sees: the agent's 100x100 crop and the full frame
     /// with the region of interest drawn.
     Render(RenderArgs),
+    /// Train the agent on the simulator. Writes the run folder (resolved config, experience
+    /// log, checkpoints, metrics.csv, TensorBoard events); Ctrl-C saves and exits, and
+    /// `--resume` goes on exactly where it stopped.
+    Train(TrainArgs),
     /// Evaluate a policy with the paper's protocol on the simulator: table 3 (FNT, RT, FT) and
     /// table 4 (round and rectangular peg), with 95% Wilson intervals on the success rates.
     Eval {
-        /// `random` or `spiral` (trained checkpoints come with the agent).
+        /// `random` or `spiral`; ignored with --checkpoint.
         #[arg(long, default_value = "spiral")]
         policy: PolicyArg,
+        /// A trained agent's checkpoint (a run's best.ckpt or checkpoint.ckpt), run greedily.
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
         /// Evaluation protocol; `paper` is tables 3 and 4.
         #[arg(long, default_value = "paper")]
         protocol: ProtocolArg,
@@ -75,6 +83,30 @@ enum Command {
         #[arg(long, requires = "out")]
         traces: bool,
     },
+}
+
+/// What `tenon train` does.
+#[derive(Debug, Clone, clap::Args)]
+struct TrainArgs {
+    /// Hyper-parameter preset: `paper` (table 1 exactly) or `fast` (the quickest to the goal
+    /// on a CPU; see the README for each departure).
+    #[arg(long, default_value = "fast", conflicts_with = "resume")]
+    preset: String,
+    /// TOML file of fields to change from the preset (tables merge key by key).
+    #[arg(long, conflicts_with = "resume")]
+    config: Option<PathBuf>,
+    /// Go on with the run in this folder, from its checkpoint and experience log.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Run folder of a new run.
+    #[arg(long, default_value = "train-run", conflicts_with = "resume")]
+    out: PathBuf,
+    /// Environment steps to train for (overrides the preset, or extends a resumed run).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Seed of a new run.
+    #[arg(long, conflicts_with = "resume")]
+    seed: Option<u64>,
 }
 
 /// What `tenon render` draws.
@@ -168,8 +200,100 @@ fn render(args: &RenderArgs) -> Result<()> {
     Ok(())
 }
 
+fn train(args: &TrainArgs) -> Result<()> {
+    use std::io::IsTerminal;
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
+    use tenon_agent::trainer::{Stop, TrainConfig, Trainer};
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing the Ctrl-C handler")?;
+    }
+    let (mut trainer, dir) = match &args.resume {
+        Some(dir) => {
+            let t = Trainer::resume(dir, args.steps)
+                .with_context(|| format!("resuming the run in {}", dir.display()))?;
+            eprintln!(
+                "resumed {} at step {} ({} episodes)",
+                dir.display(),
+                t.counters().env_steps,
+                t.counters().episodes
+            );
+            (t, dir.clone())
+        }
+        None => {
+            let mut cfg = TrainConfig::preset(&args.preset)?;
+            if let Some(path) = &args.config {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("reading {}", path.display()))?;
+                cfg = cfg
+                    .with_overrides(&text)
+                    .with_context(|| format!("in {}", path.display()))?;
+            }
+            if let Some(s) = args.steps {
+                cfg.total_steps = s;
+            }
+            if let Some(s) = args.seed {
+                cfg.seed = s;
+            }
+            let t = Trainer::create(&args.out, cfg)
+                .with_context(|| format!("starting a run in {}", args.out.display()))?;
+            (t, args.out.clone())
+        }
+    };
+    let tty = std::io::stderr().is_terminal();
+    let started = std::time::Instant::now();
+    let mut last_line = std::time::Instant::now();
+    let outcome = trainer.run(&stop, |p| {
+        let line = format!(
+            "step {}/{} | episodes {} | success {:.0}% | eps {:.3} | loss {:.4} | {:.0} steps/s | {:.0} s",
+            p.env_steps,
+            p.total_steps,
+            p.episodes,
+            100.0 * p.success_rate,
+            p.epsilon,
+            p.loss,
+            p.steps_per_s,
+            started.elapsed().as_secs_f64()
+        );
+        if tty {
+            eprint!("\r{line}   ");
+        } else if last_line.elapsed().as_secs_f64() >= 10.0 || p.env_steps >= p.total_steps {
+            eprintln!("{line}");
+            last_line = std::time::Instant::now();
+        }
+    });
+    if tty {
+        eprintln!();
+    }
+    match outcome.context("training")? {
+        Stop::Finished => println!(
+            "finished {} steps; checkpoint in {}",
+            trainer.counters().env_steps,
+            dir.join("checkpoint.ckpt").display()
+        ),
+        Stop::Interrupted => println!(
+            "interrupted at step {}; saved. Resume with: tenon train --resume {}",
+            trainer.counters().env_steps,
+            dir.display()
+        ),
+    }
+    if let Some(b) = trainer.best() {
+        println!(
+            "best greedy evaluation: {:.0}% success, reward {:.4}, at step {} ({})",
+            100.0 * b.success_rate,
+            b.mean_reward,
+            b.at_step,
+            dir.join("best.ckpt").display()
+        );
+    }
+    Ok(())
+}
+
 fn eval(
     policy: PolicyArg,
+    checkpoint: Option<&PathBuf>,
     episodes: u32,
     seed: u64,
     max_steps: u32,
@@ -187,7 +311,26 @@ fn eval(
         max_steps,
         ..EnvConfig::default()
     };
+    // Read and check the checkpoint once, before any episode runs; each row builds its agent
+    // from these bytes.
+    let checkpoint = match checkpoint {
+        Some(path) => {
+            let bytes =
+                std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+            tenon_agent::policy::GreedyAgent::from_bytes(&bytes)
+                .with_context(|| format!("loading {}", path.display()))?;
+            Some(bytes)
+        }
+        None => None,
+    };
     let make = move |g: &TaskGeometry| -> Box<dyn Policy> {
+        if let Some(bytes) = &checkpoint {
+            return match tenon_agent::policy::GreedyAgent::from_bytes(bytes) {
+                Ok(agent) => Box::new(agent),
+                // Decoded once already; should it ever fail, every action reports it.
+                Err(e) => Box::new(Broken(e.to_string())),
+            };
+        }
         match policy {
             PolicyArg::Random => Box::new(RandomPolicy::default()),
             PolicyArg::Spiral => Box::new(SpiralPolicy::with_plate_height(g.action.z_peg_m)),
@@ -225,6 +368,22 @@ fn eval(
         println!("wrote {} and {}", csv.display(), json.display());
     }
     Ok(())
+}
+
+/// A policy that could not be built: every action is the error.
+struct Broken(String);
+
+impl tenon_task::Policy for Broken {
+    fn reset(&mut self, _seed: u64) {}
+    fn act(
+        &mut self,
+        _: &tenon_task::Observation,
+    ) -> Result<tenon_core::Action, tenon_task::TaskError> {
+        Err(tenon_task::TaskError::Policy(self.0.clone()))
+    }
+    fn name(&self) -> String {
+        "broken".into()
+    }
 }
 
 fn probe(scenario: &PathBuf, out: &PathBuf, seed: Option<u64>) -> Result<()> {
@@ -267,6 +426,13 @@ fn probe(scenario: &PathBuf, out: &PathBuf, seed: Option<u64>) -> Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .init();
     let result = match &cli.command {
         Command::Probe {
             scenario,
@@ -279,8 +445,10 @@ fn main() -> ExitCode {
                 println!("wrote {}", f.display());
             }
         }),
+        Command::Train(args) => train(args),
         Command::Eval {
             policy,
+            checkpoint,
             protocol,
             episodes,
             seed,
@@ -288,9 +456,15 @@ fn main() -> ExitCode {
             out,
             traces,
         } => match protocol {
-            ProtocolArg::Paper => {
-                eval(*policy, *episodes, *seed, *max_steps, out.as_ref(), *traces)
-            }
+            ProtocolArg::Paper => eval(
+                *policy,
+                checkpoint.as_ref(),
+                *episodes,
+                *seed,
+                *max_steps,
+                out.as_ref(),
+                *traces,
+            ),
         },
     };
     match result {

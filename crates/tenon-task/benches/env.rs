@@ -17,7 +17,7 @@ fn run(name: &str, policy: &mut dyn Policy, cfg: EnvConfig) {
         policy.reset(episodes);
         episodes += 1;
         loop {
-            let r = env.step(policy.act(&obs)).unwrap();
+            let r = env.step(policy.act(&obs).unwrap()).unwrap();
             steps += 1;
             polls += r.info.polls.len() as u64;
             obs = r.observation;

@@ -21,4 +21,8 @@ pub enum TaskError {
     /// `step` was called before `reset`, or after the episode ended.
     #[error("the episode is not running: call reset first")]
     NotRunning,
+    /// A policy could not pick an action (a learned policy's network failed, or the
+    /// observation lacks what it needs).
+    #[error("policy: {0}")]
+    Policy(String),
 }

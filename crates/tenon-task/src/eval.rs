@@ -109,7 +109,7 @@ where
             final_offset_mm: 0.0,
         };
         loop {
-            let action = policy.act(&obs);
+            let action = policy.act(&obs)?;
             let r = env.step(action)?;
             if let Some(t) = traces.as_deref_mut() {
                 t.push(StepTrace {

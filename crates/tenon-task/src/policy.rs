@@ -11,8 +11,8 @@ use crate::env::Observation;
 pub trait Policy {
     /// Called at every episode start.
     fn reset(&mut self, seed: u64);
-    /// The next action.
-    fn act(&mut self, observation: &Observation) -> Action;
+    /// The next action; an error when the policy cannot pick one.
+    fn act(&mut self, observation: &Observation) -> Result<Action, crate::TaskError>;
     /// A short name for tables.
     fn name(&self) -> String;
 }
@@ -36,8 +36,8 @@ impl Policy for RandomPolicy {
         self.rng = Rng::derive(seed, "random-policy");
     }
 
-    fn act(&mut self, _: &Observation) -> Action {
-        Action::wrapping(self.rng.below(33) as usize)
+    fn act(&mut self, _: &Observation) -> Result<Action, crate::TaskError> {
+        Ok(Action::wrapping(self.rng.below(33) as usize))
     }
 
     fn name(&self) -> String {
@@ -165,7 +165,7 @@ impl Policy for SpiralPolicy {
         self.state = FRESH;
     }
 
-    fn act(&mut self, obs: &Observation) -> Action {
+    fn act(&mut self, obs: &Observation) -> Result<Action, crate::TaskError> {
         let [x, y, z] = [obs.pose[0], obs.pose[1], obs.pose[2]];
         let origin = *self.state.origin.get_or_insert([x, y]);
         // Pressing on the plate pushes the peg up: a negative Fz in the tool-down sensor frame.
@@ -182,18 +182,18 @@ impl Policy for SpiralPolicy {
         }
         // An edge pushes the peg sideways: follow the push, toward the hole's axis.
         if touching && fx.hypot(fy) >= self.edge_force_n {
-            return toward(fx, fy, 0);
+            return Ok(toward(fx, fy, 0));
         }
         if self.state.inserting {
-            return translate(DOWN, if touching { 0 } else { 2 });
+            return Ok(translate(DOWN, if touching { 0 } else { 2 }));
         }
         if !touching {
             // Find (or keep) the plate in the smallest steps: 2 N apart at the default
             // compliance, well below the TCS warning level.
-            return translate(DOWN, 0);
+            return Ok(translate(DOWN, 0));
         }
         // The wrist's turn from pointing straight down (AASM), for small tilts.
-        self.spiral_step(x, y, obs.pose[5], origin)
+        Ok(self.spiral_step(x, y, obs.pose[5], origin))
     }
 
     fn name(&self) -> String {

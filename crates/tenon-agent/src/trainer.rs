@@ -1,0 +1,849 @@
+//! The training loop, read top to bottom as cleanrl's `dqn.py`: act epsilon-greedily (eq. 11),
+//! log the experience, store it, learn from n-step batches after the warm-up, copy the target
+//! network every 1000 steps, evaluate greedily now and then and keep the best checkpoint.
+//!
+//! Robot time is precious, so nothing is ever lost:
+//! - every reset and step goes to the append-only experience log before anything uses it;
+//! - the step counter behind epsilon lives in the checkpoint, with the RNG states, the optimizer
+//!   and the episode in progress;
+//! - a stop (SIGINT, or the step budget) saves a checkpoint; [`Trainer::resume`] then goes on
+//!   bit for bit as if never stopped. On the simulator an episode depends on its seed alone, so
+//!   an episode interrupted mid-way is rebuilt by resetting with its seed and replaying its
+//!   logged actions, each observation checked against the log;
+//! - after a crash, the experience logged since the last checkpoint is added to the replay
+//!   buffer and counted (only the gradient steps since that checkpoint are redone).
+//!
+//! Run folder: `config.toml` (the resolved configuration, written before step 0),
+//! `experience.log`, `checkpoint.ckpt`, `best.ckpt`, `metrics.csv`, `events.out.tfevents.*`.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+use tenon_core::{Action, NUM_ACTIONS, Rng};
+use tenon_task::cell::SimCellConfig;
+use tenon_task::env::{EnvConfig, StartMode};
+use tenon_task::{PegInHoleEnv, SimCell};
+
+use crate::checkpoint;
+use crate::error::AgentError;
+use crate::explog::ExperienceLog;
+use crate::learner::{BurnLearner, LearnerConfig, Loss, QLearner};
+use crate::metrics::MetricsSink;
+use crate::nadam::NadamConfig;
+use crate::network::NetworkConfig;
+use crate::replay::{Experience, ReplayBuffer, ReplayConfig, StoredObs};
+
+/// Epsilon of eq. 11: `max(end, end + (start - end) (1 - steps / decay_steps))`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpsilonConfig {
+    /// At step 0. Paper 1.0.
+    pub start: f64,
+    /// The floor. Paper 0.1.
+    pub end: f64,
+    /// Steps of the linear decay. Paper 30 000.
+    pub decay_steps: u64,
+}
+
+impl EpsilonConfig {
+    /// Epsilon after `steps` environment steps.
+    pub fn at(&self, steps: u64) -> f64 {
+        #[allow(clippy::cast_precision_loss)]
+        let frac = steps as f64 / self.decay_steps.max(1) as f64;
+        (self.end + (self.start - self.end) * (1.0 - frac)).max(self.end)
+    }
+}
+
+/// Everything a training run is; written resolved into the run folder and the checkpoints.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// The preset this started from (`paper` or `fast`), for the record.
+    pub preset: String,
+    /// Seed of everything random: network init, exploration, sampling, episodes.
+    pub seed: u64,
+    /// Environment steps to train for.
+    pub total_steps: u64,
+    /// Steps of pure experience before the first update (the warm-up).
+    pub learning_starts: u64,
+    /// Batch size. Paper 32.
+    pub batch_size: usize,
+    /// Environment steps between gradient phases.
+    pub train_every: u64,
+    /// Gradient steps per phase; with `train_every` the update-to-data ratio.
+    pub gradient_steps: u32,
+    /// Environment steps between target-network copies. Paper 1000.
+    pub target_update_steps: u64,
+    /// Exploration.
+    pub epsilon: EpsilonConfig,
+    /// Replay buffer and return horizon.
+    pub replay: ReplayConfig,
+    /// Network, optimizer, loss.
+    pub learner: LearnerConfig,
+    /// The task (start mode, truncation, TCS, randomisation).
+    pub env: EnvConfig,
+    /// Environment steps between checkpoints (and log syncs).
+    pub checkpoint_every_steps: u64,
+    /// Environment steps between greedy evaluations; 0 for none.
+    pub eval_every_steps: u64,
+    /// Episodes per greedy evaluation (random starts, as RT).
+    pub eval_episodes: u32,
+    /// Step limit of an evaluation episode (a greedy policy can stall).
+    pub eval_max_steps: u32,
+}
+
+impl TrainConfig {
+    /// Table 1 of the paper, exactly; never changes meaning. Random starts within 4 mm.
+    pub fn paper() -> Self {
+        Self {
+            preset: "paper".into(),
+            seed: 0,
+            total_steps: 60_000,
+            learning_starts: 1_000,
+            batch_size: 32,
+            train_every: 1,
+            gradient_steps: 1,
+            target_update_steps: 1_000,
+            epsilon: EpsilonConfig {
+                start: 1.0,
+                end: 0.1,
+                decay_steps: 30_000,
+            },
+            replay: ReplayConfig::default(),
+            learner: LearnerConfig {
+                network: NetworkConfig::paper(),
+                nadam: NadamConfig::default(),
+                double_dqn: false,
+                loss: Loss::HalfSquared,
+            },
+            env: EnvConfig {
+                start_mode: StartMode::Random,
+                ..EnvConfig::default()
+            },
+            checkpoint_every_steps: 5_000,
+            eval_every_steps: 5_000,
+            eval_episodes: 20,
+            eval_max_steps: 300,
+        }
+    }
+
+    /// What reaches the goal quickest on a 2-core CPU. Departures from `paper`, each measured
+    /// or reasoned in the README: the smaller network of [`NetworkConfig::fast`] with inputs
+    /// scaled to order one; Double DQN and the Huber loss (steadier targets); a learning rate
+    /// of 5e-4; one gradient step every 2 environment steps; epsilon decayed over 10 000
+    /// steps; target copies every 500 steps.
+    pub fn fast() -> Self {
+        let mut c = Self::paper();
+        c.preset = "fast".into();
+        c.total_steps = 30_000;
+        c.learning_starts = 1_000;
+        c.train_every = 2;
+        c.target_update_steps = 500;
+        c.epsilon.decay_steps = 10_000;
+        c.epsilon.end = 0.05;
+        c.learner = LearnerConfig {
+            network: NetworkConfig::fast(),
+            nadam: NadamConfig {
+                learning_rate: 5e-4,
+                ..NadamConfig::default()
+            },
+            double_dqn: true,
+            loss: Loss::Huber,
+        };
+        c.replay.capacity = 50_000;
+        c.checkpoint_every_steps = 2_000;
+        c.eval_every_steps = 2_500;
+        c
+    }
+
+    /// The named preset.
+    pub fn preset(name: &str) -> Result<Self, AgentError> {
+        match name {
+            "paper" => Ok(Self::paper()),
+            "fast" => Ok(Self::fast()),
+            other => Err(AgentError::Config(format!(
+                "unknown preset {other:?}; the presets are paper and fast"
+            ))),
+        }
+    }
+
+    /// This configuration with the fields of the TOML text `overrides` replaced (tables merge
+    /// key by key, so a file names only what it changes). Unknown keys are errors.
+    pub fn with_overrides(&self, overrides: &str) -> Result<Self, AgentError> {
+        fn merge(base: &mut toml::Table, over: toml::Table) {
+            for (k, v) in over {
+                match (base.get_mut(&k), v) {
+                    (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+                    (_, v) => {
+                        base.insert(k, v);
+                    }
+                }
+            }
+        }
+        let over: toml::Table = toml::from_str(overrides)
+            .map_err(|e| AgentError::Config(format!("reading the configuration: {e}")))?;
+        let mut base = toml::Table::try_from(self)
+            .map_err(|e| AgentError::Config(format!("encoding the preset: {e}")))?;
+        merge(&mut base, over);
+        let cfg: Self = base
+            .try_into()
+            .map_err(|e| AgentError::Config(format!("in the configuration: {e}")))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks every part.
+    pub fn validate(&self) -> Result<(), AgentError> {
+        self.replay.validate()?;
+        self.learner.network.validate()?;
+        self.learner.nadam.validate()?;
+        let e = &self.epsilon;
+        if !(0.0..=1.0).contains(&e.start) || !(0.0..=1.0).contains(&e.end) || e.end > e.start {
+            return Err(AgentError::Config(format!(
+                "epsilon: start and end must be in [0, 1] with end <= start; got {e:?}"
+            )));
+        }
+        if self.batch_size == 0
+            || self.train_every == 0
+            || self.target_update_steps == 0
+            || self.checkpoint_every_steps == 0
+            || self.eval_max_steps == 0
+        {
+            return Err(AgentError::Config(
+                "batch_size, train_every, target_update_steps, checkpoint_every_steps and \
+                 eval_max_steps must be at least 1"
+                    .into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Counters that survive every interruption.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Counters {
+    /// Environment steps taken (epsilon's clock).
+    pub env_steps: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Gradient steps taken.
+    pub updates: u64,
+    /// Successes among the last 20 finished episodes.
+    pub recent: VecDeque<bool>,
+}
+
+/// The episode in progress.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeProgress {
+    /// Its seed.
+    pub seed: u64,
+    /// Steps taken in it.
+    pub steps: u32,
+    /// Reward so far.
+    pub reward: f64,
+    /// Index of its reset record in the experience log.
+    pub log_start: u64,
+}
+
+/// A greedy evaluation's outcome.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EvalSummary {
+    /// Environment steps when it ran.
+    pub at_step: u64,
+    /// Success rate.
+    pub success_rate: f64,
+    /// Mean episode reward.
+    pub mean_reward: f64,
+    /// Mean steps of successful episodes.
+    pub mean_success_steps: f64,
+}
+
+impl EvalSummary {
+    fn better_than(&self, other: &Self) -> bool {
+        (self.success_rate, self.mean_reward) > (other.success_rate, other.mean_reward)
+    }
+}
+
+/// What a checkpoint holds besides the learner.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointMeta {
+    /// The resolved configuration.
+    pub config: TrainConfig,
+    /// Counters.
+    pub counters: Counters,
+    /// Exploration draws.
+    pub explore_rng: Rng,
+    /// Replay sampling.
+    pub sample_rng: Rng,
+    /// Episode seeds.
+    pub episode_rng: Rng,
+    /// Records of the experience log the replay buffer holds (the log's length then).
+    pub log_records: u64,
+    /// The episode in progress.
+    pub episode: Option<EpisodeProgress>,
+    /// The best evaluation so far.
+    pub best: Option<EvalSummary>,
+}
+
+/// Why [`Trainer::run`] returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stop {
+    /// The step budget is spent.
+    Finished,
+    /// The stop flag was raised (SIGINT); a checkpoint was saved.
+    Interrupted,
+}
+
+/// What the progress display shows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    /// Environment steps.
+    pub env_steps: u64,
+    /// Of the budget.
+    pub total_steps: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Success rate over the last 20 episodes.
+    pub success_rate: f64,
+    /// Epsilon now.
+    pub epsilon: f64,
+    /// Latest loss.
+    pub loss: f64,
+    /// Environment steps per second in this process.
+    pub steps_per_s: f64,
+}
+
+/// The trainer on the simulator.
+pub struct Trainer {
+    cfg: TrainConfig,
+    dir: PathBuf,
+    env: PegInHoleEnv<SimCell>,
+    eval_env: PegInHoleEnv<SimCell>,
+    learner: BurnLearner,
+    replay: ReplayBuffer,
+    log: ExperienceLog,
+    metrics: MetricsSink,
+    counters: Counters,
+    explore_rng: Rng,
+    sample_rng: Rng,
+    episode_rng: Rng,
+    episode: Option<EpisodeProgress>,
+    best: Option<EvalSummary>,
+    last_loss: f64,
+    started: Instant,
+    steps_at_start: u64,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer")
+            .field("dir", &self.dir)
+            .field("counters", &self.counters)
+            .finish_non_exhaustive()
+    }
+}
+
+const CHECKPOINT: &str = "checkpoint.ckpt";
+const BEST: &str = "best.ckpt";
+const LOG: &str = "experience.log";
+const CONFIG: &str = "config.toml";
+
+fn make_envs(
+    cfg: &TrainConfig,
+) -> Result<(PegInHoleEnv<SimCell>, PegInHoleEnv<SimCell>), AgentError> {
+    let cell = SimCellConfig::default();
+    let env = PegInHoleEnv::simulated(cfg.env.clone(), &cell, cfg.seed)?;
+    let eval_cfg = EnvConfig {
+        start_mode: StartMode::Random,
+        max_steps: cfg.eval_max_steps,
+        ..cfg.env.clone()
+    };
+    let eval_env = PegInHoleEnv::simulated(eval_cfg, &cell, cfg.seed ^ 0x5eed)?;
+    Ok((env, eval_env))
+}
+
+/// The greedy action of Q values (the first of equal maxima).
+pub fn greedy(q: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, v) in q.iter().enumerate().take(NUM_ACTIONS) {
+        if *v > q[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+impl Trainer {
+    /// Starts a new run in `dir` (created; an error if it already holds a run).
+    pub fn create(dir: &Path, cfg: TrainConfig) -> Result<Self, AgentError> {
+        cfg.validate()?;
+        std::fs::create_dir_all(dir)
+            .map_err(|e| AgentError::io(format!("creating {}", dir.display()), e))?;
+        if dir.join(LOG).exists() || dir.join(CHECKPOINT).exists() {
+            return Err(AgentError::Config(format!(
+                "{} already holds a run; resume it with --resume, or pick another folder",
+                dir.display()
+            )));
+        }
+        let toml = toml::to_string_pretty(&cfg)
+            .map_err(|e| AgentError::Config(format!("writing the configuration: {e}")))?;
+        checkpoint::write_atomic(&dir.join(CONFIG), toml.as_bytes())?;
+        let (env, eval_env) = make_envs(&cfg)?;
+        let learner = BurnLearner::new(cfg.learner.clone(), cfg.seed)?;
+        let replay = ReplayBuffer::new(cfg.replay)?;
+        let log = ExperienceLog::create(&dir.join(LOG))?;
+        let metrics = MetricsSink::open(dir)?;
+        Ok(Self {
+            explore_rng: Rng::derive(cfg.seed, "explore"),
+            sample_rng: Rng::derive(cfg.seed, "replay-sample"),
+            episode_rng: Rng::derive(cfg.seed, "episode-seeds"),
+            cfg,
+            dir: dir.to_owned(),
+            env,
+            eval_env,
+            learner,
+            replay,
+            log,
+            metrics,
+            counters: Counters::default(),
+            episode: None,
+            best: None,
+            last_loss: f64::NAN,
+            started: Instant::now(),
+            steps_at_start: 0,
+        })
+    }
+
+    /// Resumes the run in `dir` from its checkpoint and experience log. `total_steps`, when
+    /// given, replaces the budget (to train on).
+    pub fn resume(dir: &Path, total_steps: Option<u64>) -> Result<Self, AgentError> {
+        let (meta, state): (CheckpointMeta, _) = checkpoint::load(&dir.join(CHECKPOINT))?;
+        let mut cfg = meta.config.clone();
+        if let Some(t) = total_steps {
+            cfg.total_steps = t;
+        }
+        cfg.validate()?;
+        let (mut env, eval_env) = make_envs(&cfg)?;
+        let mut learner = BurnLearner::new(cfg.learner.clone(), cfg.seed)?;
+        learner.import(&state)?;
+        let (log, contents) = ExperienceLog::open(&dir.join(LOG))?;
+        let records = contents.records;
+        let have = records.len() as u64;
+        if have < meta.log_records {
+            return Err(AgentError::ExperienceLog(format!(
+                "the checkpoint covers {} records but {} holds {have}: the log is not the \
+                 one this checkpoint was written with",
+                meta.log_records,
+                dir.join(LOG).display()
+            )));
+        }
+        let mut replay = ReplayBuffer::new(cfg.replay)?;
+        for r in &records {
+            replay.push(r)?;
+        }
+        let mut counters = meta.counters.clone();
+        let mut episode = meta.episode.clone();
+        let extra = &records[usize::try_from(meta.log_records).unwrap_or(usize::MAX)..];
+        if extra.is_empty() {
+            // A clean stop: rebuild the episode in progress exactly.
+            if let Some(ep) = &episode {
+                replay_episode(&mut env, ep, &records)?;
+            }
+        } else {
+            // A crash after the checkpoint: keep and count what was experienced since; the
+            // interrupted episode is cut there (the replay's windows stop at the break).
+            for r in extra {
+                if let Experience::Step {
+                    terminated,
+                    truncated,
+                    ..
+                } = r
+                {
+                    counters.env_steps += 1;
+                    if *terminated || *truncated {
+                        counters.episodes += 1;
+                    }
+                }
+            }
+            tracing::warn!(
+                records = extra.len(),
+                "resuming after a crash: {} experience records since the checkpoint were kept; \
+                 the episode in progress is cut",
+                extra.len()
+            );
+            episode = None;
+        }
+        let metrics = MetricsSink::open(dir)?;
+        let steps_at_start = counters.env_steps;
+        Ok(Self {
+            cfg,
+            dir: dir.to_owned(),
+            env,
+            eval_env,
+            learner,
+            replay,
+            log,
+            metrics,
+            counters,
+            explore_rng: meta.explore_rng,
+            sample_rng: meta.sample_rng,
+            episode_rng: meta.episode_rng,
+            episode,
+            best: meta.best,
+            last_loss: f64::NAN,
+            started: Instant::now(),
+            steps_at_start,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+
+    /// The counters.
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// The learner.
+    pub fn learner(&self) -> &BurnLearner {
+        &self.learner
+    }
+
+    /// The best evaluation so far.
+    pub fn best(&self) -> Option<EvalSummary> {
+        self.best
+    }
+
+    fn meta(&self) -> CheckpointMeta {
+        CheckpointMeta {
+            config: self.cfg.clone(),
+            counters: self.counters.clone(),
+            explore_rng: self.explore_rng.clone(),
+            sample_rng: self.sample_rng.clone(),
+            episode_rng: self.episode_rng.clone(),
+            log_records: self.log.records(),
+            episode: self.episode.clone(),
+            best: self.best,
+        }
+    }
+
+    /// Syncs the log and writes the checkpoint (atomically).
+    pub fn save(&mut self) -> Result<(), AgentError> {
+        self.log.sync()?;
+        let state = self.learner.export()?;
+        checkpoint::save(&self.dir.join(CHECKPOINT), &self.meta(), &state)?;
+        self.metrics.flush()
+    }
+
+    fn record(&mut self, r: &Experience) -> Result<(), AgentError> {
+        // The log first: experience is never lost, even if what follows fails.
+        self.log.append(r)?;
+        self.replay.push(r)
+    }
+
+    /// One environment step (starting an episode first when none is open), and the learning
+    /// that falls on it.
+    pub fn step(&mut self) -> Result<(), AgentError> {
+        if self.episode.is_none() {
+            let seed = self.episode_rng.next_u64();
+            let obs = StoredObs::from_observation(&self.env.reset(seed)?)?;
+            self.episode = Some(EpisodeProgress {
+                seed,
+                steps: 0,
+                reward: 0.0,
+                log_start: self.log.records(),
+            });
+            self.record(&Experience::Reset(obs))?;
+        }
+        let obs = self.replay.current_observation().ok_or_else(|| {
+            AgentError::ExperienceLog("the replay buffer lost the open episode's state".into())
+        })?;
+        // Eq. 11.
+        let epsilon = self.cfg.epsilon.at(self.counters.env_steps);
+        let action = if self.explore_rng.uniform() < epsilon {
+            // Below 33.
+            #[allow(clippy::cast_possible_truncation)]
+            let a = self.explore_rng.below(NUM_ACTIONS as u64) as usize;
+            a
+        } else {
+            greedy(&self.learner.q_values(&obs.to_batch())?)
+        };
+        let result = self.env.step(Action::wrapping(action))?;
+        let next = StoredObs::from_observation(&result.observation)?;
+        #[allow(clippy::cast_possible_truncation)]
+        let reward = result.reward as f32;
+        self.record(&Experience::Step {
+            // Below 33.
+            #[allow(clippy::cast_possible_truncation)]
+            action: action as u8,
+            reward,
+            terminated: result.terminated,
+            truncated: result.truncated,
+            next,
+        })?;
+        self.counters.env_steps += 1;
+        let steps = self.counters.env_steps;
+        if let Some(ep) = self.episode.as_mut() {
+            ep.steps += 1;
+            ep.reward += result.reward;
+        }
+        if result.terminated || result.truncated {
+            let ep = self.episode.take();
+            self.counters.episodes += 1;
+            self.counters.recent.push_back(result.info.success);
+            if self.counters.recent.len() > 20 {
+                self.counters.recent.pop_front();
+            }
+            if let Some(ep) = ep {
+                self.metrics
+                    .scalar(steps, "charts/episode_reward", ep.reward)?;
+                self.metrics
+                    .scalar(steps, "charts/episode_length", f64::from(ep.steps))?;
+                self.metrics.scalar(
+                    steps,
+                    "charts/success",
+                    if result.info.success { 1.0 } else { 0.0 },
+                )?;
+                self.metrics.scalar(steps, "charts/epsilon", epsilon)?;
+            }
+        }
+        // Learning.
+        if steps > self.cfg.learning_starts && steps.is_multiple_of(self.cfg.train_every) {
+            for _ in 0..self.cfg.gradient_steps {
+                let batch = self
+                    .replay
+                    .sample(self.cfg.batch_size, &mut self.sample_rng)?;
+                let stats = self.learner.update(&batch)?;
+                self.counters.updates += 1;
+                self.last_loss = stats.loss;
+                if self.counters.updates.is_multiple_of(100) {
+                    self.metrics.scalar(steps, "losses/td_loss", stats.loss)?;
+                    self.metrics
+                        .scalar(steps, "losses/q_values", stats.mean_q)?;
+                }
+            }
+        }
+        if steps.is_multiple_of(self.cfg.target_update_steps) {
+            self.learner.sync_target();
+        }
+        if self.cfg.eval_every_steps > 0 && steps.is_multiple_of(self.cfg.eval_every_steps) {
+            self.evaluate_and_keep_best()?;
+        }
+        if steps.is_multiple_of(self.cfg.checkpoint_every_steps) {
+            self.save()?;
+        }
+        Ok(())
+    }
+
+    /// Greedy episodes on the evaluation environment (random starts); keeps `best.ckpt`.
+    pub fn evaluate_and_keep_best(&mut self) -> Result<EvalSummary, AgentError> {
+        let steps = self.counters.env_steps;
+        let mut successes = 0_u32;
+        let mut reward = 0.0;
+        let mut success_steps = 0_u64;
+        for k in 0..self.cfg.eval_episodes {
+            let mut obs = self.eval_env.reset(0xe7a1_0000 + u64::from(k))?;
+            loop {
+                let s = StoredObs::from_observation(&obs)?;
+                let a = greedy(&self.learner.q_values(&s.to_batch())?);
+                let r = self.eval_env.step(Action::wrapping(a))?;
+                reward += r.reward;
+                if r.terminated || r.truncated {
+                    if r.info.success {
+                        successes += 1;
+                        success_steps += u64::from(r.info.steps);
+                    }
+                    break;
+                }
+                obs = r.observation;
+            }
+        }
+        let n = f64::from(self.cfg.eval_episodes.max(1));
+        #[allow(clippy::cast_precision_loss)]
+        let summary = EvalSummary {
+            at_step: steps,
+            success_rate: f64::from(successes) / n,
+            mean_reward: reward / n,
+            mean_success_steps: if successes > 0 {
+                success_steps as f64 / f64::from(successes)
+            } else {
+                f64::NAN
+            },
+        };
+        self.metrics
+            .scalar(steps, "eval/success_rate", summary.success_rate)?;
+        self.metrics
+            .scalar(steps, "eval/episode_reward", summary.mean_reward)?;
+        if successes > 0 {
+            self.metrics
+                .scalar(steps, "eval/success_steps", summary.mean_success_steps)?;
+        }
+        let improved = self.best.is_none_or(|b| summary.better_than(&b));
+        if improved {
+            self.best = Some(summary);
+            let state = self.learner.export()?;
+            checkpoint::save(&self.dir.join(BEST), &self.meta(), &state)?;
+        }
+        Ok(summary)
+    }
+
+    /// What the progress display shows now.
+    pub fn progress(&self) -> Progress {
+        let recent = &self.counters.recent;
+        #[allow(clippy::cast_precision_loss)]
+        let success_rate = if recent.is_empty() {
+            0.0
+        } else {
+            recent.iter().filter(|s| **s).count() as f64 / recent.len() as f64
+        };
+        let secs = self.started.elapsed().as_secs_f64().max(1e-9);
+        #[allow(clippy::cast_precision_loss)]
+        let steps_per_s = (self.counters.env_steps - self.steps_at_start) as f64 / secs;
+        Progress {
+            env_steps: self.counters.env_steps,
+            total_steps: self.cfg.total_steps,
+            episodes: self.counters.episodes,
+            success_rate,
+            epsilon: self.cfg.epsilon.at(self.counters.env_steps),
+            loss: self.last_loss,
+            steps_per_s,
+        }
+    }
+
+    /// Trains until the budget is spent or `stop` is raised; either way a checkpoint is saved.
+    /// `on_progress` is called about every 200 steps.
+    pub fn run(
+        &mut self,
+        stop: &Arc<AtomicBool>,
+        mut on_progress: impl FnMut(&Progress),
+    ) -> Result<Stop, AgentError> {
+        while self.counters.env_steps < self.cfg.total_steps {
+            if stop.load(Ordering::Relaxed) {
+                self.save()?;
+                return Ok(Stop::Interrupted);
+            }
+            self.step()?;
+            if self.counters.env_steps.is_multiple_of(200) {
+                on_progress(&self.progress());
+            }
+        }
+        self.save()?;
+        on_progress(&self.progress());
+        Ok(Stop::Finished)
+    }
+}
+
+/// Rebuilds the episode in progress on a deterministic environment: reset with its seed, then
+/// its logged actions, every observation checked against the log.
+fn replay_episode(
+    env: &mut PegInHoleEnv<SimCell>,
+    ep: &EpisodeProgress,
+    records: &[Experience],
+) -> Result<(), AgentError> {
+    let start = usize::try_from(ep.log_start).unwrap_or(usize::MAX);
+    let Some(Experience::Reset(first)) = records.get(start) else {
+        return Err(AgentError::ExperienceLog(format!(
+            "the checkpoint's episode starts at record {start}, which is not a reset"
+        )));
+    };
+    let mismatch = |k: usize| {
+        AgentError::ExperienceLog(format!(
+            "the interrupted episode (seed {}) did not replay identically at step {k}: the \
+             simulator or its configuration changed since the checkpoint",
+            ep.seed
+        ))
+    };
+    if StoredObs::from_observation(&env.reset(ep.seed)?)? != *first {
+        return Err(mismatch(0));
+    }
+    for (k, r) in records.iter().skip(start + 1).enumerate() {
+        let Experience::Step { action, next, .. } = r else {
+            return Err(mismatch(k + 1));
+        };
+        let result = env.step(Action::wrapping(usize::from(*action)))?;
+        if StoredObs::from_observation(&result.observation)? != *next {
+            return Err(mismatch(k + 1));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn epsilon_follows_eq_11() {
+        let e = TrainConfig::paper().epsilon;
+        assert!((e.at(0) - 1.0).abs() < 1e-12);
+        assert!((e.at(15_000) - 0.55).abs() < 1e-12);
+        assert!((e.at(30_000) - 0.1).abs() < 1e-12);
+        assert!((e.at(90_000) - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_paper_preset_is_table_1() {
+        let c = TrainConfig::paper();
+        assert_eq!(c.replay.n_step, 4);
+        assert!((c.replay.gamma - 0.95).abs() < 1e-12);
+        assert!((c.learner.nadam.learning_rate - 1e-4).abs() < 1e-18);
+        assert_eq!(c.batch_size, 32);
+        assert_eq!(c.replay.capacity, 100_000);
+        assert_eq!(c.target_update_steps, 1000);
+        assert_eq!(c.learner.loss, Loss::HalfSquared);
+        assert!(!c.learner.double_dqn);
+        c.validate().unwrap_or_else(|e| panic!("{e}"));
+        TrainConfig::fast()
+            .validate()
+            .unwrap_or_else(|e| panic!("{e}"));
+    }
+
+    #[test]
+    fn a_config_file_overrides_only_what_it_names() {
+        let c = TrainConfig::paper()
+            .with_overrides("total_steps = 123\n[replay]\ncapacity = 500\n")
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(c.total_steps, 123);
+        assert_eq!(c.replay.capacity, 500);
+        assert_eq!(c.replay.n_step, 4);
+        assert_eq!(c.learner, TrainConfig::paper().learner);
+        let err = TrainConfig::paper()
+            .with_overrides("[replay]\ncapacty = 5\n")
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("capacty"), "{err}");
+        assert!(
+            TrainConfig::paper()
+                .with_overrides("batch_size = 0")
+                .is_err()
+        );
+        assert!(TrainConfig::paper().with_overrides("not toml [").is_err());
+    }
+
+    #[test]
+    fn greedy_takes_the_first_maximum() {
+        let mut q = vec![0.0_f32; 33];
+        q[5] = 2.0;
+        q[9] = 2.0;
+        assert_eq!(greedy(&q), 5);
+    }
+
+    #[test]
+    fn bad_configurations_are_refused() {
+        let mut c = TrainConfig::fast();
+        c.epsilon.end = 0.5;
+        c.epsilon.start = 0.2;
+        assert!(c.validate().is_err());
+        let mut c = TrainConfig::fast();
+        c.batch_size = 0;
+        assert!(c.validate().is_err());
+        assert!(TrainConfig::preset("nope").is_err());
+    }
+}
