@@ -11,7 +11,7 @@ use tenon_core::NUM_ACTIONS;
 
 use crate::error::AgentError;
 use crate::nadam::{Nadam, NadamConfig, NadamState, to_host};
-use crate::network::{HostParams, IMAGE_PIXELS, IMAGE_SIDE, NetworkConfig, QNet, VECTOR_LEN};
+use crate::network::{HostParams, IMAGE_PIXELS, NetworkConfig, QNet, VECTOR_LEN, image_tensor};
 
 /// Observations packed for the network: `len` images of `u8` (as the camera gives them) and
 /// `len` vectors of pose then wrench in SI units.
@@ -179,12 +179,6 @@ impl BurnLearner {
         device: &Device,
     ) -> Result<(Tensor<4>, Tensor<2>), AgentError> {
         let n = obs.check()?;
-        // Eq. 13: I_nor = 1 - I / 256.
-        let pixels: Vec<f32> = obs
-            .images
-            .iter()
-            .map(|p| 1.0 - f32::from(*p) / 256.0)
-            .collect();
         let net = &self.cfg.network;
         let scales: Vec<f32> = net
             .pose_scale
@@ -202,10 +196,7 @@ impl BurnLearner {
             .flat_map(|row| row.iter().zip(&scales).map(|(v, s)| v * s))
             .collect();
         Ok((
-            Tensor::from_data(
-                TensorData::new(pixels, [n, 1, IMAGE_SIDE, IMAGE_SIDE]),
-                device,
-            ),
+            image_tensor(&obs.images, n, net.input_block(), device),
             Tensor::from_data(TensorData::new(vectors, [n, VECTOR_LEN]), device),
         ))
     }

@@ -117,6 +117,21 @@ impl NetworkConfig {
         }
     }
 
+    /// Block side of the space-to-depth input: the first convolution's stride when it divides
+    /// both its kernel and the image side, else 1. A k x k convolution of stride s on the image
+    /// is then run as a (k/s) x (k/s) convolution of stride 1 on the image cut into s x s
+    /// blocks, one channel per pixel of a block: the same function with the same weights
+    /// rearranged, which burn-flex runs 3-4x faster than a stride-4 kernel on one channel
+    /// (measured on this machine: 2.6 against 8-12 ms for batch 32).
+    pub fn input_block(&self) -> usize {
+        match self.conv.first() {
+            Some(c) if c.stride > 1 && c.kernel % c.stride == 0 && IMAGE_SIDE % c.stride == 0 => {
+                c.stride
+            }
+            _ => 1,
+        }
+    }
+
     /// Side of the last feature map, or an error when a layer does not fit.
     pub fn feature_side(&self) -> Result<usize, AgentError> {
         let mut side = IMAGE_SIDE;
@@ -174,12 +189,18 @@ impl QNet {
     pub fn new(cfg: &NetworkConfig, seed: u64, device: &Device) -> Result<Self, AgentError> {
         cfg.validate()?;
         let side = cfg.feature_side()?;
-        let mut channels = 1;
+        let block = cfg.input_block();
+        let mut channels = block * block;
         let mut conv = Vec::with_capacity(cfg.conv.len());
-        for c in &cfg.conv {
+        for (i, c) in cfg.conv.iter().enumerate() {
+            let (kernel, stride) = if i == 0 {
+                (c.kernel / block, c.stride / block)
+            } else {
+                (c.kernel, c.stride)
+            };
             conv.push(
-                Conv2dConfig::new([channels, c.channels], [c.kernel, c.kernel])
-                    .with_stride([c.stride, c.stride])
+                Conv2dConfig::new([channels, c.channels], [kernel, kernel])
+                    .with_stride([stride, stride])
                     .init(device),
             );
             channels = c.channels;
@@ -206,7 +227,7 @@ impl QNet {
         Ok(net.map(&mut init))
     }
 
-    /// Q values `[batch, 33]` of images `[batch, 1, 100, 100]` (already `I_nor`) and vectors
+    /// Q values `[batch, 33]` of images as [`image_tensor`] makes them and vectors
     /// `[batch, 11]` (already scaled).
     pub fn forward(&self, image: Tensor<4>, vector: Tensor<2>) -> Tensor<2> {
         let mut x = image;
@@ -265,6 +286,26 @@ impl QNet {
         }
         Ok(net)
     }
+}
+
+/// Turns `n` images of `u8` into the network's input: `I_nor = 1 - I / 256` (eq. 13), cut
+/// into `block` x `block` blocks (`[n, block^2, 100/block, 100/block]`, channel
+/// `dy * block + dx`); `block` 1 gives `[n, 1, 100, 100]`.
+pub fn image_tensor(pixels: &[u8], n: usize, block: usize, device: &Device) -> Tensor<4> {
+    let side = IMAGE_SIDE / block;
+    let mut out = vec![0.0_f32; n * IMAGE_PIXELS];
+    for (b, img) in pixels.chunks_exact(IMAGE_PIXELS).enumerate().take(n) {
+        let dst = &mut out[b * IMAGE_PIXELS..(b + 1) * IMAGE_PIXELS];
+        for (row, line) in img.chunks_exact(IMAGE_SIDE).enumerate() {
+            let (by, dy) = (row / block, row % block);
+            for (col, p) in line.iter().enumerate() {
+                let (bx, dx) = (col / block, col % block);
+                let c = dy * block + dx;
+                dst[(c * side + by) * side + bx] = 1.0 - f32::from(*p) / 256.0;
+            }
+        }
+    }
+    Tensor::from_data(TensorData::new(out, [n, block * block, side, side]), device)
 }
 
 struct SeededInit {
@@ -356,14 +397,51 @@ mod tests {
     use super::*;
 
     fn batch(n: usize, device: &Device) -> (Tensor<4>, Tensor<2>) {
-        let img: Vec<f32> = (0..n * IMAGE_PIXELS)
-            .map(|i| ((i * 7919) % 256) as f32 / 256.0)
+        let img: Vec<u8> = (0..n * IMAGE_PIXELS)
+            .map(|i| ((i * 7919) % 256) as u8)
             .collect();
         let vec: Vec<f32> = (0..n * VECTOR_LEN).map(|i| (i as f32) * 0.01).collect();
         (
-            Tensor::from_data(TensorData::new(img, [n, 1, IMAGE_SIDE, IMAGE_SIDE]), device),
+            image_tensor(&img, n, NetworkConfig::fast().input_block(), device),
             Tensor::from_data(TensorData::new(vec, [n, VECTOR_LEN]), device),
         )
+    }
+
+    /// The space-to-depth first layer is the plain strided convolution with its weights
+    /// rearranged.
+    #[test]
+    fn the_blocked_first_convolution_equals_the_strided_one() {
+        let dev = Device::flex();
+        let img: Vec<u8> = (0..IMAGE_PIXELS)
+            .map(|i| ((i * 7919 + 13) % 251) as u8)
+            .collect();
+        let net = QNet::new(&NetworkConfig::fast(), 4, &dev).unwrap_or_else(|e| panic!("{e}"));
+        let blocked = net.conv[0].forward(image_tensor(&img, 1, 4, &dev));
+        let blocked = crate::nadam::to_host(blocked).unwrap_or_default();
+        // The same weights as an 8x8 stride-4 kernel on one channel: w8[o][y][x] =
+        // w2[o][(y%4)*4 + x%4][y/4][x/4].
+        let params = net.export().unwrap_or_default();
+        let (shape, w2) = &params[0];
+        let bias = &params[1].1;
+        assert_eq!(shape, &vec![16, 16, 2, 2]);
+        for o in 0..16 {
+            for i in 0..24 {
+                for j in 0..24 {
+                    let mut acc = f64::from(bias[o]);
+                    for y in 0..8 {
+                        for x in 0..8 {
+                            let c = (y % 4) * 4 + x % 4;
+                            let w = w2[((o * 16 + c) * 2 + y / 4) * 2 + x / 4];
+                            let p =
+                                1.0 - f64::from(img[(4 * i + y) * IMAGE_SIDE + 4 * j + x]) / 256.0;
+                            acc += f64::from(w) * p;
+                        }
+                    }
+                    let got = f64::from(blocked[(o * 24 + i) * 24 + j]);
+                    assert!((got - acc).abs() < 1e-4, "{o} {i} {j}: {got} vs {acc}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -78,6 +78,10 @@ pub struct TrainConfig {
     pub gradient_steps: u32,
     /// Environment steps between target-network copies. Paper 1000.
     pub target_update_steps: u64,
+    /// Training episodes are cut after this many steps, as a time limit (truncated, so the
+    /// return bootstraps through it); 0 leaves only the environment's own limit (`Step_max`,
+    /// which also scales `r_suc`, stays as configured in `env`).
+    pub train_max_steps: u32,
     /// Exploration.
     pub epsilon: EpsilonConfig,
     /// Replay buffer and return horizon.
@@ -108,6 +112,7 @@ impl TrainConfig {
             train_every: 1,
             gradient_steps: 1,
             target_update_steps: 1_000,
+            train_max_steps: 0,
             epsilon: EpsilonConfig {
                 start: 1.0,
                 end: 0.1,
@@ -135,7 +140,8 @@ impl TrainConfig {
     /// or reasoned in the README: the smaller network of [`NetworkConfig::fast`] with inputs
     /// scaled to order one; Double DQN and the Huber loss (steadier targets); a learning rate
     /// of 5e-4; one gradient step every 2 environment steps; epsilon decayed over 10 000
-    /// steps; target copies every 500 steps.
+    /// steps to 0.05; target copies every 500 steps; training episodes cut at 300 steps (a
+    /// random walk's 5000-step episodes would spend the budget on a few episodes).
     pub fn fast() -> Self {
         let mut c = Self::paper();
         c.preset = "fast".into();
@@ -143,6 +149,7 @@ impl TrainConfig {
         c.learning_starts = 1_000;
         c.train_every = 2;
         c.target_update_steps = 500;
+        c.train_max_steps = 300;
         c.epsilon.decay_steps = 10_000;
         c.epsilon.end = 0.05;
         c.learner = LearnerConfig {
@@ -258,8 +265,8 @@ pub struct EvalSummary {
     pub success_rate: f64,
     /// Mean episode reward.
     pub mean_reward: f64,
-    /// Mean steps of successful episodes.
-    pub mean_success_steps: f64,
+    /// Mean steps of successful episodes (none without a success; JSON has no NaN).
+    pub mean_success_steps: Option<f64>,
 }
 
 impl EvalSummary {
@@ -359,7 +366,6 @@ fn make_envs(
     let env = PegInHoleEnv::simulated(cfg.env.clone(), &cell, cfg.seed)?;
     let eval_cfg = EnvConfig {
         start_mode: StartMode::Random,
-        max_steps: cfg.eval_max_steps,
         ..cfg.env.clone()
     };
     let eval_env = PegInHoleEnv::simulated(eval_cfg, &cell, cfg.seed ^ 0x5eed)?;
@@ -574,7 +580,15 @@ impl Trainer {
         } else {
             greedy(&self.learner.q_values(&obs.to_batch())?)
         };
-        let result = self.env.step(Action::wrapping(action))?;
+        let mut result = self.env.step(Action::wrapping(action))?;
+        let steps_in_episode = self.episode.as_ref().map_or(0, |e| e.steps) + 1;
+        if self.cfg.train_max_steps > 0
+            && steps_in_episode >= self.cfg.train_max_steps
+            && !result.terminated
+        {
+            // The training time limit: a truncation, never a terminal.
+            result.truncated = true;
+        }
         let next = StoredObs::from_observation(&result.observation)?;
         #[allow(clippy::cast_possible_truncation)]
         let reward = result.reward as f32;
@@ -649,7 +663,7 @@ impl Trainer {
         let mut success_steps = 0_u64;
         for k in 0..self.cfg.eval_episodes {
             let mut obs = self.eval_env.reset(0xe7a1_0000 + u64::from(k))?;
-            loop {
+            for _ in 0..self.cfg.eval_max_steps {
                 let s = StoredObs::from_observation(&obs)?;
                 let a = greedy(&self.learner.q_values(&s.to_batch())?);
                 let r = self.eval_env.step(Action::wrapping(a))?;
@@ -670,19 +684,15 @@ impl Trainer {
             at_step: steps,
             success_rate: f64::from(successes) / n,
             mean_reward: reward / n,
-            mean_success_steps: if successes > 0 {
-                success_steps as f64 / f64::from(successes)
-            } else {
-                f64::NAN
-            },
+            mean_success_steps: (successes > 0)
+                .then(|| success_steps as f64 / f64::from(successes)),
         };
         self.metrics
             .scalar(steps, "eval/success_rate", summary.success_rate)?;
         self.metrics
             .scalar(steps, "eval/episode_reward", summary.mean_reward)?;
-        if successes > 0 {
-            self.metrics
-                .scalar(steps, "eval/success_steps", summary.mean_success_steps)?;
+        if let Some(n) = summary.mean_success_steps {
+            self.metrics.scalar(steps, "eval/success_steps", n)?;
         }
         let improved = self.best.is_none_or(|b| summary.better_than(&b));
         if improved {
@@ -690,6 +700,7 @@ impl Trainer {
             let state = self.learner.export()?;
             checkpoint::save(&self.dir.join(BEST), &self.meta(), &state)?;
         }
+        self.metrics.flush()?;
         Ok(summary)
     }
 

@@ -116,6 +116,26 @@ fn after_a_crash_the_experience_since_the_checkpoint_is_kept() {
     assert_eq!(log_bytes(&d), log_before, "nothing of the log is lost");
 }
 
+/// An evaluation with no success, and one with, both leave a checkpoint that loads.
+#[test]
+fn checkpoints_after_greedy_evaluations_load() {
+    let d = dir("evals");
+    let mut c = tiny(40);
+    c.eval_every_steps = 20;
+    c.eval_episodes = 2;
+    c.eval_max_steps = 15;
+    let mut t = Trainer::create(&d, c).unwrap_or_else(|e| panic!("{e}"));
+    run(&mut t);
+    assert!(t.best().is_some());
+    drop(t);
+    for f in ["checkpoint.ckpt", "best.ckpt"] {
+        let r: Result<(CheckpointMeta, _), _> = checkpoint::load(&d.join(f));
+        assert!(r.is_ok(), "{f}: {:?}", r.err());
+    }
+    let t = Trainer::resume(&d, Some(60)).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(t.counters().env_steps, 40);
+}
+
 #[test]
 fn a_torn_log_record_is_cut_and_training_goes_on() {
     let d = dir("torn");

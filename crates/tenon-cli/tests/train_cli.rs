@@ -1,0 +1,229 @@
+//! `tenon train` end to end: SIGINT saves and exits cleanly, SIGKILL at any moment never
+//! leaves an unreadable checkpoint, every resume goes on, and `tenon eval --checkpoint` runs
+//! the trained agent through the paper's tables.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{run_ok, tenon};
+
+/// A network small enough that a test trains hundreds of steps a second.
+const TINY: &str = r#"
+learning_starts = 30
+batch_size = 8
+train_every = 1
+target_update_steps = 25
+checkpoint_every_steps = 15
+eval_every_steps = 0
+[replay]
+capacity = 2000
+[epsilon]
+decay_steps = 300
+[learner.network]
+image_features = 8
+hidden = [8]
+conv = [{ channels = 4, kernel = 8, stride = 4 }, { channels = 4, kernel = 4, stride = 4 }]
+"#;
+
+fn fresh(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("tenon-train-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap_or_else(|e| panic!("{e}"));
+    std::fs::write(d.join("tiny.toml"), TINY).unwrap_or_else(|e| panic!("{e}"));
+    d
+}
+
+fn spawn_train(d: &Path, steps: u64) -> Child {
+    tenon()
+        .args(["train", "--preset", "fast", "--steps"])
+        .arg(steps.to_string())
+        .arg("--config")
+        .arg(d.join("tiny.toml"))
+        .arg("--out")
+        .arg(d.join("run"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn signal(child: &Child, sig: &str) {
+    let ok = std::process::Command::new("kill")
+        .args([sig, &child.id().to_string()])
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    assert!(ok, "kill {sig} failed");
+}
+
+fn wait_for(path: &Path) {
+    let t = Instant::now();
+    while !path.exists() {
+        assert!(
+            t.elapsed() < Duration::from_secs(120),
+            "{} never appeared",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn resume(d: &Path, steps: u64) -> String {
+    let out = run_ok(
+        tenon()
+            .args(["train", "--steps", &steps.to_string(), "--resume"])
+            .arg(d.join("run")),
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn sigint_saves_and_exits_cleanly_and_the_run_resumes() {
+    let d = fresh("sigint");
+    let child = spawn_train(&d, 1_000_000);
+    wait_for(&d.join("run/checkpoint.ckpt"));
+    signal(&child, "-INT");
+    let out = child.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("interrupted at step"), "{stdout}");
+    let at: u64 = stdout
+        .split("interrupted at step ")
+        .nth(1)
+        .and_then(|s| s.split(';').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("{stdout}"));
+    let out = resume(&d, at + 20);
+    assert!(
+        out.contains(&format!("finished {} steps", at + 20)),
+        "{out}"
+    );
+}
+
+#[test]
+fn sigkill_at_any_moment_never_leaves_an_unreadable_checkpoint() {
+    let d = fresh("sigkill");
+    let ckpt = d.join("run/checkpoint.ckpt");
+    let mut child = spawn_train(&d, 1_000_000);
+    wait_for(&ckpt);
+    // Kill it at a spread of moments (checkpoints are written every 15 steps, so some of
+    // these land during a write), resuming after each.
+    for (k, delay_ms) in [0_u64, 37, 83, 150, 260].iter().enumerate() {
+        std::thread::sleep(Duration::from_millis(*delay_ms));
+        signal(&child, "-KILL");
+        let _ = child.wait();
+        let names: Vec<String> = std::fs::read_dir(d.join("run"))
+            .map(|r| {
+                r.flatten()
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .collect()
+            })
+            .unwrap_or_default();
+        assert!(
+            names.iter().any(|n| n == "checkpoint.ckpt"),
+            "kill {k}: {names:?}"
+        );
+        child = tenon()
+            .args(["train", "--steps", "1000000", "--resume"])
+            .arg(d.join("run"))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("{e}"));
+        // Resuming reads the checkpoint; give it time to get going again.
+        std::thread::sleep(Duration::from_millis(400));
+        assert!(
+            child.try_wait().ok().flatten().is_none(),
+            "kill {k}: the resume exited: {:?}",
+            child
+                .wait_with_output()
+                .map(|o| String::from_utf8_lossy(&o.stderr).into_owned())
+        );
+    }
+    signal(&child, "-INT");
+    let out = child.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn a_trained_checkpoint_runs_through_the_paper_tables() {
+    let d = fresh("eval");
+    let out = run_ok(
+        tenon()
+            .args(["train", "--preset", "fast", "--steps", "60", "--config"])
+            .arg(d.join("tiny.toml"))
+            .arg("--out")
+            .arg(d.join("run")),
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("finished 60 steps"));
+    for f in ["config.toml", "experience.log", "metrics.csv"] {
+        assert!(d.join("run").join(f).exists(), "{f}");
+    }
+    let out = run_ok(
+        tenon()
+            .args([
+                "eval",
+                "--episodes",
+                "1",
+                "--max-steps",
+                "30",
+                "--checkpoint",
+            ])
+            .arg(d.join("run/checkpoint.ckpt")),
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("| FT |") && text.contains("| rectangular |"),
+        "{text}"
+    );
+    // A damaged checkpoint is an error before any episode runs.
+    std::fs::write(d.join("bad.ckpt"), b"TENONCK1 and then garbage")
+        .unwrap_or_else(|e| panic!("{e}"));
+    let out = tenon()
+        .args(["eval", "--checkpoint"])
+        .arg(d.join("bad.ckpt"))
+        .output()
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("checkpoint"));
+}
+
+#[test]
+fn a_bad_config_file_is_a_clear_error_and_a_run_is_never_overwritten() {
+    let d = fresh("badcfg");
+    std::fs::write(d.join("bad.toml"), "[replay]\ncapacty = 3\n").unwrap_or_else(|e| panic!("{e}"));
+    let out = tenon()
+        .args(["train", "--config"])
+        .arg(d.join("bad.toml"))
+        .arg("--out")
+        .arg(d.join("run"))
+        .output()
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("capacty"));
+    run_ok(
+        tenon()
+            .args(["train", "--steps", "5", "--config"])
+            .arg(d.join("tiny.toml"))
+            .arg("--out")
+            .arg(d.join("run")),
+    );
+    let out = tenon()
+        .args(["train", "--steps", "5", "--out"])
+        .arg(d.join("run"))
+        .output()
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("already holds a run"));
+}
