@@ -125,7 +125,11 @@ impl NetworkConfig {
     /// (measured on this machine: 2.6 against 8-12 ms for batch 32).
     pub fn input_block(&self) -> usize {
         match self.conv.first() {
-            Some(c) if c.stride > 1 && c.kernel % c.stride == 0 && IMAGE_SIDE % c.stride == 0 => {
+            Some(c)
+                if c.stride > 1
+                    && c.kernel.is_multiple_of(c.stride)
+                    && IMAGE_SIDE.is_multiple_of(c.stride) =>
+            {
                 c.stride
             }
             _ => 1,
