@@ -84,6 +84,11 @@ pub struct TrainConfig {
     pub train_max_steps: u32,
     /// Exploration.
     pub epsilon: EpsilonConfig,
+    /// Temporally extended exploration (ez-greedy, Dabney et al. 2021): an exploring step
+    /// repeats its random action for a duration drawn from a zeta distribution with this
+    /// exponent (durations 1..=100), so random moves add up to millimetres instead of
+    /// jittering in place. `None` is plain epsilon-greedy (the paper).
+    pub explore_repeat_exponent: Option<f64>,
     /// Replay buffer and return horizon.
     pub replay: ReplayConfig,
     /// Network, optimizer, loss.
@@ -113,6 +118,7 @@ impl TrainConfig {
             gradient_steps: 1,
             target_update_steps: 1_000,
             train_max_steps: 0,
+            explore_repeat_exponent: None,
             epsilon: EpsilonConfig {
                 start: 1.0,
                 end: 0.1,
@@ -150,6 +156,7 @@ impl TrainConfig {
         c.train_every = 2;
         c.target_update_steps = 500;
         c.train_max_steps = 300;
+        c.explore_repeat_exponent = Some(2.0);
         c.epsilon.decay_steps = 10_000;
         c.epsilon.end = 0.05;
         c.learner = LearnerConfig {
@@ -214,6 +221,15 @@ impl TrainConfig {
                 "epsilon: start and end must be in [0, 1] with end <= start; got {e:?}"
             )));
         }
+        if self
+            .explore_repeat_exponent
+            .is_some_and(|mu| !(mu.is_finite() && mu > 1.0))
+        {
+            return Err(AgentError::Config(format!(
+                "explore_repeat_exponent must be > 1 (a zeta distribution); got {:?}",
+                self.explore_repeat_exponent
+            )));
+        }
         if self.batch_size == 0
             || self.train_every == 0
             || self.target_update_steps == 0
@@ -241,6 +257,8 @@ pub struct Counters {
     pub updates: u64,
     /// Successes among the last 20 finished episodes.
     pub recent: VecDeque<bool>,
+    /// The random action being repeated and the steps of it left (ez-greedy).
+    pub repeat: Option<(u8, u32)>,
 }
 
 /// The episode in progress.
@@ -370,6 +388,23 @@ fn make_envs(
     };
     let eval_env = PegInHoleEnv::simulated(eval_cfg, &cell, cfg.seed ^ 0x5eed)?;
     Ok((env, eval_env))
+}
+
+/// Longest ez-greedy repeat.
+const MAX_REPEAT: u32 = 100;
+
+/// A duration in `1..=100` with `P(n)` proportional to `n^-mu`, by inverse transform.
+fn zeta_duration(mu: f64, rng: &mut Rng) -> u32 {
+    let weight = |n: u32| f64::from(n).powf(-mu);
+    let total: f64 = (1..=MAX_REPEAT).map(weight).sum();
+    let mut u = rng.uniform() * total;
+    for n in 1..=MAX_REPEAT {
+        u -= weight(n);
+        if u <= 0.0 {
+            return n;
+        }
+    }
+    MAX_REPEAT
 }
 
 /// The greedy action of Q values (the first of equal maxima).
@@ -572,13 +607,22 @@ impl Trainer {
         })?;
         // Eq. 11.
         let epsilon = self.cfg.epsilon.at(self.counters.env_steps);
-        let action = if self.explore_rng.uniform() < epsilon {
-            // Below 33.
-            #[allow(clippy::cast_possible_truncation)]
-            let a = self.explore_rng.below(NUM_ACTIONS as u64) as usize;
-            a
-        } else {
-            greedy(&self.learner.q_values(&obs.to_batch())?)
+        let action = match self.counters.repeat {
+            Some((a, left)) if left > 0 => {
+                self.counters.repeat = Some((a, left - 1));
+                usize::from(a)
+            }
+            _ if self.explore_rng.uniform() < epsilon => {
+                // Below 33.
+                #[allow(clippy::cast_possible_truncation)]
+                let a = self.explore_rng.below(NUM_ACTIONS as u64) as u8;
+                if let Some(mu) = self.cfg.explore_repeat_exponent {
+                    let n = zeta_duration(mu, &mut self.explore_rng);
+                    self.counters.repeat = Some((a, n - 1));
+                }
+                usize::from(a)
+            }
+            _ => greedy(&self.learner.q_values(&obs.to_batch())?),
         };
         let mut result = self.env.step(Action::wrapping(action))?;
         let steps_in_episode = self.episode.as_ref().map_or(0, |e| e.steps) + 1;
@@ -609,6 +653,7 @@ impl Trainer {
         }
         if result.terminated || result.truncated {
             let ep = self.episode.take();
+            self.counters.repeat = None;
             self.counters.episodes += 1;
             self.counters.recent.push_back(result.info.success);
             if self.counters.recent.len() > 20 {
@@ -836,6 +881,17 @@ mod tests {
                 .is_err()
         );
         assert!(TrainConfig::paper().with_overrides("not toml [").is_err());
+    }
+
+    #[test]
+    fn ez_greedy_durations_follow_the_zeta_law() {
+        let mut rng = Rng::seed_from_u64(1);
+        let draws: Vec<u32> = (0..20_000).map(|_| zeta_duration(2.0, &mut rng)).collect();
+        assert!(draws.iter().all(|n| (1..=MAX_REPEAT).contains(n)));
+        let frac = |k: u32| draws.iter().filter(|n| **n == k).count() as f64 / 20_000.0;
+        // P(1) = 1 / H(100, 2) = 1 / 1.6350 = 0.6116, P(2) = P(1) / 4.
+        assert!((frac(1) - 0.6116).abs() < 0.015, "{}", frac(1));
+        assert!((frac(2) - 0.1529).abs() < 0.01, "{}", frac(2));
     }
 
     #[test]
