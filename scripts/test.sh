@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The project's test command: formatting, lints and the whole test suite.
-# Needs only the Rust toolchain (cargo, rustfmt, clippy); installs rustup and the components if
-# missing.
+# Installs what it needs: the Rust toolchain (rustup, rustfmt, clippy) if missing, and a Python
+# venv with the peer tools the tests check against (TensorBoard reads our event files).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! command -v cargo >/dev/null 2>&1 && [ -x "$HOME/.cargo/bin/cargo" ]; then
@@ -15,6 +15,12 @@ fi
 if command -v rustup >/dev/null 2>&1; then
   rustup component add rustfmt clippy >/dev/null 2>&1 || true
 fi
+# Peer tools, pinned, in a venv of the project's own.
+if [ ! -x .venv-peers/bin/python ]; then
+  python3 -m venv .venv-peers
+fi
+.venv-peers/bin/pip install --quiet --disable-pip-version-check tensorboard==2.22.0
+export TENON_PEER_PYTHON="$PWD/.venv-peers/bin/python"
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets -- -D warnings
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet

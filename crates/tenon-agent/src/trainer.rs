@@ -89,6 +89,8 @@ pub struct TrainConfig {
     /// exponent (durations 1..=100), so random moves add up to millimetres instead of
     /// jittering in place. `None` is plain epsilon-greedy (the paper).
     pub explore_repeat_exponent: Option<f64>,
+    /// Longest ez-greedy repeat, steps (longer walks carry the peg out of the 10 mm zone).
+    pub explore_repeat_max: u32,
     /// Replay buffer and return horizon.
     pub replay: ReplayConfig,
     /// Network, optimizer, loss.
@@ -119,6 +121,7 @@ impl TrainConfig {
             target_update_steps: 1_000,
             train_max_steps: 0,
             explore_repeat_exponent: None,
+            explore_repeat_max: 10,
             epsilon: EpsilonConfig {
                 start: 1.0,
                 end: 0.1,
@@ -147,7 +150,8 @@ impl TrainConfig {
     /// scaled to order one; Double DQN and the Huber loss (steadier targets); a learning rate
     /// of 5e-4; one gradient step every 2 environment steps; epsilon decayed over 10 000
     /// steps to 0.05; target copies every 500 steps; training episodes cut at 300 steps (a
-    /// random walk's 5000-step episodes would spend the budget on a few episodes).
+    /// random walk's 5000-step episodes would spend the budget on a few episodes); exploring
+    /// actions repeated for zeta(2) durations of at most 10 steps (ez-greedy).
     pub fn fast() -> Self {
         let mut c = Self::paper();
         c.preset = "fast".into();
@@ -229,6 +233,11 @@ impl TrainConfig {
                 "explore_repeat_exponent must be > 1 (a zeta distribution); got {:?}",
                 self.explore_repeat_exponent
             )));
+        }
+        if self.explore_repeat_max == 0 {
+            return Err(AgentError::Config(
+                "explore_repeat_max must be at least 1".into(),
+            ));
         }
         if self.batch_size == 0
             || self.train_every == 0
@@ -390,21 +399,18 @@ fn make_envs(
     Ok((env, eval_env))
 }
 
-/// Longest ez-greedy repeat.
-const MAX_REPEAT: u32 = 100;
-
-/// A duration in `1..=100` with `P(n)` proportional to `n^-mu`, by inverse transform.
-fn zeta_duration(mu: f64, rng: &mut Rng) -> u32 {
+/// A duration in `1..=max` with `P(n)` proportional to `n^-mu`, by inverse transform.
+fn zeta_duration(mu: f64, max: u32, rng: &mut Rng) -> u32 {
     let weight = |n: u32| f64::from(n).powf(-mu);
-    let total: f64 = (1..=MAX_REPEAT).map(weight).sum();
+    let total: f64 = (1..=max).map(weight).sum();
     let mut u = rng.uniform() * total;
-    for n in 1..=MAX_REPEAT {
+    for n in 1..=max {
         u -= weight(n);
         if u <= 0.0 {
             return n;
         }
     }
-    MAX_REPEAT
+    max
 }
 
 /// The greedy action of Q values (the first of equal maxima).
@@ -617,7 +623,7 @@ impl Trainer {
                 #[allow(clippy::cast_possible_truncation)]
                 let a = self.explore_rng.below(NUM_ACTIONS as u64) as u8;
                 if let Some(mu) = self.cfg.explore_repeat_exponent {
-                    let n = zeta_duration(mu, &mut self.explore_rng);
+                    let n = zeta_duration(mu, self.cfg.explore_repeat_max, &mut self.explore_rng);
                     self.counters.repeat = Some((a, n - 1));
                 }
                 usize::from(a)
@@ -886,8 +892,10 @@ mod tests {
     #[test]
     fn ez_greedy_durations_follow_the_zeta_law() {
         let mut rng = Rng::seed_from_u64(1);
-        let draws: Vec<u32> = (0..20_000).map(|_| zeta_duration(2.0, &mut rng)).collect();
-        assert!(draws.iter().all(|n| (1..=MAX_REPEAT).contains(n)));
+        let draws: Vec<u32> = (0..20_000)
+            .map(|_| zeta_duration(2.0, 100, &mut rng))
+            .collect();
+        assert!(draws.iter().all(|n| (1..=100).contains(n)));
         let frac = |k: u32| draws.iter().filter(|n| **n == k).count() as f64 / 20_000.0;
         // P(1) = 1 / H(100, 2) = 1 / 1.6350 = 0.6116, P(2) = P(1) / 4.
         assert!((frac(1) - 0.6116).abs() < 0.015, "{}", frac(1));
