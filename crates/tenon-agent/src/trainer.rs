@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 use tenon_core::{Action, NUM_ACTIONS, Rng};
 use tenon_task::cell::SimCellConfig;
 use tenon_task::env::{EnvConfig, StartMode};
-use tenon_task::{PegInHoleEnv, SimCell};
+use tenon_task::{Observation, PegInHoleEnv, Policy, SimCell, SpiralPolicy};
 
 use crate::checkpoint;
 use crate::error::AgentError;
@@ -82,6 +82,10 @@ pub struct TrainConfig {
     /// return bootstraps through it); 0 leaves only the environment's own limit (`Step_max`,
     /// which also scales `r_suc`, stays as configured in `env`).
     pub train_max_steps: u32,
+    /// Episodes of the spiral-search baseline run first, through the same environment and
+    /// TCS, their experience logged and replayed like the agent's own (a scripted search is
+    /// what a cell's integrator would run anyway). 0 in the paper.
+    pub demo_episodes: u32,
     /// Exploration.
     pub epsilon: EpsilonConfig,
     /// Temporally extended exploration (ez-greedy, Dabney et al. 2021): an exploring step
@@ -122,6 +126,7 @@ impl TrainConfig {
             train_max_steps: 0,
             explore_repeat_exponent: None,
             explore_repeat_max: 10,
+            demo_episodes: 0,
             epsilon: EpsilonConfig {
                 start: 1.0,
                 end: 0.1,
@@ -150,8 +155,9 @@ impl TrainConfig {
     /// scaled to order one; Double DQN and the Huber loss (steadier targets); a learning rate
     /// of 5e-4; one gradient step every 2 environment steps; epsilon decayed over 10 000
     /// steps to 0.05; target copies every 500 steps; training episodes cut at 300 steps (a
-    /// random walk's 5000-step episodes would spend the budget on a few episodes); exploring
-    /// actions repeated for zeta(2) durations of at most 10 steps (ez-greedy).
+    /// random walk's 5000-step episodes would spend the budget on a few episodes); the first
+    /// 50 episodes run the spiral-search baseline, so that the replay holds successes from the
+    /// start (epsilon-greedy alone found one success in 48 episodes, and none with ez-greedy).
     pub fn fast() -> Self {
         let mut c = Self::paper();
         c.preset = "fast".into();
@@ -160,7 +166,7 @@ impl TrainConfig {
         c.train_every = 2;
         c.target_update_steps = 500;
         c.train_max_steps = 300;
-        c.explore_repeat_exponent = Some(2.0);
+        c.demo_episodes = 50;
         c.epsilon.decay_steps = 10_000;
         c.epsilon.end = 0.05;
         c.learner = LearnerConfig {
@@ -281,6 +287,8 @@ pub struct EpisodeProgress {
     pub reward: f64,
     /// Index of its reset record in the experience log.
     pub log_start: u64,
+    /// A demonstration (spiral-search) episode.
+    pub demo: bool,
 }
 
 /// A greedy evaluation's outcome.
@@ -366,6 +374,9 @@ pub struct Trainer {
     sample_rng: Rng,
     episode_rng: Rng,
     episode: Option<EpisodeProgress>,
+    /// The open episode's latest observation as the task gives it (for the demo policy).
+    task_obs: Option<Observation>,
+    demo_policy: SpiralPolicy,
     best: Option<EvalSummary>,
     last_loss: f64,
     started: Instant,
@@ -444,8 +455,11 @@ impl Trainer {
         let replay = ReplayBuffer::new(cfg.replay)?;
         let log = ExperienceLog::create(&dir.join(LOG))?;
         let metrics = MetricsSink::open(dir)?;
+        let demo_policy = SpiralPolicy::with_plate_height(env.geometry().action.z_peg_m);
         Ok(Self {
             explore_rng: Rng::derive(cfg.seed, "explore"),
+            task_obs: None,
+            demo_policy,
             sample_rng: Rng::derive(cfg.seed, "replay-sample"),
             episode_rng: Rng::derive(cfg.seed, "episode-seeds"),
             cfg,
@@ -494,11 +508,13 @@ impl Trainer {
         }
         let mut counters = meta.counters.clone();
         let mut episode = meta.episode.clone();
+        let mut demo_policy = SpiralPolicy::with_plate_height(env.geometry().action.z_peg_m);
+        let mut task_obs = None;
         let extra = &records[usize::try_from(meta.log_records).unwrap_or(usize::MAX)..];
         if extra.is_empty() {
             // A clean stop: rebuild the episode in progress exactly.
             if let Some(ep) = &episode {
-                replay_episode(&mut env, ep, &records)?;
+                task_obs = Some(replay_episode(&mut env, ep, &records, &mut demo_policy)?);
             }
         } else {
             // A crash after the checkpoint: keep and count what was experienced since; the
@@ -537,6 +553,8 @@ impl Trainer {
             metrics,
             counters,
             explore_rng: meta.explore_rng,
+            task_obs,
+            demo_policy,
             sample_rng: meta.sample_rng,
             episode_rng: meta.episode_rng,
             episode,
@@ -599,21 +617,35 @@ impl Trainer {
     pub fn step(&mut self) -> Result<(), AgentError> {
         if self.episode.is_none() {
             let seed = self.episode_rng.next_u64();
-            let obs = StoredObs::from_observation(&self.env.reset(seed)?)?;
+            let first = self.env.reset(seed)?;
+            let obs = StoredObs::from_observation(&first)?;
+            let demo = self.counters.episodes < u64::from(self.cfg.demo_episodes);
+            if demo {
+                self.demo_policy.reset(seed);
+            }
             self.episode = Some(EpisodeProgress {
                 seed,
                 steps: 0,
                 reward: 0.0,
                 log_start: self.log.records(),
+                demo,
             });
+            self.task_obs = Some(first);
             self.record(&Experience::Reset(obs))?;
         }
+        let demo = self.episode.as_ref().is_some_and(|e| e.demo);
         let obs = self.replay.current_observation().ok_or_else(|| {
             AgentError::ExperienceLog("the replay buffer lost the open episode's state".into())
         })?;
         // Eq. 11.
         let epsilon = self.cfg.epsilon.at(self.counters.env_steps);
         let action = match self.counters.repeat {
+            _ if demo => {
+                let task_obs = self.task_obs.as_ref().ok_or_else(|| {
+                    AgentError::ExperienceLog("the demo episode has no observation".into())
+                })?;
+                self.demo_policy.act(task_obs)?.index()
+            }
             Some((a, left)) if left > 0 => {
                 self.counters.repeat = Some((a, left - 1));
                 usize::from(a)
@@ -640,6 +672,7 @@ impl Trainer {
             result.truncated = true;
         }
         let next = StoredObs::from_observation(&result.observation)?;
+        self.task_obs = Some(result.observation.clone());
         #[allow(clippy::cast_possible_truncation)]
         let reward = result.reward as f32;
         self.record(&Experience::Step {
@@ -676,6 +709,8 @@ impl Trainer {
                     if result.info.success { 1.0 } else { 0.0 },
                 )?;
                 self.metrics.scalar(steps, "charts/epsilon", epsilon)?;
+                self.metrics
+                    .scalar(steps, "charts/demo", if ep.demo { 1.0 } else { 0.0 })?;
             }
         }
         // Learning.
@@ -803,11 +838,14 @@ impl Trainer {
 
 /// Rebuilds the episode in progress on a deterministic environment: reset with its seed, then
 /// its logged actions, every observation checked against the log.
+/// A demonstration episode also replays through the demo policy, whose state it rebuilds (its
+/// actions are checked against the log too). Returns the episode's latest observation.
 fn replay_episode(
     env: &mut PegInHoleEnv<SimCell>,
     ep: &EpisodeProgress,
     records: &[Experience],
-) -> Result<(), AgentError> {
+    demo_policy: &mut SpiralPolicy,
+) -> Result<Observation, AgentError> {
     let start = usize::try_from(ep.log_start).unwrap_or(usize::MAX);
     let Some(Experience::Reset(first)) = records.get(start) else {
         return Err(AgentError::ExperienceLog(format!(
@@ -821,19 +859,27 @@ fn replay_episode(
             ep.seed
         ))
     };
-    if StoredObs::from_observation(&env.reset(ep.seed)?)? != *first {
+    let mut obs = env.reset(ep.seed)?;
+    if StoredObs::from_observation(&obs)? != *first {
         return Err(mismatch(0));
+    }
+    if ep.demo {
+        demo_policy.reset(ep.seed);
     }
     for (k, r) in records.iter().skip(start + 1).enumerate() {
         let Experience::Step { action, next, .. } = r else {
             return Err(mismatch(k + 1));
         };
+        if ep.demo && demo_policy.act(&obs)?.index() != usize::from(*action) {
+            return Err(mismatch(k + 1));
+        }
         let result = env.step(Action::wrapping(usize::from(*action)))?;
         if StoredObs::from_observation(&result.observation)? != *next {
             return Err(mismatch(k + 1));
         }
+        obs = result.observation;
     }
-    Ok(())
+    Ok(obs)
 }
 
 #[cfg(test)]

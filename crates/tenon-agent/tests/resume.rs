@@ -22,6 +22,7 @@ fn tiny(total_steps: u64) -> TrainConfig {
     c.replay.capacity = 500;
     c.checkpoint_every_steps = 10_000;
     c.eval_every_steps = 0;
+    c.demo_episodes = 0;
     c.learner.network = NetworkConfig {
         conv: vec![
             ConvLayer {
@@ -73,28 +74,48 @@ fn log_bytes(d: &Path) -> Vec<u8> {
     std::fs::read(d.join("experience.log")).unwrap_or_default()
 }
 
-#[test]
-fn n_steps_in_one_go_equal_a_stop_and_a_resume_bit_for_bit() {
-    let a = dir("straight");
-    let mut straight = Trainer::create(&a, tiny(160)).unwrap_or_else(|e| panic!("{e}"));
+fn straight_equals_resumed(name: &str, demo_episodes: u32) {
+    let cfg = |steps| TrainConfig {
+        demo_episodes,
+        ..tiny(steps)
+    };
+    let a = dir(&format!("{name}-straight"));
+    let mut straight = Trainer::create(&a, cfg(160)).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(run(&mut straight), Stop::Finished);
 
-    let b = dir("halves");
-    let mut first = Trainer::create(&b, tiny(80)).unwrap_or_else(|e| panic!("{e}"));
+    let b = dir(&format!("{name}-halves"));
+    let mut first = Trainer::create(&b, cfg(40)).unwrap_or_else(|e| panic!("{e}"));
     run(&mut first);
     drop(first);
     // Stopped mid-episode: the resume must rebuild that episode by replaying it.
     let (meta, _): (CheckpointMeta, _) =
         checkpoint::load(&b.join("checkpoint.ckpt")).unwrap_or_else(|e| panic!("{e}"));
-    assert!(meta.episode.is_some_and(|e| e.steps > 0), "not mid-episode");
+    let ep = meta.episode.unwrap_or_else(|| panic!("not mid-episode"));
+    assert!(ep.steps > 0);
+    assert_eq!(
+        ep.demo,
+        demo_episodes > 0,
+        "stopped in the wrong kind of episode"
+    );
     let mut second = Trainer::resume(&b, Some(160)).unwrap_or_else(|e| panic!("{e}"));
-    assert_eq!(second.counters().env_steps, 80);
+    assert_eq!(second.counters().env_steps, 40);
     run(&mut second);
 
     assert_eq!(straight.counters(), second.counters());
     assert!(straight.counters().updates > 0);
     assert_eq!(weights_bits(&straight), weights_bits(&second));
     assert_eq!(log_bytes(&a), log_bytes(&b));
+}
+
+#[test]
+fn n_steps_in_one_go_equal_a_stop_and_a_resume_bit_for_bit() {
+    straight_equals_resumed("agent", 0);
+}
+
+/// Stopped inside a spiral-search demonstration: its policy state is rebuilt by the replay.
+#[test]
+fn a_resume_inside_a_demonstration_is_bit_exact_too() {
+    straight_equals_resumed("demo", 1);
 }
 
 #[test]
