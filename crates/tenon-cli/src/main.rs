@@ -82,6 +82,10 @@ enum Command {
         /// Also write traces.csv (every step: action, reward, TCS level, pose, wrench) to --out.
         #[arg(long, requires = "out")]
         traces: bool,
+        /// Only these rows (FNT, RT, FT, circular, rectangular), comma-separated; each keeps
+        /// its seeds.
+        #[arg(long, value_delimiter = ',')]
+        rows: Option<Vec<String>>,
     },
 }
 
@@ -299,10 +303,11 @@ fn eval(
     max_steps: u32,
     out: Option<&PathBuf>,
     traces: bool,
+    rows: Option<&[String]>,
 ) -> Result<()> {
     use tenon_task::cell::SimCellConfig;
     use tenon_task::env::{EnvConfig, TaskGeometry};
-    use tenon_task::eval::{format_table3, format_table4, paper_protocol, records_csv};
+    use tenon_task::eval::{ROWS, format_table3, format_table4, paper_protocol_rows, records_csv};
     use tenon_task::{Policy, RandomPolicy, SpiralPolicy};
     if episodes == 0 {
         bail!("--episodes must be at least 1");
@@ -336,21 +341,30 @@ fn eval(
             PolicyArg::Spiral => Box::new(SpiralPolicy::with_plate_height(g.action.z_peg_m)),
         }
     };
-    let report = paper_protocol(
+    let rows: Vec<&str> = match rows {
+        Some(r) => r.iter().map(String::as_str).collect(),
+        None => ROWS.to_vec(),
+    };
+    let report = paper_protocol_rows(
         &env,
         &SimCellConfig::default(),
         &make,
         episodes,
         seed,
         traces,
+        &rows,
     )
     .context("running the evaluation")?;
-    println!(
-        "Table 3 (FNT: untrained, i.e. random, fixed start; RT: random starts within 4 mm; FT: fixed 3 mm start)\n"
-    );
-    println!("{}", format_table3(&report.table3));
-    println!("Table 4 (random starts)\n");
-    println!("{}", format_table4(&report.table4));
+    if !report.table3.is_empty() {
+        println!(
+            "Table 3 (FNT: untrained, i.e. random, fixed start; RT: random starts within 4 mm; FT: fixed 3 mm start)\n"
+        );
+        println!("{}", format_table3(&report.table3));
+    }
+    if !report.table4.is_empty() {
+        println!("Table 4 (random starts)\n");
+        println!("{}", format_table4(&report.table4));
+    }
     if let Some(dir) = out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let csv = dir.join("episodes.csv");
@@ -455,6 +469,7 @@ fn main() -> ExitCode {
             max_steps,
             out,
             traces,
+            rows,
         } => match protocol {
             ProtocolArg::Paper => eval(
                 *policy,
@@ -464,6 +479,7 @@ fn main() -> ExitCode {
                 *max_steps,
                 out.as_ref(),
                 *traces,
+                rows.as_deref(),
             ),
         },
     };

@@ -25,4 +25,7 @@ pub enum TaskError {
     /// observation lacks what it needs).
     #[error("policy: {0}")]
     Policy(String),
+    /// An evaluation row that the protocol does not have.
+    #[error("unknown evaluation row {0:?}; the rows are FNT, RT, FT, circular, rectangular")]
+    UnknownRow(String),
 }

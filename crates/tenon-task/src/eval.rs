@@ -357,6 +357,33 @@ pub fn paper_protocol(
     seed: u64,
     with_traces: bool,
 ) -> Result<ProtocolReport, TaskError> {
+    paper_protocol_rows(
+        env_cfg,
+        cell_cfg,
+        make_policy,
+        episodes,
+        seed,
+        with_traces,
+        &ROWS,
+    )
+}
+
+/// The rows of the paper's protocol, in order.
+pub const ROWS: [&str; 5] = ["FNT", "RT", "FT", "circular", "rectangular"];
+
+/// [`paper_protocol`] for some of its rows (names of [`ROWS`]); each row keeps its seeds.
+pub fn paper_protocol_rows(
+    env_cfg: &crate::env::EnvConfig,
+    cell_cfg: &crate::cell::SimCellConfig,
+    make_policy: &dyn Fn(&crate::env::TaskGeometry) -> Box<dyn Policy>,
+    episodes: u32,
+    seed: u64,
+    with_traces: bool,
+    rows: &[&str],
+) -> Result<ProtocolReport, TaskError> {
+    if let Some(bad) = rows.iter().find(|r| !ROWS.contains(r)) {
+        return Err(TaskError::UnknownRow((*bad).to_owned()));
+    }
     use crate::env::StartMode;
     use tenon_core::geometry::ShapeKind;
     let mut records = Vec::new();
@@ -388,27 +415,36 @@ pub fn paper_protocol(
         records.extend(rows);
         Ok(summary)
     };
-    let table3 = vec![
-        run("FNT", 0, StartMode::Fixed, None, true)?,
-        run("RT", 1, StartMode::Random, None, false)?,
-        run("FT", 2, StartMode::Fixed, None, false)?,
-    ];
-    let table4 = vec![
-        run(
+    let want = |r: &str| rows.contains(&r);
+    let mut table3 = Vec::new();
+    if want("FNT") {
+        table3.push(run("FNT", 0, StartMode::Fixed, None, true)?);
+    }
+    if want("RT") {
+        table3.push(run("RT", 1, StartMode::Random, None, false)?);
+    }
+    if want("FT") {
+        table3.push(run("FT", 2, StartMode::Fixed, None, false)?);
+    }
+    let mut table4 = Vec::new();
+    if want("circular") {
+        table4.push(run(
             "circular",
             3,
             StartMode::Random,
             Some(ShapeKind::Round),
             false,
-        )?,
-        run(
+        )?);
+    }
+    if want("rectangular") {
+        table4.push(run(
             "rectangular",
             4,
             StartMode::Random,
             Some(ShapeKind::Rectangular),
             false,
-        )?,
-    ];
+        )?);
+    }
     Ok(ProtocolReport {
         table3,
         table4,
