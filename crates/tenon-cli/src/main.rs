@@ -57,36 +57,40 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate a policy with the paper's protocol on the simulator: table 3 (FNT, RT, FT) and
     /// table 4 (round and rectangular peg), with 95% Wilson intervals on the success rates.
-    Eval {
-        /// `random` or `spiral`; ignored with --checkpoint.
-        #[arg(long, default_value = "spiral")]
-        policy: PolicyArg,
-        /// A trained agent's checkpoint (a run's best.ckpt or checkpoint.ckpt), run greedily.
-        #[arg(long)]
-        checkpoint: Option<PathBuf>,
-        /// Evaluation protocol; `paper` is tables 3 and 4.
-        #[arg(long, default_value = "paper")]
-        protocol: ProtocolArg,
-        /// Episodes per row (the paper used 24).
-        #[arg(long, default_value_t = 24)]
-        episodes: u32,
-        /// Base seed of the episodes.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Step limit per episode (the paper's Step_max is 5000).
-        #[arg(long, default_value_t = 5000)]
-        max_steps: u32,
-        /// Folder for episodes.csv and report.json (created if missing).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Also write traces.csv (every step: action, reward, TCS level, pose, wrench) to --out.
-        #[arg(long, requires = "out")]
-        traces: bool,
-        /// Only these rows (FNT, RT, FT, circular, rectangular), comma-separated; each keeps
-        /// its seeds.
-        #[arg(long, value_delimiter = ',')]
-        rows: Option<Vec<String>>,
-    },
+    Eval(EvalArgs),
+}
+
+/// What `tenon eval` runs.
+#[derive(Debug, Clone, clap::Args)]
+struct EvalArgs {
+    /// `random` or `spiral`; ignored with --checkpoint.
+    #[arg(long, default_value = "spiral")]
+    policy: PolicyArg,
+    /// A trained agent's checkpoint (a run's best.ckpt or checkpoint.ckpt), run greedily.
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Evaluation protocol; `paper` is tables 3 and 4.
+    #[arg(long, default_value = "paper")]
+    protocol: ProtocolArg,
+    /// Episodes per row (the paper used 24).
+    #[arg(long, default_value_t = 24)]
+    episodes: u32,
+    /// Base seed of the episodes.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Step limit per episode (the paper's Step_max is 5000).
+    #[arg(long, default_value_t = 5000)]
+    max_steps: u32,
+    /// Folder for episodes.csv and report.json (created if missing).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Also write traces.csv (every step: action, reward, TCS level, pose, wrench) to --out.
+    #[arg(long, requires = "out")]
+    traces: bool,
+    /// Only these rows (FNT, RT, FT, circular, rectangular), comma-separated; each keeps
+    /// its seeds.
+    #[arg(long, value_delimiter = ',')]
+    rows: Option<Vec<String>>,
 }
 
 /// What `tenon train` does.
@@ -295,16 +299,21 @@ fn train(args: &TrainArgs) -> Result<()> {
     Ok(())
 }
 
-fn eval(
-    policy: PolicyArg,
-    checkpoint: Option<&PathBuf>,
-    episodes: u32,
-    seed: u64,
-    max_steps: u32,
-    out: Option<&PathBuf>,
-    traces: bool,
-    rows: Option<&[String]>,
-) -> Result<()> {
+fn eval(args: &EvalArgs) -> Result<()> {
+    let EvalArgs {
+        policy,
+        checkpoint,
+        protocol: ProtocolArg::Paper,
+        episodes,
+        seed,
+        max_steps,
+        out,
+        traces,
+        rows,
+    } = args;
+    let (policy, episodes, seed, max_steps, traces) =
+        (*policy, *episodes, *seed, *max_steps, *traces);
+    let (checkpoint, out, rows) = (checkpoint.as_ref(), out.as_ref(), rows.as_deref());
     use tenon_task::cell::SimCellConfig;
     use tenon_task::env::{EnvConfig, TaskGeometry};
     use tenon_task::eval::{ROWS, format_table3, format_table4, paper_protocol_rows, records_csv};
@@ -460,28 +469,7 @@ fn main() -> ExitCode {
             }
         }),
         Command::Train(args) => train(args),
-        Command::Eval {
-            policy,
-            checkpoint,
-            protocol,
-            episodes,
-            seed,
-            max_steps,
-            out,
-            traces,
-            rows,
-        } => match protocol {
-            ProtocolArg::Paper => eval(
-                *policy,
-                checkpoint.as_ref(),
-                *episodes,
-                *seed,
-                *max_steps,
-                out.as_ref(),
-                *traces,
-                rows.as_deref(),
-            ),
-        },
+        Command::Eval(args) => eval(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
