@@ -41,6 +41,8 @@ fn main() {
             nadam: NadamConfig::default(),
             double_dqn: name == "fast",
             loss: Loss::HalfSquared,
+            demo_loss_weight: 0.0,
+            demo_margin: 0.8,
         };
         let mut learner = match BurnLearner::new(cfg, 1) {
             Ok(l) => l,
@@ -58,6 +60,7 @@ fn main() {
                 returns: vec![0.1; 32],
                 bootstrap_discount: vec![0.8; 32],
                 next: obs(32, &mut rng),
+                demo: Vec::new(),
             };
             let t = Instant::now();
             if let Err(e) = learner.update(&batch) {

@@ -10,7 +10,7 @@
 //! file   = magic "TENONXP1" | version u32 LE | record*
 //! record = payload length u32 LE | CRC-32 of payload u32 LE | payload
 //! payload (reset) = 0u8 | obs
-//! payload (step)  = 1u8 | action u8 | flags u8 (1 terminated, 2 truncated) | reward f32 LE | obs
+//! payload (step)  = 1u8 | action u8 | flags u8 (1 terminated, 2 truncated, 4 demo) | reward f32 LE | obs
 //! obs    = 11 x f32 LE (pose, wrench; SI) | 10 000 pixels u8
 //! ```
 
@@ -42,11 +42,12 @@ pub fn encode(record: &Experience) -> Vec<u8> {
             reward,
             terminated,
             truncated,
+            demo,
             next,
         } => {
             out.push(1);
             out.push(*action);
-            out.push(u8::from(*terminated) | (u8::from(*truncated) << 1));
+            out.push(u8::from(*terminated) | (u8::from(*truncated) << 1) | (u8::from(*demo) << 2));
             out.extend_from_slice(&reward.to_le_bytes());
             next
         }
@@ -83,13 +84,14 @@ pub fn decode(payload: &[u8]) -> Option<Experience> {
         (0, RESET_LEN) => Some(Experience::Reset(decode_obs(payload.get(1..)?)?)),
         (1, STEP_LEN) => {
             let flags = *payload.get(2)?;
-            if flags > 3 {
+            if flags > 7 {
                 return None;
             }
             Some(Experience::Step {
                 action: *payload.get(1)?,
                 terminated: flags & 1 != 0,
                 truncated: flags & 2 != 0,
+                demo: flags & 4 != 0,
                 reward: f32_at(payload, 3)?,
                 next: decode_obs(payload.get(7..)?)?,
             })
@@ -270,6 +272,7 @@ mod tests {
                 reward: -0.25,
                 terminated: false,
                 truncated: true,
+                demo: true,
                 next: obs(2),
             },
             Experience::Step {
@@ -277,6 +280,7 @@ mod tests {
                 reward: 1.5,
                 terminated: true,
                 truncated: false,
+                demo: false,
                 next: obs(3),
             },
         ]

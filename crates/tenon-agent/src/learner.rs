@@ -66,6 +66,8 @@ pub struct TrainBatch {
     pub bootstrap_discount: Vec<f32>,
     /// The state `s_{t+m}` to bootstrap from.
     pub next: ObsBatch,
+    /// The action came from a demonstration (for the large-margin loss).
+    pub demo: Vec<bool>,
 }
 
 /// What one update reports.
@@ -100,6 +102,15 @@ pub struct LearnerConfig {
     pub double_dqn: bool,
     /// The TD loss.
     pub loss: Loss,
+    /// Weight of DQfD's large-margin loss on demonstration samples (Hester et al. 2018):
+    /// `max_a [Q(s, a) + margin (a != a_demo)] - Q(s, a_demo)`, which makes the
+    /// demonstrated action the greedy one where the data shows nothing better. 0 turns it
+    /// off (the paper, which has no demonstrations).
+    #[serde(default)]
+    pub demo_loss_weight: f64,
+    /// The margin of that loss. DQfD uses 0.8.
+    #[serde(default)]
+    pub demo_margin: f64,
 }
 
 /// The learner's whole state on the host, for checkpoints.
@@ -218,6 +229,7 @@ impl QLearner for BurnLearner {
             || batch.actions.len() != n
             || batch.returns.len() != n
             || batch.bootstrap_discount.len() != n
+            || (!batch.demo.is_empty() && batch.demo.len() != n)
         {
             return Err(AgentError::Observation(format!(
                 "training batch of {n} states has {} next states, {} actions, {} returns, \
@@ -253,11 +265,8 @@ impl QLearner for BurnLearner {
         let (img, vec) = self.tensors(&batch.obs, &self.device)?;
         let actions: Vec<i64> = batch.actions.iter().map(|a| i64::from(*a)).collect();
         let actions = Tensor::<2, Int>::from_data(TensorData::new(actions, [n, 1]), &self.device);
-        let q = self
-            .online
-            .forward(img, vec)
-            .gather(1, actions)
-            .reshape([n]);
+        let q_all = self.online.forward(img, vec);
+        let q = q_all.clone().gather(1, actions).reshape([n]);
         let diff = target.sub(q.clone());
         let loss = match self.cfg.loss {
             Loss::HalfSquared => diff.square().mul_scalar(0.5).mean(),
@@ -267,6 +276,42 @@ impl QLearner for BurnLearner {
                 let lin = abs.sub(quad.clone());
                 quad.square().mul_scalar(0.5).add(lin).mean()
             }
+        };
+        let demos = batch.demo.iter().filter(|d| **d).count();
+        let loss = if self.cfg.demo_loss_weight > 0.0 && demos > 0 {
+            // J_E = max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E), over the demonstration samples.
+            let mut margins = vec![0.0_f32; n * NUM_ACTIONS];
+            let mut mask = vec![0.0_f32; n];
+            #[allow(clippy::cast_possible_truncation)]
+            let margin = self.cfg.demo_margin as f32;
+            for (i, (a, d)) in batch.actions.iter().zip(&batch.demo).enumerate() {
+                if *d {
+                    mask[i] = 1.0;
+                    for (k, m) in margins[i * NUM_ACTIONS..(i + 1) * NUM_ACTIONS]
+                        .iter_mut()
+                        .enumerate()
+                    {
+                        if k != *a as usize {
+                            *m = margin;
+                        }
+                    }
+                }
+            }
+            let margins =
+                Tensor::<2>::from_data(TensorData::new(margins, [n, NUM_ACTIONS]), &self.device);
+            let mask = Tensor::<1>::from_data(TensorData::new(mask, [n]), &self.device);
+            let j_e = q_all
+                .add(margins)
+                .max_dim(1)
+                .reshape([n])
+                .sub(q.clone())
+                .mul(mask)
+                .sum();
+            #[allow(clippy::cast_precision_loss)]
+            let scale = self.cfg.demo_loss_weight / demos as f64;
+            loss.add(j_e.mul_scalar(scale))
+        } else {
+            loss
         };
         let loss_value = to_host(loss.clone().inner())?
             .first()
@@ -327,6 +372,8 @@ mod tests {
             },
             double_dqn: false,
             loss: Loss::HalfSquared,
+            demo_loss_weight: 0.0,
+            demo_margin: 0.8,
         }
     }
 
@@ -348,6 +395,7 @@ mod tests {
             returns: (0..n).map(|i| 0.1 * i as f32).collect(),
             bootstrap_discount: (0..n).map(|i| if i % 3 == 0 { 0.0 } else { 0.9 }).collect(),
             next: obs(n, 2),
+            demo: Vec::new(),
         }
     }
 
@@ -423,6 +471,33 @@ mod tests {
         let mut o = obs(2, 0);
         o.vectors[3] = f32::NAN;
         assert!(l.q_values(&o).is_err());
+    }
+
+    /// On a batch of demonstrations, the large-margin loss makes the demonstrated actions the
+    /// greedy ones.
+    #[test]
+    fn the_margin_loss_makes_demonstrated_actions_greedy() {
+        let mut cfg = config();
+        cfg.demo_loss_weight = 1.0;
+        let mut l = BurnLearner::new(cfg, 5).unwrap_or_else(|e| panic!("{e}"));
+        let mut b = batch(6);
+        b.demo = vec![true; 6];
+        b.actions = vec![3, 3, 17, 17, 30, 30];
+        // Three clearly different scenes, two samples of each.
+        for (i, px) in b.obs.images.chunks_exact_mut(IMAGE_PIXELS).enumerate() {
+            px.fill([20_u8, 120, 220][i / 2]);
+        }
+        for _ in 0..60 {
+            l.update(&b).unwrap_or_else(|e| panic!("{e}"));
+        }
+        let q = l.q_values(&b.obs).unwrap_or_else(|e| panic!("{e}"));
+        for i in 0..6 {
+            let row = &q[i * NUM_ACTIONS..(i + 1) * NUM_ACTIONS];
+            let best = (0..NUM_ACTIONS)
+                .max_by(|x, y| row[*x].total_cmp(&row[*y]))
+                .unwrap_or(0);
+            assert_eq!(best, b.actions[i] as usize, "sample {i}: {row:?}");
+        }
     }
 
     #[test]

@@ -84,6 +84,8 @@ pub enum Experience {
         terminated: bool,
         /// The episode was cut (step limit, or an interruption).
         truncated: bool,
+        /// The action came from a demonstration (the spiral-search baseline).
+        demo: bool,
         /// The observation after the step.
         next: StoredObs,
     },
@@ -125,6 +127,7 @@ impl ReplayConfig {
 
 const TERMINATED: u8 = 1;
 const TRUNCATED: u8 = 2;
+const DEMO: u8 = 4;
 
 /// The buffer.
 #[derive(Debug, Clone)]
@@ -270,6 +273,7 @@ impl ReplayBuffer {
                 reward,
                 terminated,
                 truncated,
+                demo,
                 next,
             } => {
                 let Some(state) = self.current else {
@@ -285,8 +289,9 @@ impl ReplayBuffer {
                 check_obs(next)?;
                 let next_id = self.push_state(next);
                 let t = slot(self.transitions_written, self.cfg.capacity);
-                let flags =
-                    (u8::from(*terminated) * TERMINATED) | (u8::from(*truncated) * TRUNCATED);
+                let flags = (u8::from(*terminated) * TERMINATED)
+                    | (u8::from(*truncated) * TRUNCATED)
+                    | (u8::from(*demo) * DEMO);
                 if self.t_state.len() < self.cfg.capacity {
                     self.t_state.push(state);
                     self.t_next.push(next_id);
@@ -356,6 +361,7 @@ impl ReplayBuffer {
             self.append_state(self.t_state[t], &mut out.obs);
             self.append_state(next, &mut out.next);
             out.actions.push(u32::from(self.t_action[t]));
+            out.demo.push(self.t_flags[t] & DEMO != 0);
             #[allow(clippy::cast_possible_truncation)]
             {
                 out.returns.push(ret as f32);
@@ -393,6 +399,7 @@ mod tests {
             reward,
             terminated,
             truncated,
+            demo: tag % 2 == 0,
             next: obs(tag),
         }
     }
@@ -558,6 +565,10 @@ mod tests {
             .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(s1, s2);
         assert_eq!(s1.obs.len(), 64);
+        // The demo flag travels with its transition (even tags are demos here).
+        for i in 0..64 {
+            assert_eq!(s1.demo[i], s1.actions[i] % 2 == 0, "{i}");
+        }
         assert_eq!(s1.next.images.len(), 64 * IMAGE_PIXELS);
         // Every sampled return is one of the buffer's windows.
         let all = windows(&b);
@@ -582,6 +593,7 @@ mod tests {
                 reward: 0.0,
                 terminated: false,
                 truncated: false,
+                demo: false,
                 next: obs(2)
             })
             .is_err()

@@ -138,6 +138,8 @@ impl TrainConfig {
                 nadam: NadamConfig::default(),
                 double_dqn: false,
                 loss: Loss::HalfSquared,
+                demo_loss_weight: 0.0,
+                demo_margin: 0.8,
             },
             env: EnvConfig {
                 start_mode: StartMode::Random,
@@ -157,7 +159,10 @@ impl TrainConfig {
     /// steps to 0.05; target copies every 500 steps; training episodes cut at 300 steps (a
     /// random walk's 5000-step episodes would spend the budget on a few episodes); the first
     /// 50 episodes run the spiral-search baseline, so that the replay holds successes from the
-    /// start (epsilon-greedy alone found one success in 48 episodes, and none with ez-greedy).
+    /// start (epsilon-greedy alone found one success in 48 episodes, and none with ez-greedy),
+    /// with DQfD's large-margin loss on them (weight 1, margin 0.8): on Q-learning alone the
+    /// actions the demonstrations never took kept arbitrary values, and the greedy policy
+    /// turned the wrist in free space.
     pub fn fast() -> Self {
         let mut c = Self::paper();
         c.preset = "fast".into();
@@ -177,6 +182,8 @@ impl TrainConfig {
             },
             double_dqn: true,
             loss: Loss::Huber,
+            demo_loss_weight: 1.0,
+            demo_margin: 0.8,
         };
         c.replay.capacity = 50_000;
         c.checkpoint_every_steps = 2_000;
@@ -682,6 +689,7 @@ impl Trainer {
             reward,
             terminated: result.terminated,
             truncated: result.truncated,
+            demo,
             next,
         })?;
         self.counters.env_steps += 1;
