@@ -399,7 +399,7 @@ mod tests {
             reward,
             terminated,
             truncated,
-            demo: tag % 2 == 0,
+            demo: tag.is_multiple_of(2),
             next: obs(tag),
         }
     }
@@ -567,7 +567,7 @@ mod tests {
         assert_eq!(s1.obs.len(), 64);
         // The demo flag travels with its transition (even tags are demos here).
         for i in 0..64 {
-            assert_eq!(s1.demo[i], s1.actions[i] % 2 == 0, "{i}");
+            assert_eq!(s1.demo[i], s1.actions[i].is_multiple_of(2), "{i}");
         }
         assert_eq!(s1.next.images.len(), 64 * IMAGE_PIXELS);
         // Every sampled return is one of the buffer's windows.
