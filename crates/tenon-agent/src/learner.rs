@@ -138,6 +138,23 @@ pub trait QLearner {
     fn import(&mut self, state: &LearnerState) -> Result<(), AgentError>;
 }
 
+/// The tensor device called `name`: `flex` (burn's pure-Rust CPU backend, the default) or
+/// `cuda` (GPU 0; needs the crate's `cuda` feature).
+pub fn device_by_name(name: &str) -> Result<Device, AgentError> {
+    match name {
+        "flex" => Ok(Device::flex()),
+        #[cfg(feature = "cuda")]
+        "cuda" => Ok(Device::cuda(0)),
+        #[cfg(not(feature = "cuda"))]
+        "cuda" => Err(AgentError::Config(
+            "this tenon was built without CUDA; rebuild with `--features cuda`".into(),
+        )),
+        other => Err(AgentError::Config(format!(
+            "unknown device {other:?}; the devices are flex and cuda"
+        ))),
+    }
+}
+
 /// [`QLearner`] on burn (the `flex` CPU backend by default).
 #[derive(Debug)]
 pub struct BurnLearner {
@@ -498,6 +515,20 @@ mod tests {
                 .unwrap_or(0);
             assert_eq!(best, b.actions[i] as usize, "sample {i}: {row:?}");
         }
+    }
+
+    #[test]
+    fn devices_by_name() {
+        assert!(device_by_name("flex").is_ok());
+        assert!(device_by_name("tpu").is_err());
+        #[cfg(not(feature = "cuda"))]
+        assert!(
+            device_by_name("cuda")
+                .map(|_| ())
+                .unwrap_err()
+                .to_string()
+                .contains("--features cuda")
+        );
     }
 
     #[test]

@@ -36,6 +36,7 @@ use crate::metrics::MetricsSink;
 use crate::nadam::NadamConfig;
 use crate::network::NetworkConfig;
 use crate::replay::{Experience, ReplayBuffer, ReplayConfig, StoredObs};
+use burn::tensor::Device;
 
 /// Epsilon of eq. 11: `max(end, end + (start - end) (1 - steps / decay_steps))`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -443,8 +444,14 @@ pub fn greedy(q: &[f32]) -> usize {
 }
 
 impl Trainer {
-    /// Starts a new run in `dir` (created; an error if it already holds a run).
+    /// Starts a new run in `dir` (created; an error if it already holds a run), on burn-flex.
     pub fn create(dir: &Path, cfg: TrainConfig) -> Result<Self, AgentError> {
+        Self::create_on(dir, cfg, Device::flex())
+    }
+
+    /// [`Trainer::create`] with the networks on `device` (see [`crate::learner::device_by_name`]). Results
+    /// are bit-exact per device, not across devices.
+    pub fn create_on(dir: &Path, cfg: TrainConfig, device: Device) -> Result<Self, AgentError> {
         cfg.validate()?;
         std::fs::create_dir_all(dir)
             .map_err(|e| AgentError::io(format!("creating {}", dir.display()), e))?;
@@ -458,7 +465,7 @@ impl Trainer {
             .map_err(|e| AgentError::Config(format!("writing the configuration: {e}")))?;
         checkpoint::write_atomic(&dir.join(CONFIG), toml.as_bytes())?;
         let (env, eval_env) = make_envs(&cfg)?;
-        let learner = BurnLearner::new(cfg.learner.clone(), cfg.seed)?;
+        let learner = BurnLearner::on_device(cfg.learner.clone(), cfg.seed, device)?;
         let replay = ReplayBuffer::new(cfg.replay)?;
         let log = ExperienceLog::create(&dir.join(LOG))?;
         let metrics = MetricsSink::open(dir)?;
@@ -489,6 +496,15 @@ impl Trainer {
     /// Resumes the run in `dir` from its checkpoint and experience log. `total_steps`, when
     /// given, replaces the budget (to train on).
     pub fn resume(dir: &Path, total_steps: Option<u64>) -> Result<Self, AgentError> {
+        Self::resume_on(dir, total_steps, Device::flex())
+    }
+
+    /// [`Trainer::resume`] with the networks on `device`.
+    pub fn resume_on(
+        dir: &Path,
+        total_steps: Option<u64>,
+        device: Device,
+    ) -> Result<Self, AgentError> {
         let (meta, state): (CheckpointMeta, _) = checkpoint::load(&dir.join(CHECKPOINT))?;
         let mut cfg = meta.config.clone();
         if let Some(t) = total_steps {
@@ -496,7 +512,7 @@ impl Trainer {
         }
         cfg.validate()?;
         let (mut env, eval_env) = make_envs(&cfg)?;
-        let mut learner = BurnLearner::new(cfg.learner.clone(), cfg.seed)?;
+        let mut learner = BurnLearner::on_device(cfg.learner.clone(), cfg.seed, device)?;
         learner.import(&state)?;
         let (log, contents) = ExperienceLog::open(&dir.join(LOG))?;
         let records = contents.records;

@@ -115,6 +115,9 @@ struct TrainArgs {
     /// Seed of a new run.
     #[arg(long, conflicts_with = "resume")]
     seed: Option<u64>,
+    /// Tensor device: `flex` (pure-Rust CPU) or `cuda` (a build with `--features cuda`).
+    #[arg(long, default_value = "flex")]
+    device: String,
 }
 
 /// What `tenon render` draws.
@@ -218,9 +221,10 @@ fn train(args: &TrainArgs) -> Result<()> {
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .context("installing the Ctrl-C handler")?;
     }
+    let device = tenon_agent::learner::device_by_name(&args.device)?;
     let (mut trainer, dir) = match &args.resume {
         Some(dir) => {
-            let t = Trainer::resume(dir, args.steps)
+            let t = Trainer::resume_on(dir, args.steps, device)
                 .with_context(|| format!("resuming the run in {}", dir.display()))?;
             eprintln!(
                 "resumed {} at step {} ({} episodes)",
@@ -245,7 +249,7 @@ fn train(args: &TrainArgs) -> Result<()> {
             if let Some(s) = args.seed {
                 cfg.seed = s;
             }
-            let t = Trainer::create(&args.out, cfg)
+            let t = Trainer::create_on(&args.out, cfg, device)
                 .with_context(|| format!("starting a run in {}", args.out.display()))?;
             (t, args.out.clone())
         }
