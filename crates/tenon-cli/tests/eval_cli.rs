@@ -95,3 +95,28 @@ fn render_writes_both_images() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("clear of the plate"));
 }
+
+#[test]
+fn rows_selects_rows_and_an_unknown_row_is_an_error() {
+    let out = run_ok(tenon().args([
+        "eval",
+        "--policy",
+        "spiral",
+        "--rows",
+        "RT",
+        "--episodes",
+        "1",
+    ]));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("| RT | spiral |"), "{text}");
+    assert!(
+        !text.contains("| FT |") && !text.contains("Table 4"),
+        "{text}"
+    );
+    let bad = tenon()
+        .args(["eval", "--rows", "RT,XY", "--episodes", "1"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown evaluation row \"XY\""));
+}
