@@ -156,10 +156,10 @@ impl TrainConfig {
     /// What reaches the goal quickest on a 2-core CPU. Departures from `paper`, each measured
     /// or reasoned in the README: the smaller network of [`NetworkConfig::fast`] with inputs
     /// scaled to order one; Double DQN and the Huber loss (steadier targets); a learning rate
-    /// of 5e-4; one gradient step every 2 environment steps; epsilon decayed over 10 000
+    /// of 2.5e-4; one gradient step every 2 environment steps; epsilon decayed over 10 000
     /// steps to 0.05; target copies every 500 steps; training episodes cut at 300 steps (a
     /// random walk's 5000-step episodes would spend the budget on a few episodes); the first
-    /// 50 episodes run the spiral-search baseline, so that the replay holds successes from the
+    /// 100 episodes run the spiral-search baseline, so that the replay holds successes from the
     /// start (epsilon-greedy alone found one success in 48 episodes, and none with ez-greedy),
     /// with DQfD's large-margin loss on them (weight 1, margin 0.8): on Q-learning alone the
     /// actions the demonstrations never took kept arbitrary values, and the greedy policy
@@ -167,18 +167,18 @@ impl TrainConfig {
     pub fn fast() -> Self {
         let mut c = Self::paper();
         c.preset = "fast".into();
-        c.total_steps = 30_000;
+        c.total_steps = 40_000;
         c.learning_starts = 1_000;
         c.train_every = 2;
         c.target_update_steps = 500;
         c.train_max_steps = 300;
-        c.demo_episodes = 50;
+        c.demo_episodes = 100;
         c.epsilon.decay_steps = 10_000;
         c.epsilon.end = 0.05;
         c.learner = LearnerConfig {
             network: NetworkConfig::fast(),
             nadam: NadamConfig {
-                learning_rate: 5e-4,
+                learning_rate: 2.5e-4,
                 ..NadamConfig::default()
             },
             double_dqn: true,
