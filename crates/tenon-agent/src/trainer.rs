@@ -23,6 +23,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
+use tenon_core::geometry::ShapeKind;
 use tenon_core::{Action, NUM_ACTIONS, Rng};
 use tenon_task::cell::SimCellConfig;
 use tenon_task::env::{EnvConfig, StartMode};
@@ -102,6 +103,10 @@ pub struct TrainConfig {
     pub learner: LearnerConfig,
     /// The task (start mode, truncation, TCS, randomisation).
     pub env: EnvConfig,
+    /// The peg and hole of the simulated cell: `round` (the default; the paper's main task)
+    /// or `rectangular` (table 4's second row).
+    #[serde(default)]
+    pub peg_shape: ShapeKind,
     /// Environment steps between checkpoints (and log syncs).
     pub checkpoint_every_steps: u64,
     /// Environment steps between greedy evaluations; 0 for none.
@@ -146,6 +151,7 @@ impl TrainConfig {
                 start_mode: StartMode::Random,
                 ..EnvConfig::default()
             },
+            peg_shape: ShapeKind::Round,
             checkpoint_every_steps: 5_000,
             eval_every_steps: 5_000,
             eval_episodes: 20,
@@ -408,7 +414,8 @@ const CONFIG: &str = "config.toml";
 fn make_envs(
     cfg: &TrainConfig,
 ) -> Result<(PegInHoleEnv<SimCell>, PegInHoleEnv<SimCell>), AgentError> {
-    let cell = SimCellConfig::default();
+    let mut cell = SimCellConfig::default();
+    cell.sim.geometry.shape = cfg.peg_shape;
     let env = PegInHoleEnv::simulated(cfg.env.clone(), &cell, cfg.seed)?;
     let eval_cfg = EnvConfig {
         start_mode: StartMode::Random,
@@ -970,6 +977,22 @@ mod tests {
         // P(1) = 1 / H(100, 2) = 1 / 1.6350 = 0.6116, P(2) = P(1) / 4.
         assert!((frac(1) - 0.6116).abs() < 0.015, "{}", frac(1));
         assert!((frac(2) - 0.1529).abs() < 0.01, "{}", frac(2));
+    }
+
+    #[test]
+    fn training_can_run_on_the_rectangular_peg() {
+        let c = TrainConfig::fast()
+            .with_overrides("peg_shape = \"rectangular\"")
+            .unwrap_or_else(|e| panic!("{e}"));
+        let (env, eval_env) = make_envs(&c).unwrap_or_else(|e| panic!("{e}"));
+        assert!(!env.geometry().round_peg && !eval_env.geometry().round_peg);
+        let (env, _) = make_envs(&TrainConfig::fast()).unwrap_or_else(|e| panic!("{e}"));
+        assert!(env.geometry().round_peg);
+        assert!(
+            TrainConfig::fast()
+                .with_overrides("peg_shape = \"oval\"")
+                .is_err()
+        );
     }
 
     #[test]

@@ -69,6 +69,10 @@ struct EvalArgs {
     /// A trained agent's checkpoint (a run's best.ckpt or checkpoint.ckpt), run greedily.
     #[arg(long)]
     checkpoint: Option<PathBuf>,
+    /// The agent for the rectangular-peg row (one trained with `peg_shape = "rectangular"`);
+    /// without it that row runs --checkpoint's agent.
+    #[arg(long, requires = "checkpoint")]
+    rect_checkpoint: Option<PathBuf>,
     /// Evaluation protocol; `paper` is tables 3 and 4.
     #[arg(long, default_value = "paper")]
     protocol: ProtocolArg,
@@ -307,6 +311,7 @@ fn eval(args: &EvalArgs) -> Result<()> {
     let EvalArgs {
         policy,
         checkpoint,
+        rect_checkpoint: _,
         protocol: ProtocolArg::Paper,
         episodes,
         seed,
@@ -331,18 +336,22 @@ fn eval(args: &EvalArgs) -> Result<()> {
     };
     // Read and check the checkpoint once, before any episode runs; each row builds its agent
     // from these bytes.
-    let checkpoint = match checkpoint {
-        Some(path) => {
-            let bytes =
-                std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-            tenon_agent::policy::GreedyAgent::from_bytes(&bytes)
-                .with_context(|| format!("loading {}", path.display()))?;
-            Some(bytes)
-        }
-        None => None,
+    let read = |path: Option<&PathBuf>| -> Result<Option<Vec<u8>>> {
+        let Some(path) = path else { return Ok(None) };
+        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        tenon_agent::policy::GreedyAgent::from_bytes(&bytes)
+            .with_context(|| format!("loading {}", path.display()))?;
+        Ok(Some(bytes))
     };
+    let checkpoint = read(checkpoint)?;
+    let rect_checkpoint = read(args.rect_checkpoint.as_ref())?;
     let make = move |g: &TaskGeometry| -> Box<dyn Policy> {
-        if let Some(bytes) = &checkpoint {
+        // The rectangular row runs the rectangular-peg agent when one is given.
+        let bytes = match &rect_checkpoint {
+            Some(rect) if !g.round_peg => Some(rect),
+            _ => checkpoint.as_ref(),
+        };
+        if let Some(bytes) = bytes {
             return match tenon_agent::policy::GreedyAgent::from_bytes(bytes) {
                 Ok(agent) => Box::new(agent),
                 // Decoded once already; should it ever fail, every action reports it.
