@@ -117,7 +117,8 @@ impl Default for EnvConfig {
 }
 
 impl EnvConfig {
-    fn validate(&self) -> Result<(), TaskError> {
+    /// Checks every value: a clear error names the field.
+    pub fn validate(&self) -> Result<(), TaskError> {
         let check = |field: &str, v: f64, ok: bool| {
             if ok && v.is_finite() {
                 Ok(())

@@ -25,6 +25,9 @@ pub enum TaskError {
     /// observation lacks what it needs).
     #[error("policy: {0}")]
     Policy(String),
+    /// A robot cell failed: a lost connection, a protective stop, a stale sensor.
+    #[error("cell: {0}")]
+    Cell(#[source] Box<dyn std::error::Error + Send + Sync>),
     /// An evaluation row that the protocol does not have.
     #[error("unknown evaluation row {0:?}; the rows are FNT, RT, FT, circular, rectangular")]
     UnknownRow(String),

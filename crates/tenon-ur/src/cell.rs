@@ -1,0 +1,508 @@
+//! The task's [`Cell`] on a UR robot, and the cell file that describes one.
+//!
+//! A guarded move is an asynchronous `moveL` while every RTDE package (one per controller
+//! cycle, 2 ms on an e-Series) goes to the TCS as a poll; when the TCS says stop, a `stopL`
+//! goes out in the same cycle. The F/T reading is the UR's own `actual_TCP_force`, re-expressed
+//! in the sensor frame the TCS thresholds are written for (an external sensor is the F/T
+//! issue's).
+//!
+//! Between episodes, [`Cell::go_to_start`] lifts the tool clear, travels above the next start
+//! and descends to it; each of the three moves is guarded by a force limit, so hitting
+//! anything on the way stops the robot and is an error.
+
+use std::path::Path;
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+use tenon_core::{Pose, Rng, Wrench};
+use tenon_sim::camera::{Camera, CameraConfig, GrayImage};
+use tenon_sim::config::PoseConfig;
+use tenon_sim::{ContactSim, SimConfig};
+use tenon_task::cell::{Cell, PollAction, Randomization};
+use tenon_task::env::{EnvConfig, TaskGeometry};
+use tenon_task::motion::ActionGeometry;
+
+use crate::error::UrError;
+use crate::robot::{RobotState, UrConfig, UrRobot};
+
+/// `[robot]`: how to reach the controller.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotSection {
+    /// Controller address. Default `127.0.0.1` (the emulator).
+    pub host: String,
+    /// RTDE port. Default 30004.
+    pub rtde_port: u16,
+    /// Dashboard port. Default 29999.
+    pub dashboard_port: u16,
+    /// Script port. Default 30003.
+    pub script_port: u16,
+    /// RTDE output rate, Hz; 0 picks 500 on an e-Series, 125 on a CB3. Default 0.
+    pub frequency_hz: f64,
+    /// Use registers 24..47 (when a fieldbus owns 0..23). Default false.
+    pub upper_range_registers: bool,
+}
+
+impl Default for RobotSection {
+    fn default() -> Self {
+        Self {
+            host: "127.0.0.1".into(),
+            rtde_port: 30004,
+            dashboard_port: 29999,
+            script_port: 30003,
+            frequency_hz: 0.0,
+            upper_range_registers: false,
+        }
+    }
+}
+
+/// `[task]`: where the hole is and how the peg sits on the tool.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TaskSection {
+    /// The estimated pose of the hole frame in the base frame (origin at the centre of the
+    /// hole's mouth, z out of the plate), from the user's own vision as the paper's RGB-D
+    /// step. Default the simulator's hole pose.
+    pub hole_pose: PoseConfig,
+    /// Distance from the TCP to the peg's bottom centre along the TCP's z, mm. Default 40
+    /// (the simulator's grasp).
+    pub tcp_to_peg_bottom_mm: f64,
+    /// The peg is round (AASM may turn it). Default true.
+    pub round_peg: bool,
+}
+
+impl Default for TaskSection {
+    fn default() -> Self {
+        Self {
+            hole_pose: PoseConfig::default(),
+            tcp_to_peg_bottom_mm: tenon_sim::config::GraspConfig::default().tcp_to_tip_mm,
+            round_peg: true,
+        }
+    }
+}
+
+/// `[motion]`: speeds and the between-episode travel.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotionSection {
+    /// Tool speed of an action's move, mm/s. Default 10 (the simulator's).
+    pub speed_mm_s: f64,
+    /// Tool acceleration, mm/s^2. Default 500.
+    pub accel_mm_s2: f64,
+    /// Deceleration of a stop on the TCS's word, mm/s^2. Default 2000 (5 um of travel from
+    /// 10 mm/s... 25 um).
+    pub stop_decel_mm_s2: f64,
+    /// Tool speed of the travel between episodes, mm/s. Default 30.
+    pub travel_speed_mm_s: f64,
+    /// Lift above the higher of the current and the next start height, mm. Default 15.
+    pub clearance_mm: f64,
+    /// Force change that stops a travel move, N. Default 15.
+    pub travel_force_limit_n: f64,
+}
+
+impl Default for MotionSection {
+    fn default() -> Self {
+        Self {
+            speed_mm_s: 10.0,
+            accel_mm_s2: 500.0,
+            stop_decel_mm_s2: 2000.0,
+            travel_speed_mm_s: 30.0,
+            clearance_mm: 15.0,
+            travel_force_limit_n: 15.0,
+        }
+    }
+}
+
+/// Which F/T source the TCS reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FtKind {
+    /// The UR's `actual_TCP_force`.
+    Ur,
+}
+
+/// `[ft]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FtSection {
+    /// The source. Default `ur`.
+    pub kind: FtKind,
+    /// Pose of the sensor frame the TCS thresholds are written for, in the TCP frame.
+    /// Default the simulator's (60 mm up the tool).
+    pub tcp_from_sensor: PoseConfig,
+}
+
+impl Default for FtSection {
+    fn default() -> Self {
+        Self {
+            kind: FtKind::Ur,
+            tcp_from_sensor: tenon_sim::FtSensorConfig::default().tcp_from_sensor,
+        }
+    }
+}
+
+/// Which camera gives the agent's image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CameraKind {
+    /// No camera (the spiral baseline needs none; AASM is skipped).
+    None,
+    /// The simulator's renderer, at the TCP pose the robot reports: for the emulator.
+    Sim,
+}
+
+/// `[camera]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraSection {
+    /// The source. Default `none`.
+    pub kind: CameraKind,
+    /// For `sim`: the scene (peg, hole, grasp) as a simulator config file; default the
+    /// built-in one with `task.hole_pose`.
+    pub sim_config: Option<std::path::PathBuf>,
+    /// For `sim`: seed of the renderer's noise. Default 0.
+    pub seed: u64,
+}
+
+impl Default for CameraSection {
+    fn default() -> Self {
+        Self {
+            kind: CameraKind::None,
+            sim_config: None,
+            seed: 0,
+        }
+    }
+}
+
+/// A cell file (TOML).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct UrCellConfig {
+    /// The controller.
+    pub robot: RobotSection,
+    /// The hole and the peg.
+    pub task: TaskSection,
+    /// Speeds and travel.
+    pub motion: MotionSection,
+    /// The F/T source.
+    pub ft: FtSection,
+    /// The camera.
+    pub camera: CameraSection,
+    /// The task settings (start mode, start height, TCS thresholds...), as in a training
+    /// config's `[env]`.
+    pub env: EnvConfig,
+}
+
+fn positive(field: &str, v: f64) -> Result<(), UrError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(UrError::Config(format!(
+            "{field} = {v} must be a finite number > 0"
+        )))
+    }
+}
+
+impl UrCellConfig {
+    /// Reads and checks a cell file.
+    pub fn load(path: &Path) -> Result<Self, UrError> {
+        let text = std::fs::read_to_string(path).map_err(|source| UrError::Io {
+            context: format!("reading cell file {}", path.display()),
+            source,
+        })?;
+        let cfg: UrCellConfig = toml::from_str(&text)
+            .map_err(|e| UrError::Config(format!("{}: {e}", path.display())))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), UrError> {
+        let m = &self.motion;
+        positive("motion.speed_mm_s", m.speed_mm_s)?;
+        positive("motion.accel_mm_s2", m.accel_mm_s2)?;
+        positive("motion.stop_decel_mm_s2", m.stop_decel_mm_s2)?;
+        positive("motion.travel_speed_mm_s", m.travel_speed_mm_s)?;
+        positive("motion.clearance_mm", m.clearance_mm)?;
+        positive("motion.travel_force_limit_n", m.travel_force_limit_n)?;
+        positive("task.tcp_to_peg_bottom_mm", self.task.tcp_to_peg_bottom_mm)?;
+        if m.speed_mm_s > 250.0 || m.travel_speed_mm_s > 250.0 {
+            return Err(UrError::Config(
+                "motion speeds above 250 mm/s are refused for a contact task".into(),
+            ));
+        }
+        let f = self.robot.frequency_hz;
+        if !(f.is_finite() && (0.0..=500.0).contains(&f)) {
+            return Err(UrError::Config(format!(
+                "robot.frequency_hz = {f} must be in [0, 500] (0 = the controller's best)"
+            )));
+        }
+        if self.robot.host.trim().is_empty() {
+            return Err(UrError::Config("robot.host is empty".into()));
+        }
+        self.task
+            .hole_pose
+            .to_pose()
+            .map_err(|e| UrError::Config(format!("task.hole_pose: {e}")))?;
+        self.ft
+            .tcp_from_sensor
+            .to_pose()
+            .map_err(|e| UrError::Config(format!("ft.tcp_from_sensor: {e}")))?;
+        self.env
+            .validate()
+            .map_err(|e| UrError::Config(format!("env: {e}")))?;
+        Ok(())
+    }
+
+    /// The robot connection settings.
+    pub fn ur_config(&self) -> UrConfig {
+        let r = &self.robot;
+        let mut c = UrConfig::new(&r.host);
+        c.rtde_port = r.rtde_port;
+        c.dashboard_port = r.dashboard_port;
+        c.script_port = r.script_port;
+        c.frequency_hz = (r.frequency_hz > 0.0).then_some(r.frequency_hz);
+        c.upper_range_registers = r.upper_range_registers;
+        c
+    }
+
+    /// The task geometry: the estimated hole, the peg on the tool.
+    pub fn geometry(&self) -> Result<TaskGeometry, UrError> {
+        Ok(TaskGeometry {
+            base_from_hole: self
+                .task
+                .hole_pose
+                .to_pose()
+                .map_err(|e| UrError::Config(format!("task.hole_pose: {e}")))?,
+            action: ActionGeometry {
+                z_peg_m: self.task.tcp_to_peg_bottom_mm * 1e-3,
+            },
+            round_peg: self.task.round_peg,
+        })
+    }
+}
+
+/// The simulator's camera, rendering the scene at the pose the robot reports.
+#[derive(Debug)]
+struct SimCamera {
+    scene: ContactSim,
+    camera: Camera,
+}
+
+/// A UR robot as the task's cell.
+#[derive(Debug)]
+pub struct UrCell {
+    robot: UrRobot,
+    cfg: UrCellConfig,
+    sensor_from_tcp: Pose,
+    camera: Option<SimCamera>,
+    last: RobotState,
+}
+
+impl UrCell {
+    /// Connects to the robot of `cfg` and starts the control program.
+    pub fn connect(cfg: &UrCellConfig) -> Result<Self, UrError> {
+        cfg.validate()?;
+        let camera = match cfg.camera.kind {
+            CameraKind::None => None,
+            CameraKind::Sim => Some(Self::sim_camera(cfg)?),
+        };
+        let mut robot = UrRobot::connect(&cfg.ur_config())?;
+        let last = robot.state()?;
+        let tcp_from_sensor = cfg
+            .ft
+            .tcp_from_sensor
+            .to_pose()
+            .map_err(|e| UrError::Config(format!("ft.tcp_from_sensor: {e}")))?;
+        Ok(Self {
+            robot,
+            cfg: cfg.clone(),
+            sensor_from_tcp: tcp_from_sensor.inverse(),
+            camera,
+            last,
+        })
+    }
+
+    fn sim_camera(cfg: &UrCellConfig) -> Result<SimCamera, UrError> {
+        let mut sim_cfg = match &cfg.camera.sim_config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).map_err(|source| UrError::Io {
+                    context: format!("reading camera.sim_config {}", p.display()),
+                    source,
+                })?;
+                SimConfig::from_toml(&text)
+                    .map_err(|e| UrError::Config(format!("{}: {e}", p.display())))?
+            }
+            None => SimConfig::default(),
+        };
+        sim_cfg.hole_pose = cfg.task.hole_pose;
+        let params = sim_cfg
+            .to_params()
+            .map_err(|e| UrError::Config(format!("camera scene: {e}")))?;
+        let parked = params.base_from_hole
+            * Pose::new(
+                Vector3::new(0.0, 0.0, 0.1),
+                nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+            );
+        let scene = ContactSim::new(params, parked)
+            .map_err(|e| UrError::Config(format!("camera scene: {e}")))?;
+        let camera = Camera::new(&CameraConfig::default(), &scene, cfg.camera.seed)
+            .map_err(|e| UrError::Config(format!("camera: {e}")))?;
+        Ok(SimCamera { scene, camera })
+    }
+
+    /// The robot.
+    pub fn robot(&mut self) -> &mut UrRobot {
+        &mut self.robot
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &UrCellConfig {
+        &self.cfg
+    }
+
+    /// The wrench of a state in the sensor frame: `actual_TCP_force` is about the TCP with
+    /// base-frame axes.
+    fn wrench_in_sensor(&self, st: &RobotState) -> Wrench {
+        let base_from_tcp = st.base_from_tcp();
+        let w = Wrench::from_array(st.actual_tcp_force);
+        let r_inv = base_from_tcp.rotation.inverse();
+        let in_tcp = Wrench::new(r_inv * w.force_n, r_inv * w.torque_nm);
+        in_tcp.transformed(&self.sensor_from_tcp)
+    }
+
+    fn fresh_state(&mut self) -> Result<RobotState, UrError> {
+        let st = self.robot.state()?;
+        st.check_safety()?;
+        self.last = st.clone();
+        Ok(st)
+    }
+
+    /// One asynchronous moveL watched cycle by cycle; `on_poll` may stop it.
+    fn watched_move(
+        &mut self,
+        target: &Pose,
+        speed_m_s: f64,
+        on_poll: &mut dyn FnMut(&Pose, &Wrench) -> PollAction,
+    ) -> Result<Pose, UrError> {
+        let m = &self.cfg.motion;
+        let accel = m.accel_mm_s2 * 1e-3;
+        let decel = m.stop_decel_mm_s2 * 1e-3;
+        let start = self.last.base_from_tcp();
+        let (lin, ang) = start.distance_to(target);
+        // Generous: the move's nominal time twice over, plus two seconds.
+        let nominal_s = lin / speed_m_s + ang / (speed_m_s * 10.0) + speed_m_s / accel;
+        let limit = std::time::Duration::from_secs_f64(2.0 * nominal_s + 2.0);
+        let deadline = std::time::Instant::now() + limit;
+        self.robot.move_l(target, speed_m_s, accel, true)?;
+        let mut seen_running = false;
+        loop {
+            let st = self.robot.next_state()?;
+            st.check_safety()?;
+            self.last = st.clone();
+            let pose = st.base_from_tcp();
+            let wrench = self.wrench_in_sensor(&st);
+            if on_poll(&pose, &wrench) == PollAction::Stop {
+                self.robot.stop_l(decel, false)?;
+                break;
+            }
+            let running = st.async_running();
+            seen_running |= running;
+            let (dl, da) = pose.distance_to(target);
+            if !running && (seen_running || (dl < 1e-6 && da < 1e-5)) {
+                break;
+            }
+            if std::time::Instant::now() > deadline {
+                self.robot.stop_l(decel, false)?;
+                return Err(UrError::Timeout {
+                    what: "a guarded move to finish".into(),
+                    after: limit,
+                });
+            }
+        }
+        Ok(self.fresh_state()?.base_from_tcp())
+    }
+
+    /// A travel move stopped, as an error, by a force change above the travel limit.
+    fn travel(&mut self, target: &Pose) -> Result<(), UrError> {
+        let limit = self.cfg.motion.travel_force_limit_n;
+        let speed = self.cfg.motion.travel_speed_mm_s * 1e-3;
+        let st = self.fresh_state()?;
+        let before = self.wrench_in_sensor(&st);
+        let mut hit = None;
+        let mut guard = |_: &Pose, w: &Wrench| {
+            let df = (w.force_n - before.force_n).norm();
+            if df > limit {
+                hit = Some(df);
+                PollAction::Stop
+            } else {
+                PollAction::Continue
+            }
+        };
+        self.watched_move(target, speed, &mut guard)?;
+        if let Some(df) = hit {
+            return Err(UrError::Argument(format!(
+                "contact during the travel between episodes: the force changed by {df:.1} N \
+                 (limit {limit} N); the robot stopped"
+            )));
+        }
+        Ok(())
+    }
+}
+
+impl Cell for UrCell {
+    type Error = UrError;
+
+    fn base_from_tcp(&self) -> Pose {
+        self.last.base_from_tcp()
+    }
+
+    fn move_guarded(
+        &mut self,
+        target: &Pose,
+        on_poll: &mut dyn FnMut(&Pose, &Wrench) -> PollAction,
+    ) -> Result<Pose, UrError> {
+        let speed = self.cfg.motion.speed_mm_s * 1e-3;
+        self.watched_move(target, speed, on_poll)
+    }
+
+    fn go_to_start(&mut self, base_from_tcp: &Pose) -> Result<(), UrError> {
+        let now = self.fresh_state()?.base_from_tcp();
+        if (now.translation_m - base_from_tcp.translation_m).norm() < 1e-4 {
+            // Only the wrist turns (AASM): one move in place.
+            return self.travel(base_from_tcp);
+        }
+        let clear_z = now.translation_m.z.max(base_from_tcp.translation_m.z)
+            + self.cfg.motion.clearance_mm * 1e-3;
+        let mut up = now;
+        up.translation_m.z = clear_z;
+        self.travel(&up)?;
+        let mut above = *base_from_tcp;
+        above.translation_m.z = clear_z;
+        self.travel(&above)?;
+        self.travel(base_from_tcp)
+    }
+
+    fn read_wrench(&mut self) -> Result<Wrench, UrError> {
+        let st = self.fresh_state()?;
+        Ok(self.wrench_in_sensor(&st))
+    }
+
+    fn capture(&mut self) -> Result<Option<GrayImage>, UrError> {
+        let pose = self.last.base_from_tcp();
+        let Some(cam) = self.camera.as_mut() else {
+            return Ok(None);
+        };
+        cam.scene
+            .teleport(pose)
+            .map_err(|e| UrError::Argument(format!("camera scene at the robot's pose: {e}")))?;
+        Ok(Some(cam.camera.render_roi(&cam.scene)))
+    }
+
+    fn begin_episode(&mut self, _rng: &mut Rng, _r: &Randomization) -> Result<(), UrError> {
+        if let Some(cam) = self.camera.as_mut() {
+            cam.camera.begin_episode();
+        }
+        Ok(())
+    }
+}
