@@ -112,6 +112,12 @@ impl RtdeClient {
         })
     }
 
+    /// Closes the connection (the controller then frees its input fields).
+    pub fn close(&mut self) {
+        let _ = self.stream.shutdown(std::net::Shutdown::Both);
+        self.state = ClientState::Disconnected;
+    }
+
     /// The state.
     pub fn state(&self) -> ClientState {
         self.state

@@ -331,8 +331,22 @@ impl UrRobot {
     /// Drops the connections and makes them again (after a network fault or a restart of the
     /// controller). The program is uploaded again if it no longer runs.
     pub fn reconnect(&mut self) -> Result<(), UrError> {
-        *self = Self::connect(&self.cfg)?;
-        Ok(())
+        self.rtde.close();
+        // The controller frees the old connection's registers once it sees it closed; until
+        // then they are IN_USE. Retry for a second.
+        let deadline = Instant::now() + Duration::from_secs(1);
+        loop {
+            match Self::connect(&self.cfg) {
+                Ok(r) => {
+                    *self = r;
+                    return Ok(());
+                }
+                Err(UrError::InUse(_)) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                Err(e) => return Err(e),
+            }
+        }
     }
 
     /// The controller's version.

@@ -1,0 +1,26 @@
+//! The error type of `tenon-ursim`.
+
+use std::net::SocketAddr;
+use thiserror::Error;
+
+/// What starting the emulator can fail with.
+#[derive(Debug, Error)]
+pub enum UrSimError {
+    /// A bad setting.
+    #[error("emulator config: {0}")]
+    Config(String),
+    /// A port could not be bound (another emulator, or a robot driver, holds it).
+    #[error("binding the {what} server on {addr}: {source}")]
+    Bind {
+        /// Which server.
+        what: String,
+        /// The address.
+        addr: SocketAddr,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The simulator refused the scene.
+    #[error(transparent)]
+    Sim(#[from] tenon_sim::SimError),
+}

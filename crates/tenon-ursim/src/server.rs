@@ -1,0 +1,735 @@
+//! The emulator's three servers and its control loop, on plain threads.
+//!
+//! - RTDE (30004): per connection, protocol versions 1 and 2, the official field table,
+//!   `NOT_FOUND` for unknown fields, input recipe ids from 1 per connection, `IN_USE` across
+//!   connections (released on disconnect), output packages streamed at the requested rate by
+//!   a writer thread, never an unsolicited text message (protocols.md 2.6).
+//! - Dashboard (29999): a welcome line, then one reply line per command.
+//! - Script (30003): a complete `def ...():` ... `end` program starts it (the body is not
+//!   interpreted: the emulator plays the register handshake itself).
+//!
+//! A malformed package closes its connection with a log line; the emulator keeps running.
+
+use std::io::{BufRead, BufReader, ErrorKind, Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use tenon_ur::package::{Package, Sender, frame_len};
+use tenon_ur::recipe::{IN_USE, NOT_FOUND};
+use tenon_ur::types::{Direction, RtdeType, Value, field_type};
+
+use crate::config::UrSimConfig;
+use crate::error::UrSimError;
+use crate::robot::{Robot, Snapshot};
+
+/// State shared by all threads.
+#[derive(Debug)]
+pub(crate) struct Shared {
+    robot: Mutex<Robot>,
+    stop: AtomicBool,
+    next_conn: AtomicU64,
+}
+
+impl Shared {
+    fn robot(&self) -> MutexGuard<'_, Robot> {
+        // A panicking thread would be a bug; keep serving the others with the data as is.
+        self.robot.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// A running emulator. Dropping it stops every thread.
+#[derive(Debug)]
+pub struct UrSim {
+    shared: Arc<Shared>,
+    rtde: SocketAddr,
+    dashboard: SocketAddr,
+    script: SocketAddr,
+    threads: Vec<JoinHandle<()>>,
+}
+
+fn bind(addr: SocketAddr, what: &str) -> Result<TcpListener, UrSimError> {
+    let l = TcpListener::bind(addr).map_err(|source| UrSimError::Bind {
+        what: what.into(),
+        addr,
+        source,
+    })?;
+    l.set_nonblocking(true).map_err(|source| UrSimError::Bind {
+        what: what.into(),
+        addr,
+        source,
+    })?;
+    Ok(l)
+}
+
+impl UrSim {
+    /// Binds the servers and starts the control loop.
+    pub fn start(cfg: &UrSimConfig) -> Result<Self, UrSimError> {
+        cfg.validate()?;
+        let ip = cfg.bind_addr()?;
+        if !ip.is_loopback() {
+            tracing::warn!("binding {ip}: the emulator is reachable from the network");
+        }
+        let rtde_l = bind(SocketAddr::new(ip, cfg.rtde_port), "RTDE")?;
+        let dash_l = bind(SocketAddr::new(ip, cfg.dashboard_port), "dashboard")?;
+        let script_l = bind(SocketAddr::new(ip, cfg.script_port), "script")?;
+        let local = |l: &TcpListener| {
+            l.local_addr().map_err(|source| UrSimError::Bind {
+                what: "local address".into(),
+                addr: SocketAddr::new(ip, 0),
+                source,
+            })
+        };
+        let (rtde, dashboard, script) = (local(&rtde_l)?, local(&dash_l)?, local(&script_l)?);
+        let shared = Arc::new(Shared {
+            robot: Mutex::new(Robot::new(cfg)?),
+            stop: AtomicBool::new(false),
+            next_conn: AtomicU64::new(1),
+        });
+        let mut threads = Vec::new();
+        let s = shared.clone();
+        let (tick_hz, time_scale) = (cfg.tick_hz, cfg.time_scale);
+        threads.push(std::thread::spawn(move || {
+            control_loop(&s, tick_hz, time_scale)
+        }));
+        let s = shared.clone();
+        let c = cfg.clone();
+        threads.push(std::thread::spawn(move || {
+            accept_loop(rtde_l, &s, move |stream, sh, id| {
+                serve_rtde(stream, sh, id, &c)
+            })
+        }));
+        let s = shared.clone();
+        let c = cfg.clone();
+        threads.push(std::thread::spawn(move || {
+            accept_loop(dash_l, &s, move |stream, sh, _| {
+                serve_dashboard(stream, sh, &c)
+            })
+        }));
+        let s = shared.clone();
+        threads.push(std::thread::spawn(move || {
+            accept_loop(script_l, &s, |stream, sh, _| serve_script(stream, sh))
+        }));
+        Ok(Self {
+            shared,
+            rtde,
+            dashboard,
+            script,
+            threads,
+        })
+    }
+
+    /// The RTDE server's address.
+    pub fn rtde_addr(&self) -> SocketAddr {
+        self.rtde
+    }
+
+    /// The dashboard server's address.
+    pub fn dashboard_addr(&self) -> SocketAddr {
+        self.dashboard
+    }
+
+    /// The script server's address.
+    pub fn script_addr(&self) -> SocketAddr {
+        self.script
+    }
+
+    /// The robot's state now.
+    pub fn snapshot(&self) -> Snapshot {
+        self.shared.robot().snapshot()
+    }
+
+    /// Raises a protective stop, as a safety event would (fault injection for tests).
+    pub fn inject_protective_stop(&self) {
+        self.shared.robot().protective_stop("injected");
+    }
+
+    /// Stops the servers and waits for their threads.
+    pub fn shutdown(mut self) {
+        self.stop_threads();
+    }
+
+    /// Blocks until `stop` is set (for the CLI: a signal handler sets it).
+    pub fn run_until(&self, stop: &AtomicBool) {
+        while !stop.load(Ordering::Relaxed) && !self.shared.stop.load(Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn stop_threads(&mut self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for UrSim {
+    fn drop(&mut self) {
+        self.stop_threads();
+    }
+}
+
+fn control_loop(shared: &Shared, tick_hz: f64, time_scale: f64) {
+    let period = Duration::from_secs_f64(1.0 / tick_hz);
+    let dt_sim = time_scale / tick_hz;
+    let mut next = Instant::now();
+    while !shared.stop.load(Ordering::Relaxed) {
+        next += period;
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        } else if now - next > Duration::from_millis(100) {
+            // Far behind (a stalled machine): do not run a burst of cycles to catch up.
+            next = now;
+        }
+        shared.robot().tick(dt_sim);
+    }
+}
+
+fn accept_loop<F>(listener: TcpListener, shared: &Arc<Shared>, serve: F)
+where
+    F: Fn(TcpStream, &Arc<Shared>, u64) + Send + Sync + Clone + 'static,
+{
+    let mut workers: Vec<JoinHandle<()>> = Vec::new();
+    while !shared.stop.load(Ordering::Relaxed) {
+        match listener.accept() {
+            Ok((stream, peer)) => {
+                tracing::debug!(%peer, "connection");
+                let _ = stream.set_nonblocking(false);
+                let _ = stream.set_nodelay(true);
+                let id = shared.next_conn.fetch_add(1, Ordering::Relaxed);
+                let s = shared.clone();
+                let f = serve.clone();
+                workers.push(std::thread::spawn(move || f(stream, &s, id)));
+            }
+            Err(e) if e.kind() == ErrorKind::WouldBlock => {
+                std::thread::sleep(Duration::from_millis(5))
+            }
+            Err(e) => {
+                tracing::warn!("accept failed: {e}");
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+        workers.retain(|w| !w.is_finished());
+    }
+    for w in workers {
+        let _ = w.join();
+    }
+}
+
+/// Reads into `buf` with a short timeout so the stop flag is seen; false when the peer
+/// closed or failed.
+fn fill(stream: &mut TcpStream, buf: &mut Vec<u8>) -> bool {
+    let mut chunk = [0u8; 8192];
+    match stream.read(&mut chunk) {
+        Ok(0) => false,
+        Ok(n) => {
+            buf.extend_from_slice(&chunk[..n]);
+            true
+        }
+        Err(e)
+            if matches!(
+                e.kind(),
+                ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
+            ) =>
+        {
+            true
+        }
+        Err(_) => false,
+    }
+}
+
+#[derive(Debug, Clone)]
+struct OutputRecipe {
+    fields: Vec<(String, RtdeType)>,
+    period: Duration,
+}
+
+struct RtdeConn {
+    id: u64,
+    version: u16,
+    output: Option<OutputRecipe>,
+    inputs: Vec<(u8, Vec<(String, RtdeType)>)>,
+    streaming: Arc<AtomicBool>,
+    writer: Arc<Mutex<TcpStream>>,
+    streamer: Option<JoinHandle<()>>,
+}
+
+fn write_all(writer: &Mutex<TcpStream>, bytes: &[u8]) -> bool {
+    let mut w = writer.lock().unwrap_or_else(|p| p.into_inner());
+    w.write_all(bytes).is_ok()
+}
+
+fn serve_rtde(mut stream: TcpStream, shared: &Arc<Shared>, id: u64, cfg: &UrSimConfig) {
+    let _ = stream.set_read_timeout(Some(Duration::from_millis(50)));
+    let Ok(w) = stream.try_clone() else { return };
+    let mut conn = RtdeConn {
+        id,
+        version: 1,
+        output: None,
+        inputs: Vec::new(),
+        streaming: Arc::new(AtomicBool::new(false)),
+        writer: Arc::new(Mutex::new(w)),
+        streamer: None,
+    };
+    let mut buf = Vec::new();
+    let alive = Arc::new(AtomicBool::new(true));
+    'outer: while !shared.stop.load(Ordering::Relaxed) {
+        if !fill(&mut stream, &mut buf) {
+            break;
+        }
+        loop {
+            let n = match frame_len(&buf) {
+                Ok(Some(n)) => n,
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!(conn = id, "closing an RTDE connection: {e}");
+                    break 'outer;
+                }
+            };
+            let frame: Vec<u8> = buf.drain(..n).collect();
+            let pkg = match Package::decode(&frame, Sender::Client, conn.version) {
+                Ok(p) => p,
+                Err(e) => {
+                    tracing::warn!(conn = id, "closing an RTDE connection: {e}");
+                    break 'outer;
+                }
+            };
+            if !handle_rtde(&mut conn, pkg, shared, cfg, &alive) {
+                break 'outer;
+            }
+        }
+    }
+    alive.store(false, Ordering::Relaxed);
+    conn.streaming.store(false, Ordering::Relaxed);
+    if let Some(t) = conn.streamer.take() {
+        let _ = t.join();
+    }
+    shared.robot().release(id);
+}
+
+fn reply(conn: &RtdeConn, p: Package) -> bool {
+    match p.encode(conn.version) {
+        Ok(b) => write_all(&conn.writer, &b),
+        Err(e) => {
+            tracing::warn!("cannot encode a reply: {e}");
+            false
+        }
+    }
+}
+
+fn handle_rtde(
+    conn: &mut RtdeConn,
+    pkg: Package,
+    shared: &Arc<Shared>,
+    cfg: &UrSimConfig,
+    alive: &Arc<AtomicBool>,
+) -> bool {
+    match pkg {
+        Package::RequestProtocolVersion { version } => {
+            let ok = version == 1 || version == 2;
+            if ok {
+                conn.version = version;
+            }
+            reply(conn, Package::ProtocolVersionReply { accepted: ok })
+        }
+        Package::GetUrControlVersion => {
+            let [major, minor, bugfix, build] = cfg.controller_version;
+            reply(
+                conn,
+                Package::UrControlVersion {
+                    major,
+                    minor,
+                    bugfix,
+                    build,
+                },
+            )
+        }
+        Package::SetupOutputs {
+            frequency_hz,
+            names,
+        } => {
+            let types: Vec<Option<RtdeType>> = names
+                .iter()
+                .map(|n| field_type(n, Direction::Output))
+                .collect();
+            let f = frequency_hz.unwrap_or(125.0);
+            let rate_ok = f.is_finite() && f > 0.0 && f <= cfg.tick_hz;
+            conn.output =
+                (types.iter().all(Option::is_some) && rate_ok && !names.is_empty()).then(|| {
+                    OutputRecipe {
+                        fields: names
+                            .iter()
+                            .cloned()
+                            .zip(types.iter().flatten().copied())
+                            .collect(),
+                        period: Duration::from_secs_f64(1.0 / f),
+                    }
+                });
+            let type_names = types
+                .iter()
+                .map(|t| t.map_or(NOT_FOUND, RtdeType::name).to_string())
+                .collect();
+            reply(
+                conn,
+                Package::SetupOutputsReply {
+                    recipe_id: Some(1),
+                    types: type_names,
+                },
+            )
+        }
+        Package::SetupInputs { names } => {
+            let types: Vec<Option<RtdeType>> = names
+                .iter()
+                .map(|n| field_type(n, Direction::Input))
+                .collect();
+            let mut type_names: Vec<String> = types
+                .iter()
+                .map(|t| t.map_or(NOT_FOUND, RtdeType::name).to_string())
+                .collect();
+            let mut valid = types.iter().all(Option::is_some) && !names.is_empty();
+            if valid {
+                let held = shared.robot().claim_inputs(conn.id, &names);
+                for (t, h) in type_names.iter_mut().zip(&held) {
+                    if h.is_some() {
+                        *t = IN_USE.to_string();
+                        valid = false;
+                    }
+                }
+            }
+            let recipe_id = if valid {
+                let id = u8::try_from(conn.inputs.len() + 1).unwrap_or(0);
+                if id != 0 {
+                    conn.inputs.push((
+                        id,
+                        names
+                            .iter()
+                            .cloned()
+                            .zip(types.iter().flatten().copied())
+                            .collect(),
+                    ));
+                }
+                id
+            } else {
+                0
+            };
+            reply(
+                conn,
+                Package::SetupInputsReply {
+                    recipe_id,
+                    types: type_names,
+                },
+            )
+        }
+        Package::Start => {
+            let ok = conn.output.is_some() || !conn.inputs.is_empty();
+            if ok
+                && let Some(out) = conn.output.clone()
+                && !conn.streaming.swap(true, Ordering::Relaxed)
+            {
+                let streaming = conn.streaming.clone();
+                let writer = conn.writer.clone();
+                let alive = alive.clone();
+                let version = conn.version;
+                let shared = shared.clone();
+                conn.streamer = Some(std::thread::spawn(move || {
+                    stream_outputs(&shared, &out, version, &streaming, &alive, &writer)
+                }));
+            }
+            reply(conn, Package::StartReply { accepted: ok })
+        }
+        Package::Pause => {
+            conn.streaming.store(false, Ordering::Relaxed);
+            if let Some(t) = conn.streamer.take() {
+                let _ = t.join();
+            }
+            reply(conn, Package::PauseReply { accepted: true })
+        }
+        Package::Data { recipe_id, payload } => {
+            let Some((_, fields)) = conn.inputs.iter().find(|(id, _)| Some(*id) == recipe_id)
+            else {
+                tracing::warn!(
+                    conn = conn.id,
+                    "data for unknown input recipe {recipe_id:?}"
+                );
+                return true;
+            };
+            let mut rest = payload.as_slice();
+            let mut values = Vec::with_capacity(fields.len());
+            for (name, ty) in fields {
+                match Value::decode(*ty, rest) {
+                    Ok((v, r)) => {
+                        values.push((name.clone(), v));
+                        rest = r;
+                    }
+                    Err(e) => {
+                        tracing::warn!(conn = conn.id, "bad input package: {e}");
+                        return false;
+                    }
+                }
+            }
+            if !rest.is_empty() {
+                tracing::warn!(
+                    conn = conn.id,
+                    "input package {} bytes too long",
+                    rest.len()
+                );
+                return false;
+            }
+            shared.robot().write_inputs(&values);
+            true
+        }
+        Package::TextMessage { message, .. } => {
+            tracing::info!(conn = conn.id, "client says: {message}");
+            true
+        }
+        other => {
+            tracing::warn!(
+                conn = conn.id,
+                "unexpected package from a client: {other:?}"
+            );
+            false
+        }
+    }
+}
+
+/// Streams output packages at the recipe's rate while the connection is streaming.
+fn stream_outputs(
+    shared: &Shared,
+    out: &OutputRecipe,
+    version: u16,
+    streaming: &AtomicBool,
+    alive: &AtomicBool,
+    writer: &Mutex<TcpStream>,
+) {
+    let mut next = Instant::now();
+    let mut payload = Vec::with_capacity(1024);
+    while streaming.load(Ordering::Relaxed)
+        && alive.load(Ordering::Relaxed)
+        && !shared.stop.load(Ordering::Relaxed)
+    {
+        payload.clear();
+        {
+            let robot = shared.robot();
+            for (name, ty) in &out.fields {
+                robot.output(name, *ty).encode(&mut payload);
+            }
+        }
+        let pkg = Package::Data {
+            recipe_id: (version >= 2).then_some(1),
+            payload: payload.clone(),
+        };
+        let Ok(bytes) = pkg.encode(version) else {
+            tracing::warn!("an output recipe too large for one package");
+            return;
+        };
+        if !write_all(writer, &bytes) {
+            return;
+        }
+        next += out.period;
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        } else if now - next > Duration::from_millis(100) {
+            next = now;
+        }
+    }
+}
+
+/// The dashboard's reply to one command line.
+fn dashboard_reply(line: &str, shared: &Shared, cfg: &UrSimConfig) -> (String, bool) {
+    let [major, minor, bugfix, build] = cfg.controller_version;
+    let cmd = line.trim();
+    let r = match cmd {
+        "PolyscopeVersion" => {
+            format!("URSoftware {major}.{minor}.{bugfix}.{build} (tenon-ursim)")
+        }
+        "get serial number" => cfg.serial_number.clone(),
+        "stop" => {
+            shared.robot().stop_program();
+            "Stopped".into()
+        }
+        "is in remote control" => "true".into(),
+        "unlock protective stop" => {
+            if shared.robot().unlock_protective_stop() {
+                "Protective stop releasing".into()
+            } else {
+                "Cannot unlock protective stop until 5s after occurrence. Always inspect cause \
+                 of protective stop before unlocking"
+                    .into()
+            }
+        }
+        "close safety popup" => "closing safety popup".into(),
+        "close popup" => "closing popup".into(),
+        "robotmode" => "Robotmode: RUNNING".into(),
+        "safetymode" | "safetystatus" => {
+            let m = shared.robot().safety_mode();
+            let name = if m == 3 { "PROTECTIVE_STOP" } else { "NORMAL" };
+            format!(
+                "Safety{}: {name}",
+                if cmd == "safetymode" {
+                    "mode"
+                } else {
+                    "status"
+                }
+            )
+        }
+        "programState" => {
+            let playing =
+                shared.robot().snapshot().runtime_state == tenon_ur::robot::runtime::PLAYING;
+            if playing {
+                "PLAYING <unnamed>".into()
+            } else {
+                "STOPPED <unnamed>".into()
+            }
+        }
+        "running" => {
+            let playing =
+                shared.robot().snapshot().runtime_state == tenon_ur::robot::runtime::PLAYING;
+            format!("Program running: {playing}")
+        }
+        "power on" => "Powering on".into(),
+        "brake release" => "Brake releasing".into(),
+        "quit" => return ("Disconnected".into(), true),
+        other => format!("could not understand: '{other}'"),
+    };
+    (r, false)
+}
+
+fn serve_dashboard(stream: TcpStream, shared: &Arc<Shared>, cfg: &UrSimConfig) {
+    let _ = stream.set_read_timeout(Some(Duration::from_millis(50)));
+    let Ok(mut writer) = stream.try_clone() else {
+        return;
+    };
+    if writer
+        .write_all(b"Connected: Universal Robots Dashboard Server\n")
+        .is_err()
+    {
+        return;
+    }
+    let mut reader = BufReader::new(stream);
+    let mut line = String::new();
+    while !shared.stop.load(Ordering::Relaxed) {
+        match reader.read_line(&mut line) {
+            Ok(0) => return,
+            Ok(_) if line.ends_with('\n') => {
+                let (r, quit) = dashboard_reply(&line, shared, cfg);
+                line.clear();
+                if writer.write_all(format!("{r}\n").as_bytes()).is_err() || quit {
+                    return;
+                }
+            }
+            Ok(_) => {}
+            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
+            Err(_) => return,
+        }
+        if line.len() > 4096 {
+            tracing::warn!("dashboard line over 4096 bytes: closing");
+            return;
+        }
+    }
+}
+
+/// The register offset of a program: the first number on the line after the
+/// `# int register offset` marker (ur_rtde inserts it there; tenon's program writes
+/// `global o_int = N`). Default 0.
+pub fn program_offset(program: &str) -> usize {
+    let mut lines = program.lines();
+    while let Some(l) = lines.next() {
+        if l.trim() == "# int register offset" {
+            let next = lines.next().unwrap_or("");
+            let digits: String = next
+                .chars()
+                .skip_while(|c| !c.is_ascii_digit())
+                .take_while(char::is_ascii_digit)
+                .collect();
+            return digits.parse().unwrap_or(0);
+        }
+    }
+    0
+}
+
+/// Splits complete programs off the front of `text`: a line `def name():` (or `sec`) in
+/// column 0, through a line `end` in column 0. Returns the programs and the bytes consumed.
+pub fn take_programs(text: &str) -> (Vec<String>, usize) {
+    let mut programs = Vec::new();
+    let mut consumed = 0;
+    let mut start: Option<usize> = None;
+    let mut pos = 0;
+    for line in text.split_inclusive('\n') {
+        if !line.ends_with('\n') {
+            break;
+        }
+        let l = line.trim_end_matches(['\n', '\r']);
+        if start.is_none() && (l.starts_with("def ") || l.starts_with("sec ")) {
+            start = Some(pos);
+        } else if start.is_some() && l == "end" {
+            if let Some(s) = start.take() {
+                programs.push(text[s..pos + line.len()].to_string());
+            }
+            consumed = pos + line.len();
+        } else if start.is_none() {
+            // A one-line primary command outside a program: not emulated.
+            if !l.trim().is_empty() {
+                tracing::warn!("script line outside a program ignored: {l:?}");
+            }
+            consumed = pos + line.len();
+        }
+        pos += line.len();
+    }
+    (programs, consumed)
+}
+
+fn serve_script(mut stream: TcpStream, shared: &Arc<Shared>) {
+    let _ = stream.set_read_timeout(Some(Duration::from_millis(50)));
+    let mut buf = Vec::new();
+    while !shared.stop.load(Ordering::Relaxed) {
+        if !fill(&mut stream, &mut buf) {
+            return;
+        }
+        let text = String::from_utf8_lossy(&buf).into_owned();
+        let (programs, consumed) = take_programs(&text);
+        for p in &programs {
+            let offset = program_offset(p);
+            tracing::info!(bytes = p.len(), offset, "program received");
+            shared.robot().load_program(offset);
+        }
+        if consumed > 0 {
+            // `consumed` counts bytes of the lossy text; ASCII programs map 1:1.
+            buf.drain(..consumed.min(buf.len()));
+        }
+        if buf.len() > 1 << 20 {
+            tracing::warn!("script connection sent over 1 MiB without a complete program");
+            return;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn programs_are_found_between_def_and_end_in_column_zero() {
+        let text = "def a():\n  x = 1\n  if x:\n  end\nend\ndef b():\n  y\n";
+        let (p, used) = take_programs(text);
+        assert_eq!(p, ["def a():\n  x = 1\n  if x:\n  end\nend\n"]);
+        assert_eq!(&text[used..], "def b():\n  y\n");
+        let (p, _) = take_programs("def b():\n  y\nend\n");
+        assert_eq!(p.len(), 1);
+    }
+
+    #[test]
+    fn the_register_offset_is_read_from_either_program() {
+        assert_eq!(program_offset(&tenon_ur::robot::control_script(24)), 24);
+        assert_eq!(program_offset(&tenon_ur::robot::control_script(0)), 0);
+        assert_eq!(
+            program_offset("def x():\n  # int register offset\n24\nend\n"),
+            24
+        );
+        assert_eq!(program_offset("def x():\nend\n"), 0);
+    }
+}
