@@ -1,4 +1,5 @@
 //! tenon-ur's client against the emulator, on loopback with ephemeral ports.
+#![allow(clippy::unwrap_used)]
 
 use std::io::{Read, Write};
 use std::net::TcpStream;
