@@ -11,6 +11,7 @@ use std::process::ExitCode;
 use tenon_sim::scenario::{ProbeError, ProbeRow, Scenario};
 
 mod plot;
+mod ur;
 
 #[derive(Parser)]
 #[command(
@@ -58,6 +59,12 @@ enum Command {
     /// Evaluate a policy with the paper's protocol on the simulator: table 3 (FNT, RT, FT) and
     /// table 4 (round and rectangular peg), with 95% Wilson intervals on the success rates.
     Eval(EvalArgs),
+    /// Run the UR emulator: RTDE (30004), dashboard (29999) and script (30003) servers on
+    /// 127.0.0.1, backed by the contact simulator, until Ctrl-C.
+    Ursim(ur::UrSimArgs),
+    /// Evaluate a policy on a UR cell (a real robot or the emulator) described by a cell file,
+    /// with the same episode seeds as `tenon eval` on the simulator.
+    Run(ur::RunArgs),
 }
 
 /// What `tenon eval` runs.
@@ -483,6 +490,8 @@ fn main() -> ExitCode {
         }),
         Command::Train(args) => train(args),
         Command::Eval(args) => eval(args),
+        Command::Ursim(args) => ur::ursim(args),
+        Command::Run(args) => ur::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
