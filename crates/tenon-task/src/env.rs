@@ -322,6 +322,11 @@ impl<C: Cell> PegInHoleEnv<C> {
         &self.cell
     }
 
+    /// Gives the cell back (to run it under another configuration).
+    pub fn into_cell(self) -> C {
+        self.cell
+    }
+
     /// The configuration.
     pub fn config(&self) -> &EnvConfig {
         &self.cfg

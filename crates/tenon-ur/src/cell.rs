@@ -493,9 +493,13 @@ impl Cell for UrCell {
         let Some(cam) = self.camera.as_mut() else {
             return Ok(None);
         };
-        cam.scene
-            .teleport(pose)
-            .map_err(|e| UrError::Argument(format!("camera scene at the robot's pose: {e}")))?;
+        // Clear of the plate the scene jumps to the pose; in contact it follows it with the
+        // contact solve, so the peg sits where the contact puts it.
+        if cam.scene.teleport(pose).is_err() {
+            cam.scene
+                .move_tcp(&pose)
+                .map_err(|e| UrError::Argument(format!("camera scene at the robot's pose: {e}")))?;
+        }
         Ok(Some(cam.camera.render_roi(&cam.scene)))
     }
 
