@@ -25,9 +25,10 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use tenon_core::geometry::ShapeKind;
 use tenon_core::{Action, NUM_ACTIONS, Rng};
+use tenon_task::cell::Cell;
 use tenon_task::cell::SimCellConfig;
 use tenon_task::env::{EnvConfig, StartMode};
-use tenon_task::{Observation, PegInHoleEnv, Policy, SimCell, SpiralPolicy};
+use tenon_task::{Observation, PegInHoleEnv, Policy, SimCell, SpiralPolicy, TaskError};
 
 use crate::checkpoint;
 use crate::error::AgentError;
@@ -373,12 +374,17 @@ pub struct Progress {
     pub steps_per_s: f64,
 }
 
-/// The trainer on the simulator.
-pub struct Trainer {
+/// The trainer, on the simulator (the default) or on any other cell (a UR robot).
+///
+/// On a cell whose episodes cannot be replayed ([`Cell::replays_episodes`] false, a robot), a
+/// resume cuts the episode that was in progress, as after a crash, instead of rebuilding it;
+/// and without an evaluation environment the periodic greedy evaluation is skipped (robot time
+/// is better spent training; evaluate the checkpoint afterwards).
+pub struct Trainer<C: Cell = SimCell> {
     cfg: TrainConfig,
     dir: PathBuf,
-    env: PegInHoleEnv<SimCell>,
-    eval_env: PegInHoleEnv<SimCell>,
+    env: PegInHoleEnv<C>,
+    eval_env: Option<PegInHoleEnv<C>>,
     learner: BurnLearner,
     replay: ReplayBuffer,
     log: ExperienceLog,
@@ -397,7 +403,7 @@ pub struct Trainer {
     steps_at_start: u64,
 }
 
-impl std::fmt::Debug for Trainer {
+impl<C: Cell> std::fmt::Debug for Trainer<C> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Trainer")
             .field("dir", &self.dir)
@@ -450,7 +456,7 @@ pub fn greedy(q: &[f32]) -> usize {
     best
 }
 
-impl Trainer {
+impl Trainer<SimCell> {
     /// Starts a new run in `dir` (created; an error if it already holds a run), on burn-flex.
     pub fn create(dir: &Path, cfg: TrainConfig) -> Result<Self, AgentError> {
         Self::create_on(dir, cfg, Device::flex())
@@ -459,6 +465,42 @@ impl Trainer {
     /// [`Trainer::create`] with the networks on `device` (see [`crate::learner::device_by_name`]). Results
     /// are bit-exact per device, not across devices.
     pub fn create_on(dir: &Path, cfg: TrainConfig, device: Device) -> Result<Self, AgentError> {
+        cfg.validate()?;
+        let (env, eval_env) = make_envs(&cfg)?;
+        Self::create_with(dir, cfg, device, env, Some(eval_env))
+    }
+
+    /// Resumes the run in `dir` from its checkpoint and experience log. `total_steps`, when
+    /// given, replaces the budget (to train on).
+    pub fn resume(dir: &Path, total_steps: Option<u64>) -> Result<Self, AgentError> {
+        Self::resume_on(dir, total_steps, Device::flex())
+    }
+
+    /// [`Trainer::resume`] with the networks on `device`.
+    pub fn resume_on(
+        dir: &Path,
+        total_steps: Option<u64>,
+        device: Device,
+    ) -> Result<Self, AgentError> {
+        let cfg = Self::saved_config(dir, total_steps)?;
+        let (env, eval_env) = make_envs(&cfg)?;
+        Self::resume_with(dir, total_steps, device, env, Some(eval_env))
+    }
+}
+
+impl<C: Cell> Trainer<C>
+where
+    TaskError: From<C::Error>,
+{
+    /// Starts a new run in `dir` on the given environments (`eval_env`: where the periodic
+    /// greedy evaluation runs; `None` skips it).
+    pub fn create_with(
+        dir: &Path,
+        cfg: TrainConfig,
+        device: Device,
+        env: PegInHoleEnv<C>,
+        eval_env: Option<PegInHoleEnv<C>>,
+    ) -> Result<Self, AgentError> {
         cfg.validate()?;
         std::fs::create_dir_all(dir)
             .map_err(|e| AgentError::io(format!("creating {}", dir.display()), e))?;
@@ -471,7 +513,6 @@ impl Trainer {
         let toml = toml::to_string_pretty(&cfg)
             .map_err(|e| AgentError::Config(format!("writing the configuration: {e}")))?;
         checkpoint::write_atomic(&dir.join(CONFIG), toml.as_bytes())?;
-        let (env, eval_env) = make_envs(&cfg)?;
         let learner = BurnLearner::on_device(cfg.learner.clone(), cfg.seed, device)?;
         let replay = ReplayBuffer::new(cfg.replay)?;
         let log = ExperienceLog::create(&dir.join(LOG))?;
@@ -500,17 +541,25 @@ impl Trainer {
         })
     }
 
-    /// Resumes the run in `dir` from its checkpoint and experience log. `total_steps`, when
-    /// given, replaces the budget (to train on).
-    pub fn resume(dir: &Path, total_steps: Option<u64>) -> Result<Self, AgentError> {
-        Self::resume_on(dir, total_steps, Device::flex())
+    /// The resolved configuration of the run in `dir`, as its checkpoint holds it, with the
+    /// budget replaced by `total_steps` when given.
+    pub fn saved_config(dir: &Path, total_steps: Option<u64>) -> Result<TrainConfig, AgentError> {
+        let (meta, _): (CheckpointMeta, _) = checkpoint::load(&dir.join(CHECKPOINT))?;
+        let mut cfg = meta.config;
+        if let Some(t) = total_steps {
+            cfg.total_steps = t;
+        }
+        cfg.validate()?;
+        Ok(cfg)
     }
 
-    /// [`Trainer::resume`] with the networks on `device`.
-    pub fn resume_on(
+    /// Resumes the run in `dir` on the given environments (built as the run's were).
+    pub fn resume_with(
         dir: &Path,
         total_steps: Option<u64>,
         device: Device,
+        mut env: PegInHoleEnv<C>,
+        eval_env: Option<PegInHoleEnv<C>>,
     ) -> Result<Self, AgentError> {
         let (meta, state): (CheckpointMeta, _) = checkpoint::load(&dir.join(CHECKPOINT))?;
         let mut cfg = meta.config.clone();
@@ -518,7 +567,6 @@ impl Trainer {
             cfg.total_steps = t;
         }
         cfg.validate()?;
-        let (mut env, eval_env) = make_envs(&cfg)?;
         let mut learner = BurnLearner::on_device(cfg.learner.clone(), cfg.seed, device)?;
         learner.import(&state)?;
         let (log, contents) = ExperienceLog::open(&dir.join(LOG))?;
@@ -541,11 +589,23 @@ impl Trainer {
         let mut demo_policy = SpiralPolicy::with_plate_height(env.geometry().action.z_peg_m);
         let mut task_obs = None;
         let extra = &records[usize::try_from(meta.log_records).unwrap_or(usize::MAX)..];
-        if extra.is_empty() {
+        if extra.is_empty() && env.cell().replays_episodes() {
             // A clean stop: rebuild the episode in progress exactly.
             if let Some(ep) = &episode {
                 task_obs = Some(replay_episode(&mut env, ep, &records, &mut demo_policy)?);
             }
+        } else if extra.is_empty() {
+            // A clean stop on a robot: the episode in progress cannot be played again. Its
+            // steps are kept; the episode is cut there, as after a crash.
+            if let Some(ep) = &episode {
+                tracing::warn!(
+                    steps = ep.steps,
+                    "resuming on a cell that cannot replay episodes: the episode in progress \
+                     is cut after its {} logged steps",
+                    ep.steps
+                );
+            }
+            episode = None;
         } else {
             // A crash after the checkpoint: keep and count what was experienced since; the
             // interrupted episode is cut there (the replay's windows stop at the break).
@@ -763,7 +823,10 @@ impl Trainer {
         if steps.is_multiple_of(self.cfg.target_update_steps) {
             self.learner.sync_target();
         }
-        if self.cfg.eval_every_steps > 0 && steps.is_multiple_of(self.cfg.eval_every_steps) {
+        if self.eval_env.is_some()
+            && self.cfg.eval_every_steps > 0
+            && steps.is_multiple_of(self.cfg.eval_every_steps)
+        {
             self.evaluate_and_keep_best()?;
         }
         if steps.is_multiple_of(self.cfg.checkpoint_every_steps) {
@@ -773,17 +836,23 @@ impl Trainer {
     }
 
     /// Greedy episodes on the evaluation environment (random starts); keeps `best.ckpt`.
+    /// An error without an evaluation environment.
     pub fn evaluate_and_keep_best(&mut self) -> Result<EvalSummary, AgentError> {
         let steps = self.counters.env_steps;
+        let Some(eval_env) = self.eval_env.as_mut() else {
+            return Err(AgentError::Config(
+                "this run has no evaluation environment; evaluate its checkpoint instead".into(),
+            ));
+        };
         let mut successes = 0_u32;
         let mut reward = 0.0;
         let mut success_steps = 0_u64;
         for k in 0..self.cfg.eval_episodes {
-            let mut obs = self.eval_env.reset(0xe7a1_0000 + u64::from(k))?;
+            let mut obs = eval_env.reset(0xe7a1_0000 + u64::from(k))?;
             for _ in 0..self.cfg.eval_max_steps {
                 let s = StoredObs::from_observation(&obs)?;
                 let a = greedy(&self.learner.q_values(&s.to_batch())?);
-                let r = self.eval_env.step(Action::wrapping(a))?;
+                let r = eval_env.step(Action::wrapping(a))?;
                 reward += r.reward;
                 if r.terminated || r.truncated {
                     if r.info.success {
@@ -871,12 +940,15 @@ impl Trainer {
 /// its logged actions, every observation checked against the log.
 /// A demonstration episode also replays through the demo policy, whose state it rebuilds (its
 /// actions are checked against the log too). Returns the episode's latest observation.
-fn replay_episode(
-    env: &mut PegInHoleEnv<SimCell>,
+fn replay_episode<C: Cell>(
+    env: &mut PegInHoleEnv<C>,
     ep: &EpisodeProgress,
     records: &[Experience],
     demo_policy: &mut SpiralPolicy,
-) -> Result<Observation, AgentError> {
+) -> Result<Observation, AgentError>
+where
+    TaskError: From<C::Error>,
+{
     let start = usize::try_from(ep.log_start).unwrap_or(usize::MAX);
     let Some(Experience::Reset(first)) = records.get(start) else {
         return Err(AgentError::ExperienceLog(format!(

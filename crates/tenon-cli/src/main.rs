@@ -223,10 +223,9 @@ fn render(args: &RenderArgs) -> Result<()> {
 }
 
 fn train(args: &TrainArgs) -> Result<()> {
-    use std::io::IsTerminal;
     use std::sync::Arc;
     use std::sync::atomic::AtomicBool;
-    use tenon_agent::trainer::{Stop, TrainConfig, Trainer};
+    use tenon_agent::trainer::Trainer;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop))
@@ -246,29 +245,57 @@ fn train(args: &TrainArgs) -> Result<()> {
             (t, dir.clone())
         }
         None => {
-            let mut cfg = TrainConfig::preset(&args.preset)?;
-            if let Some(path) = &args.config {
-                let text = std::fs::read_to_string(path)
-                    .with_context(|| format!("reading {}", path.display()))?;
-                cfg = cfg
-                    .with_overrides(&text)
-                    .with_context(|| format!("in {}", path.display()))?;
-            }
-            if let Some(s) = args.steps {
-                cfg.total_steps = s;
-            }
-            if let Some(s) = args.seed {
-                cfg.seed = s;
-            }
+            let cfg =
+                resolve_train_config(&args.preset, args.config.as_deref(), args.steps, args.seed)?;
             let t = Trainer::create_on(&args.out, cfg, device)
                 .with_context(|| format!("starting a run in {}", args.out.display()))?;
             (t, args.out.clone())
         }
     };
+    let resume = format!("tenon train --resume {}", dir.display());
+    drive_training(&mut trainer, &dir, &stop, &resume)
+}
+
+/// A preset, a config file of overrides, and the flags over both.
+pub(crate) fn resolve_train_config(
+    preset: &str,
+    config: Option<&std::path::Path>,
+    steps: Option<u64>,
+    seed: Option<u64>,
+) -> Result<tenon_agent::trainer::TrainConfig> {
+    let mut cfg = tenon_agent::trainer::TrainConfig::preset(preset)?;
+    if let Some(path) = config {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        cfg = cfg
+            .with_overrides(&text)
+            .with_context(|| format!("in {}", path.display()))?;
+    }
+    if let Some(s) = steps {
+        cfg.total_steps = s;
+    }
+    if let Some(s) = seed {
+        cfg.seed = s;
+    }
+    Ok(cfg)
+}
+
+/// Runs a trainer to its budget or to Ctrl-C, with the progress line, and says how it ended.
+pub(crate) fn drive_training<C: tenon_task::Cell>(
+    trainer: &mut tenon_agent::trainer::Trainer<C>,
+    dir: &std::path::Path,
+    stop: &std::sync::Arc<std::sync::atomic::AtomicBool>,
+    resume_command: &str,
+) -> Result<()>
+where
+    tenon_task::TaskError: From<C::Error>,
+{
+    use std::io::IsTerminal;
+    use tenon_agent::trainer::Stop;
     let tty = std::io::stderr().is_terminal();
     let started = std::time::Instant::now();
     let mut last_line = std::time::Instant::now();
-    let outcome = trainer.run(&stop, |p| {
+    let outcome = trainer.run(stop, |p| {
         let line = format!(
             "step {}/{} | episodes {} | success {:.0}% | eps {:.3} | loss {:.4} | {:.0} steps/s | {:.0} s",
             p.env_steps,
@@ -297,9 +324,8 @@ fn train(args: &TrainArgs) -> Result<()> {
             dir.join("checkpoint.ckpt").display()
         ),
         Stop::Interrupted => println!(
-            "interrupted at step {}; saved. Resume with: tenon train --resume {}",
+            "interrupted at step {}; saved. Resume with: {resume_command}",
             trainer.counters().env_steps,
-            dir.display()
         ),
     }
     if let Some(b) = trainer.best() {

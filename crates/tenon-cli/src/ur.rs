@@ -109,14 +109,109 @@ pub struct RunArgs {
     /// Base seed; the row's episodes use the same seeds as `tenon eval` on the simulator.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Folder for episodes.csv (created if missing).
+    /// Evaluating: folder for episodes.csv (created if missing). Training: the new run's
+    /// folder (default `train-run-cell`).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Train on the cell instead of evaluating: a new run in --out, with the same experience
+    /// log, checkpoints and exact counters as on the simulator.
+    #[arg(long)]
+    train: bool,
+    /// Training: hyper-parameter preset (`paper` or `fast`).
+    #[arg(long, default_value = "fast", requires = "train")]
+    preset: String,
+    /// Training: TOML file of fields to change from the preset. The task settings come from
+    /// the cell file's `[env]`.
+    #[arg(long, requires = "train")]
+    config: Option<PathBuf>,
+    /// Training: go on with the run in this folder (the episode that was in progress is cut:
+    /// a robot cannot replay it).
+    #[arg(long, requires = "train")]
+    resume: Option<PathBuf>,
+    /// Training: environment steps to train for (or to extend a resumed run to).
+    #[arg(long, requires = "train")]
+    steps: Option<u64>,
 }
 
-/// Evaluates a policy on a UR cell (a robot or the emulator), with `tenon eval`'s seeds.
+/// Trains on a UR cell: the simulator's trainer with the robot as its cell. There is no
+/// periodic evaluation (robot time goes to training); evaluate the checkpoint with
+/// `tenon run --cell F --checkpoint RUN/checkpoint.ckpt`.
+fn train_on_cell(args: &RunArgs, cfg: &UrCellConfig) -> Result<()> {
+    use tenon_agent::trainer::Trainer;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing the Ctrl-C handler")?;
+    }
+    let geometry = cfg.geometry()?;
+    let device = tenon_agent::learner::device_by_name("flex")?;
+    let (mut trainer, dir) = match &args.resume {
+        Some(dir) => {
+            let saved = Trainer::<UrCell>::saved_config(dir, args.steps)
+                .with_context(|| format!("reading the run in {}", dir.display()))?;
+            if saved.env != cfg.env {
+                tracing::warn!(
+                    "the cell file's [env] differs from the run's; the run's settings are kept"
+                );
+            }
+            let cell = connect(cfg)?;
+            let env = PegInHoleEnv::new(cell, saved.env.clone(), geometry)?;
+            let t = Trainer::resume_with(dir, args.steps, device, env, None)
+                .with_context(|| format!("resuming the run in {}", dir.display()))?;
+            eprintln!(
+                "resumed {} at step {} ({} episodes)",
+                dir.display(),
+                t.counters().env_steps,
+                t.counters().episodes
+            );
+            (t, dir.clone())
+        }
+        None => {
+            let mut tcfg = crate::resolve_train_config(
+                &args.preset,
+                args.config.as_deref(),
+                args.steps,
+                Some(args.seed),
+            )?;
+            tcfg.env = cfg.env.clone();
+            let dir = args
+                .out
+                .clone()
+                .unwrap_or_else(|| PathBuf::from("train-run-cell"));
+            let cell = connect(cfg)?;
+            let env = PegInHoleEnv::new(cell, tcfg.env.clone(), geometry)?;
+            let t = Trainer::create_with(&dir, tcfg, device, env, None)
+                .with_context(|| format!("starting a run in {}", dir.display()))?;
+            // Keep the cell file with the run, for the record.
+            std::fs::copy(&args.cell, dir.join("cell.toml"))
+                .with_context(|| format!("copying {} into the run", args.cell.display()))?;
+            (t, dir)
+        }
+    };
+    let resume = format!(
+        "tenon run --cell {} --train --resume {}",
+        args.cell.display(),
+        dir.display()
+    );
+    crate::drive_training(&mut trainer, &dir, &stop, &resume)
+}
+
+fn connect(cfg: &UrCellConfig) -> Result<UrCell> {
+    UrCell::connect(cfg).with_context(|| {
+        format!(
+            "connecting to the UR at {} (RTDE port {})",
+            cfg.robot.host, cfg.robot.rtde_port
+        )
+    })
+}
+
+/// Evaluates a policy on a UR cell (a robot or the emulator), with `tenon eval`'s seeds; or
+/// trains on it with `--train`.
 pub fn run(args: &RunArgs) -> Result<()> {
     let cfg = UrCellConfig::load(&args.cell)?;
+    if args.train {
+        return train_on_cell(args, &cfg);
+    }
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
@@ -149,12 +244,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
             other => bail!("--policy {other:?}: random or spiral"),
         },
     };
-    let cell = UrCell::connect(&cfg).with_context(|| {
-        format!(
-            "connecting to the UR at {} (RTDE port {})",
-            cfg.robot.host, cfg.robot.rtde_port
-        )
-    })?;
+    let cell = connect(&cfg)?;
     let mut env = PegInHoleEnv::new(cell, env_cfg, geometry)?;
     let records = run_episodes(
         &mut env,

@@ -48,6 +48,12 @@ pub trait Cell {
         Ok(None)
     }
 
+    /// Whether an episode on this cell is a function of its seed and actions alone, so that it
+    /// can be played again exactly (a simulated cell). A robot's cannot; the default is false.
+    fn replays_episodes(&self) -> bool {
+        false
+    }
+
     /// Called before each episode with that episode's random stream: a simulated cell draws
     /// its domain randomisation (friction, stiffness, sensor noise, grasp error) here. A real
     /// cell has nothing to draw; the default does nothing.
@@ -287,6 +293,11 @@ impl Cell for SimCell {
 
     fn capture(&mut self) -> Result<Option<GrayImage>, SimError> {
         Ok(self.camera.as_mut().map(|c| c.render_roi(&self.sim)))
+    }
+
+    fn replays_episodes(&self) -> bool {
+        // A fresh cell every episode, seeded from the episode (begin_episode).
+        true
     }
 
     fn begin_episode(
