@@ -1,0 +1,98 @@
+//! `tenon ursim` and `tenon run --cell` as a user runs them.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::process::Stdio;
+
+use common::tenon;
+
+fn write(name: &str, text: &str) -> std::path::PathBuf {
+    let p = std::env::temp_dir().join(format!("tenon-ur-cli-{}-{name}", std::process::id()));
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn a_bad_cell_file_is_a_clear_error() {
+    let bad_key = write("bad-key.toml", "[robot]\nhots = \"127.0.0.1\"\n");
+    let out = tenon()
+        .args(["run", "--cell"])
+        .arg(&bad_key)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("hots"), "{err}");
+    let bad_value = write("bad-value.toml", "[motion]\nspeed_mm_s = -3\n");
+    let out = tenon()
+        .args(["run", "--cell"])
+        .arg(&bad_value)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("motion.speed_mm_s"), "{err}");
+}
+
+#[test]
+fn no_robot_at_the_address_is_a_clear_error() {
+    // A port nothing listens on: bind one, note it, close it.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let cell = write(
+        "no-robot.toml",
+        &format!("[robot]\nhost = \"127.0.0.1\"\nrtde_port = {port}\n"),
+    );
+    let out = tenon()
+        .args(["run", "--cell"])
+        .arg(&cell)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("connecting to the UR at 127.0.0.1") && err.contains(&port.to_string()),
+        "{err}"
+    );
+}
+
+#[test]
+fn ursim_serves_until_interrupted() {
+    let mut child = tenon()
+        .args([
+            "ursim",
+            "--rtde-port",
+            "0",
+            "--dashboard-port",
+            "0",
+            "--script-port",
+            "0",
+        ])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    BufReader::new(child.stdout.as_mut().unwrap())
+        .read_line(&mut first)
+        .unwrap();
+    assert!(first.contains("RTDE 127.0.0.1:"), "{first}");
+    // The RTDE address it printed accepts a connection.
+    let addr = first
+        .split_whitespace()
+        .nth(2)
+        .unwrap()
+        .trim_end_matches(',');
+    std::net::TcpStream::connect(addr).unwrap();
+    let pid = child.id().to_string();
+    std::process::Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("stopped after"));
+}
