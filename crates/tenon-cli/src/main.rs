@@ -236,12 +236,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         Some(dir) => {
             let t = Trainer::resume_on(dir, args.steps, device)
                 .with_context(|| format!("resuming the run in {}", dir.display()))?;
-            eprintln!(
-                "resumed {} at step {} ({} episodes)",
-                dir.display(),
-                t.counters().env_steps,
-                t.counters().episodes
-            );
+            say_resumed(dir, t.counters());
             (t, dir.clone())
         }
         None => {
@@ -254,6 +249,16 @@ fn train(args: &TrainArgs) -> Result<()> {
     };
     let resume = format!("tenon train --resume {}", dir.display());
     drive_training(&mut trainer, &dir, &stop, &resume)
+}
+
+/// The line a resume prints.
+pub(crate) fn say_resumed(dir: &std::path::Path, c: &tenon_agent::trainer::Counters) {
+    eprintln!(
+        "resumed {} at step {} ({} episodes)",
+        dir.display(),
+        c.env_steps,
+        c.episodes
+    );
 }
 
 /// A preset, a config file of overrides, and the flags over both.

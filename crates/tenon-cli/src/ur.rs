@@ -158,12 +158,7 @@ fn train_on_cell(args: &RunArgs, cfg: &UrCellConfig) -> Result<()> {
             let env = PegInHoleEnv::new(cell, saved.env.clone(), geometry)?;
             let t = Trainer::resume_with(dir, args.steps, device, env, None)
                 .with_context(|| format!("resuming the run in {}", dir.display()))?;
-            eprintln!(
-                "resumed {} at step {} ({} episodes)",
-                dir.display(),
-                t.counters().env_steps,
-                t.counters().episodes
-            );
+            crate::say_resumed(dir, t.counters());
             (t, dir.clone())
         }
         None => {

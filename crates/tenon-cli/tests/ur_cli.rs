@@ -47,11 +47,7 @@ fn no_robot_at_the_address_is_a_clear_error() {
         "no-robot.toml",
         &format!("[robot]\nhost = \"127.0.0.1\"\nrtde_port = {port}\n"),
     );
-    let out = tenon()
-        .args(["run", "--cell"])
-        .arg(&cell)
-        .output()
-        .unwrap();
+    let out = tenon().args(["run", "--cell"]).arg(&cell).output().unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(

@@ -776,6 +776,18 @@ mod tests {
         r.write_inputs(&f);
     }
 
+    /// The registers of a moveL at 10 mm/s and 0.5 m/s^2.
+    fn write_move_l(r: &mut Robot, goal: &Pose, asynchronous: bool) {
+        let p = goal.to_ur();
+        let mut doubles: Vec<(usize, f64)> = p.iter().copied().enumerate().collect();
+        doubles.extend([(6, 0.01), (7, 0.5)]);
+        write(
+            r,
+            &[(0, cmd::MOVE_L), (1, i32::from(asynchronous))],
+            &doubles,
+        );
+    }
+
     #[test]
     fn trapezoid_profile_reaches_the_end_with_zero_speed() {
         for (v, a) in [(1.0, 10.0), (10.0, 1.0), (0.5, 0.5)] {
@@ -801,21 +813,7 @@ mod tests {
         let start = r.sim.base_from_tcp();
         let mut goal = start;
         goal.translation_m.z -= 5e-3;
-        let p = goal.to_ur();
-        write(
-            &mut r,
-            &[(0, cmd::MOVE_L), (1, 0)],
-            &[
-                (0, p[0]),
-                (1, p[1]),
-                (2, p[2]),
-                (3, p[3]),
-                (4, p[4]),
-                (5, p[5]),
-                (6, 0.01),
-                (7, 0.5),
-            ],
-        );
+        write_move_l(&mut r, &goal, false);
         let mut ticks = 0;
         while r.out_int[0] != 2 {
             r.tick(0.002);
@@ -844,26 +842,12 @@ mod tests {
                 UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
             );
         r.sim.teleport(over).unwrap();
-        let p = (hole
+        let into_plate = hole
             * Pose::new(
                 Vector3::new(5e-3, 0.0, 38e-3),
                 UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
-            ))
-        .to_ur();
-        write(
-            &mut r,
-            &[(0, cmd::MOVE_L), (1, 1)],
-            &[
-                (0, p[0]),
-                (1, p[1]),
-                (2, p[2]),
-                (3, p[3]),
-                (4, p[4]),
-                (5, p[5]),
-                (6, 0.01),
-                (7, 0.5),
-            ],
-        );
+            );
+        write_move_l(&mut r, &into_plate, true);
         for _ in 0..400 {
             r.tick(0.002);
         }

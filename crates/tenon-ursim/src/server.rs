@@ -47,6 +47,8 @@ pub struct UrSim {
     rtde: SocketAddr,
     dashboard: SocketAddr,
     script: SocketAddr,
+    hole_pose: tenon_sim::config::PoseConfig,
+    tcp_to_tip_mm: f64,
     threads: Vec<JoinHandle<()>>,
 }
 
@@ -117,6 +119,8 @@ impl UrSim {
             rtde,
             dashboard,
             script,
+            hole_pose: cfg.sim.hole_pose,
+            tcp_to_tip_mm: cfg.sim.grasp.tcp_to_tip_mm,
             threads,
         })
     }
@@ -134,6 +138,27 @@ impl UrSim {
     /// The script server's address.
     pub fn script_addr(&self) -> SocketAddr {
         self.script
+    }
+
+    /// Connection settings for tenon-ur's client pointed at this emulator.
+    pub fn ur_config(&self) -> tenon_ur::UrConfig {
+        let mut c = tenon_ur::UrConfig::new(&self.rtde.ip().to_string());
+        c.rtde_port = self.rtde.port();
+        c.dashboard_port = self.dashboard.port();
+        c.script_port = self.script.port();
+        c
+    }
+
+    /// A cell file's settings for this emulator: its address and ports, and its hole pose.
+    pub fn cell_config(&self) -> tenon_ur::UrCellConfig {
+        let mut c = tenon_ur::UrCellConfig::default();
+        c.robot.host = self.rtde.ip().to_string();
+        c.robot.rtde_port = self.rtde.port();
+        c.robot.dashboard_port = self.dashboard.port();
+        c.robot.script_port = self.script.port();
+        c.task.hole_pose = self.hole_pose;
+        c.task.tcp_to_peg_bottom_mm = self.tcp_to_tip_mm;
+        c
     }
 
     /// The robot's state now.

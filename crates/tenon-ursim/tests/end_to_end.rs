@@ -6,7 +6,7 @@ use tenon_task::cell::SimCellConfig;
 use tenon_task::env::{EnvConfig, PegInHoleEnv, StartMode};
 use tenon_task::eval::{paper_protocol_rows, run_episodes, summarize};
 use tenon_task::{Policy, SpiralPolicy};
-use tenon_ur::cell::{CameraKind, UrCell, UrCellConfig};
+use tenon_ur::cell::{CameraKind, UrCell};
 use tenon_ursim::{UrSim, UrSimConfig};
 
 const EPISODES: u32 = 2;
@@ -22,10 +22,7 @@ fn spiral_through_the_emulator_matches_the_in_process_simulator() {
         ..Default::default()
     })
     .unwrap();
-    let mut cell_cfg = UrCellConfig::default();
-    cell_cfg.robot.rtde_port = sim.rtde_addr().port();
-    cell_cfg.robot.dashboard_port = sim.dashboard_addr().port();
-    cell_cfg.robot.script_port = sim.script_addr().port();
+    let mut cell_cfg = sim.cell_config();
     cell_cfg.camera.kind = CameraKind::Sim;
     let geometry = cell_cfg.geometry().unwrap();
     let make = |g: &tenon_task::env::TaskGeometry| -> Box<dyn Policy> {

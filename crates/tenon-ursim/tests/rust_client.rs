@@ -8,7 +8,7 @@ use std::time::Duration;
 use tenon_core::{Pose, Wrench};
 use tenon_task::cell::{Cell, PollAction};
 use tenon_ur::UrError;
-use tenon_ur::cell::{UrCell, UrCellConfig};
+use tenon_ur::cell::UrCell;
 use tenon_ur::client::{RtdeClient, Timeouts};
 use tenon_ur::robot::{UrConfig, UrRobot, runtime};
 use tenon_ursim::{UrSim, UrSimConfig};
@@ -25,11 +25,7 @@ fn emulator(time_scale: f64) -> UrSim {
 }
 
 fn config(sim: &UrSim) -> UrConfig {
-    let mut c = UrConfig::new("127.0.0.1");
-    c.rtde_port = sim.rtde_addr().port();
-    c.dashboard_port = sim.dashboard_addr().port();
-    c.script_port = sim.script_addr().port();
-    c
+    sim.ur_config()
 }
 
 fn down(p: &Pose, mm: f64) -> Pose {
@@ -219,10 +215,7 @@ fn garbage_closes_only_its_own_connection() {
 #[test]
 fn the_ur_cell_stops_a_guarded_move_within_a_cycle_of_the_poll() {
     let sim = emulator(4.0);
-    let mut cell_cfg = UrCellConfig::default();
-    cell_cfg.robot.rtde_port = sim.rtde_addr().port();
-    cell_cfg.robot.dashboard_port = sim.dashboard_addr().port();
-    cell_cfg.robot.script_port = sim.script_addr().port();
+    let cell_cfg = sim.cell_config();
     let mut cell = UrCell::connect(&cell_cfg).unwrap();
     let start = cell.base_from_tcp();
     let target = down(&start, 10.0);

@@ -76,10 +76,7 @@ fn training_on_the_emulator_stops_and_resumes_without_losing_experience() {
         ..Default::default()
     })
     .unwrap();
-    let mut cell_cfg = UrCellConfig::default();
-    cell_cfg.robot.rtde_port = sim.rtde_addr().port();
-    cell_cfg.robot.dashboard_port = sim.dashboard_addr().port();
-    cell_cfg.robot.script_port = sim.script_addr().port();
+    let mut cell_cfg = sim.cell_config();
     cell_cfg.camera.kind = CameraKind::Sim;
     let d = dir("resume");
     let stop = Arc::new(AtomicBool::new(false));
