@@ -1,0 +1,18 @@
+//! Force/torque sensors for the cell.
+//!
+//! - [`source`]: the [`FtSource`] interface every sensor implements, with staleness.
+//! - [`ft300`]: the Robotiq FT 300's Modbus RTU and stream codec; [`ft300_driver`] its driver
+//!   on a serial port; [`ft300_emu`] an emulator on a pseudo-terminal.
+//! - CRC-16/MODBUS: [`crc`].
+
+pub mod crc;
+pub mod error;
+pub mod ft300;
+pub mod ft300_driver;
+pub mod ft300_emu;
+pub mod source;
+
+pub use error::FtError;
+pub use ft300_driver::{Ft300, Ft300Config};
+pub use ft300_emu::{Ft300Emulator, Ft300Faults};
+pub use source::{FtSample, FtSource, SourceStats};
