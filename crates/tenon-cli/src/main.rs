@@ -65,6 +65,9 @@ enum Command {
     /// Evaluate a policy on a UR cell (a real robot or the emulator) described by a cell file,
     /// with the same episode seeds as `tenon eval` on the simulator.
     Run(ur::RunArgs),
+    /// Read the cell's external F/T sensor live, with the measured rate and the dropped and
+    /// damaged samples: the first check after wiring a sensor.
+    FtCheck(ur::FtCheckArgs),
 }
 
 /// What `tenon eval` runs.
@@ -523,6 +526,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => eval(args),
         Command::Ursim(args) => ur::ursim(args),
         Command::Run(args) => ur::run(args),
+        Command::FtCheck(args) => ur::ft_check(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -259,3 +259,82 @@ pub fn run(args: &RunArgs) -> Result<()> {
     }
     Ok(())
 }
+
+/// What `tenon ft-check` reads.
+#[derive(Debug, Clone, clap::Args)]
+pub struct FtCheckArgs {
+    /// The cell file whose `[ft]` section names the sensor.
+    #[arg(long)]
+    cell: PathBuf,
+    /// How long to read, seconds.
+    #[arg(long, default_value_t = 5.0)]
+    seconds: f64,
+}
+
+/// Reads the cell's F/T sensor live: one line per 100 ms, then the measured rate and the
+/// dropped and damaged samples. A user's first check after wiring a sensor.
+pub fn ft_check(args: &FtCheckArgs) -> Result<()> {
+    use std::time::{Duration, Instant};
+    let cfg = UrCellConfig::load(&args.cell)?;
+    if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 3600.0) {
+        bail!("--seconds must be in (0, 3600]");
+    }
+    let Some(mut ft) = tenon_ur::cell::open_ft(&cfg.ft).context("opening the F/T sensor")? else {
+        bail!(
+            "the cell's [ft] kind is \"ur\": the UR's own wrench; set kind = \"ft300\" and \
+             device to check an external sensor"
+        );
+    };
+    println!("{}", ft.describe());
+    let period = ft.period();
+    let start = Instant::now();
+    let until = start + Duration::from_secs_f64(args.seconds);
+    let mut last_print = start;
+    let mut faults = 0u64;
+    let first = ft.stats();
+    let mut last_seq = None;
+    while Instant::now() < until {
+        match ft.poll() {
+            Ok(s) => {
+                last_seq = Some(s.seq);
+                if last_print.elapsed() >= Duration::from_millis(100) {
+                    let w = s.wrench.to_array();
+                    println!(
+                        "{:7.3} s  F [{:8.3} {:8.3} {:8.3}] N  M [{:7.4} {:7.4} {:7.4}] N m",
+                        start.elapsed().as_secs_f64(),
+                        w[0],
+                        w[1],
+                        w[2],
+                        w[3],
+                        w[4],
+                        w[5]
+                    );
+                    last_print = Instant::now();
+                }
+            }
+            Err(e) => {
+                faults += 1;
+                if last_print.elapsed() >= Duration::from_millis(100) {
+                    println!("{:7.3} s  fault: {e}", start.elapsed().as_secs_f64());
+                    last_print = Instant::now();
+                }
+            }
+        }
+        std::thread::sleep(period / 4);
+    }
+    let st = ft.stats();
+    let secs = start.elapsed().as_secs_f64();
+    let samples = st.samples - first.samples;
+    #[allow(clippy::cast_precision_loss)]
+    let rate = samples as f64 / secs;
+    println!(
+        "{samples} samples in {secs:.2} s: {rate:.1} Hz (nominal {:.1} Hz); {} dropped, {} damaged; {faults} polls without a fresh sample",
+        1.0 / period.as_secs_f64(),
+        st.dropped - first.dropped,
+        st.bad_frames - first.bad_frames,
+    );
+    if last_seq.is_none() {
+        bail!("no sample arrived: check the wiring, the port and the sensor's power");
+    }
+    Ok(())
+}

@@ -92,3 +92,31 @@ fn ursim_serves_until_interrupted() {
     assert!(out.status.success());
     assert!(String::from_utf8_lossy(&out.stdout).contains("stopped after"));
 }
+
+#[test]
+fn ft_check_reads_an_ft300_live() {
+    let emu = tenon_ft::Ft300Emulator::start().unwrap();
+    emu.set_wrench([0.5, -0.25, 3.0, 0.01, 0.02, -0.03]);
+    let cell = write(
+        "ft300.toml",
+        &format!("[ft]\nkind = \"ft300\"\ndevice = \"{}\"\n", emu.path()),
+    );
+    let out = tenon()
+        .args(["ft-check", "--seconds", "1", "--cell"])
+        .arg(&cell)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("Robotiq FT 300"), "{stdout}");
+    assert!(stdout.contains("3.000"), "{stdout}");
+    // About 100 samples in the second; the last line reports them.
+    let last = stdout.lines().last().unwrap();
+    let n: u64 = last.split_whitespace().next().unwrap().parse().unwrap();
+    assert!((50..=130).contains(&n), "{last}");
+    assert!(last.contains("0 damaged"), "{last}");
+}

@@ -22,6 +22,8 @@ use tenon_task::cell::{Cell, PollAction, Randomization};
 use tenon_task::env::{EnvConfig, TaskGeometry};
 use tenon_task::motion::ActionGeometry;
 
+use tenon_ft::{Ft300, Ft300Config, FtSource};
+
 use crate::error::UrError;
 use crate::robot::{RobotState, UrConfig, UrRobot};
 
@@ -119,6 +121,8 @@ impl Default for MotionSection {
 pub enum FtKind {
     /// The UR's `actual_TCP_force`.
     Ur,
+    /// A Robotiq FT 300 on a serial port (`device`).
+    Ft300,
 }
 
 /// `[ft]`.
@@ -130,6 +134,11 @@ pub struct FtSection {
     /// Pose of the sensor frame the TCS thresholds are written for, in the TCP frame.
     /// Default the simulator's (60 mm up the tool).
     pub tcp_from_sensor: PoseConfig,
+    /// The sensor's device: for `ft300` its serial port (e.g. `/dev/ttyUSB0`).
+    pub device: Option<String>,
+    /// Oldest acceptable sample from an external sensor, ms; older is a fault that stops the
+    /// motion. Default 20 (two FT 300 periods).
+    pub max_age_ms: f64,
 }
 
 impl Default for FtSection {
@@ -137,6 +146,8 @@ impl Default for FtSection {
         Self {
             kind: FtKind::Ur,
             tcp_from_sensor: tenon_sim::FtSensorConfig::default().tcp_from_sensor,
+            device: None,
+            max_age_ms: 20.0,
         }
     }
 }
@@ -226,6 +237,14 @@ impl UrCellConfig {
         positive("motion.clearance_mm", m.clearance_mm)?;
         positive("motion.travel_force_limit_n", m.travel_force_limit_n)?;
         positive("task.tcp_to_peg_bottom_mm", self.task.tcp_to_peg_bottom_mm)?;
+        positive("ft.max_age_ms", self.ft.max_age_ms)?;
+        if self.ft.kind == FtKind::Ft300 && self.ft.device.as_deref().is_none_or(str::is_empty) {
+            return Err(UrError::Config(
+                "ft.kind = \"ft300\" needs ft.device, the sensor's serial port (e.g. \
+                 \"/dev/ttyUSB0\")"
+                    .into(),
+            ));
+        }
         if m.speed_mm_s > 250.0 || m.travel_speed_mm_s > 250.0 {
             return Err(UrError::Config(
                 "motion speeds above 250 mm/s are refused for a contact task".into(),
@@ -290,13 +309,43 @@ struct SimCamera {
 }
 
 /// A UR robot as the task's cell.
-#[derive(Debug)]
 pub struct UrCell {
     robot: UrRobot,
     cfg: UrCellConfig,
     sensor_from_tcp: Pose,
     camera: Option<SimCamera>,
+    /// An external F/T sensor; `None` reads the UR's own.
+    ft: Option<Box<dyn FtSource + Send>>,
     last: RobotState,
+}
+
+impl std::fmt::Debug for UrCell {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("UrCell")
+            .field("robot", &self.robot)
+            .field("ft", &self.ft.as_ref().map(|s| s.describe()))
+            .finish_non_exhaustive()
+    }
+}
+
+/// Opens the external F/T sensor of `cfg`, if it names one.
+pub fn open_ft(cfg: &FtSection) -> Result<Option<Box<dyn FtSource + Send>>, UrError> {
+    let max_age = std::time::Duration::from_secs_f64(cfg.max_age_ms * 1e-3);
+    match cfg.kind {
+        FtKind::Ur => Ok(None),
+        FtKind::Ft300 => {
+            let device = cfg.device.as_deref().unwrap_or_default();
+            let ft = Ft300::open(
+                device,
+                Ft300Config {
+                    max_age,
+                    ..Ft300Config::default()
+                },
+            )?;
+            tracing::info!("{}", ft.describe());
+            Ok(Some(Box::new(ft)))
+        }
+    }
 }
 
 impl UrCell {
@@ -307,6 +356,8 @@ impl UrCell {
             CameraKind::None => None,
             CameraKind::Sim => Some(Self::sim_camera(cfg)?),
         };
+        // The sensor first: a missing device should fail before the robot is touched.
+        let ft = open_ft(&cfg.ft)?;
         let mut robot = UrRobot::connect(&cfg.ur_config())?;
         let last = robot.state()?;
         let tcp_from_sensor = cfg
@@ -319,6 +370,7 @@ impl UrCell {
             cfg: cfg.clone(),
             sensor_from_tcp: tcp_from_sensor.inverse(),
             camera,
+            ft,
             last,
         })
     }
@@ -371,6 +423,15 @@ impl UrCell {
         in_tcp.transformed(&self.sensor_from_tcp)
     }
 
+    /// The reading the TCS judges: the external sensor's newest sample (a stale one is an
+    /// error), or the UR's own wrench in the sensor frame.
+    fn reading(&mut self, st: &RobotState) -> Result<Wrench, UrError> {
+        match self.ft.as_mut() {
+            Some(src) => Ok(src.poll()?.wrench),
+            None => Ok(self.wrench_in_sensor(st)),
+        }
+    }
+
     fn fresh_state(&mut self) -> Result<RobotState, UrError> {
         let st = self.robot.state()?;
         st.check_safety()?;
@@ -401,7 +462,14 @@ impl UrCell {
             st.check_safety()?;
             self.last = st.clone();
             let pose = st.base_from_tcp();
-            let wrench = self.wrench_in_sensor(&st);
+            let wrench = match self.reading(&st) {
+                Ok(w) => w,
+                Err(e) => {
+                    // No trustworthy reading: the TCS cannot guard this motion. Stop.
+                    self.robot.stop_l(decel, false)?;
+                    return Err(e);
+                }
+            };
             if on_poll(&pose, &wrench) == PollAction::Stop {
                 self.robot.stop_l(decel, false)?;
                 break;
@@ -428,7 +496,7 @@ impl UrCell {
         let limit = self.cfg.motion.travel_force_limit_n;
         let speed = self.cfg.motion.travel_speed_mm_s * 1e-3;
         let st = self.fresh_state()?;
-        let before = self.wrench_in_sensor(&st);
+        let before = self.reading(&st)?;
         let mut hit = None;
         let mut guard = |_: &Pose, w: &Wrench| {
             let df = (w.force_n - before.force_n).norm();
@@ -485,7 +553,7 @@ impl Cell for UrCell {
 
     fn read_wrench(&mut self) -> Result<Wrench, UrError> {
         let st = self.fresh_state()?;
-        Ok(self.wrench_in_sensor(&st))
+        self.reading(&st)
     }
 
     fn capture(&mut self) -> Result<Option<GrayImage>, UrError> {

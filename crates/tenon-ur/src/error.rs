@@ -129,6 +129,10 @@ pub enum UrError {
     /// A bad cell file.
     #[error("cell file: {0}")]
     Config(String),
+    /// The external F/T sensor failed: a stale or missing sample, a lost stream. Guarded
+    /// motion stops on it.
+    #[error("F/T sensor: {0}")]
+    Ft(#[from] tenon_ft::FtError),
     /// The stream from the robot stopped.
     #[error("the connection to {0} was closed")]
     Closed(String),
