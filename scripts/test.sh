@@ -2,7 +2,7 @@
 # The project's test command: formatting, lints and the whole test suite.
 # Installs what it needs: the Rust toolchain (rustup, rustfmt, clippy) if missing, and a Python
 # venv with the peer tools the tests check against (TensorBoard reads our event files; the
-# unmodified ur_rtde library drives the UR emulator; minimalmodbus reads the FT 300 emulator).
+# unmodified ur_rtde library drives the UR emulator; minimalmodbus reads the FT 300 emulator, netft the Net F/T one).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! command -v cargo >/dev/null 2>&1 && [ -x "$HOME/.cargo/bin/cargo" ]; then
@@ -20,7 +20,7 @@ fi
 if [ ! -x .venv-peers/bin/python ]; then
   python3 -m venv .venv-peers
 fi
-.venv-peers/bin/pip install --quiet --disable-pip-version-check tensorboard==2.22.0 ur-rtde==1.6.5 minimalmodbus==2.1.1 pyserial==3.5
+.venv-peers/bin/pip install --quiet --disable-pip-version-check tensorboard==2.22.0 ur-rtde==1.6.5 minimalmodbus==2.1.1 pyserial==3.5 netft==2.0.1
 export TENON_PEER_PYTHON="$PWD/.venv-peers/bin/python"
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets -- -D warnings

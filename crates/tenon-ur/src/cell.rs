@@ -22,7 +22,7 @@ use tenon_task::cell::{Cell, PollAction, Randomization};
 use tenon_task::env::{EnvConfig, TaskGeometry};
 use tenon_task::motion::ActionGeometry;
 
-use tenon_ft::{Ft300, Ft300Config, FtSource};
+use tenon_ft::{CalibrationSource, Ft300, Ft300Config, FtSource, NetFt, NetFtConfig};
 
 use crate::error::UrError;
 use crate::robot::{RobotState, UrConfig, UrRobot};
@@ -123,6 +123,8 @@ pub enum FtKind {
     Ur,
     /// A Robotiq FT 300 on a serial port (`device`).
     Ft300,
+    /// An ATI Net F/T at an address (`device`), over UDP RDT.
+    Netft,
 }
 
 /// `[ft]`.
@@ -134,8 +136,16 @@ pub struct FtSection {
     /// Pose of the sensor frame the TCS thresholds are written for, in the TCP frame.
     /// Default the simulator's (60 mm up the tool).
     pub tcp_from_sensor: PoseConfig,
-    /// The sensor's device: for `ft300` its serial port (e.g. `/dev/ttyUSB0`).
+    /// The sensor's device: for `ft300` its serial port (e.g. `/dev/ttyUSB0`), for `netft` the
+    /// box's address (e.g. `192.168.1.1`).
     pub device: Option<String>,
+    /// `netft`: the RDT port. Default 49152.
+    pub rdt_port: u16,
+    /// `netft`: the port of the box's web server, which serves the calibration
+    /// (`/netftapi2.xml`). Default 80.
+    pub http_port: u16,
+    /// `netft`: read the calibration from this saved copy of `netftapi2.xml` instead.
+    pub calibration_file: Option<std::path::PathBuf>,
     /// Oldest acceptable sample from an external sensor, ms; older is a fault that stops the
     /// motion. Default 20 (two FT 300 periods).
     pub max_age_ms: f64,
@@ -147,6 +157,9 @@ impl Default for FtSection {
             kind: FtKind::Ur,
             tcp_from_sensor: tenon_sim::FtSensorConfig::default().tcp_from_sensor,
             device: None,
+            rdt_port: 49152,
+            http_port: 80,
+            calibration_file: None,
             max_age_ms: 20.0,
         }
     }
@@ -238,10 +251,17 @@ impl UrCellConfig {
         positive("motion.travel_force_limit_n", m.travel_force_limit_n)?;
         positive("task.tcp_to_peg_bottom_mm", self.task.tcp_to_peg_bottom_mm)?;
         positive("ft.max_age_ms", self.ft.max_age_ms)?;
-        if self.ft.kind == FtKind::Ft300 && self.ft.device.as_deref().is_none_or(str::is_empty) {
+        let no_device = self.ft.device.as_deref().is_none_or(str::is_empty);
+        if self.ft.kind == FtKind::Ft300 && no_device {
             return Err(UrError::Config(
                 "ft.kind = \"ft300\" needs ft.device, the sensor's serial port (e.g. \
                  \"/dev/ttyUSB0\")"
+                    .into(),
+            ));
+        }
+        if self.ft.kind == FtKind::Netft && no_device {
+            return Err(UrError::Config(
+                "ft.kind = \"netft\" needs ft.device, the box's address (e.g. \"192.168.1.1\")"
                     .into(),
             ));
         }
@@ -342,6 +362,20 @@ pub fn open_ft(cfg: &FtSection) -> Result<Option<Box<dyn FtSource + Send>>, UrEr
                     ..Ft300Config::default()
                 },
             )?;
+            tracing::info!("{}", ft.describe());
+            Ok(Some(Box::new(ft)))
+        }
+        FtKind::Netft => {
+            let mut c = NetFtConfig::new(cfg.device.as_deref().unwrap_or_default());
+            c.rdt_port = cfg.rdt_port;
+            c.calibration = match &cfg.calibration_file {
+                Some(p) => CalibrationSource::File(p.clone()),
+                None => CalibrationSource::Http {
+                    port: cfg.http_port,
+                },
+            };
+            c.max_age = Some(max_age);
+            let ft = NetFt::open(&c)?;
             tracing::info!("{}", ft.describe());
             Ok(Some(Box::new(ft)))
         }

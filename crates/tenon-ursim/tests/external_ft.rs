@@ -102,3 +102,33 @@ fn a_missing_sensor_device_fails_before_the_robot_moves() {
     cfg.ft.device = None;
     assert!(matches!(UrCell::connect(&cfg), Err(UrError::Config(_))));
 }
+
+#[test]
+fn the_cell_reads_a_net_ft_too() {
+    let sim = UrSim::start(&UrSimConfig {
+        rtde_port: 0,
+        dashboard_port: 0,
+        script_port: 0,
+        ..Default::default()
+    })
+    .unwrap();
+    let ft = tenon_ft::NetFtEmulator::start(&tenon_ft::NetFtEmulatorConfig {
+        rdt_port: 0,
+        ..Default::default()
+    })
+    .unwrap();
+    ft.set_wrench([0.0, 1.0, -4.0, 0.0, 0.0, 0.0]);
+    let mut cfg = sim.cell_config();
+    cfg.ft.kind = FtKind::Netft;
+    cfg.ft.device = Some("127.0.0.1".into());
+    cfg.ft.rdt_port = ft.rdt_addr().port();
+    cfg.ft.http_port = ft.http_addr().port();
+    cfg.ft.max_age_ms = 40.0;
+    let mut cell = UrCell::connect(&cfg).unwrap();
+    std::thread::sleep(Duration::from_millis(20));
+    let w = cell.read_wrench().unwrap();
+    assert!(
+        (w.force_n.z + 4.0).abs() < 1e-6 && (w.force_n.y - 1.0).abs() < 1e-6,
+        "{w:?}"
+    );
+}
