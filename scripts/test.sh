@@ -16,6 +16,14 @@ fi
 if command -v rustup >/dev/null 2>&1; then
   rustup component add rustfmt clippy >/dev/null 2>&1 || true
 fi
+# libclang for the V4L2 camera bindings (the `v4l` feature, which CI builds and tests).
+if ! dpkg -s libclang-dev >/dev/null 2>&1; then
+  SUDO=""
+  if [ "$(id -u)" != 0 ]; then SUDO="sudo"; fi
+  $SUDO apt-get install -y -q libclang-dev >/dev/null || {
+    $SUDO apt-get update -q >/dev/null && $SUDO apt-get install -y -q libclang-dev >/dev/null
+  }
+fi
 # Peer tools, pinned, in a venv of the project's own.
 if [ ! -x .venv-peers/bin/python ]; then
   python3 -m venv .venv-peers
@@ -24,5 +32,7 @@ fi
 export TENON_PEER_PYTHON="$PWD/.venv-peers/bin/python"
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets -- -D warnings
+cargo clippy -p tenon-cli -p tenon-camera --features tenon-cli/v4l,tenon-camera/v4l --all-targets -- -D warnings
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
 cargo test --workspace
+cargo test -p tenon-camera --features v4l

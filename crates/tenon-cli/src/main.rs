@@ -68,6 +68,9 @@ enum Command {
     /// Read the cell's external F/T sensor live, with the measured rate and the dropped and
     /// damaged samples: the first check after wiring a sensor.
     FtCheck(ur::FtCheckArgs),
+    /// Grab a frame from the cell's camera: the full frame with the region of interest drawn,
+    /// and the agent's 100x100 view, to choose and check `camera.roi_px`.
+    CameraCheck(ur::CameraCheckArgs),
 }
 
 /// What `tenon eval` runs.
@@ -168,6 +171,28 @@ enum ProtocolArg {
     Paper,
 }
 
+/// A grayscale frame as RGB with the region of interest's quad drawn in red.
+pub(crate) fn frame_with_roi(
+    full: &tenon_sim::camera::GrayImage,
+    quad: Option<&[[f64; 2]; 4]>,
+) -> Vec<u8> {
+    let mut rgb: Vec<u8> = full.pixels.iter().flat_map(|p| [*p, *p, *p]).collect();
+    let Some(quad) = quad else { return rgb };
+    for k in 0..4 {
+        let (a, b) = (quad[k], quad[(k + 1) % 4]);
+        let steps = ((b[0] - a[0]).abs().max((b[1] - a[1]).abs()).ceil() as usize).max(1);
+        for s in 0..=steps {
+            let t = s as f64 / steps as f64;
+            let (px, py) = (a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t);
+            if px >= 0.0 && py >= 0.0 && (px as usize) < full.width && (py as usize) < full.height {
+                let i = 3 * (py as usize * full.width + px as usize);
+                rgb[i..i + 3].copy_from_slice(&[255, 40, 40]);
+            }
+        }
+    }
+    rgb
+}
+
 fn render(args: &RenderArgs) -> Result<()> {
     use tenon_core::{Pose, UnitQuaternion, Vector3};
     use tenon_sim::camera::{Camera, CameraConfig};
@@ -191,20 +216,7 @@ fn render(args: &RenderArgs) -> Result<()> {
     )
     .with_context(|| format!("writing {}", args.out.display()))?;
     let full = cam.render_full(&sim);
-    let mut rgb: Vec<u8> = full.pixels.iter().flat_map(|p| [*p, *p, *p]).collect();
-    let quad = cam.roi_px();
-    for k in 0..4 {
-        let (a, b) = (quad[k], quad[(k + 1) % 4]);
-        let steps = ((b[0] - a[0]).abs().max((b[1] - a[1]).abs()).ceil() as usize).max(1);
-        for s in 0..=steps {
-            let t = s as f64 / steps as f64;
-            let (px, py) = (a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t);
-            if px >= 0.0 && py >= 0.0 && (px as usize) < full.width && (py as usize) < full.height {
-                let i = 3 * (py as usize * full.width + px as usize);
-                rgb[i..i + 3].copy_from_slice(&[255, 40, 40]);
-            }
-        }
-    }
+    let rgb = frame_with_roi(&full, Some(&cam.roi_px()));
     let stem = args
         .out
         .file_stem()
@@ -527,6 +539,7 @@ fn main() -> ExitCode {
         Command::Ursim(args) => ur::ursim(args),
         Command::Run(args) => ur::run(args),
         Command::FtCheck(args) => ur::ft_check(args),
+        Command::CameraCheck(args) => ur::camera_check(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

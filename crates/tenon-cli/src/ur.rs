@@ -338,3 +338,73 @@ pub fn ft_check(args: &FtCheckArgs) -> Result<()> {
     }
     Ok(())
 }
+
+/// What `tenon camera-check` grabs.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CameraCheckArgs {
+    /// The cell file whose `[camera]` section names the camera.
+    #[arg(long)]
+    cell: PathBuf,
+    /// Output PNG of the full frame with the ROI drawn; the agent's view goes beside it as
+    /// `<stem>-roi.png` when the cell file has `roi_px`.
+    #[arg(long, default_value = "camera-check.png")]
+    out: PathBuf,
+}
+
+/// Writes one frame of the cell's camera, with its ROI, and the agent's view.
+pub fn camera_check(args: &CameraCheckArgs) -> Result<()> {
+    // Parsed without the full check: choosing roi_px is what this command is for.
+    let text = std::fs::read_to_string(&args.cell)
+        .with_context(|| format!("reading {}", args.cell.display()))?;
+    let cfg: UrCellConfig =
+        toml_from_str(&text).with_context(|| format!("in {}", args.cell.display()))?;
+    let Some(mut source) = tenon_ur::cell::open_frame_source(&cfg.camera)? else {
+        bail!("the cell's [camera] kind is not a real camera (v4l or files)");
+    };
+    println!("{}", source.describe());
+    let frame = source.next_frame().context("grabbing a frame")?;
+    let full = &frame.image;
+    let quad = cfg.camera.roi_px;
+    if let Some(q) = &quad {
+        tenon_sim::roi::check_quad(q).context("camera.roi_px")?;
+    }
+    let rgb = crate::frame_with_roi(full, quad.as_ref());
+    std::fs::write(
+        &args.out,
+        tenon_sim::png::encode(full.width, full.height, 3, &rgb),
+    )
+    .with_context(|| format!("writing {}", args.out.display()))?;
+    println!(
+        "wrote {} ({}x{} frame)",
+        args.out.display(),
+        full.width,
+        full.height
+    );
+    if let Some(q) = quad {
+        let view = tenon_sim::roi::crop(full, &q)?;
+        let stem = args.out.file_stem().map_or_else(
+            || "camera-check".into(),
+            |s| s.to_string_lossy().into_owned(),
+        );
+        let path = args.out.with_file_name(format!("{stem}-roi.png"));
+        std::fs::write(
+            &path,
+            tenon_sim::png::encode(view.width, view.height, 1, &view.pixels),
+        )
+        .with_context(|| format!("writing {}", path.display()))?;
+        println!(
+            "wrote {} (the agent's 100x100 view; {} black pixels)",
+            path.display(),
+            view.black_pixels()
+        );
+    } else {
+        println!(
+            "no camera.roi_px yet: pick the four corners on this frame, clockwise from top left"
+        );
+    }
+    Ok(())
+}
+
+fn toml_from_str(text: &str) -> Result<UrCellConfig> {
+    Ok(toml::from_str(text)?)
+}

@@ -120,3 +120,53 @@ fn ft_check_reads_an_ft300_live() {
     assert!((50..=130).contains(&n), "{last}");
     assert!(last.contains("0 damaged"), "{last}");
 }
+
+#[test]
+fn camera_check_writes_the_frame_and_the_agents_view() {
+    let frame = std::env::temp_dir().join(format!("tenon-ur-cli-{}-frame.png", std::process::id()));
+    std::fs::write(&frame, tenon_sim::png::encode(64, 48, 1, &[90u8; 64 * 48])).unwrap();
+    let out = std::env::temp_dir().join(format!("tenon-ur-cli-{}-check.png", std::process::id()));
+    // No ROI yet: the full frame only, and a hint.
+    let cell = write(
+        "cam-no-roi.toml",
+        &format!(
+            "[camera]\nkind = \"files\"\npath = \"{}\"\n",
+            frame.display()
+        ),
+    );
+    let o = tenon()
+        .args(["camera-check", "--cell"])
+        .arg(&cell)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(stdout.contains("no camera.roi_px yet"), "{stdout}");
+    assert!(std::fs::read(&out).unwrap().starts_with(b"\x89PNG"));
+    let cell = write(
+        "cam-roi.toml",
+        &format!(
+            "[camera]\nkind = \"files\"\npath = \"{}\"\nroi_px = [[8, 4], [56, 4], [56, 44], [8, 44]]\n",
+            frame.display()
+        ),
+    );
+    let o = tenon()
+        .args(["camera-check", "--cell"])
+        .arg(&cell)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let roi = out.with_file_name(format!(
+        "{}-roi.png",
+        out.file_stem().unwrap().to_string_lossy()
+    ));
+    assert!(std::fs::read(&roi).unwrap().starts_with(b"\x89PNG"));
+}

@@ -324,6 +324,7 @@ impl Camera {
                 if !q.iter().flatten().all(|v| v.is_finite()) {
                     return Err(bad("roi_px", f64::NAN));
                 }
+                crate::roi::check_quad(&q)?;
                 q
             }
             None => cam.default_roi(sim)?,
@@ -403,18 +404,9 @@ impl Camera {
     }
 
     /// The full frame's pixel position of ROI output pixel `(i, j)` (bilinear in the quad).
+    /// The same mapping a real frame's crop uses ([`crate::roi`]).
     fn roi_point(&self, i: usize, j: usize) -> [f64; 2] {
-        let (u, v) = (
-            (i as f64 + 0.5) / ROI_SIZE as f64,
-            (j as f64 + 0.5) / ROI_SIZE as f64,
-        );
-        let [a, b, c, d] = self.roi_px;
-        let top = [a[0] + (b[0] - a[0]) * u, a[1] + (b[1] - a[1]) * u];
-        let bottom = [d[0] + (c[0] - d[0]) * u, d[1] + (c[1] - d[1]) * u];
-        [
-            top[0] + (bottom[0] - top[0]) * v,
-            top[1] + (bottom[1] - top[1]) * v,
-        ]
+        crate::roi::pixel_centre(&self.roi_px, i, j, ROI_SIZE)
     }
 
     /// The agent's 100x100 image of the simulator's current state.

@@ -14,6 +14,7 @@ pub mod config;
 pub mod error;
 pub mod features;
 pub mod png;
+pub mod roi;
 pub mod scenario;
 pub mod sensor;
 pub mod shapes;

@@ -22,6 +22,7 @@ use tenon_task::cell::{Cell, PollAction, Randomization};
 use tenon_task::env::{EnvConfig, TaskGeometry};
 use tenon_task::motion::ActionGeometry;
 
+use tenon_camera::{DirSource, FileSource, FrameSource, RoiCamera};
 use tenon_ft::{CalibrationSource, Ft300, Ft300Config, FtSource, NetFt, NetFtConfig};
 
 use crate::error::UrError;
@@ -173,6 +174,10 @@ pub enum CameraKind {
     None,
     /// The simulator's renderer, at the TCP pose the robot reports: for the emulator.
     Sim,
+    /// A V4L2 device (`device`), in a build with the `v4l` feature.
+    V4l,
+    /// An image file, or a folder of them in name order (`path`): a fixed scene, a recording.
+    Files,
 }
 
 /// `[camera]`.
@@ -186,6 +191,18 @@ pub struct CameraSection {
     pub sim_config: Option<std::path::PathBuf>,
     /// For `sim`: seed of the renderer's noise. Default 0.
     pub seed: u64,
+    /// For `v4l`: the device, e.g. `/dev/video0`.
+    pub device: Option<String>,
+    /// For `v4l`: the frame size asked for, pixels. Default `[640, 480]`.
+    pub resolution_px: [u32; 2],
+    /// For `files`: an image (`.png`, `.pgm`, `.ppm`) or a folder of them.
+    pub path: Option<std::path::PathBuf>,
+    /// For `files` with a folder: start over after the last image. Default false (the run
+    /// ends with an error when the recording does).
+    pub loop_frames: bool,
+    /// For `v4l` and `files`: the four corners of the region of interest in the full frame,
+    /// clockwise from top left, pixels; the agent sees this quad resampled to 100x100.
+    pub roi_px: Option<[[f64; 2]; 4]>,
 }
 
 impl Default for CameraSection {
@@ -194,8 +211,70 @@ impl Default for CameraSection {
             kind: CameraKind::None,
             sim_config: None,
             seed: 0,
+            device: None,
+            resolution_px: [640, 480],
+            path: None,
+            loop_frames: false,
+            roi_px: None,
         }
     }
+}
+
+/// Opens the frame source of `cfg` (`v4l` or `files`), uncropped; `None` for the other kinds.
+pub fn open_frame_source(
+    cfg: &CameraSection,
+) -> Result<Option<Box<dyn FrameSource + Send>>, UrError> {
+    Ok(Some(match cfg.kind {
+        CameraKind::None | CameraKind::Sim => return Ok(None),
+        CameraKind::Files => {
+            let path = cfg.path.as_ref().ok_or_else(|| {
+                UrError::Config("camera.kind = \"files\" needs camera.path".into())
+            })?;
+            if path.is_dir() {
+                Box::new(DirSource::open(path, cfg.loop_frames)?)
+            } else {
+                Box::new(FileSource::open(path)?)
+            }
+        }
+        CameraKind::V4l => open_v4l(cfg)?,
+    }))
+}
+
+/// Opens the real camera of `cfg` (`v4l` or `files`) with its region of interest; `None` for
+/// the other kinds.
+pub fn open_camera(cfg: &CameraSection) -> Result<Option<RoiCamera>, UrError> {
+    let Some(source) = open_frame_source(cfg)? else {
+        return Ok(None);
+    };
+    let roi = cfg.roi_px.ok_or_else(|| {
+        UrError::Config(
+            "camera.roi_px is required for a real camera: the four corners of the region of \
+             interest in the full frame (`tenon camera-check` writes a frame to choose them)"
+                .into(),
+        )
+    })?;
+    Ok(Some(RoiCamera::new(source, roi)?))
+}
+
+#[cfg(feature = "v4l")]
+fn open_v4l(cfg: &CameraSection) -> Result<Box<dyn FrameSource + Send>, UrError> {
+    let device = cfg
+        .device
+        .as_deref()
+        .ok_or_else(|| UrError::Config("camera.kind = \"v4l\" needs camera.device".into()))?;
+    let [w, h] = cfg.resolution_px;
+    Ok(Box::new(tenon_camera::v4l_source::V4lSource::open(
+        device, w, h,
+    )?))
+}
+
+#[cfg(not(feature = "v4l"))]
+fn open_v4l(_cfg: &CameraSection) -> Result<Box<dyn FrameSource + Send>, UrError> {
+    Err(UrError::Config(
+        "camera.kind = \"v4l\": this tenon was built without V4L2 support; build it with \
+         `--features v4l` (needs libclang-dev)"
+            .into(),
+    ))
 }
 
 /// A cell file (TOML).
@@ -287,6 +366,31 @@ impl UrCellConfig {
             .tcp_from_sensor
             .to_pose()
             .map_err(|e| UrError::Config(format!("ft.tcp_from_sensor: {e}")))?;
+        let cam = &self.camera;
+        if matches!(cam.kind, CameraKind::V4l | CameraKind::Files) {
+            match &cam.roi_px {
+                Some(q) => tenon_sim::roi::check_quad(q)
+                    .map_err(|e| UrError::Config(format!("camera.roi_px: {e}")))?,
+                None => {
+                    return Err(UrError::Config(
+                        "camera.roi_px is required for a v4l or files camera: the four corners \
+                         of the region of interest in the full frame, clockwise from top left \
+                         (`tenon camera-check` writes a frame to choose them)"
+                            .into(),
+                    ));
+                }
+            }
+        }
+        if cam.kind == CameraKind::Files && cam.path.is_none() {
+            return Err(UrError::Config(
+                "camera.kind = \"files\" needs camera.path".into(),
+            ));
+        }
+        if cam.kind == CameraKind::V4l && cam.device.as_deref().is_none_or(str::is_empty) {
+            return Err(UrError::Config(
+                "camera.kind = \"v4l\" needs camera.device, e.g. \"/dev/video0\"".into(),
+            ));
+        }
         self.env
             .validate()
             .map_err(|e| UrError::Config(format!("env: {e}")))?;
@@ -334,6 +438,8 @@ pub struct UrCell {
     cfg: UrCellConfig,
     sensor_from_tcp: Pose,
     camera: Option<SimCamera>,
+    /// A real camera (V4L2 or files) with its region of interest.
+    real_camera: Option<RoiCamera>,
     /// An external F/T sensor; `None` reads the UR's own.
     ft: Option<Box<dyn FtSource + Send>>,
     last: RobotState,
@@ -387,11 +493,12 @@ impl UrCell {
     pub fn connect(cfg: &UrCellConfig) -> Result<Self, UrError> {
         cfg.validate()?;
         let camera = match cfg.camera.kind {
-            CameraKind::None => None,
+            CameraKind::None | CameraKind::V4l | CameraKind::Files => None,
             CameraKind::Sim => Some(Self::sim_camera(cfg)?),
         };
-        // The sensor first: a missing device should fail before the robot is touched.
+        // The sensors first: a missing device should fail before the robot is touched.
         let ft = open_ft(&cfg.ft)?;
+        let real_camera = open_camera(&cfg.camera)?;
         let mut robot = UrRobot::connect(&cfg.ur_config())?;
         let last = robot.state()?;
         let tcp_from_sensor = cfg
@@ -404,6 +511,7 @@ impl UrCell {
             cfg: cfg.clone(),
             sensor_from_tcp: tcp_from_sensor.inverse(),
             camera,
+            real_camera,
             ft,
             last,
         })
@@ -591,6 +699,9 @@ impl Cell for UrCell {
     }
 
     fn capture(&mut self) -> Result<Option<GrayImage>, UrError> {
+        if let Some(cam) = self.real_camera.as_mut() {
+            return Ok(Some(cam.capture()?));
+        }
         let pose = self.last.base_from_tcp();
         let Some(cam) = self.camera.as_mut() else {
             return Ok(None);

@@ -133,6 +133,9 @@ pub enum UrError {
     /// motion stops on it.
     #[error("F/T sensor: {0}")]
     Ft(#[from] tenon_ft::FtError),
+    /// The camera failed: a missing device, a bad frame, a recording that ended.
+    #[error("camera: {0}")]
+    Camera(#[from] tenon_camera::CameraError),
     /// The stream from the robot stopped.
     #[error("the connection to {0} was closed")]
     Closed(String),

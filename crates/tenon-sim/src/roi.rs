@@ -1,0 +1,206 @@
+//! The agent's region of interest, shared by the simulator's camera and real frame sources
+//! (`tenon-camera`): four corners in the full frame, clockwise from top left, mapped
+//! bilinearly onto the 100x100 output; and the grayscale conversion of colour frames.
+//!
+//! The simulator casts one ray through [`pixel_centre`] of every output pixel; a real frame is
+//! sampled there by [`crop`], averaging `s x s` bilinear samples over each output pixel's
+//! footprint so that a large ROI does not alias. Both go through the same corner mapping, so a
+//! real frame and a simulated one frame the same part of the scene.
+
+use crate::camera::{GrayImage, ROI_SIZE};
+use crate::error::SimError;
+
+/// The full-frame position of `(u, v)` in `[0, 1]^2` of the quad `[a, b, c, d]`
+/// (top left, top right, bottom right, bottom left), pixels.
+pub fn quad_point(quad: &[[f64; 2]; 4], u: f64, v: f64) -> [f64; 2] {
+    let [a, b, c, d] = *quad;
+    let top = [a[0] + (b[0] - a[0]) * u, a[1] + (b[1] - a[1]) * u];
+    let bottom = [d[0] + (c[0] - d[0]) * u, d[1] + (c[1] - d[1]) * u];
+    [
+        top[0] + (bottom[0] - top[0]) * v,
+        top[1] + (bottom[1] - top[1]) * v,
+    ]
+}
+
+/// The full-frame position of the centre of output pixel `(i, j)` of an `n x n` crop.
+pub fn pixel_centre(quad: &[[f64; 2]; 4], i: usize, j: usize, n: usize) -> [f64; 2] {
+    quad_point(
+        quad,
+        (i as f64 + 0.5) / n as f64,
+        (j as f64 + 0.5) / n as f64,
+    )
+}
+
+/// Checks four corners: finite, and a quad of nonzero area whose corners go around one way
+/// (a twisted "bow tie" would flip part of the image).
+pub fn check_quad(quad: &[[f64; 2]; 4]) -> Result<(), SimError> {
+    let bad = |reason: &str| SimError::Config {
+        field: "camera.roi_px".into(),
+        value: f64::NAN,
+        reason: reason.into(),
+    };
+    if !quad.iter().flatten().all(|v| v.is_finite()) {
+        return Err(bad("corners must be finite"));
+    }
+    let cross = |k: usize| {
+        let (p, q, r) = (quad[k], quad[(k + 1) % 4], quad[(k + 2) % 4]);
+        (q[0] - p[0]) * (r[1] - q[1]) - (q[1] - p[1]) * (r[0] - q[0])
+    };
+    let c: Vec<f64> = (0..4).map(cross).collect();
+    if !(c.iter().all(|v| *v > 0.0) || c.iter().all(|v| *v < 0.0)) {
+        return Err(bad(
+            "the four corners must form a convex quad, clockwise from top left",
+        ));
+    }
+    Ok(())
+}
+
+/// BT.601 luma of an 8-bit RGB pixel, rounded.
+pub fn luma(r: u8, g: u8, b: u8) -> u8 {
+    // 0.299 R + 0.587 G + 0.114 B in fixed point (weights sum to 1000).
+    let y = 299 * u32::from(r) + 587 * u32::from(g) + 114 * u32::from(b);
+    ((y + 500) / 1000) as u8
+}
+
+fn bilinear(frame: &GrayImage, x: f64, y: f64) -> f64 {
+    // Pixel centres at integer + 0.5; clamp to the frame's edge.
+    let w = frame.width as f64;
+    let h = frame.height as f64;
+    let fx = (x - 0.5).clamp(0.0, w - 1.0);
+    let fy = (y - 0.5).clamp(0.0, h - 1.0);
+    let (x0, y0) = (fx.floor() as usize, fy.floor() as usize);
+    let (x1, y1) = (
+        (x0 + 1).min(frame.width - 1),
+        (y0 + 1).min(frame.height - 1),
+    );
+    let (tx, ty) = (fx - x0 as f64, fy - y0 as f64);
+    let p = |x: usize, y: usize| f64::from(frame.pixels[y * frame.width + x]);
+    let top = p(x0, y0) * (1.0 - tx) + p(x1, y0) * tx;
+    let bottom = p(x0, y1) * (1.0 - tx) + p(x1, y1) * tx;
+    top * (1.0 - ty) + bottom * ty
+}
+
+/// The 100x100 crop of a full grayscale frame: each output pixel averages `s x s` bilinear
+/// samples over its footprint, `s` the footprint's size in frame pixels (1 to 8).
+pub fn crop(frame: &GrayImage, quad: &[[f64; 2]; 4]) -> Result<GrayImage, SimError> {
+    check_quad(quad)?;
+    if frame.width == 0 || frame.height == 0 || frame.pixels.len() != frame.width * frame.height {
+        return Err(SimError::Config {
+            field: "frame".into(),
+            value: frame.pixels.len() as f64,
+            reason: format!(
+                "a {}x{} frame needs {} pixels",
+                frame.width,
+                frame.height,
+                frame.width * frame.height
+            ),
+        });
+    }
+    let n = ROI_SIZE;
+    let side = |p: [f64; 2], q: [f64; 2]| (p[0] - q[0]).hypot(p[1] - q[1]);
+    let footprint = [
+        side(quad[0], quad[1]),
+        side(quad[1], quad[2]),
+        side(quad[2], quad[3]),
+        side(quad[3], quad[0]),
+    ]
+    .into_iter()
+    .fold(0.0, f64::max)
+        / n as f64;
+    let s = footprint.ceil().clamp(1.0, 8.0) as usize;
+    let mut pixels = Vec::with_capacity(n * n);
+    for j in 0..n {
+        for i in 0..n {
+            let mut sum = 0.0;
+            for b in 0..s {
+                for a in 0..s {
+                    let u = (i as f64 + (a as f64 + 0.5) / s as f64) / n as f64;
+                    let v = (j as f64 + (b as f64 + 0.5) / s as f64) / n as f64;
+                    let [x, y] = quad_point(quad, u, v);
+                    sum += bilinear(frame, x, y);
+                }
+            }
+            pixels.push((sum / (s * s) as f64).round().clamp(0.0, 255.0) as u8);
+        }
+    }
+    Ok(GrayImage {
+        width: n,
+        height: n,
+        pixels,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gradient(w: usize, h: usize) -> GrayImage {
+        GrayImage {
+            width: w,
+            height: h,
+            pixels: (0..w * h)
+                .map(|k| ((k % w) * 255 / (w - 1)) as u8)
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn the_whole_frame_as_roi_resamples_it() {
+        let f = gradient(200, 200);
+        let q = [[0.0, 0.0], [200.0, 0.0], [200.0, 200.0], [0.0, 200.0]];
+        let c = crop(&f, &q).unwrap();
+        assert_eq!((c.width, c.height), (100, 100));
+        // Left edge dark, right edge bright, monotone along a row.
+        assert!(c.pixels[0] < 5 && c.pixels[99] > 250);
+        assert!(c.pixels[..100].windows(2).all(|w| w[0] <= w[1]));
+    }
+
+    #[test]
+    fn a_rotated_roi_turns_the_image() {
+        // The ROI's top edge runs down the frame's right side: the gradient turns 90 degrees.
+        let f = gradient(100, 100);
+        let q = [[100.0, 0.0], [100.0, 100.0], [0.0, 100.0], [0.0, 0.0]];
+        let c = crop(&f, &q).unwrap();
+        // Along the output's first column (v varies) x goes from 100 to 0.
+        assert!(
+            c.pixels[0] > 250 && c.pixels[99 * 100] < 5,
+            "{} {}",
+            c.pixels[0],
+            c.pixels[9900]
+        );
+        // Along its first row x stays at the right edge.
+        assert!(c.pixels[..100].iter().all(|p| *p > 245));
+    }
+
+    #[test]
+    fn bad_quads_and_frames_are_refused() {
+        let f = gradient(10, 10);
+        let twisted = [[0.0, 0.0], [10.0, 10.0], [10.0, 0.0], [0.0, 10.0]];
+        assert!(crop(&f, &twisted).is_err());
+        let flat = [[0.0, 0.0], [5.0, 0.0], [10.0, 0.0], [1.0, 0.0]];
+        assert!(crop(&f, &flat).is_err());
+        let nan = [[f64::NAN, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]];
+        assert!(crop(&f, &nan).is_err());
+        let short = GrayImage {
+            width: 10,
+            height: 10,
+            pixels: vec![0; 99],
+        };
+        assert!(
+            crop(
+                &short,
+                &[[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]]
+            )
+            .is_err()
+        );
+    }
+
+    #[test]
+    fn luma_weights() {
+        assert_eq!(luma(255, 255, 255), 255);
+        assert_eq!(luma(0, 0, 0), 0);
+        assert_eq!(luma(255, 0, 0), 76);
+        assert_eq!(luma(0, 255, 0), 150);
+        assert_eq!(luma(0, 0, 255), 29);
+    }
+}

@@ -1,0 +1,76 @@
+//! The UR cell with a real camera source: a folder of frames stands in for a camera, cropped by
+//! the shared region-of-interest code; and the errors a user meets when configuring one.
+#![allow(clippy::unwrap_used)]
+
+use tenon_task::cell::Cell;
+use tenon_ur::UrError;
+use tenon_ur::cell::{CameraKind, UrCell};
+use tenon_ursim::{UrSim, UrSimConfig};
+
+fn emulator() -> UrSim {
+    UrSim::start(&UrSimConfig {
+        rtde_port: 0,
+        dashboard_port: 0,
+        script_port: 0,
+        ..Default::default()
+    })
+    .unwrap()
+}
+
+#[test]
+fn a_folder_of_frames_is_the_cells_camera() {
+    let sim = emulator();
+    let d = std::env::temp_dir().join(format!("tenon-cell-cam-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    // Two 64x48 frames: dark, then bright.
+    for (name, v) in [("000.png", 10u8), ("001.png", 200u8)] {
+        std::fs::write(
+            d.join(name),
+            tenon_sim::png::encode(64, 48, 1, &[v; 64 * 48]),
+        )
+        .unwrap();
+    }
+    let mut cfg = sim.cell_config();
+    cfg.camera.kind = CameraKind::Files;
+    cfg.camera.path = Some(d.clone());
+    cfg.camera.roi_px = Some([[8.0, 4.0], [56.0, 4.0], [56.0, 44.0], [8.0, 44.0]]);
+    cfg.validate().unwrap();
+    let mut cell = UrCell::connect(&cfg).unwrap();
+    let a = cell.capture().unwrap().unwrap();
+    assert_eq!((a.width, a.height), (100, 100));
+    assert!(a.pixels.iter().all(|p| *p == 10));
+    let b = cell.capture().unwrap().unwrap();
+    assert!(b.pixels.iter().all(|p| *p == 200));
+    // The recording has ended: an error, not a stale image.
+    assert!(matches!(cell.capture(), Err(UrError::Camera(_))));
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn camera_settings_are_checked_with_clear_errors() {
+    let sim = emulator();
+    let mut cfg = sim.cell_config();
+    cfg.camera.kind = CameraKind::Files;
+    cfg.camera.path = Some("/no/such/frames".into());
+    let err = cfg.validate().unwrap_err().to_string();
+    assert!(err.contains("roi_px"), "{err}");
+    cfg.camera.roi_px = Some([[0.0, 0.0], [10.0, 10.0], [10.0, 0.0], [0.0, 10.0]]);
+    let err = cfg.validate().unwrap_err().to_string();
+    assert!(err.contains("convex"), "{err}");
+    cfg.camera.roi_px = Some([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]]);
+    cfg.validate().unwrap();
+    let err = UrCell::connect(&cfg).unwrap_err().to_string();
+    assert!(err.contains("/no/such/frames"), "{err}");
+    assert_eq!(sim.snapshot().programs_loaded, 0, "failed before the robot");
+    cfg.camera.kind = CameraKind::V4l;
+    let err = cfg.validate().unwrap_err().to_string();
+    assert!(err.contains("camera.device"), "{err}");
+    cfg.camera.device = Some("/dev/tenon-no-video".into());
+    let err = UrCell::connect(&cfg).unwrap_err().to_string();
+    // Without the v4l feature: how to get it; with it: the missing device.
+    assert!(
+        err.contains("--features v4l") || err.contains("/dev/tenon-no-video"),
+        "{err}"
+    );
+}
