@@ -6,7 +6,7 @@
 //! same function.
 //!
 //! - [`files`]: one image file, or a folder of them (a recording).
-//! - [`v4l_source`] (cargo feature `v4l`): a live V4L2 device, YUYV or GREY.
+//! - `v4l_source` (cargo feature `v4l`): a live V4L2 device, YUYV or GREY.
 //! - [`decode`]: PNG and binary PGM/PPM to gray.
 
 pub mod decode;
