@@ -3,26 +3,15 @@
 //! have (CRC errors, lost bytes, a stall).
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
+use common::poll_until;
+
 use std::time::{Duration, Instant};
 
 use tenon_ft::ft300_driver::{Ft300, Ft300Config};
 use tenon_ft::ft300_emu::{Ft300Emulator, Ft300Faults};
 use tenon_ft::{FtError, FtSource};
-
-/// Polls until `cond` holds for a sample, or panics after 2 s.
-fn poll_until(ft: &mut Ft300, cond: impl Fn(&[f64; 6]) -> bool) -> [f64; 6] {
-    let deadline = Instant::now() + Duration::from_secs(2);
-    loop {
-        if let Ok(s) = ft.poll() {
-            let w = s.wrench.to_array();
-            if cond(&w) {
-                return w;
-            }
-        }
-        assert!(Instant::now() < deadline, "no such sample in 2 s");
-        std::thread::sleep(Duration::from_millis(2));
-    }
-}
 
 #[test]
 fn identifies_streams_and_zeroes() {

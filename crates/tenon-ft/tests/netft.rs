@@ -2,7 +2,11 @@
 //! file, the stream, sequence gaps, a status error, a stall, and the box's bias.
 #![allow(clippy::unwrap_used)]
 
-use std::time::{Duration, Instant};
+mod common;
+
+use common::poll_until;
+
+use std::time::Duration;
 
 use tenon_ft::netft_driver::{CalibrationSource, NetFt, NetFtConfig};
 use tenon_ft::netft_emu::{NetFtEmulator, NetFtEmulatorConfig, NetFtFaults};
@@ -25,20 +29,6 @@ fn config(emu: &NetFtEmulator) -> NetFtConfig {
     // Generous for a loaded CI machine.
     c.max_age = Some(Duration::from_millis(30));
     c
-}
-
-fn poll_until(ft: &mut NetFt, cond: impl Fn(&[f64; 6]) -> bool) -> [f64; 6] {
-    let deadline = Instant::now() + Duration::from_secs(2);
-    loop {
-        if let Ok(s) = ft.poll() {
-            let w = s.wrench.to_array();
-            if cond(&w) {
-                return w;
-            }
-        }
-        assert!(Instant::now() < deadline, "no such sample in 2 s");
-        std::thread::sleep(Duration::from_millis(2));
-    }
 }
 
 #[test]
