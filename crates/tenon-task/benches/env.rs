@@ -1,5 +1,6 @@
 //! `cargo bench -p tenon-task`: environment steps per second through the TCS-guarded moves,
-//! single thread. Prints a table. The camera is not rendered yet (it comes with the renderer).
+//! single thread, with the eye-in-hand camera rendering every observation (and AASM's five
+//! views at each reset). Prints a table.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::Instant;
