@@ -213,6 +213,11 @@ pub struct UrConfig {
     pub program_start_timeout: Duration,
     /// How long a non-real-time command may take to finish. Default 300 s (ur_rtde's).
     pub command_timeout: Duration,
+    /// Refuse to start unless the dashboard says the robot is in remote control (a program
+    /// sent to the script port does not run in local mode). `None`, the default: check, as
+    /// ur_rtde does, unless the host is a loopback address (an emulator), and only from
+    /// PolyScope 5.6, which has the query.
+    pub require_remote_control: Option<bool>,
 }
 
 impl UrConfig {
@@ -228,6 +233,7 @@ impl UrConfig {
             timeouts: Timeouts::default(),
             program_start_timeout: Duration::from_secs(5),
             command_timeout: Duration::from_secs(300),
+            require_remote_control: None,
         }
     }
 }
@@ -284,8 +290,21 @@ impl UrRobot {
         let mut rtde = RtdeClient::connect(addr, cfg.timeouts)?;
         rtde.negotiate(2)?;
         let controller_version = rtde.controller_version()?;
-        let dashboard =
-            Dashboard::connect(resolve(&cfg.host, cfg.dashboard_port)?, cfg.timeouts.reply)?;
+        let dashboard_addr = resolve(&cfg.host, cfg.dashboard_port)?;
+        let mut dashboard = Dashboard::connect(dashboard_addr, cfg.timeouts.reply)?;
+        let check_remote = cfg
+            .require_remote_control
+            .unwrap_or(!dashboard_addr.ip().is_loopback());
+        if check_remote {
+            let [major, minor, ..] = dashboard.polyscope_version()?;
+            if (major, minor) >= (5, 6) && !dashboard.is_in_remote_control()? {
+                return Err(UrError::Dashboard(
+                    "the robot is in local control: switch it to remote control on the teach \
+                     pendant (the program tenon uploads does not run in local mode)"
+                        .into(),
+                ));
+            }
+        }
         let offset = if cfg.upper_range_registers { 24 } else { 0 };
         let frequency = cfg.frequency_hz.unwrap_or(if controller_version[0] > 3 {
             500.0

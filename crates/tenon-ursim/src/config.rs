@@ -38,6 +38,8 @@ pub struct UrSimConfig {
     /// A speedL or servoL motion stops when its client has sent nothing for this long, s.
     /// A closed connection stops any motion at once. Default 1.
     pub watchdog_s: f64,
+    /// What the dashboard's `is in remote control` answers. Default true.
+    pub remote_control: bool,
     /// Where the TCP is at power-on, in the hole frame: position (mm) and R-P-Y (deg).
     /// Default 50 mm above the hole's mouth, tool pointing down into it.
     pub start_in_hole: PoseConfig,
@@ -63,6 +65,7 @@ impl Default for UrSimConfig {
             tick_hz: 500.0,
             protective_stop_force_n: 150.0,
             watchdog_s: 1.0,
+            remote_control: true,
             start_in_hole: PoseConfig {
                 position_mm: [0.0, 0.0, 90.0],
                 rpy_deg: [180.0, 0.0, 0.0],

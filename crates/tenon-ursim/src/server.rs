@@ -577,7 +577,7 @@ fn dashboard_reply(line: &str, shared: &Shared, cfg: &UrSimConfig) -> (String, b
             shared.robot().stop_program();
             "Stopped".into()
         }
-        "is in remote control" => "true".into(),
+        "is in remote control" => cfg.remote_control.to_string(),
         "unlock protective stop" => {
             if shared.robot().unlock_protective_stop() {
                 "Protective stop releasing".into()

@@ -258,3 +258,23 @@ fn the_ur_cell_stops_a_guarded_move_within_a_cycle_of_the_poll() {
     let w = cell.read_wrench().unwrap();
     assert!(w.force_n.norm() < 2.0, "{w:?}");
 }
+
+#[test]
+fn a_robot_in_local_control_is_refused_with_the_reason() {
+    let sim = UrSim::start(&UrSimConfig {
+        rtde_port: 0,
+        dashboard_port: 0,
+        script_port: 0,
+        remote_control: false,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut c = sim.ur_config();
+    // Loopback skips the check by default (as ur_rtde does); a real robot's address would not.
+    c.require_remote_control = Some(true);
+    let err = UrRobot::connect(&c).unwrap_err();
+    assert!(err.to_string().contains("remote control"), "{err}");
+    assert_eq!(sim.snapshot().programs_loaded, 0);
+    c.require_remote_control = None;
+    UrRobot::connect(&c).unwrap();
+}
