@@ -280,10 +280,7 @@ pub fn ft_check(args: &FtCheckArgs) -> Result<()> {
         bail!("--seconds must be in (0, 3600]");
     }
     let Some(mut ft) = tenon_ur::cell::open_ft(&cfg.ft).context("opening the F/T sensor")? else {
-        bail!(
-            "the cell's [ft] kind is \"ur\": the UR's own wrench; set kind = \"ft300\" and \
-             device to check an external sensor"
-        );
+        return ur_wrench_check(&cfg, args.seconds);
     };
     println!("{}", ft.describe());
     let period = ft.period();
@@ -407,4 +404,65 @@ pub fn camera_check(args: &CameraCheckArgs) -> Result<()> {
 
 fn toml_from_str(text: &str) -> Result<UrCellConfig> {
     Ok(toml::from_str(text)?)
+}
+
+/// `ft-check` for `[ft] kind = "ur"`: the UR's own `actual_TCP_force`, through a receive-only
+/// RTDE connection (no program is uploaded, nothing moves).
+fn ur_wrench_check(cfg: &UrCellConfig, seconds: f64) -> Result<()> {
+    use std::time::{Duration, Instant};
+    use tenon_ur::client::{RtdeClient, resolve};
+    use tenon_ur::types::Value;
+    let r = &cfg.robot;
+    let addr = resolve(&r.host, r.rtde_port)?;
+    let mut rtde = RtdeClient::connect(addr, tenon_ur::Timeouts::default())
+        .with_context(|| format!("connecting to the UR at {addr}"))?;
+    rtde.negotiate(2)?;
+    let version = rtde.controller_version()?;
+    let hz = if r.frequency_hz > 0.0 {
+        r.frequency_hz
+    } else if version[0] > 3 {
+        500.0
+    } else {
+        125.0
+    };
+    rtde.setup_outputs(hz, &["timestamp", "actual_TCP_force"])?;
+    rtde.start()?;
+    println!(
+        "UR {}.{}.{} at {addr}: actual_TCP_force at {hz} Hz (base axes, about the TCP)",
+        version[0], version[1], version[2]
+    );
+    let start = Instant::now();
+    let until = start + Duration::from_secs_f64(seconds);
+    let (mut n, mut first_t, mut last_t) = (0u64, None, 0.0);
+    let mut last_print = start;
+    while Instant::now() < until {
+        let v = rtde.next_output()?;
+        let (Some(Value::Double(t)), Some(Value::Vector6d(w))) = (v.first(), v.get(1)) else {
+            bail!("the UR sent an unexpected package");
+        };
+        n += 1;
+        first_t.get_or_insert(*t);
+        last_t = *t;
+        if last_print.elapsed() >= Duration::from_millis(100) {
+            println!(
+                "{:7.3} s  F [{:8.3} {:8.3} {:8.3}] N  M [{:7.4} {:7.4} {:7.4}] N m",
+                start.elapsed().as_secs_f64(),
+                w[0],
+                w[1],
+                w[2],
+                w[3],
+                w[4],
+                w[5]
+            );
+            last_print = Instant::now();
+        }
+    }
+    let secs = start.elapsed().as_secs_f64();
+    #[allow(clippy::cast_precision_loss)]
+    let rate = n as f64 / secs;
+    let span = last_t - first_t.unwrap_or(last_t);
+    println!(
+        "{n} samples in {secs:.2} s: {rate:.1} Hz (nominal {hz:.1} Hz); controller time advanced {span:.2} s"
+    );
+    Ok(())
 }

@@ -170,3 +170,34 @@ fn camera_check_writes_the_frame_and_the_agents_view() {
     ));
     assert!(std::fs::read(&roi).unwrap().starts_with(b"\x89PNG"));
 }
+
+#[test]
+fn ft_check_reads_the_urs_own_wrench_without_moving_it() {
+    let sim = tenon_ursim::UrSim::start(&tenon_ursim::UrSimConfig {
+        rtde_port: 0,
+        dashboard_port: 0,
+        script_port: 0,
+        ..Default::default()
+    })
+    .unwrap();
+    let cell = write(
+        "ur-ft.toml",
+        &format!("[robot]\nrtde_port = {}\n", sim.rtde_addr().port()),
+    );
+    let out = tenon()
+        .args(["ft-check", "--seconds", "0.5", "--cell"])
+        .arg(&cell)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("actual_TCP_force at 500 Hz"), "{stdout}");
+    let last = stdout.lines().last().unwrap();
+    let n: u64 = last.split_whitespace().next().unwrap().parse().unwrap();
+    assert!(n > 100, "{last}");
+    assert_eq!(sim.snapshot().programs_loaded, 0, "no program uploaded");
+}
