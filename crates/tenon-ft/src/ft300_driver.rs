@@ -19,13 +19,12 @@ use std::io::{Read, Write};
 use std::time::{Duration, Instant};
 
 use serialport::SerialPort;
-use tenon_core::Wrench;
 
 use crate::error::FtError;
 use crate::ft300::{
     self, BAUD, JAM_LEN, REG_FIRMWARE, REG_SERIAL, REG_STREAM, STREAM_START, StreamParser,
 };
-use crate::source::{FtSample, FtSource, SourceStats, check_fresh};
+use crate::source::{FtSample, FtSource, LatestSample, SourceStats, check_fresh};
 
 /// No bytes for this long: the stream is lost.
 pub const STREAM_LOST_AFTER: Duration = Duration::from_millis(80);
@@ -70,12 +69,9 @@ pub struct Ft300 {
     cfg: Ft300Config,
     parser: StreamParser,
     identity: Ft300Identity,
-    latest_raw: Option<[f64; 6]>,
-    latest: Option<FtSample>,
-    offset: [f64; 6],
+    latest: LatestSample,
     last_byte: Instant,
     last_frame: Instant,
-    seq: u64,
 }
 
 impl std::fmt::Debug for Ft300 {
@@ -156,12 +152,9 @@ impl Ft300 {
                 firmware: String::new(),
                 serial: String::new(),
             },
-            latest_raw: None,
-            latest: None,
-            offset: [0.0; 6],
+            latest: LatestSample::default(),
             last_byte: Instant::now(),
             last_frame: Instant::now(),
-            seq: 0,
         };
         // 2. Identify.
         let fw = s.read_registers(REG_FIRMWARE, 3)?;
@@ -251,16 +244,8 @@ impl Ft300 {
             self.last_byte = now;
         }
         for raw in self.parser.push(bytes) {
-            let w = ft300::wrench_from_raw(raw);
-            self.latest_raw = Some(w);
-            self.seq += 1;
+            self.latest.record(ft300::wrench_from_raw(raw), now);
             self.last_frame = now;
-            let zeroed: [f64; 6] = std::array::from_fn(|k| w[k] - self.offset[k]);
-            self.latest = Some(FtSample {
-                wrench: Wrench::from_array(zeroed),
-                received: now,
-                seq: self.seq,
-            });
         }
     }
 }
@@ -302,7 +287,7 @@ impl FtSource for Ft300 {
         if since > STREAM_INVALID_AFTER {
             return Err(FtError::StreamInvalid { since });
         }
-        let Some(sample) = self.latest else {
+        let Some(sample) = self.latest.get() else {
             return Err(FtError::StreamInvalid { since });
         };
         check_fresh(&sample, now, self.cfg.max_age)?;
@@ -310,14 +295,13 @@ impl FtSource for Ft300 {
     }
 
     fn zero(&mut self) -> Result<(), FtError> {
-        let raw = self.latest_raw.ok_or(FtError::StreamInvalid {
-            since: Instant::now().saturating_duration_since(self.last_frame),
-        })?;
-        self.offset = raw;
-        if let Some(s) = self.latest.as_mut() {
-            s.wrench = Wrench::ZERO;
+        if self.latest.zero() {
+            Ok(())
+        } else {
+            Err(FtError::StreamInvalid {
+                since: Instant::now().saturating_duration_since(self.last_frame),
+            })
         }
-        Ok(())
     }
 
     fn period(&self) -> Duration {

@@ -9,11 +9,9 @@ use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
 use std::time::{Duration, Instant};
 
-use tenon_core::Wrench;
-
 use crate::error::FtError;
 use crate::netft::{Calibration, RECORD_LEN, Record, command, request};
-use crate::source::{FtSample, FtSource, SourceStats, check_fresh};
+use crate::source::{FtSample, FtSource, LatestSample, SourceStats, check_fresh};
 
 /// Where the calibration comes from.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -101,9 +99,7 @@ pub struct NetFt {
     cal: Calibration,
     max_age: Duration,
     last_rdt: Option<u32>,
-    latest_raw: Option<[f64; 6]>,
-    latest: Option<FtSample>,
-    offset: [f64; 6],
+    latest: LatestSample,
     stats: SourceStats,
     status_error: Option<u32>,
 }
@@ -147,9 +143,7 @@ impl NetFt {
             cal,
             max_age,
             last_rdt: None,
-            latest_raw: None,
-            latest: None,
-            offset: [0.0; 6],
+            latest: LatestSample::default(),
             stats: SourceStats::default(),
             status_error: None,
         };
@@ -221,14 +215,7 @@ impl NetFt {
             }
             self.status_error = None;
             self.stats.samples += 1;
-            let w = self.cal.wrench(r.counts);
-            self.latest_raw = Some(w);
-            let zeroed: [f64; 6] = std::array::from_fn(|k| w[k] - self.offset[k]);
-            self.latest = Some(FtSample {
-                wrench: Wrench::from_array(zeroed),
-                received: now,
-                seq: self.stats.samples,
-            });
+            self.latest.record(self.cal.wrench(r.counts), now);
         }
     }
 }
@@ -255,7 +242,7 @@ impl FtSource for NetFt {
         if let Some(status) = self.status_error {
             return Err(FtError::Status { status });
         }
-        let Some(sample) = self.latest else {
+        let Some(sample) = self.latest.get() else {
             return Err(FtError::StreamInvalid {
                 since: Duration::ZERO,
             });
@@ -265,14 +252,13 @@ impl FtSource for NetFt {
     }
 
     fn zero(&mut self) -> Result<(), FtError> {
-        let raw = self.latest_raw.ok_or(FtError::StreamInvalid {
-            since: Duration::ZERO,
-        })?;
-        self.offset = raw;
-        if let Some(s) = self.latest.as_mut() {
-            s.wrench = Wrench::ZERO;
+        if self.latest.zero() {
+            Ok(())
+        } else {
+            Err(FtError::StreamInvalid {
+                since: Duration::ZERO,
+            })
         }
-        Ok(())
     }
 
     fn period(&self) -> Duration {

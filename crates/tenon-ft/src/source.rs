@@ -61,3 +61,42 @@ pub fn check_fresh(sample: &FtSample, now: Instant, limit: Duration) -> Result<(
         Ok(())
     }
 }
+
+/// The newest sample of a driver, with the software zero applied: the bookkeeping every
+/// driver shares.
+#[derive(Debug, Clone, Default)]
+pub struct LatestSample {
+    raw: Option<[f64; 6]>,
+    sample: Option<FtSample>,
+    offset: [f64; 6],
+    seq: u64,
+}
+
+impl LatestSample {
+    /// Takes a new reading `[F; M]` (N, N m, before the zero) received at `at`.
+    pub fn record(&mut self, raw: [f64; 6], at: Instant) {
+        self.raw = Some(raw);
+        self.seq += 1;
+        let zeroed: [f64; 6] = std::array::from_fn(|k| raw[k] - self.offset[k]);
+        self.sample = Some(FtSample {
+            wrench: Wrench::from_array(zeroed),
+            received: at,
+            seq: self.seq,
+        });
+    }
+
+    /// The newest sample, if any arrived.
+    pub fn get(&self) -> Option<FtSample> {
+        self.sample
+    }
+
+    /// Software zero at the newest reading; `false` if none has arrived.
+    pub fn zero(&mut self) -> bool {
+        let Some(raw) = self.raw else { return false };
+        self.offset = raw;
+        if let Some(s) = self.sample.as_mut() {
+            s.wrench = Wrench::ZERO;
+        }
+        true
+    }
+}
