@@ -295,17 +295,7 @@ pub fn ft_check(args: &FtCheckArgs) -> Result<()> {
             Ok(s) => {
                 last_seq = Some(s.seq);
                 if last_print.elapsed() >= Duration::from_millis(100) {
-                    let w = s.wrench.to_array();
-                    println!(
-                        "{:7.3} s  F [{:8.3} {:8.3} {:8.3}] N  M [{:7.4} {:7.4} {:7.4}] N m",
-                        start.elapsed().as_secs_f64(),
-                        w[0],
-                        w[1],
-                        w[2],
-                        w[3],
-                        w[4],
-                        w[5]
-                    );
+                    print_wrench(start.elapsed().as_secs_f64(), &s.wrench.to_array());
                     last_print = Instant::now();
                 }
             }
@@ -444,16 +434,7 @@ fn ur_wrench_check(cfg: &UrCellConfig, seconds: f64) -> Result<()> {
         first_t.get_or_insert(*t);
         last_t = *t;
         if last_print.elapsed() >= Duration::from_millis(100) {
-            println!(
-                "{:7.3} s  F [{:8.3} {:8.3} {:8.3}] N  M [{:7.4} {:7.4} {:7.4}] N m",
-                start.elapsed().as_secs_f64(),
-                w[0],
-                w[1],
-                w[2],
-                w[3],
-                w[4],
-                w[5]
-            );
+            print_wrench(start.elapsed().as_secs_f64(), w);
             last_print = Instant::now();
         }
     }
@@ -465,4 +446,12 @@ fn ur_wrench_check(cfg: &UrCellConfig, seconds: f64) -> Result<()> {
         "{n} samples in {secs:.2} s: {rate:.1} Hz (nominal {hz:.1} Hz); controller time advanced {span:.2} s"
     );
     Ok(())
+}
+
+/// One `ft-check` line: time, force (N), moment (N m).
+fn print_wrench(t_s: f64, w: &[f64; 6]) {
+    println!(
+        "{t_s:7.3} s  F [{:8.3} {:8.3} {:8.3}] N  M [{:7.4} {:7.4} {:7.4}] N m",
+        w[0], w[1], w[2], w[3], w[4], w[5]
+    );
 }
