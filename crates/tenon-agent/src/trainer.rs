@@ -412,6 +412,40 @@ impl<C: Cell> std::fmt::Debug for Trainer<C> {
     }
 }
 
+/// A run's checkpoint, read once: its configuration tells how to build the environments to
+/// resume it on ([`Trainer::resume_with`]).
+#[derive(Debug)]
+pub struct SavedRun {
+    dir: PathBuf,
+    meta: CheckpointMeta,
+    state: crate::learner::LearnerState,
+    config: TrainConfig,
+}
+
+impl SavedRun {
+    /// Reads the checkpoint of the run in `dir`; `total_steps`, when given, replaces the
+    /// budget (to train on).
+    pub fn open(dir: &Path, total_steps: Option<u64>) -> Result<Self, AgentError> {
+        let (meta, state): (CheckpointMeta, _) = checkpoint::load(&dir.join(CHECKPOINT))?;
+        let mut config = meta.config.clone();
+        if let Some(t) = total_steps {
+            config.total_steps = t;
+        }
+        config.validate()?;
+        Ok(Self {
+            dir: dir.to_owned(),
+            meta,
+            state,
+            config,
+        })
+    }
+
+    /// The run's resolved configuration, budget replaced.
+    pub fn config(&self) -> &TrainConfig {
+        &self.config
+    }
+}
+
 const CHECKPOINT: &str = "checkpoint.ckpt";
 const BEST: &str = "best.ckpt";
 const LOG: &str = "experience.log";
@@ -482,9 +516,9 @@ impl Trainer<SimCell> {
         total_steps: Option<u64>,
         device: Device,
     ) -> Result<Self, AgentError> {
-        let cfg = Self::saved_config(dir, total_steps)?;
-        let (env, eval_env) = make_envs(&cfg)?;
-        Self::resume_with(dir, total_steps, device, env, Some(eval_env))
+        let saved = SavedRun::open(dir, total_steps)?;
+        let (env, eval_env) = make_envs(saved.config())?;
+        Self::resume_with(saved, device, env, Some(eval_env))
     }
 }
 
@@ -541,32 +575,21 @@ where
         })
     }
 
-    /// The resolved configuration of the run in `dir`, as its checkpoint holds it, with the
-    /// budget replaced by `total_steps` when given.
-    pub fn saved_config(dir: &Path, total_steps: Option<u64>) -> Result<TrainConfig, AgentError> {
-        let (meta, _): (CheckpointMeta, _) = checkpoint::load(&dir.join(CHECKPOINT))?;
-        let mut cfg = meta.config;
-        if let Some(t) = total_steps {
-            cfg.total_steps = t;
-        }
-        cfg.validate()?;
-        Ok(cfg)
-    }
-
-    /// Resumes the run in `dir` on the given environments (built as the run's were).
+    /// Resumes a run opened with [`SavedRun::open`] on the given environments (built from
+    /// [`SavedRun::config`], as the run's were).
     pub fn resume_with(
-        dir: &Path,
-        total_steps: Option<u64>,
+        saved: SavedRun,
         device: Device,
         mut env: PegInHoleEnv<C>,
         eval_env: Option<PegInHoleEnv<C>>,
     ) -> Result<Self, AgentError> {
-        let (meta, state): (CheckpointMeta, _) = checkpoint::load(&dir.join(CHECKPOINT))?;
-        let mut cfg = meta.config.clone();
-        if let Some(t) = total_steps {
-            cfg.total_steps = t;
-        }
-        cfg.validate()?;
+        let SavedRun {
+            dir,
+            meta,
+            state,
+            config: cfg,
+        } = saved;
+        let dir = dir.as_path();
         let mut learner = BurnLearner::on_device(cfg.learner.clone(), cfg.seed, device)?;
         learner.import(&state)?;
         let (log, contents) = ExperienceLog::open(&dir.join(LOG))?;

@@ -137,7 +137,7 @@ pub struct RunArgs {
 /// periodic evaluation (robot time goes to training); evaluate the checkpoint with
 /// `tenon run --cell F --checkpoint RUN/checkpoint.ckpt`.
 fn train_on_cell(args: &RunArgs, cfg: &UrCellConfig) -> Result<()> {
-    use tenon_agent::trainer::Trainer;
+    use tenon_agent::trainer::{SavedRun, Trainer};
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop))
@@ -147,16 +147,16 @@ fn train_on_cell(args: &RunArgs, cfg: &UrCellConfig) -> Result<()> {
     let device = tenon_agent::learner::device_by_name("flex")?;
     let (mut trainer, dir) = match &args.resume {
         Some(dir) => {
-            let saved = Trainer::<UrCell>::saved_config(dir, args.steps)
+            let saved = SavedRun::open(dir, args.steps)
                 .with_context(|| format!("reading the run in {}", dir.display()))?;
-            if saved.env != cfg.env {
+            if saved.config().env != cfg.env {
                 tracing::warn!(
                     "the cell file's [env] differs from the run's; the run's settings are kept"
                 );
             }
             let cell = connect(cfg)?;
-            let env = PegInHoleEnv::new(cell, saved.env.clone(), geometry)?;
-            let t = Trainer::resume_with(dir, args.steps, device, env, None)
+            let env = PegInHoleEnv::new(cell, saved.config().env.clone(), geometry)?;
+            let t = Trainer::resume_with(saved, device, env, None)
                 .with_context(|| format!("resuming the run in {}", dir.display()))?;
             crate::say_resumed(dir, t.counters());
             (t, dir.clone())

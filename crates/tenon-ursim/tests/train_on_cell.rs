@@ -10,7 +10,7 @@ use std::sync::atomic::AtomicBool;
 use tenon_agent::checkpoint;
 use tenon_agent::network::{ConvLayer, NetworkConfig};
 use tenon_agent::trainer::CheckpointMeta;
-use tenon_agent::trainer::{Stop, TrainConfig, Trainer};
+use tenon_agent::trainer::{SavedRun, Stop, TrainConfig, Trainer};
 use tenon_task::env::PegInHoleEnv;
 use tenon_ur::cell::{CameraKind, UrCell, UrCellConfig};
 use tenon_ursim::{UrSim, UrSimConfig};
@@ -103,12 +103,12 @@ fn training_on_the_emulator_stops_and_resumes_without_losing_experience() {
     let log_before = std::fs::read(d.join("experience.log")).unwrap();
     assert_eq!(steps_logged(&d), 40);
 
-    let saved = Trainer::<UrCell>::saved_config(&d, Some(70)).unwrap();
+    let saved = SavedRun::open(&d, Some(70)).unwrap();
+    let resumed_env = env(&cell_cfg, saved.config());
     let mut t = Trainer::resume_with(
-        &d,
-        Some(70),
+        saved,
         tenon_agent::learner::device_by_name("flex").unwrap(),
-        env(&cell_cfg, &saved),
+        resumed_env,
         None,
     )
     .unwrap();
