@@ -84,7 +84,8 @@ pub enum Experience {
         terminated: bool,
         /// The episode was cut (step limit, or an interruption).
         truncated: bool,
-        /// The action came from a demonstration (the spiral-search baseline).
+        /// The action came from the teacher (`TrainConfig::demo_policy`): a demonstration
+        /// episode, or a teacher step inside the agent's own (`teacher_step_fraction`).
         demo: bool,
         /// The observation after the step.
         next: StoredObs,

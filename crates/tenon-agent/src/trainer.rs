@@ -61,6 +61,28 @@ impl EpsilonConfig {
     }
 }
 
+/// The teacher of the demonstration episodes ([`TrainConfig::demo_policy`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DemoPolicy {
+    /// The blind spiral search, centred where it starts.
+    #[default]
+    Spiral,
+    /// The spiral search told where the hole is: over it first, then down.
+    Guided,
+}
+
+impl DemoPolicy {
+    /// The teacher, for a tool whose TCP is `plate_tcp_height_m` above the plate when the
+    /// peg touches it.
+    fn teacher(self, plate_tcp_height_m: f64) -> SpiralPolicy {
+        match self {
+            DemoPolicy::Spiral => SpiralPolicy::with_plate_height(plate_tcp_height_m),
+            DemoPolicy::Guided => SpiralPolicy::guided(plate_tcp_height_m),
+        }
+    }
+}
+
 /// Everything a training run is; written resolved into the run folder and the checkpoints.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -89,6 +111,19 @@ pub struct TrainConfig {
     /// TCS, their experience logged and replayed like the agent's own (a scripted search is
     /// what a cell's integrator would run anyway). 0 in the paper.
     pub demo_episodes: u32,
+    /// Who runs the demonstration episodes: `spiral`, the blind spiral search (the default),
+    /// or `guided`, the spiral search told where the taught hole centre is
+    /// ([`SpiralPolicy::guided`]: exact in the simulator; on a robot, the integrator's taught
+    /// hole pose). The agent sees neither; it learns from the moves they make.
+    #[serde(default)]
+    pub demo_policy: DemoPolicy,
+    /// In the agent's own episodes, the fraction of steps on which the teacher
+    /// (`demo_policy`) acts instead, its step marked as a demonstration for the large-margin
+    /// loss: demonstrations on the states the agent itself reaches (as DAgger labels them),
+    /// where the demonstration episodes alone show only the teacher's states. 0 (the default,
+    /// and the paper) never.
+    #[serde(default)]
+    pub teacher_step_fraction: f64,
     /// Exploration.
     pub epsilon: EpsilonConfig,
     /// Temporally extended exploration (ez-greedy, Dabney et al. 2021): an exploring step
@@ -134,6 +169,8 @@ impl TrainConfig {
             explore_repeat_exponent: None,
             explore_repeat_max: 10,
             demo_episodes: 0,
+            demo_policy: DemoPolicy::Spiral,
+            teacher_step_fraction: 0.0,
             epsilon: EpsilonConfig {
                 start: 1.0,
                 end: 0.1,
@@ -253,6 +290,12 @@ impl TrainConfig {
             return Err(AgentError::Config(format!(
                 "explore_repeat_exponent must be > 1 (a zeta distribution); got {:?}",
                 self.explore_repeat_exponent
+            )));
+        }
+        if !(0.0..=1.0).contains(&self.teacher_step_fraction) {
+            return Err(AgentError::Config(format!(
+                "teacher_step_fraction must be in [0, 1]; got {}",
+                self.teacher_step_fraction
             )));
         }
         if self.explore_repeat_max == 0 {
@@ -551,7 +594,7 @@ where
         let replay = ReplayBuffer::new(cfg.replay)?;
         let log = ExperienceLog::create(&dir.join(LOG))?;
         let metrics = MetricsSink::open(dir)?;
-        let demo_policy = SpiralPolicy::with_plate_height(env.geometry().action.z_peg_m);
+        let demo_policy = cfg.demo_policy.teacher(env.geometry().action.z_peg_m);
         Ok(Self {
             explore_rng: Rng::derive(cfg.seed, "explore"),
             task_obs: None,
@@ -609,13 +652,19 @@ where
         }
         let mut counters = meta.counters.clone();
         let mut episode = meta.episode.clone();
-        let mut demo_policy = SpiralPolicy::with_plate_height(env.geometry().action.z_peg_m);
+        let mut demo_policy = cfg.demo_policy.teacher(env.geometry().action.z_peg_m);
         let mut task_obs = None;
         let extra = &records[usize::try_from(meta.log_records).unwrap_or(usize::MAX)..];
         if extra.is_empty() && env.cell().replays_episodes() {
             // A clean stop: rebuild the episode in progress exactly.
             if let Some(ep) = &episode {
-                task_obs = Some(replay_episode(&mut env, ep, &records, &mut demo_policy)?);
+                task_obs = Some(replay_episode(
+                    &mut env,
+                    ep,
+                    &records,
+                    &mut demo_policy,
+                    cfg.teacher_step_fraction > 0.0,
+                )?);
             }
         } else if extra.is_empty() {
             // A clean stop on a robot: the episode in progress cannot be played again. Its
@@ -733,8 +782,10 @@ where
             let first = self.env.reset(seed)?;
             let obs = StoredObs::from_observation(&first)?;
             let demo = self.counters.episodes < u64::from(self.cfg.demo_episodes);
-            if demo {
+            if demo || self.cfg.teacher_step_fraction > 0.0 {
                 self.demo_policy.reset(seed);
+                self.demo_policy
+                    .set_hole_estimate_error(self.env.hole_estimate_error_m());
             }
             self.episode = Some(EpisodeProgress {
                 seed,
@@ -746,20 +797,28 @@ where
             self.task_obs = Some(first);
             self.record(&Experience::Reset(obs))?;
         }
-        let demo = self.episode.as_ref().is_some_and(|e| e.demo);
+        let demo_episode = self.episode.as_ref().is_some_and(|e| e.demo);
         let obs = self.replay.current_observation().ok_or_else(|| {
             AgentError::ExperienceLog("the replay buffer lost the open episode's state".into())
         })?;
+        // The teacher sees every step of an episode it may act in, so that its state follows
+        // the episode (and replays identically on resume).
+        let teacher = if demo_episode || self.cfg.teacher_step_fraction > 0.0 {
+            let task_obs = self.task_obs.as_ref().ok_or_else(|| {
+                AgentError::ExperienceLog("the episode has no observation for the teacher".into())
+            })?;
+            Some(self.demo_policy.act(task_obs)?.index())
+        } else {
+            None
+        };
+        let demo = demo_episode
+            || (self.cfg.teacher_step_fraction > 0.0
+                && self.explore_rng.uniform() < self.cfg.teacher_step_fraction);
         // Eq. 11.
         let epsilon = self.cfg.epsilon.at(self.counters.env_steps);
-        let action = match self.counters.repeat {
-            _ if demo => {
-                let task_obs = self.task_obs.as_ref().ok_or_else(|| {
-                    AgentError::ExperienceLog("the demo episode has no observation".into())
-                })?;
-                self.demo_policy.act(task_obs)?.index()
-            }
-            Some((a, left)) if left > 0 => {
+        let action = match (self.counters.repeat, teacher) {
+            (_, Some(a)) if demo => a,
+            (Some((a, left)), _) if left > 0 => {
                 self.counters.repeat = Some((a, left - 1));
                 usize::from(a)
             }
@@ -961,13 +1020,15 @@ where
 
 /// Rebuilds the episode in progress on a deterministic environment: reset with its seed, then
 /// its logged actions, every observation checked against the log.
-/// A demonstration episode also replays through the demo policy, whose state it rebuilds (its
-/// actions are checked against the log too). Returns the episode's latest observation.
+/// A demonstration episode (and any episode, when the teacher may act in the agent's own,
+/// `teacher_every_episode`) also replays through the teacher, whose state it rebuilds; the
+/// steps it took are checked against the log too. Returns the episode's latest observation.
 fn replay_episode<C: Cell>(
     env: &mut PegInHoleEnv<C>,
     ep: &EpisodeProgress,
     records: &[Experience],
     demo_policy: &mut SpiralPolicy,
+    teacher_every_episode: bool,
 ) -> Result<Observation, AgentError>
 where
     TaskError: From<C::Error>,
@@ -989,15 +1050,23 @@ where
     if StoredObs::from_observation(&obs)? != *first {
         return Err(mismatch(0));
     }
-    if ep.demo {
+    let teacher_sees = ep.demo || teacher_every_episode;
+    if teacher_sees {
         demo_policy.reset(ep.seed);
+        demo_policy.set_hole_estimate_error(env.hole_estimate_error_m());
     }
     for (k, r) in records.iter().skip(start + 1).enumerate() {
-        let Experience::Step { action, next, .. } = r else {
+        let Experience::Step {
+            action, next, demo, ..
+        } = r
+        else {
             return Err(mismatch(k + 1));
         };
-        if ep.demo && demo_policy.act(&obs)?.index() != usize::from(*action) {
-            return Err(mismatch(k + 1));
+        if teacher_sees {
+            let taught = demo_policy.act(&obs)?.index();
+            if *demo && taught != usize::from(*action) {
+                return Err(mismatch(k + 1));
+            }
         }
         let result = env.step(Action::wrapping(usize::from(*action)))?;
         if StoredObs::from_observation(&result.observation)? != *next {

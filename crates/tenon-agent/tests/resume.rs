@@ -9,7 +9,8 @@ use std::sync::atomic::AtomicBool;
 use tenon_agent::checkpoint;
 use tenon_agent::learner::QLearner;
 use tenon_agent::network::{ConvLayer, NetworkConfig};
-use tenon_agent::trainer::{CheckpointMeta, Stop, TrainConfig, Trainer};
+use tenon_agent::replay::Experience;
+use tenon_agent::trainer::{CheckpointMeta, DemoPolicy, Stop, TrainConfig, Trainer};
 
 fn tiny(total_steps: u64) -> TrainConfig {
     let mut c = TrainConfig::fast();
@@ -75,10 +76,15 @@ fn log_bytes(d: &Path) -> Vec<u8> {
 }
 
 fn straight_equals_resumed(name: &str, demo_episodes: u32) {
-    let cfg = |steps| TrainConfig {
+    straight_equals_resumed_with(name, demo_episodes > 0, |steps| TrainConfig {
         demo_episodes,
         ..tiny(steps)
-    };
+    });
+}
+
+/// `cfg(total_steps)` trained 160 steps in one go, and 40 + a stop mid-episode (a
+/// demonstration one if `stops_in_demo`) + a resume to 160: the same bits.
+fn straight_equals_resumed_with(name: &str, stops_in_demo: bool, cfg: impl Fn(u64) -> TrainConfig) {
     let a = dir(&format!("{name}-straight"));
     let mut straight = Trainer::create(&a, cfg(160)).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(run(&mut straight), Stop::Finished);
@@ -93,8 +99,7 @@ fn straight_equals_resumed(name: &str, demo_episodes: u32) {
     let ep = meta.episode.unwrap_or_else(|| panic!("not mid-episode"));
     assert!(ep.steps > 0);
     assert_eq!(
-        ep.demo,
-        demo_episodes > 0,
+        ep.demo, stops_in_demo,
         "stopped in the wrong kind of episode"
     );
     let mut second = Trainer::resume(&b, Some(160)).unwrap_or_else(|e| panic!("{e}"));
@@ -116,6 +121,49 @@ fn n_steps_in_one_go_equal_a_stop_and_a_resume_bit_for_bit() {
 #[test]
 fn a_resume_inside_a_demonstration_is_bit_exact_too() {
     straight_equals_resumed("demo", 1);
+}
+
+/// Guided demonstrations, then the teacher acting on half the steps of the agent's own
+/// episodes: stopped inside one of those, the teacher's state is rebuilt and its steps checked.
+#[test]
+fn a_resume_with_the_teacher_inside_the_agents_episodes_is_bit_exact_too() {
+    straight_equals_resumed_with("teacher", false, |steps| TrainConfig {
+        demo_episodes: 1,
+        demo_policy: DemoPolicy::Guided,
+        teacher_step_fraction: 0.5,
+        ..tiny(steps)
+    });
+    // The log holds teacher steps inside the agent's episodes (where the agent also acted).
+    let d = dir("teacher-mix");
+    let mut t = Trainer::create(
+        &d,
+        TrainConfig {
+            demo_episodes: 1,
+            demo_policy: DemoPolicy::Guided,
+            teacher_step_fraction: 0.5,
+            ..tiny(120)
+        },
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    run(&mut t);
+    let (_, contents) = tenon_agent::explog::ExperienceLog::open(&d.join("experience.log"))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let mut episodes = 0;
+    let (mut taught, mut own) = (0, 0);
+    for r in &contents.records {
+        match r {
+            Experience::Reset(_) => episodes += 1,
+            Experience::Step { demo, .. } if episodes >= 2 => {
+                if *demo {
+                    taught += 1;
+                } else {
+                    own += 1;
+                }
+            }
+            Experience::Step { .. } => {}
+        }
+    }
+    assert!(taught > 10 && own > 10, "taught {taught}, own {own}");
 }
 
 #[test]

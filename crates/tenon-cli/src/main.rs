@@ -76,7 +76,8 @@ enum Command {
 /// What `tenon eval` runs.
 #[derive(Debug, Clone, clap::Args)]
 struct EvalArgs {
-    /// `random` or `spiral`; ignored with --checkpoint.
+    /// `random`, `spiral`, or `guided` (the spiral told where the hole is: the teacher of
+    /// the fast preset's demonstrations, not a fair baseline); ignored with --checkpoint.
     #[arg(long, default_value = "spiral")]
     policy: PolicyArg,
     /// A trained agent's checkpoint (a run's best.ckpt or checkpoint.ckpt), run greedily.
@@ -162,6 +163,8 @@ enum PolicyArg {
     Random,
     /// Spiral search under a light force.
     Spiral,
+    /// The spiral search told where the hole is (the fast preset's teacher).
+    Guided,
 }
 
 /// Evaluation protocols.
@@ -414,6 +417,7 @@ fn eval(args: &EvalArgs) -> Result<()> {
         match policy {
             PolicyArg::Random => Box::new(RandomPolicy::default()),
             PolicyArg::Spiral => Box::new(SpiralPolicy::with_plate_height(g.action.z_peg_m)),
+            PolicyArg::Guided => Box::new(SpiralPolicy::guided(g.action.z_peg_m)),
         }
     };
     let rows: Vec<&str> = match rows {

@@ -93,7 +93,8 @@ pub struct RunArgs {
     /// The cell file (TOML; see examples/cell-ursim.toml and examples/cell-ur5e-ft300.toml).
     #[arg(long)]
     cell: PathBuf,
-    /// `random` or `spiral`; ignored with --checkpoint.
+    /// `random`, `spiral` or `guided` (the spiral told the taught hole pose); ignored with
+    /// --checkpoint.
     #[arg(long, default_value = "spiral")]
     policy: String,
     /// A trained agent's checkpoint, run greedily.
@@ -235,8 +236,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
         }
         (None, false) => match args.policy.as_str() {
             "spiral" => Box::new(SpiralPolicy::with_plate_height(geometry.action.z_peg_m)),
+            "guided" => Box::new(SpiralPolicy::guided(geometry.action.z_peg_m)),
             "random" => Box::new(RandomPolicy::default()),
-            other => bail!("--policy {other:?}: random or spiral"),
+            other => bail!("--policy {other:?}: random, spiral or guided"),
         },
     };
     let cell = connect(&cfg)?;

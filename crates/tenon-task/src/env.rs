@@ -337,6 +337,18 @@ impl<C: Cell> PegInHoleEnv<C> {
         &self.geometry
     }
 
+    /// The open episode's error of the hole-centre estimate that `P_nor` is relative to: the
+    /// estimate minus the hole centre of [`TaskGeometry::base_from_hole`], metres, in the
+    /// plate's plane (hole frame). The agent never sees it; a teacher that is told where the
+    /// hole is ([`crate::policy::SpiralPolicy::guided`]) does.
+    pub fn hole_estimate_error_m(&self) -> [f64; 2] {
+        let hole = self.geometry.base_from_hole;
+        let e = hole
+            .inverse()
+            .transform_vector(&(self.hole_estimate_in_base - hole.translation_m));
+        [e.x, e.y]
+    }
+
     /// Starts an episode; everything random in it comes from `seed`.
     pub fn reset(&mut self, seed: u64) -> Result<Observation, TaskError>
     where

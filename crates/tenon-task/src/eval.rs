@@ -95,6 +95,7 @@ where
         let s = seed.wrapping_add(u64::from(episode));
         let mut obs = env.reset(s)?;
         policy.reset(s);
+        policy.set_hole_estimate_error(env.hole_estimate_error_m());
         let mut rec = EpisodeRecord {
             row: row.to_owned(),
             policy: policy.name(),

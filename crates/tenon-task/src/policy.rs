@@ -15,6 +15,11 @@ pub trait Policy {
     fn act(&mut self, observation: &Observation) -> Result<Action, crate::TaskError>;
     /// A short name for tables.
     fn name(&self) -> String;
+    /// Called after [`Policy::reset`] with the episode's error of the hole-centre estimate
+    /// (estimate minus the taught hole centre, metres, in the plate's plane; what
+    /// `PegInHoleEnv::hole_estimate_error_m` gives). Only a teacher that is told where the
+    /// hole is uses it; the default ignores it.
+    fn set_hole_estimate_error(&mut self, _error_m: [f64; 2]) {}
 }
 
 /// Uniform over the 33 actions.
@@ -68,6 +73,10 @@ pub struct SpiralPolicy {
     /// pointing down), metres, if the cell knows the plate's height; otherwise the policy
     /// learns it from the first touch. Default unknown.
     pub plate_tcp_height_m: Option<f64>,
+    /// A guided search ([`SpiralPolicy::guided`]): told where the hole is, it first moves
+    /// there clear of the plate and centres its spiral on it. Default off: the search is blind
+    /// and centred on where it starts.
+    pub guided: bool,
     state: SpiralState,
 }
 
@@ -95,6 +104,7 @@ impl Default for SpiralPolicy {
             edge_force_n: 1.5,
             drop_depth_m: 0.3e-3,
             plate_tcp_height_m: None,
+            guided: false,
             state: FRESH,
         }
     }
@@ -138,6 +148,21 @@ impl SpiralPolicy {
         }
     }
 
+    /// The teacher of [`crate::policy`]'s guided demonstrations: a spiral search that knows
+    /// the plate's height and is told, through [`Policy::set_hole_estimate_error`], where the
+    /// taught hole centre is (exactly, in the simulator; the integrator's taught pose, on a
+    /// robot). Before touching the plate it moves over that centre in the largest steps that do
+    /// not overshoot; then it goes down and searches as the blind spiral does, centred there,
+    /// which covers the peg's offset in the gripper. Its moves depend on where the hole is,
+    /// which the camera shows, so an agent can learn them from its own observations; the blind
+    /// search's moves depend only on where it started.
+    pub fn guided(plate_tcp_height_m: f64) -> Self {
+        Self {
+            guided: true,
+            ..Self::with_plate_height(plate_tcp_height_m)
+        }
+    }
+
     fn spiral_step(&mut self, x: f64, y: f64, yaw: f64, origin: [f64; 2]) -> Action {
         // Next point of r = pitch * angle / (2 pi), one step of arc length ahead.
         let r_now = self.pitch_m * self.state.angle_rad / std::f64::consts::TAU;
@@ -165,6 +190,13 @@ impl Policy for SpiralPolicy {
         self.state = FRESH;
     }
 
+    fn set_hole_estimate_error(&mut self, error_m: [f64; 2]) {
+        if self.guided {
+            // The observed pose is relative to the estimate: the hole sits at minus its error.
+            self.state.origin = Some([-error_m[0], -error_m[1]]);
+        }
+    }
+
     fn act(&mut self, obs: &Observation) -> Result<Action, crate::TaskError> {
         let [x, y, z] = [obs.pose[0], obs.pose[1], obs.pose[2]];
         let origin = *self.state.origin.get_or_insert([x, y]);
@@ -187,6 +219,21 @@ impl Policy for SpiralPolicy {
         if self.state.inserting {
             return Ok(translate(DOWN, if touching { 0 } else { 2 }));
         }
+        if self.guided && !touching && !self.state.inserting {
+            // Over the hole first, clear of the plate.
+            let (dx, dy) = to_action_frame(origin[0] - x, origin[1] - y, obs.pose[5]);
+            let error = dx.abs().max(dy.abs());
+            if error >= 0.15e-3 {
+                let size = if error >= 1.0e-3 {
+                    2
+                } else if error >= 0.5e-3 {
+                    1
+                } else {
+                    0
+                };
+                return Ok(toward(dx, dy, size));
+            }
+        }
         if !touching {
             // Find (or keep) the plate in the smallest steps: 2 N apart at the default
             // compliance, well below the TCS warning level.
@@ -197,6 +244,70 @@ impl Policy for SpiralPolicy {
     }
 
     fn name(&self) -> String {
-        "spiral".into()
+        if self.guided { "guided" } else { "spiral" }.into()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn obs_at(x: f64, y: f64, yaw: f64) -> Observation {
+        Observation {
+            image: None,
+            pose: [x, y, 0.05, 0.0, 0.0, yaw],
+            wrench: [0.0; 5],
+        }
+    }
+
+    #[test]
+    fn the_guided_teacher_moves_over_the_hole_before_going_down() {
+        let mut p = SpiralPolicy::guided(0.05);
+        p.reset(0);
+        // The estimate is 2 mm along +x of the hole: the hole is at x = -2 mm in the pose.
+        p.set_hole_estimate_error([2e-3, 0.0]);
+        assert_eq!(
+            p.act(&obs_at(0.0, 0.0, 0.0)).unwrap(),
+            translate(MINUS_X, 2)
+        );
+        assert_eq!(
+            p.act(&obs_at(-1.4e-3, 0.0, 0.0)).unwrap(),
+            translate(MINUS_X, 1)
+        );
+        assert_eq!(
+            p.act(&obs_at(-1.8e-3, 0.0, 0.0)).unwrap(),
+            translate(MINUS_X, 0)
+        );
+        // Over it: down.
+        assert_eq!(
+            p.act(&obs_at(-1.95e-3, 0.0, 0.0)).unwrap(),
+            translate(DOWN, 0)
+        );
+        // With the wrist turned a quarter turn, hole-frame -x is the action frame's +y.
+        p.reset(1);
+        p.set_hole_estimate_error([2e-3, 0.0]);
+        let yaw = std::f64::consts::FRAC_PI_2;
+        assert_eq!(
+            p.act(&obs_at(0.0, 0.0, yaw)).unwrap(),
+            translate(MINUS_Y, 2)
+        );
+        assert_eq!(p.name(), "guided");
+    }
+
+    #[test]
+    fn the_blind_spiral_ignores_where_the_hole_is() {
+        let mut told = SpiralPolicy::with_plate_height(0.05);
+        let mut blind = told.clone();
+        told.reset(0);
+        blind.reset(0);
+        told.set_hole_estimate_error([2e-3, 0.0]);
+        for k in 0..5 {
+            let o = obs_at(0.0, 0.0, 0.0);
+            assert_eq!(told.act(&o).unwrap(), blind.act(&o).unwrap(), "{k}");
+        }
+        assert_eq!(
+            told.act(&obs_at(0.0, 0.0, 0.0)).unwrap(),
+            translate(DOWN, 0)
+        );
     }
 }

@@ -25,6 +25,39 @@ fn spiral_search_inserts_from_the_fixed_and_random_starts() {
     }
 }
 
+/// The guided teacher (told where the hole is) inserts from both starts, and in fewer steps
+/// than the blind search, which has to find the hole first.
+#[test]
+fn the_guided_teacher_inserts_sooner_than_the_blind_search() {
+    for mode in [StartMode::Fixed, StartMode::Random] {
+        let cfg = EnvConfig {
+            start_mode: mode,
+            ..Default::default()
+        };
+        let mut env = PegInHoleEnv::simulated(cfg, &SimCellConfig::default(), 3).unwrap();
+        let z_peg = env.geometry().action.z_peg_m;
+        let guided = summarize(
+            &run_episodes(&mut env, &mut SpiralPolicy::guided(z_peg), "row", 6, 100).unwrap(),
+        );
+        let blind = summarize(
+            &run_episodes(
+                &mut env,
+                &mut SpiralPolicy::with_plate_height(z_peg),
+                "row",
+                6,
+                100,
+            )
+            .unwrap(),
+        );
+        assert_eq!(guided.successes, 6, "{mode:?}: {guided:?}");
+        let (g, b) = (
+            guided.mean_completion_steps.unwrap(),
+            blind.mean_completion_steps.unwrap(),
+        );
+        assert!(g < 0.6 * b, "{mode:?}: guided {g} steps, blind {b}");
+    }
+}
+
 #[test]
 fn random_policy_rarely_succeeds() {
     let cfg = EnvConfig {
