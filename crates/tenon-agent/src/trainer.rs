@@ -207,7 +207,10 @@ impl TrainConfig {
     /// start (epsilon-greedy alone found one success in 48 episodes, and none with ez-greedy),
     /// with DQfD's large-margin loss on them (weight 1, margin 0.8): on Q-learning alone the
     /// actions the demonstrations never took kept arbitrary values, and the greedy policy
-    /// turned the wrist in free space.
+    /// turned the wrist in free space. The teacher is the guided search (told where the hole
+    /// is), whose moves the camera can explain, and it also takes a quarter of the steps of
+    /// the agent's own episodes, marked as demonstrations: the blind spiral's demonstrations
+    /// left the agent at 70.5% (RT) and 62% (FT).
     pub fn fast() -> Self {
         let mut c = Self::paper();
         c.preset = "fast".into();
@@ -217,6 +220,8 @@ impl TrainConfig {
         c.target_update_steps = 500;
         c.train_max_steps = 300;
         c.demo_episodes = 100;
+        c.demo_policy = DemoPolicy::Guided;
+        c.teacher_step_fraction = 0.25;
         c.epsilon.decay_steps = 10_000;
         c.epsilon.end = 0.05;
         c.learner = LearnerConfig {
