@@ -26,6 +26,9 @@ use crate::sim::ContactSim;
 /// smooth shading errs by far less; a test holds it within 3 levels of tracing).
 const INTERPOLATE_SPREAD: f64 = 0.03;
 
+/// Stride of the grid [`Camera::render_roi`] traces first (a power of two).
+const COARSE_STRIDE: usize = 4;
+
 /// Side of the square image the agent sees, pixels.
 pub const ROI_SIZE: usize = 100;
 
@@ -413,52 +416,59 @@ impl Camera {
     pub fn render_roi(&mut self, sim: &ContactSim) -> GrayImage {
         let scene = Scene::new(self, sim);
         let n = ROI_SIZE;
-        // Adaptive subsampling in three passes: trace the pixels with both coordinates even;
-        // then the pixels with both odd, from their four diagonal neighbours; then the rest, from
-        // their four axis neighbours. A pixel whose neighbours all saw the same surface with
-        // nearly the same radiance (within INTERPOLATE_SPREAD) takes their mean; where surfaces
-        // meet or shading changes fast (an edge, a glint, the hole's shadow), it is traced. The
-        // pixels of one pass depend only on earlier passes: each pass first interpolates what
-        // it can, then traces the rest.
+        // Adaptive subsampling, coarse to fine: trace the pixels on a grid of stride
+        // COARSE_STRIDE; then, at each level `s` (half the last stride, down to 1), fill the
+        // pixels at odd multiples of `s` in both coordinates from their four diagonal
+        // neighbours `s` away, then those at an odd multiple in one coordinate from their four
+        // axis neighbours. A pixel whose neighbours all saw the same surface with nearly the
+        // same radiance (within INTERPOLATE_SPREAD) takes their mean; where surfaces meet or
+        // shading changes fast (an edge, a glint, the hole's shadow), it is traced. The pixels
+        // of one pass depend only on earlier passes: each pass first interpolates what it can,
+        // then traces the rest.
         let mut img = vec![0.0f64; n * n];
         let mut surface = vec![0u8; n * n];
-        for j in (0..n).step_by(2) {
-            for i in (0..n).step_by(2) {
+        for j in (0..n).step_by(COARSE_STRIDE) {
+            for i in (0..n).step_by(COARSE_STRIDE) {
                 (img[j * n + i], surface[j * n + i]) =
                     scene.radiance_and_surface(&self.roi_rays[j * n + i]);
             }
         }
         let mut to_trace = Vec::with_capacity(n * n / 2);
-        for (offsets, first_column) in [
-            ([(-1, -1), (1, -1), (-1, 1), (1, 1)], [None, Some(1)]),
-            ([(-1, 0), (1, 0), (0, -1), (0, 1)], [Some(1), Some(0)]),
-        ] {
-            to_trace.clear();
-            for j in 0..n {
-                // Which columns of row j this pass fills, if any.
-                let Some(start) = first_column[j % 2] else {
-                    continue;
-                };
-                for i in (start..n).step_by(2) {
-                    let k = j * n + i;
-                    let found = if i > 0 && j > 0 && i + 1 < n && j + 1 < n {
-                        interpolate4(
-                            &img,
-                            &surface,
-                            offsets.map(|(di, dj)| k.wrapping_add_signed(di + dj * n as isize)),
-                        )
-                    } else {
-                        interpolate_edge(&img, &surface, n, i, j, &offsets)
+        let mut s = COARSE_STRIDE / 2;
+        while s >= 1 {
+            let o = s as isize;
+            for (offsets, first_column) in [
+                ([(-o, -o), (o, -o), (-o, o), (o, o)], [None, Some(s)]),
+                ([(-o, 0), (o, 0), (0, -o), (0, o)], [Some(s), Some(0)]),
+            ] {
+                to_trace.clear();
+                for j in (0..n).step_by(s) {
+                    // Which columns of row j this pass fills, if any.
+                    let Some(start) = first_column[(j / s) % 2] else {
+                        continue;
                     };
-                    match found {
-                        Some(v) => (img[k], surface[k]) = v,
-                        None => to_trace.push(k),
+                    for i in (start..n).step_by(2 * s) {
+                        let k = j * n + i;
+                        let found = if i >= s && j >= s && i + s < n && j + s < n {
+                            interpolate4(
+                                &img,
+                                &surface,
+                                offsets.map(|(di, dj)| k.wrapping_add_signed(di + dj * n as isize)),
+                            )
+                        } else {
+                            interpolate_edge(&img, &surface, n, i, j, &offsets)
+                        };
+                        match found {
+                            Some(v) => (img[k], surface[k]) = v,
+                            None => to_trace.push(k),
+                        }
                     }
                 }
+                for &k in &to_trace {
+                    (img[k], surface[k]) = scene.radiance_and_surface(&self.roi_rays[k]);
+                }
             }
-            for &k in &to_trace {
-                (img[k], surface[k]) = scene.radiance_and_surface(&self.roi_rays[k]);
-            }
+            s /= 2;
         }
         self.finish(img, ROI_SIZE, ROI_SIZE)
     }
@@ -1072,8 +1082,18 @@ mod tests {
     #[test]
     fn adaptive_interpolation_matches_tracing_every_pixel() {
         let quiet = quiet();
-        for (x, y) in [(3.0, 0.0), (0.0, 4.0), (-2.0, -3.0)] {
-            let sim = sim_with_tip_at(x, y, 1.0);
+        // Every start the task uses (within 4 mm), on a 1 mm grid, at two heights; and the
+        // peg inside the chamfer.
+        let mut tips = vec![(0.3, 0.2, -0.5)];
+        for x in -4..=4 {
+            for y in -4..=4 {
+                for z in [1.0, 0.2] {
+                    tips.push((f64::from(x), f64::from(y), z));
+                }
+            }
+        }
+        for (x, y, z) in tips {
+            let sim = sim_with_tip_at(x, y, z);
             let fast = Camera::new(&quiet, &sim, 0).unwrap().render_roi(&sim);
             let exact = Camera::new(&quiet, &sim, 0).unwrap().render_roi_exact(&sim);
             let worst = fast
@@ -1085,7 +1105,7 @@ mod tests {
                 .unwrap();
             assert!(
                 worst <= 3,
-                "({x}, {y}): a pixel differs by {worst} grey levels"
+                "({x}, {y}, {z}): a pixel differs by {worst} grey levels"
             );
             assert!(fast.black_pixels().abs_diff(exact.black_pixels()) <= 20);
         }
