@@ -542,8 +542,14 @@ fn interpolate4(img: &[f64], surface: &[u8], nb: [usize; 4]) -> Option<(f64, u8)
         return None;
     }
     let [a, b, c, d] = nb.map(|m| img[m]);
-    let lo = a.min(b).min(c.min(d));
-    let hi = a.max(b).max(c.max(d));
+    // Radiance is never NaN: plain comparisons (one instruction each) give what f64::min and
+    // f64::max would.
+    let (min, max) = (
+        |x: f64, y: f64| if x < y { x } else { y },
+        |x: f64, y: f64| if x > y { x } else { y },
+    );
+    let lo = min(min(a, b), min(c, d));
+    let hi = max(max(a, b), max(c, d));
     (hi - lo <= INTERPOLATE_SPREAD).then_some((((a + b) + (c + d)) * 0.25, s))
 }
 
