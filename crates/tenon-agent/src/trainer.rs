@@ -1182,5 +1182,37 @@ mod tests {
         c.batch_size = 0;
         assert!(c.validate().is_err());
         assert!(TrainConfig::preset("nope").is_err());
+        for bad in [
+            "teacher_step_fraction = 1.5",
+            "teacher_step_fraction = -0.1",
+        ] {
+            let err = TrainConfig::fast()
+                .with_overrides(bad)
+                .map(|_| ())
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("teacher_step_fraction"), "{err}");
+        }
+        let err = TrainConfig::fast()
+            .with_overrides("demo_policy = \"oracle\"")
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("oracle"), "{err}");
+    }
+
+    /// A configuration written before the teacher settings existed still reads, with the
+    /// blind spiral and no teacher steps: old runs resume as they were.
+    #[test]
+    fn configurations_without_the_teacher_settings_keep_their_meaning() {
+        let mut table =
+            toml::Table::try_from(TrainConfig::paper()).unwrap_or_else(|e| panic!("{e}"));
+        table.remove("demo_policy");
+        table.remove("teacher_step_fraction");
+        let c: TrainConfig = table.try_into().unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(c, TrainConfig::paper());
+        let fast = TrainConfig::fast();
+        assert_eq!(fast.demo_policy, DemoPolicy::Guided);
+        assert!((fast.teacher_step_fraction - 0.25).abs() < 1e-12);
     }
 }
