@@ -24,6 +24,10 @@ fn tiny(total_steps: u64) -> TrainConfig {
     c.checkpoint_every_steps = 10_000;
     c.eval_every_steps = 0;
     c.demo_episodes = 0;
+    // The blind spiral and no teacher steps unless a test asks: its demonstration episodes
+    // then run past the 40-step stop.
+    c.demo_policy = DemoPolicy::Spiral;
+    c.teacher_step_fraction = 0.0;
     c.learner.network = NetworkConfig {
         conv: vec![
             ConvLayer {
