@@ -451,6 +451,17 @@ pub struct Trainer<C: Cell = SimCell> {
     steps_at_start: u64,
 }
 
+/// The parts of a trainer that a new run and a resumed one build differently.
+struct Parts<C: Cell> {
+    env: PegInHoleEnv<C>,
+    eval_env: Option<PegInHoleEnv<C>>,
+    learner: BurnLearner,
+    replay: ReplayBuffer,
+    log: ExperienceLog,
+    task_obs: Option<Observation>,
+    demo_policy: SpiralPolicy,
+}
+
 impl<C: Cell> std::fmt::Debug for Trainer<C> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Trainer")
@@ -598,15 +609,44 @@ where
         let learner = BurnLearner::on_device(cfg.learner.clone(), cfg.seed, device)?;
         let replay = ReplayBuffer::new(cfg.replay)?;
         let log = ExperienceLog::create(&dir.join(LOG))?;
-        let metrics = MetricsSink::open(dir)?;
         let demo_policy = cfg.demo_policy.teacher(env.geometry().action.z_peg_m);
-        Ok(Self {
+        let meta = CheckpointMeta {
             explore_rng: Rng::derive(cfg.seed, "explore"),
-            task_obs: None,
-            demo_policy,
             sample_rng: Rng::derive(cfg.seed, "replay-sample"),
             episode_rng: Rng::derive(cfg.seed, "episode-seeds"),
-            cfg,
+            config: cfg,
+            counters: Counters::default(),
+            log_records: 0,
+            episode: None,
+            best: None,
+        };
+        let parts = Parts {
+            env,
+            eval_env,
+            learner,
+            replay,
+            log,
+            task_obs: None,
+            demo_policy,
+        };
+        Self::assemble(dir, meta, parts)
+    }
+
+    /// The trainer of the run in `dir` at the state `meta` (a fresh run's, or a checkpoint's
+    /// with the counters and open episode as the log left them).
+    fn assemble(dir: &Path, meta: CheckpointMeta, parts: Parts<C>) -> Result<Self, AgentError> {
+        let metrics = MetricsSink::open(dir)?;
+        let Parts {
+            env,
+            eval_env,
+            learner,
+            replay,
+            log,
+            task_obs,
+            demo_policy,
+        } = parts;
+        Ok(Self {
+            cfg: meta.config,
             dir: dir.to_owned(),
             env,
             eval_env,
@@ -614,12 +654,17 @@ where
             replay,
             log,
             metrics,
-            counters: Counters::default(),
-            episode: None,
-            best: None,
+            steps_at_start: meta.counters.env_steps,
+            counters: meta.counters,
+            explore_rng: meta.explore_rng,
+            task_obs,
+            demo_policy,
+            sample_rng: meta.sample_rng,
+            episode_rng: meta.episode_rng,
+            episode: meta.episode,
+            best: meta.best,
             last_loss: f64::NAN,
             started: Instant::now(),
-            steps_at_start: 0,
         })
     }
 
@@ -707,29 +752,22 @@ where
             );
             episode = None;
         }
-        let metrics = MetricsSink::open(dir)?;
-        let steps_at_start = counters.env_steps;
-        Ok(Self {
-            cfg,
-            dir: dir.to_owned(),
+        let meta = CheckpointMeta {
+            config: cfg,
+            counters,
+            episode,
+            ..meta
+        };
+        let parts = Parts {
             env,
             eval_env,
             learner,
             replay,
             log,
-            metrics,
-            counters,
-            explore_rng: meta.explore_rng,
             task_obs,
             demo_policy,
-            sample_rng: meta.sample_rng,
-            episode_rng: meta.episode_rng,
-            episode,
-            best: meta.best,
-            last_loss: f64::NAN,
-            started: Instant::now(),
-            steps_at_start,
-        })
+        };
+        Self::assemble(dir, meta, parts)
     }
 
     /// The configuration.
