@@ -77,6 +77,20 @@ impl Default for UrSimConfig {
     }
 }
 
+impl UrSimConfig {
+    /// The defaults with every server on a port the OS picks (port 0), still on 127.0.0.1:
+    /// for tests and for embedding the emulator beside other software. [`crate::UrSim`]
+    /// reports the ports it got.
+    pub fn on_free_ports() -> Self {
+        Self {
+            rtde_port: 0,
+            dashboard_port: 0,
+            script_port: 0,
+            ..Self::default()
+        }
+    }
+}
+
 fn positive(field: &str, v: f64, max: f64) -> Result<(), UrSimError> {
     if v.is_finite() && v > 0.0 && v <= max {
         Ok(())

@@ -8,13 +8,7 @@ use tenon_ur::cell::{CameraKind, UrCell};
 use tenon_ursim::{UrSim, UrSimConfig};
 
 fn emulator() -> UrSim {
-    UrSim::start(&UrSimConfig {
-        rtde_port: 0,
-        dashboard_port: 0,
-        script_port: 0,
-        ..Default::default()
-    })
-    .unwrap()
+    UrSim::start(&UrSimConfig::on_free_ports()).unwrap()
 }
 
 #[test]

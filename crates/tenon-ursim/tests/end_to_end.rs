@@ -15,11 +15,8 @@ const EPISODES: u32 = 2;
 fn spiral_through_the_emulator_matches_the_in_process_simulator() {
     // Time scale 5: one RTDE package per 0.1 mm at 10 mm/s, the in-process cell's poll spacing.
     let sim = UrSim::start(&UrSimConfig {
-        rtde_port: 0,
-        dashboard_port: 0,
-        script_port: 0,
         time_scale: 5.0,
-        ..Default::default()
+        ..UrSimConfig::on_free_ports()
     })
     .unwrap();
     let mut cell_cfg = sim.cell_config();

@@ -14,11 +14,8 @@ use tenon_ursim::{UrSim, UrSimConfig};
 
 fn setup() -> (UrSim, Ft300Emulator, UrCell) {
     let sim = UrSim::start(&UrSimConfig {
-        rtde_port: 0,
-        dashboard_port: 0,
-        script_port: 0,
         time_scale: 2.0,
-        ..Default::default()
+        ..UrSimConfig::on_free_ports()
     })
     .unwrap();
     let ft = Ft300Emulator::start().unwrap();
@@ -86,13 +83,7 @@ fn a_stalled_sensor_stops_the_motion_as_a_fault() {
 
 #[test]
 fn a_missing_sensor_device_fails_before_the_robot_moves() {
-    let sim = UrSim::start(&UrSimConfig {
-        rtde_port: 0,
-        dashboard_port: 0,
-        script_port: 0,
-        ..Default::default()
-    })
-    .unwrap();
+    let sim = UrSim::start(&UrSimConfig::on_free_ports()).unwrap();
     let mut cfg = sim.cell_config();
     cfg.ft.kind = FtKind::Ft300;
     cfg.ft.device = Some("/dev/tenon-no-such-tty".into());
@@ -105,13 +96,7 @@ fn a_missing_sensor_device_fails_before_the_robot_moves() {
 
 #[test]
 fn the_cell_reads_a_net_ft_too() {
-    let sim = UrSim::start(&UrSimConfig {
-        rtde_port: 0,
-        dashboard_port: 0,
-        script_port: 0,
-        ..Default::default()
-    })
-    .unwrap();
+    let sim = UrSim::start(&UrSimConfig::on_free_ports()).unwrap();
     let ft = tenon_ft::NetFtEmulator::start(&tenon_ft::NetFtEmulatorConfig {
         rdt_port: 0,
         ..Default::default()

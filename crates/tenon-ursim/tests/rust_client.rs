@@ -15,11 +15,8 @@ use tenon_ursim::{UrSim, UrSimConfig};
 
 fn emulator(time_scale: f64) -> UrSim {
     let cfg = UrSimConfig {
-        rtde_port: 0,
-        dashboard_port: 0,
-        script_port: 0,
         time_scale,
-        ..Default::default()
+        ..UrSimConfig::on_free_ports()
     };
     UrSim::start(&cfg).unwrap()
 }
@@ -262,11 +259,8 @@ fn the_ur_cell_stops_a_guarded_move_within_a_cycle_of_the_poll() {
 #[test]
 fn a_robot_in_local_control_is_refused_with_the_reason() {
     let sim = UrSim::start(&UrSimConfig {
-        rtde_port: 0,
-        dashboard_port: 0,
-        script_port: 0,
         remote_control: false,
-        ..Default::default()
+        ..UrSimConfig::on_free_ports()
     })
     .unwrap();
     let mut c = sim.ur_config();

@@ -69,11 +69,8 @@ fn steps_logged(d: &Path) -> usize {
 #[test]
 fn training_on_the_emulator_stops_and_resumes_without_losing_experience() {
     let sim = UrSim::start(&UrSimConfig {
-        rtde_port: 0,
-        dashboard_port: 0,
-        script_port: 0,
         time_scale: 10.0,
-        ..Default::default()
+        ..UrSimConfig::on_free_ports()
     })
     .unwrap();
     let mut cell_cfg = sim.cell_config();
