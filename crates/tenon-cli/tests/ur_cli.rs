@@ -121,6 +121,17 @@ fn ft_check_reads_an_ft300_live() {
     assert!(last.contains("0 damaged"), "{last}");
 }
 
+/// `tenon camera-check --cell CELL --out OUT`.
+fn camera_check(cell: &std::path::Path, out: &std::path::Path) -> std::process::Output {
+    tenon()
+        .args(["camera-check", "--cell"])
+        .arg(cell)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn camera_check_writes_the_frame_and_the_agents_view() {
     let frame = std::env::temp_dir().join(format!("tenon-ur-cli-{}-frame.png", std::process::id()));
@@ -134,13 +145,7 @@ fn camera_check_writes_the_frame_and_the_agents_view() {
             frame.display()
         ),
     );
-    let o = tenon()
-        .args(["camera-check", "--cell"])
-        .arg(&cell)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = camera_check(&cell, &out);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success(),
@@ -156,13 +161,7 @@ fn camera_check_writes_the_frame_and_the_agents_view() {
             frame.display()
         ),
     );
-    let o = tenon()
-        .args(["camera-check", "--cell"])
-        .arg(&cell)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = camera_check(&cell, &out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let roi = out.with_file_name(format!(
         "{}-roi.png",
@@ -173,13 +172,7 @@ fn camera_check_writes_the_frame_and_the_agents_view() {
 
 #[test]
 fn ft_check_reads_the_urs_own_wrench_without_moving_it() {
-    let sim = tenon_ursim::UrSim::start(&tenon_ursim::UrSimConfig {
-        rtde_port: 0,
-        dashboard_port: 0,
-        script_port: 0,
-        ..Default::default()
-    })
-    .unwrap();
+    let sim = tenon_ursim::UrSim::start(&tenon_ursim::UrSimConfig::on_free_ports()).unwrap();
     let cell = write(
         "ur-ft.toml",
         &format!("[robot]\nrtde_port = {}\n", sim.rtde_addr().port()),
