@@ -17,8 +17,6 @@
 //! checkpoint, `fsync` of the folder. A crash at any moment leaves either the old or the new
 //! checkpoint, never a half-written one.
 
-use std::fs::File;
-use std::io::Write;
 use std::path::Path;
 
 use serde::Serialize;
@@ -240,33 +238,11 @@ pub fn decode<M: DeserializeOwned>(bytes: &[u8]) -> Result<(M, LearnerState), Ag
     ))
 }
 
-/// Writes `bytes` to `path` atomically (temporary file, fsync, rename, fsync of the folder).
+/// Writes `bytes` to `path` atomically (temporary file, fsync, rename, fsync of the folder),
+/// through [`tenon_core::output`]: a symlink is followed, a special file refused.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AgentError> {
-    let dir = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "checkpoint".into());
-    let tmp = dir.join(format!(".{name}.tmp"));
-    let ctx = |what: &str| format!("{what} {}", tmp.display());
-    let mut f = File::create(&tmp).map_err(|e| AgentError::io(ctx("creating"), e))?;
-    f.write_all(bytes)
-        .and_then(|()| f.sync_all())
-        .map_err(|e| AgentError::io(ctx("writing"), e))?;
-    drop(f);
-    std::fs::rename(&tmp, path).map_err(|e| {
-        AgentError::io(
-            format!("renaming {} to {}", tmp.display(), path.display()),
-            e,
-        )
-    })?;
-    // The rename is durable once the folder is synced.
-    File::open(dir)
-        .and_then(|d| d.sync_all())
-        .map_err(|e| AgentError::io(format!("syncing {}", dir.display()), e))
+    tenon_core::output::OutputFile::write_all(path, bytes)
+        .map_err(|e| AgentError::io(format!("writing {}", path.display()), e))
 }
 
 /// Saves a checkpoint atomically.

@@ -20,6 +20,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 use crate::error::AgentError;
+use tenon_core::check::Limit;
 
 /// Nadam's hyper-parameters; the defaults are PyTorch's, the learning rate the paper's.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -52,22 +53,38 @@ impl Default for NadamConfig {
 impl NadamConfig {
     /// Checks every value is in its range.
     pub fn validate(&self) -> Result<(), AgentError> {
-        let ok = self.learning_rate.is_finite()
-            && self.learning_rate > 0.0
-            && (0.0..1.0).contains(&self.beta1)
-            && (0.0..1.0).contains(&self.beta2)
-            && self.epsilon.is_finite()
-            && self.epsilon > 0.0
-            && self.momentum_decay.is_finite()
-            && self.momentum_decay >= 0.0;
-        if ok {
-            Ok(())
-        } else {
-            Err(AgentError::Config(format!(
-                "nadam: learning_rate and epsilon must be > 0, beta1 and beta2 in [0, 1), \
-                 momentum_decay >= 0; got {self:?}"
-            )))
-        }
+        let open_one = |why| Limit {
+            max_open: true,
+            ..Limit::closed(0.0, 1.0, "", why)
+        };
+        tenon_core::check::check_all(&[
+            (
+                "learner.nadam.learning_rate",
+                self.learning_rate,
+                Limit::above(0.0, 1.0, "", "a step size; larger diverges at once"),
+            ),
+            (
+                "learner.nadam.beta1",
+                self.beta1,
+                open_one("a moment decay"),
+            ),
+            (
+                "learner.nadam.beta2",
+                self.beta2,
+                open_one("a moment decay"),
+            ),
+            (
+                "learner.nadam.epsilon",
+                self.epsilon,
+                Limit::above(0.0, 1.0, "", "the denominator's guard"),
+            ),
+            (
+                "learner.nadam.momentum_decay",
+                self.momentum_decay,
+                Limit::closed(0.0, 1.0, "", "Nadam's psi"),
+            ),
+        ])
+        .map_err(|e| AgentError::Config(e.to_string()))
     }
 }
 

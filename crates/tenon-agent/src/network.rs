@@ -22,6 +22,7 @@ use serde::{Deserialize, Serialize};
 use tenon_core::{NUM_ACTIONS, Rng};
 
 use crate::error::AgentError;
+use tenon_core::check::{Limit, check_all, check_each};
 
 /// Side of the square image the network takes (the task's ROI crop).
 pub const IMAGE_SIDE: usize = 100;
@@ -152,15 +153,66 @@ impl NetworkConfig {
 
     /// Checks the sizes.
     pub fn validate(&self) -> Result<(), AgentError> {
-        self.feature_side()?;
-        if self.conv.is_empty() {
-            return Err(AgentError::Config("network: no conv layer".into()));
+        if self.conv.is_empty() || self.conv.len() > 8 {
+            return Err(AgentError::Config(format!(
+                "network: {} conv layers; give 1 to 8",
+                self.conv.len()
+            )));
         }
-        if self.image_features == 0 || self.hidden.contains(&0) {
-            return Err(AgentError::Config(
-                "network: layer widths must be at least 1".into(),
-            ));
+        if self.hidden.len() > 8 {
+            return Err(AgentError::Config(format!(
+                "network: {} hidden layers; give at most 8",
+                self.hidden.len()
+            )));
         }
+        let width = Limit::closed(1.0, 65_536.0, "", "a layer width that fits in memory");
+        for (i, c) in self.conv.iter().enumerate() {
+            check_all(&[
+                (
+                    &format!("network.conv[{i}].channels"),
+                    c.channels as f64,
+                    Limit::closed(1.0, 1024.0, "", "conv channels"),
+                ),
+                (
+                    &format!("network.conv[{i}].kernel"),
+                    c.kernel as f64,
+                    Limit::closed(1.0, 100.0, "px", "a kernel within the 100-pixel image"),
+                ),
+                (
+                    &format!("network.conv[{i}].stride"),
+                    c.stride as f64,
+                    Limit::closed(1.0, 100.0, "px", "a stride within the image"),
+                ),
+            ])
+            .map_err(|e| AgentError::Config(e.to_string()))?;
+        }
+        width
+            .check("network.image_features", self.image_features as f64)
+            .map_err(|e| AgentError::Config(e.to_string()))?;
+        check_each(
+            "network.hidden",
+            &self.hidden.iter().map(|&h| h as f64).collect::<Vec<_>>(),
+            width,
+        )
+        .map_err(|e| AgentError::Config(e.to_string()))?;
+        let side = self.feature_side()?;
+        let conv_out = self.conv.last().map_or(0, |c| c.channels) * side * side;
+        // Weights of the image FC and the MLP alone, the big ones: at most 1e8 (400 MB of f32,
+        // times four with the target network and Nadam's moments).
+        let mut weights = conv_out as f64 * self.image_features as f64;
+        let mut prev = (self.image_features + 11) as f64;
+        for &h in &self.hidden {
+            weights += prev * h as f64;
+            prev = h as f64;
+        }
+        Limit::closed(
+            0.0,
+            1e8,
+            "weights",
+            "a network that fits in memory four times over",
+        )
+        .check("network size", weights)
+        .map_err(|e| AgentError::Config(e.to_string()))?;
         let finite = self
             .pose_scale
             .iter()

@@ -20,6 +20,7 @@ use tenon_core::{NUM_ACTIONS, Rng};
 use crate::error::AgentError;
 use crate::learner::{ObsBatch, TrainBatch};
 use crate::network::{IMAGE_PIXELS, VECTOR_LEN};
+use tenon_core::check::Limit;
 
 /// An observation as stored: pixels and the pose/wrench vector (SI).
 #[derive(Debug, Clone, PartialEq)]
@@ -117,12 +118,29 @@ impl Default for ReplayConfig {
 impl ReplayConfig {
     /// Checks the values.
     pub fn validate(&self) -> Result<(), AgentError> {
-        if self.capacity < 2 || self.n_step == 0 || !(0.0..=1.0).contains(&self.gamma) {
-            return Err(AgentError::Config(format!(
-                "replay: capacity must be >= 2, n_step >= 1, gamma in [0, 1]; got {self:?}"
-            )));
-        }
-        Ok(())
+        tenon_core::check::check_all(&[
+            (
+                "replay.capacity",
+                self.capacity as f64,
+                Limit::closed(
+                    2.0,
+                    2e6,
+                    "transitions",
+                    "a state is about 10 kB: 2e6 is 20 GB",
+                ),
+            ),
+            (
+                "replay.n_step",
+                self.n_step as f64,
+                Limit::closed(1.0, 1000.0, "steps", "an n-step return's horizon"),
+            ),
+            (
+                "replay.gamma",
+                self.gamma,
+                Limit::closed(0.0, 1.0, "", "a discount"),
+            ),
+        ])
+        .map_err(|e| AgentError::Config(e.to_string()))
     }
 }
 

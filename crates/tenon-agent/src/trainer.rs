@@ -39,6 +39,7 @@ use crate::nadam::NadamConfig;
 use crate::network::NetworkConfig;
 use crate::replay::{Experience, ReplayBuffer, ReplayConfig, StoredObs};
 use burn::tensor::Device;
+use tenon_core::check::{Limit, check_all};
 
 /// Epsilon of eq. 11: `max(end, end + (start - end) (1 - steps / decay_steps))`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -282,44 +283,124 @@ impl TrainConfig {
         self.replay.validate()?;
         self.learner.network.validate()?;
         self.learner.nadam.validate()?;
-        let e = &self.epsilon;
-        if !(0.0..=1.0).contains(&e.start) || !(0.0..=1.0).contains(&e.end) || e.end > e.start {
-            return Err(AgentError::Config(format!(
-                "epsilon: start and end must be in [0, 1] with end <= start; got {e:?}"
-            )));
-        }
-        if self
-            .explore_repeat_exponent
-            .is_some_and(|mu| !(mu.is_finite() && mu > 1.0))
-        {
-            return Err(AgentError::Config(format!(
-                "explore_repeat_exponent must be > 1 (a zeta distribution); got {:?}",
-                self.explore_repeat_exponent
-            )));
-        }
-        if !(0.0..=1.0).contains(&self.teacher_step_fraction) {
-            return Err(AgentError::Config(format!(
-                "teacher_step_fraction must be in [0, 1]; got {}",
-                self.teacher_step_fraction
-            )));
-        }
-        if self.explore_repeat_max == 0 {
-            return Err(AgentError::Config(
-                "explore_repeat_max must be at least 1".into(),
+        self.env.validate()?;
+        let (e, l) = (&self.epsilon, &self.learner);
+        let count = |max: f64, why: &'static str| Limit::closed(1.0, max, "", why);
+        let mut rows = vec![
+            (
+                "total_steps",
+                self.total_steps as f64,
+                count(1e9, "a run of at least one step"),
+            ),
+            (
+                "learning_starts",
+                self.learning_starts as f64,
+                Limit::closed(0.0, 1e9, "steps", "a warm-up"),
+            ),
+            (
+                "batch_size",
+                self.batch_size as f64,
+                count(4096.0, "a minibatch that fits in memory"),
+            ),
+            (
+                "train_every",
+                self.train_every as f64,
+                count(1e6, "steps between gradient phases"),
+            ),
+            (
+                "gradient_steps",
+                f64::from(self.gradient_steps),
+                count(1000.0, "updates per phase; 0 would never learn"),
+            ),
+            (
+                "target_update_steps",
+                self.target_update_steps as f64,
+                count(1e7, "steps between target copies"),
+            ),
+            (
+                "train_max_steps",
+                f64::from(self.train_max_steps),
+                Limit::closed(0.0, 1e6, "steps", "0 = the environment's own limit"),
+            ),
+            (
+                "demo_episodes",
+                f64::from(self.demo_episodes),
+                Limit::closed(0.0, 1e6, "", "teacher episodes first"),
+            ),
+            (
+                "teacher_step_fraction",
+                self.teacher_step_fraction,
+                Limit::closed(0.0, 1.0, "", "a fraction of the agent's steps"),
+            ),
+            (
+                "epsilon.start",
+                e.start,
+                Limit::closed(0.0, 1.0, "", "a probability"),
+            ),
+            (
+                "epsilon.end",
+                e.end,
+                Limit::closed(
+                    0.0,
+                    e.start.clamp(0.0, 1.0),
+                    "",
+                    "a probability no larger than epsilon.start",
+                ),
+            ),
+            (
+                "epsilon.decay_steps",
+                e.decay_steps as f64,
+                Limit::closed(0.0, 1e9, "steps", "the decay's length"),
+            ),
+            (
+                "explore_repeat_max",
+                f64::from(self.explore_repeat_max),
+                count(1000.0, "steps one random action repeats"),
+            ),
+            (
+                "checkpoint_every_steps",
+                self.checkpoint_every_steps as f64,
+                count(1e7, "steps between checkpoints"),
+            ),
+            (
+                "eval_every_steps",
+                self.eval_every_steps as f64,
+                Limit::closed(0.0, 1e9, "steps", "0 = no evaluation"),
+            ),
+            (
+                "eval_max_steps",
+                f64::from(self.eval_max_steps),
+                count(1e6, "an evaluation episode's limit"),
+            ),
+            (
+                "learner.demo_loss_weight",
+                l.demo_loss_weight,
+                Limit::closed(0.0, 100.0, "", "the large-margin loss's weight"),
+            ),
+            (
+                "learner.demo_margin",
+                l.demo_margin,
+                Limit::closed(0.0, 100.0, "", "the large-margin loss's margin"),
+            ),
+        ];
+        if self.eval_every_steps > 0 {
+            rows.push((
+                "eval_episodes",
+                f64::from(self.eval_episodes),
+                count(
+                    10_000.0,
+                    "episodes per greedy evaluation (0 scores nothing)",
+                ),
             ));
         }
-        if self.batch_size == 0
-            || self.train_every == 0
-            || self.target_update_steps == 0
-            || self.checkpoint_every_steps == 0
-            || self.eval_max_steps == 0
-        {
-            return Err(AgentError::Config(
-                "batch_size, train_every, target_update_steps, checkpoint_every_steps and \
-                 eval_max_steps must be at least 1"
-                    .into(),
+        if let Some(mu) = self.explore_repeat_exponent {
+            rows.push((
+                "explore_repeat_exponent",
+                mu,
+                Limit::above(1.0, 100.0, "", "a zeta distribution's exponent"),
             ));
         }
+        check_all(&rows).map_err(|e| AgentError::Config(e.to_string()))?;
         Ok(())
     }
 }
@@ -1237,6 +1318,39 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("oracle"), "{err}");
+    }
+
+    #[test]
+    fn nonsense_in_a_config_file_is_refused_before_the_run_starts() {
+        // Issue 17 item 11: each of these was accepted, or failed only after the run began.
+        for (bad, field) in [
+            ("[learner]\ndemo_loss_weight = nan", "demo_loss_weight"),
+            ("gradient_steps = 0", "gradient_steps"),
+            ("eval_episodes = 0", "eval_episodes"),
+            ("[replay]\ncapacity = 100000000000", "replay.capacity"),
+            ("[replay]\nn_step = 1000000", "replay.n_step"),
+            ("[env]\naasm_angles_deg = []", "aasm_angles_deg"),
+            ("total_steps = 0", "total_steps"),
+            ("[env]\nstep_reward = nan", "step_reward"),
+            ("[learner.nadam]\nlearning_rate = 1e30", "learning_rate"),
+            ("batch_size = 100000", "batch_size"),
+            (
+                "[learner.network]\nimage_features = 100000000",
+                "image_features",
+            ),
+            ("[env]\nstart_height_mm = 30.0", "success_depth_mm"),
+        ] {
+            let err = TrainConfig::fast()
+                .with_overrides(bad)
+                .map(|_| ())
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains(field), "{bad}: {err}");
+        }
+        // No evaluation: eval_episodes is not used and not checked.
+        TrainConfig::fast()
+            .with_overrides("eval_every_steps = 0\neval_episodes = 0")
+            .unwrap_or_else(|e| panic!("{e}"));
     }
 
     /// A configuration written before the teacher settings existed still reads, with the

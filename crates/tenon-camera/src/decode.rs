@@ -172,7 +172,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("tenon-cam-png-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("g.png");
-        std::fs::write(&p, tenon_sim::png::encode(4, 3, 1, &img.pixels)).unwrap();
+        std::fs::write(&p, tenon_sim::png::encode(4, 3, 1, &img.pixels).unwrap()).unwrap();
         let back = read_gray(&p).unwrap();
         assert_eq!(back, img);
         let _ = std::fs::remove_dir_all(dir);

@@ -29,7 +29,7 @@ fn flat(value: u8) -> GrayImage {
 fn write_png(path: &std::path::Path, img: &GrayImage) {
     std::fs::write(
         path,
-        tenon_sim::png::encode(img.width, img.height, 1, &img.pixels),
+        tenon_sim::png::encode(img.width, img.height, 1, &img.pixels).unwrap(),
     )
     .unwrap();
 }

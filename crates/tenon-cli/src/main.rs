@@ -174,6 +174,13 @@ enum ProtocolArg {
     Paper,
 }
 
+/// Writes a result file without clobbering: a symlink is followed, a device, FIFO or folder
+/// refused, the bytes renamed into place (see [`tenon_core::output`]).
+pub(crate) fn write_output(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
+    tenon_core::output::OutputFile::write_all(path, bytes)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
 /// A grayscale frame as RGB with the region of interest's quad drawn in red.
 pub(crate) fn frame_with_roi(
     full: &tenon_sim::camera::GrayImage,
@@ -213,11 +220,10 @@ fn render(args: &RenderArgs) -> Result<()> {
         ContactSim::new(params, tcp).context("placing the peg (it must be clear of the plate)")?;
     let mut cam = Camera::new(&CameraConfig::default(), &sim, args.seed).context("the camera")?;
     let roi = cam.render_roi(&sim);
-    std::fs::write(
+    write_output(
         &args.out,
-        tenon_sim::png::encode(roi.width, roi.height, 1, &roi.pixels),
-    )
-    .with_context(|| format!("writing {}", args.out.display()))?;
+        &tenon_sim::png::encode(roi.width, roi.height, 1, &roi.pixels)?,
+    )?;
     let full = cam.render_full(&sim);
     let rgb = frame_with_roi(&full, Some(&cam.roi_px()));
     let stem = args
@@ -225,11 +231,10 @@ fn render(args: &RenderArgs) -> Result<()> {
         .file_stem()
         .map_or_else(|| "frame".into(), |s| s.to_string_lossy().into_owned());
     let full_path = args.out.with_file_name(format!("{stem}-full.png"));
-    std::fs::write(
+    write_output(
         &full_path,
-        tenon_sim::png::encode(full.width, full.height, 3, &rgb),
-    )
-    .with_context(|| format!("writing {}", full_path.display()))?;
+        &tenon_sim::png::encode(full.width, full.height, 3, &rgb)?,
+    )?;
     println!(
         "wrote {} ({} black pixels of {}) and {}",
         args.out.display(),
@@ -240,15 +245,20 @@ fn render(args: &RenderArgs) -> Result<()> {
     Ok(())
 }
 
-fn train(args: &TrainArgs) -> Result<()> {
-    use std::sync::Arc;
-    use std::sync::atomic::AtomicBool;
-    use tenon_agent::trainer::Trainer;
-    let stop = Arc::new(AtomicBool::new(false));
+/// A flag that SIGINT (Ctrl-C) and SIGTERM set: every long command polls it and stops
+/// cleanly within a second.
+pub(crate) fn interrupt_flag() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
+        signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))
             .context("installing the Ctrl-C handler")?;
     }
+    Ok(stop)
+}
+
+fn train(args: &TrainArgs) -> Result<()> {
+    use tenon_agent::trainer::Trainer;
+    let stop = interrupt_flag()?;
     let device = tenon_agent::learner::device_by_name(&args.device)?;
     let (mut trainer, dir) = match &args.resume {
         Some(dir) => {
@@ -383,8 +393,11 @@ fn eval(args: &EvalArgs) -> Result<()> {
     use tenon_task::env::{EnvConfig, TaskGeometry};
     use tenon_task::eval::{ROWS, format_table3, format_table4, paper_protocol_rows, records_csv};
     use tenon_task::{Policy, RandomPolicy, SpiralPolicy};
-    if episodes == 0 {
-        bail!("--episodes must be at least 1");
+    if !(1..=MAX_EVAL_EPISODES).contains(&episodes) {
+        bail!("--episodes {episodes} must be in [1, {MAX_EVAL_EPISODES}] per row");
+    }
+    if let Some(dir) = out {
+        check_out_dir(dir, &["episodes.csv", "traces.csv", "report.json"])?;
     }
     let env = EnvConfig {
         max_steps,
@@ -447,21 +460,43 @@ fn eval(args: &EvalArgs) -> Result<()> {
     if let Some(dir) = out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let csv = dir.join("episodes.csv");
-        std::fs::write(&csv, records_csv(&report.records))
-            .with_context(|| format!("writing {}", csv.display()))?;
+        write_output(&csv, records_csv(&report.records)?.as_bytes())?;
         if traces {
             let path = dir.join("traces.csv");
-            std::fs::write(&path, tenon_task::eval::traces_csv(&report.traces))
-                .with_context(|| format!("writing {}", path.display()))?;
+            write_output(
+                &path,
+                tenon_task::eval::traces_csv(&report.traces)?.as_bytes(),
+            )?;
             println!("wrote {}", path.display());
         }
         let json = dir.join("report.json");
         let text = serde_json::to_string_pretty(&report).context("encoding the report")?;
-        std::fs::write(&json, text).with_context(|| format!("writing {}", json.display()))?;
+        write_output(&json, text.as_bytes())?;
         println!("wrote {} and {}", csv.display(), json.display());
     }
     Ok(())
 }
+
+/// Refuses an output folder that cannot take the results, before any work is done: an
+/// existing non-folder, or a folder whose result files are not regular files.
+pub(crate) fn check_out_dir(dir: &std::path::Path, files: &[&str]) -> Result<()> {
+    match std::fs::metadata(dir) {
+        Ok(m) if !m.is_dir() => bail!("--out {} exists and is not a folder", dir.display()),
+        Ok(_) => {
+            for f in files {
+                tenon_core::output::resolve_target(&dir.join(f))
+                    .with_context(|| format!("--out {}", dir.display()))?;
+            }
+            Ok(())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(e).with_context(|| format!("--out {}", dir.display())),
+    }
+}
+
+/// The most episodes `tenon eval` runs per row: a million is days of compute and hundreds of
+/// megabytes of records; more is a typo.
+pub(crate) const MAX_EVAL_EPISODES: u32 = 1_000_000;
 
 /// A policy that could not be built: every action is the error.
 struct Broken(String);
@@ -488,22 +523,31 @@ fn probe(scenario: &PathBuf, out: &PathBuf, seed: Option<u64>) -> Result<()> {
         sc.seed = s;
     }
     let features = sc.features().context("setting up the scenario")?;
-    let tmp = out.with_extension("csv.partial");
-    let file =
-        std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    let mut w = std::io::BufWriter::new(file);
+    let stop = interrupt_flag()?;
+    let mut w = tenon_core::output::OutputFile::create(out)
+        .with_context(|| format!("--out {}", out.display()))?;
     writeln!(w, "{}", ProbeRow::csv_header(&features))?;
     let summary = sc
-        .run(|row| writeln!(w, "{}", row.to_csv()))
+        .run(|row| {
+            if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::Interrupted,
+                    "interrupted (Ctrl-C); nothing was written",
+                ));
+            }
+            writeln!(w, "{}", row.to_csv())
+        })
         .map_err(|e| match e {
             ProbeError::Sim(e) => anyhow::Error::new(e).context("simulating the scenario"),
             ProbeError::Sink(e) => {
-                anyhow::Error::new(e).context(format!("writing {}", tmp.display()))
+                anyhow::Error::new(e).context(format!("writing {}", out.display()))
             }
         })?;
-    w.flush()?;
-    drop(w);
-    std::fs::rename(&tmp, out).with_context(|| format!("moving the trace to {}", out.display()))?;
+    if summary.rows == 0 {
+        bail!("the path produced no motion; nothing was written");
+    }
+    w.commit()
+        .with_context(|| format!("writing {}", out.display()))?;
     println!(
         "wrote {} sub-steps to {}; peak contact force {:.2} N; {} sub-steps above the solver tolerance",
         summary.rows,
@@ -511,9 +555,6 @@ fn probe(scenario: &PathBuf, out: &PathBuf, seed: Option<u64>) -> Result<()> {
         summary.max_force_n,
         summary.unconverged_substeps
     );
-    if summary.rows == 0 {
-        bail!("the path produced no motion");
-    }
     Ok(())
 }
 

@@ -112,8 +112,7 @@ impl Canvas {
     }
 
     fn save(&self, path: &Path) -> Result<()> {
-        std::fs::write(path, tenon_sim::png::encode(self.w, self.h, 3, &self.px))
-            .with_context(|| format!("writing {}", path.display()))
+        crate::write_output(path, &tenon_sim::png::encode(self.w, self.h, 3, &self.px)?)
     }
 }
 
@@ -209,19 +208,22 @@ fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// Reads a CSV file with the `csv` crate (quoted fields, such as an agent's policy name with a
+/// comma, stay one field); a row whose field count differs from the header's is an error.
 fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<String>>)> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<String> = lines
-        .next()
-        .context("empty file")?
-        .split(',')
+    let mut r =
+        csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
+    let header: Vec<String> = r
+        .headers()
+        .with_context(|| format!("reading the header of {}", path.display()))?
+        .iter()
         .map(str::to_owned)
         .collect();
-    let rows = lines
-        .map(|l| l.split(',').map(str::to_owned).collect())
-        .collect();
+    let mut rows = Vec::new();
+    for (k, rec) in r.records().enumerate() {
+        let rec = rec.with_context(|| format!("{}: record {}", path.display(), k + 1))?;
+        rows.push(rec.iter().map(str::to_owned).collect());
+    }
     Ok((header, rows))
 }
 

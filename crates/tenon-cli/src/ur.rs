@@ -1,12 +1,10 @@
 //! `tenon ursim` (the UR emulator) and `tenon run --cell` (the task on a UR cell).
 
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, Result, bail};
 use tenon_task::env::{PegInHoleEnv, StartMode};
-use tenon_task::eval::{format_table3, records_csv, run_episodes, summarize};
+use tenon_task::eval::{format_table3, records_csv, run_episodes_into, summarize};
 use tenon_task::{Policy, RandomPolicy, SpiralPolicy};
 use tenon_ur::cell::{UrCell, UrCellConfig};
 use tenon_ursim::{UrSim, UrSimConfig};
@@ -59,11 +57,7 @@ pub fn ursim(args: &UrSimArgs) -> Result<()> {
     if let Some(t) = args.time_scale {
         cfg.time_scale = t;
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing the Ctrl-C handler")?;
-    }
+    let stop = crate::interrupt_flag()?;
     let sim = UrSim::start(&cfg).context("starting the emulator")?;
     let hole = cfg.sim.hole_pose;
     println!(
@@ -77,14 +71,14 @@ pub fn ursim(args: &UrSimArgs) -> Result<()> {
         "hole at {:?} mm, rpy {:?} deg (base frame); Ctrl-C stops",
         hole.position_mm, hole.rpy_deg
     );
-    sim.run_until(&stop);
+    let ran = sim.run_until(&stop);
     let snap = sim.snapshot();
     sim.shutdown();
     println!(
         "stopped after {:.1} s simulated, {} programs, {} protective stops",
         snap.time_s, snap.programs_loaded, snap.protective_stops
     );
-    Ok(())
+    ran.context("the emulator failed")
 }
 
 /// What `tenon run` does.
@@ -139,11 +133,7 @@ pub struct RunArgs {
 /// `tenon run --cell F --checkpoint RUN/checkpoint.ckpt`.
 fn train_on_cell(args: &RunArgs, cfg: &UrCellConfig) -> Result<()> {
     use tenon_agent::trainer::{SavedRun, Trainer};
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing the Ctrl-C handler")?;
-    }
+    let stop = crate::interrupt_flag()?;
     let geometry = cfg.geometry()?;
     let device = tenon_agent::learner::device_by_name("flex")?;
     let (mut trainer, dir) = match &args.resume {
@@ -208,8 +198,12 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if args.train {
         return train_on_cell(args, &cfg);
     }
-    if args.episodes == 0 {
-        bail!("--episodes must be at least 1");
+    if !(1..=crate::MAX_EVAL_EPISODES).contains(&args.episodes) {
+        bail!(
+            "--episodes {} must be in [1, {}]",
+            args.episodes,
+            crate::MAX_EVAL_EPISODES
+        );
     }
     // The row numbering of tenon_task::eval::paper_protocol_rows, so seeds match.
     let (k, mode, untrained) = match args.row.as_str() {
@@ -241,24 +235,71 @@ pub fn run(args: &RunArgs) -> Result<()> {
             other => bail!("--policy {other:?}: random, spiral or guided"),
         },
     };
-    let cell = connect(&cfg)?;
+    if let Some(dir) = &args.out {
+        crate::check_out_dir(dir, &["episodes.csv"])?;
+    }
+    let stop = crate::interrupt_flag()?;
+    let mut cell = connect(&cfg)?;
+    cell.set_interrupt(stop.clone());
     let mut env = PegInHoleEnv::new(cell, env_cfg, geometry)?;
-    let records = run_episodes(
+    let mut records = Vec::new();
+    let ran = run_episodes_into(
         &mut env,
         policy.as_mut(),
         &args.row,
         args.episodes,
         row_seed,
-    )
-    .context("running episodes on the cell")?;
-    println!("{}", format_table3(&[summarize(&records)]));
-    if let Some(dir) = &args.out {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        let csv = dir.join("episodes.csv");
-        std::fs::write(&csv, records_csv(&records))
-            .with_context(|| format!("writing {}", csv.display()))?;
-        println!("wrote {}", csv.display());
+        None,
+        Some(&stop),
+        &mut records,
+    );
+    let interrupted = match ran {
+        Ok(()) => false,
+        Err(e) if is_interrupt(&e) => true,
+        Err(e) => {
+            // Keep what was measured before the fault.
+            write_records(args.out.as_deref(), &records)?;
+            return Err(e).context("running episodes on the cell");
+        }
+    };
+    if !records.is_empty() {
+        println!("{}", format_table3(&[summarize(&records)]));
     }
+    write_records(args.out.as_deref(), &records)?;
+    if interrupted {
+        bail!(
+            "interrupted after {} of {} episodes; the robot was sent stopL",
+            records.len(),
+            args.episodes
+        );
+    }
+    Ok(())
+}
+
+/// Whether a task error is Ctrl-C's: the environment's own, or the UR cell's stopped move.
+fn is_interrupt(e: &tenon_task::TaskError) -> bool {
+    match e {
+        tenon_task::TaskError::Interrupted => true,
+        tenon_task::TaskError::Cell(inner) => {
+            matches!(
+                inner.downcast_ref::<tenon_ur::UrError>(),
+                Some(tenon_ur::UrError::Interrupted)
+            )
+        }
+        _ => false,
+    }
+}
+
+/// Writes the finished episodes' records to `DIR/episodes.csv`.
+fn write_records(
+    dir: Option<&std::path::Path>,
+    records: &[tenon_task::eval::EpisodeRecord],
+) -> Result<()> {
+    let Some(dir) = dir else { return Ok(()) };
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let csv = dir.join("episodes.csv");
+    crate::write_output(&csv, records_csv(records)?.as_bytes())?;
+    println!("wrote {} ({} episodes)", csv.display(), records.len());
     Ok(())
 }
 
@@ -358,11 +399,10 @@ pub fn camera_check(args: &CameraCheckArgs) -> Result<()> {
         tenon_sim::roi::check_quad(q).context("camera.roi_px")?;
     }
     let rgb = crate::frame_with_roi(full, quad.as_ref());
-    std::fs::write(
+    crate::write_output(
         &args.out,
-        tenon_sim::png::encode(full.width, full.height, 3, &rgb),
-    )
-    .with_context(|| format!("writing {}", args.out.display()))?;
+        &tenon_sim::png::encode(full.width, full.height, 3, &rgb)?,
+    )?;
     println!(
         "wrote {} ({}x{} frame)",
         args.out.display(),
@@ -376,11 +416,10 @@ pub fn camera_check(args: &CameraCheckArgs) -> Result<()> {
             |s| s.to_string_lossy().into_owned(),
         );
         let path = args.out.with_file_name(format!("{stem}-roi.png"));
-        std::fs::write(
+        crate::write_output(
             &path,
-            tenon_sim::png::encode(view.width, view.height, 1, &view.pixels),
-        )
-        .with_context(|| format!("writing {}", path.display()))?;
+            &tenon_sim::png::encode(view.width, view.height, 1, &view.pixels)?,
+        )?;
         println!(
             "wrote {} (the agent's 100x100 view; {} black pixels)",
             path.display(),

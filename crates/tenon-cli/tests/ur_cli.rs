@@ -135,7 +135,11 @@ fn camera_check(cell: &std::path::Path, out: &std::path::Path) -> std::process::
 #[test]
 fn camera_check_writes_the_frame_and_the_agents_view() {
     let frame = std::env::temp_dir().join(format!("tenon-ur-cli-{}-frame.png", std::process::id()));
-    std::fs::write(&frame, tenon_sim::png::encode(64, 48, 1, &[90u8; 64 * 48])).unwrap();
+    std::fs::write(
+        &frame,
+        tenon_sim::png::encode(64, 48, 1, &[90u8; 64 * 48]).unwrap(),
+    )
+    .unwrap();
     let out = std::env::temp_dir().join(format!("tenon-ur-cli-{}-check.png", std::process::id()));
     // No ROI yet: the full frame only, and a hint.
     let cell = write(

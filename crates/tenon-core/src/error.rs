@@ -38,15 +38,19 @@ pub enum CoreError {
     BadActionIndex(usize),
 }
 
-/// Checks that `value` is finite and strictly positive.
+/// Checks that a part dimension is finite, strictly positive and at most a metre (the
+/// simulator samples edges at fixed spacing, so a kilometre-wide peg would exhaust memory).
 pub(crate) fn positive(field: &str, value: f64) -> Result<f64, CoreError> {
-    if value.is_finite() && value > 0.0 {
-        Ok(value)
-    } else {
-        Err(CoreError::OutOfRange {
-            field: field.to_owned(),
-            value,
-            reason: "must be a finite number > 0".to_owned(),
-        })
-    }
+    crate::check::Limit::above(
+        0.0,
+        1.0,
+        "m",
+        "a part dimension, tenon models parts up to 1 m",
+    )
+    .check(field, value)
+    .map_err(|e| CoreError::OutOfRange {
+        field: e.field,
+        value: e.value,
+        reason: format!("must be in {}: {}", e.allowed, e.why),
+    })
 }

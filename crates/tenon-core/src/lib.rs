@@ -6,14 +6,17 @@
 //!
 //! Everything inside is SI (metres, radians, newtons). Millimetres and degrees appear only in the
 //! `*_mm` / `*_deg` fields of the serde configuration structs, which convert into the SI
-//! descriptors and validate them. This crate does no I/O.
+//! descriptors and validate them. Its only I/O is [`output`], the one way tenon's tools write a
+//! result file; [`check`] is the one range checker of every configuration.
 //!
 //! Frames are named in fields and variables: a pose called `base_from_tcp` maps points in the TCP
 //! frame into the base frame (`p_in_base = base_from_tcp * p_in_tcp`).
 
 pub mod action;
+pub mod check;
 pub mod error;
 pub mod geometry;
+pub mod output;
 pub mod pose;
 pub mod rng;
 pub mod wrench;

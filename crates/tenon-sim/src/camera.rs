@@ -20,6 +20,7 @@ use tenon_core::{Pose, Rng};
 
 use crate::error::SimError;
 use crate::sim::ContactSim;
+use tenon_core::check::{Limit, check_all, check_each};
 
 /// Largest radiance spread (full scale 1) among a pixel's four neighbours for which the
 /// adaptive renderer takes their mean instead of tracing it: about 8 grey levels (the mean of
@@ -263,24 +264,51 @@ impl Camera {
             reason: "out of range".into(),
         };
         let [w, h] = cfg.resolution_px;
-        if w < 16 || h < 16 || w > 8192 || h > 8192 {
-            return Err(bad("resolution_px", f64::from(w.min(h))));
-        }
-        if !(cfg.focal_px.is_finite() && cfg.focal_px > 1.0) {
-            return Err(bad("focal_px", cfg.focal_px));
-        }
-        for (name, v) in [
-            ("exposure_jitter", cfg.exposure_jitter),
-            ("noise", cfg.noise),
-            ("blur_px", cfg.blur_px),
-        ] {
-            if !(v.is_finite() && (0.0..=10.0).contains(&v)) {
-                return Err(bad(name, v));
-            }
-        }
-        if cfg.exposure_jitter >= 1.0 {
-            return Err(bad("exposure_jitter", cfg.exposure_jitter));
-        }
+        check_all(&[
+            (
+                "camera.resolution_px[0]",
+                f64::from(w),
+                Limit::closed(16.0, 8192.0, "px", "a sensor of 16 to 8192 pixels a side"),
+            ),
+            (
+                "camera.resolution_px[1]",
+                f64::from(h),
+                Limit::closed(16.0, 8192.0, "px", "a sensor of 16 to 8192 pixels a side"),
+            ),
+            (
+                "camera.focal_px",
+                cfg.focal_px,
+                Limit::above(1.0, 1e6, "px", "a pinhole focal length in pixels"),
+            ),
+            (
+                "camera.exposure_jitter",
+                cfg.exposure_jitter,
+                Limit {
+                    max_open: true,
+                    ..Limit::closed(0.0, 1.0, "", "a relative exposure change under 100%")
+                },
+            ),
+            (
+                "camera.noise",
+                cfg.noise,
+                Limit::closed(0.0, 10.0, "", "noise relative to the nominal"),
+            ),
+            (
+                "camera.blur_px",
+                cfg.blur_px,
+                Limit::closed(0.0, 10.0, "px", "a blur radius within the 100-pixel view"),
+            ),
+        ])?;
+        check_each(
+            "camera.position_in_tcp_mm",
+            &cfg.position_in_tcp_mm,
+            Limit::closed(-1e3, 1e3, "mm", "a camera on the gripper"),
+        )?;
+        check_each(
+            "camera.look_at_in_tcp_mm",
+            &cfg.look_at_in_tcp_mm,
+            Limit::closed(-1e3, 1e3, "mm", "a point in front of the gripper"),
+        )?;
         let eye = mm(cfg.position_in_tcp_mm);
         let target = mm(cfg.look_at_in_tcp_mm);
         let z = target - eye;

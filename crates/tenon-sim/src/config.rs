@@ -7,6 +7,7 @@
 use crate::error::SimError;
 use nalgebra::{Matrix6, Vector3};
 use serde::{Deserialize, Serialize};
+use tenon_core::check::{Limit, check_all, check_each};
 use tenon_core::geometry::{PegHole, PegHoleConfig};
 use tenon_core::pose::{Pose, rotation_from_rpy};
 
@@ -43,8 +44,8 @@ pub struct PoseConfig {
 impl PoseConfig {
     /// The SI pose.
     pub fn to_pose(&self) -> Result<Pose, SimError> {
-        finite_all("pose.position_mm", &self.position_mm)?;
-        finite_all("pose.rpy_deg", &self.rpy_deg)?;
+        check_each("pose.position_mm", &self.position_mm, POSITION_LIMIT)?;
+        check_each("pose.rpy_deg", &self.rpy_deg, ANGLE_LIMIT)?;
         let p = Vector3::from(self.position_mm) * 1e-3;
         let [r, pi, y] = self.rpy_deg;
         Ok(Pose::new(
@@ -241,32 +242,175 @@ pub struct SimParams {
     pub angular_speed_rad_s: f64,
 }
 
-fn finite_all(field: &str, v: &[f64]) -> Result<(), SimError> {
-    for x in v {
-        if !x.is_finite() {
-            return Err(SimError::Config {
-                field: field.into(),
-                value: *x,
-                reason: "must be finite".into(),
-            });
-        }
+/// The bounds of every scalar setting of a scene, with the reason for each (one table, checked
+/// by [`tenon_core::check`] before anything is converted).
+fn scalar_limits(c: &SimConfig) -> Vec<(&'static str, f64, Limit)> {
+    let (k, g, s, m) = (&c.contact, &c.grasp, &c.solver, &c.motion);
+    let mut rows = vec![
+        (
+            "compliance.centre_above_tip_mm",
+            c.compliance.centre_above_tip_mm,
+            Limit::closed(
+                -1e3,
+                1e3,
+                "mm",
+                "the compliance centre lies within a metre of the tip",
+            ),
+        ),
+        (
+            "contact.friction",
+            k.friction,
+            Limit::closed(0.0, 2.0, "", "a Coulomb coefficient"),
+        ),
+        (
+            "contact.normal_stiffness_n_per_mm2",
+            k.normal_stiffness_n_per_mm2,
+            Limit::above(0.0, 1e8, "N/mm^2", "a positive contact stiffness"),
+        ),
+        (
+            "contact.tangential_ratio",
+            k.tangential_ratio,
+            Limit::above(0.0, 10.0, "", "tangential over normal stiffness"),
+        ),
+        (
+            "contact.onset_um",
+            k.onset_um,
+            Limit::above(0.0, 10.0, "um", "the contact law's smoothing depth"),
+        ),
+        (
+            "contact.point_spacing_mm",
+            k.point_spacing_mm,
+            Limit::closed(
+                0.01,
+                5.0,
+                "mm",
+                "finer costs time without accuracy; coarser misses edges",
+            ),
+        ),
+        (
+            "contact.vertical_edge_spacing_mm",
+            k.vertical_edge_spacing_mm,
+            Limit::closed(
+                0.01,
+                10.0,
+                "mm",
+                "finer costs time without accuracy; coarser misses edges",
+            ),
+        ),
+        (
+            "grasp.tcp_to_tip_mm",
+            g.tcp_to_tip_mm,
+            Limit::closed(-1e3, 1e3, "mm", "a tool within a metre of the flange"),
+        ),
+        (
+            "solver.max_substep_mm",
+            s.max_substep_mm,
+            Limit::closed(
+                1e-4,
+                1.0,
+                "mm",
+                "the sub-step that keeps contact quasi-static",
+            ),
+        ),
+        (
+            "solver.max_substep_deg",
+            s.max_substep_deg,
+            Limit::closed(
+                1e-5,
+                1.0,
+                "deg",
+                "the sub-step that keeps contact quasi-static",
+            ),
+        ),
+        (
+            "solver.max_iterations",
+            f64::from(s.max_iterations),
+            Limit::closed(
+                1.0,
+                10_000.0,
+                "",
+                "Newton converges in tens; 0 would never solve",
+            ),
+        ),
+        (
+            "solver.residual_force_n",
+            s.residual_force_n,
+            Limit::above(0.0, 10.0, "N", "a force tolerance"),
+        ),
+        (
+            "solver.residual_torque_nm",
+            s.residual_torque_nm,
+            Limit::above(0.0, 1.0, "N m", "a moment tolerance"),
+        ),
+        (
+            "solver.cull_margin_mm",
+            s.cull_margin_mm,
+            Limit::closed(
+                0.01,
+                100.0,
+                "mm",
+                "contact candidates kept within this distance",
+            ),
+        ),
+        (
+            "motion.linear_speed_mm_s",
+            m.linear_speed_mm_s,
+            Limit::closed(
+                0.01,
+                1000.0,
+                "mm/s",
+                "slower takes hours per millimetre; a UR moves at most 1 m/s in contact work",
+            ),
+        ),
+        (
+            "motion.angular_speed_deg_s",
+            m.angular_speed_deg_s,
+            Limit::closed(
+                0.001,
+                360.0,
+                "deg/s",
+                "slower takes hours per degree; faster is no assembly motion",
+            ),
+        ),
+    ];
+    if c.compliance.matrix_si.is_none() {
+        let cc = &c.compliance;
+        rows.extend([
+            (
+                "compliance.lateral_n_per_mm",
+                cc.lateral_n_per_mm,
+                Limit::above(0.0, 1e6, "N/mm", "a positive stiffness"),
+            ),
+            (
+                "compliance.axial_n_per_mm",
+                cc.axial_n_per_mm,
+                Limit::above(0.0, 1e6, "N/mm", "a positive stiffness"),
+            ),
+            (
+                "compliance.tilt_nm_per_rad",
+                cc.tilt_nm_per_rad,
+                Limit::above(0.0, 1e7, "N m/rad", "a positive stiffness"),
+            ),
+            (
+                "compliance.twist_nm_per_rad",
+                cc.twist_nm_per_rad,
+                Limit::above(0.0, 1e7, "N m/rad", "a positive stiffness"),
+            ),
+        ]);
     }
-    Ok(())
+    rows
 }
 
-fn in_range(field: &str, v: f64, lo: f64, hi: f64, lo_inclusive: bool) -> Result<f64, SimError> {
-    let ok = v.is_finite() && (if lo_inclusive { v >= lo } else { v > lo }) && v <= hi;
-    if ok {
-        Ok(v)
-    } else {
-        let open = if lo_inclusive { "[" } else { "(" };
-        Err(SimError::Config {
-            field: field.into(),
-            value: v,
-            reason: format!("must be in {open}{lo}, {hi}]"),
-        })
-    }
-}
+/// A grasp offset beyond this misses the gripper's fingers, mm.
+const GRASP_OFFSET_LIMIT: Limit =
+    Limit::closed(-10.0, 10.0, "mm", "a peg that far off is not held");
+/// A grasp tilt beyond this is no grasp, deg.
+const GRASP_TILT_LIMIT: Limit =
+    Limit::closed(-15.0, 15.0, "deg", "a peg tilted that far is not held");
+/// Positions of a configured pose: no work cell is larger, mm.
+const POSITION_LIMIT: Limit = Limit::closed(-1e4, 1e4, "mm", "no work cell is larger than 10 m");
+/// Angles of a configured pose, deg.
+const ANGLE_LIMIT: Limit = Limit::closed(-720.0, 720.0, "deg", "write angles within two turns");
 
 impl SimConfig {
     /// Parses a TOML document.
@@ -277,11 +421,15 @@ impl SimConfig {
     /// Validates and converts into SI parameters.
     pub fn to_params(&self) -> Result<SimParams, SimError> {
         let geometry = self.geometry.to_spec()?;
+        check_all(&scalar_limits(self))?;
+        let g = &self.grasp;
+        check_each("grasp.offset_mm", &g.offset_mm, GRASP_OFFSET_LIMIT)?;
+        check_each("grasp.tilt_rpy_deg", &g.tilt_rpy_deg, GRASP_TILT_LIMIT)?;
         let c = &self.compliance;
         let stiffness = match c.matrix_si {
             Some(m) => {
                 let k = Matrix6::from_fn(|i, j| m[i][j]);
-                finite_all("compliance.matrix_si", k.as_slice())?;
+                check_each("compliance.matrix_si", k.as_slice(), Limit::finite("SI"))?;
                 if (k - k.transpose()).abs().max() > 1e-9 * k.abs().max() {
                     return Err(SimError::Config {
                         field: "compliance.matrix_si".into(),
@@ -299,79 +447,12 @@ impl SimConfig {
                 k
             }
             None => {
-                let lat = in_range(
-                    "compliance.lateral_n_per_mm",
-                    c.lateral_n_per_mm,
-                    0.0,
-                    1e6,
-                    false,
-                )? * 1e3;
-                let ax = in_range(
-                    "compliance.axial_n_per_mm",
-                    c.axial_n_per_mm,
-                    0.0,
-                    1e6,
-                    false,
-                )? * 1e3;
-                let tilt = in_range(
-                    "compliance.tilt_nm_per_rad",
-                    c.tilt_nm_per_rad,
-                    0.0,
-                    1e7,
-                    false,
-                )?;
-                let twist = in_range(
-                    "compliance.twist_nm_per_rad",
-                    c.twist_nm_per_rad,
-                    0.0,
-                    1e7,
-                    false,
-                )?;
+                let (lat, ax) = (c.lateral_n_per_mm * 1e3, c.axial_n_per_mm * 1e3);
+                let (tilt, twist) = (c.tilt_nm_per_rad, c.twist_nm_per_rad);
                 Matrix6::from_diagonal(&nalgebra::Vector6::new(lat, lat, ax, tilt, tilt, twist))
             }
         };
-        let centre = in_range(
-            "compliance.centre_above_tip_mm",
-            c.centre_above_tip_mm,
-            -1e3,
-            1e3,
-            true,
-        )? * 1e-3;
         let k = &self.contact;
-        let friction = in_range("contact.friction", k.friction, 0.0, 2.0, true)?;
-        let kn = in_range(
-            "contact.normal_stiffness_n_per_mm2",
-            k.normal_stiffness_n_per_mm2,
-            0.0,
-            1e8,
-            false,
-        )? * 1e6;
-        let kt = in_range(
-            "contact.tangential_ratio",
-            k.tangential_ratio,
-            0.0,
-            10.0,
-            false,
-        )?;
-        let onset = in_range("contact.onset_um", k.onset_um, 0.0, 10.0, false)? * 1e-6;
-        let spacing = in_range(
-            "contact.point_spacing_mm",
-            k.point_spacing_mm,
-            0.01,
-            5.0,
-            true,
-        )? * 1e-3;
-        let vspacing = in_range(
-            "contact.vertical_edge_spacing_mm",
-            k.vertical_edge_spacing_mm,
-            0.01,
-            10.0,
-            true,
-        )? * 1e-3;
-        let g = &self.grasp;
-        in_range("grasp.tcp_to_tip_mm", g.tcp_to_tip_mm, -1e3, 1e3, true)?;
-        finite_all("grasp.offset_mm", &g.offset_mm)?;
-        finite_all("grasp.tilt_rpy_deg", &g.tilt_rpy_deg)?;
         // TCP z points down onto the work, the peg's z up along the peg: a half turn about x.
         let flip = Pose::from_rotation(nalgebra::UnitQuaternion::from_axis_angle(
             &Vector3::x_axis(),
@@ -394,57 +475,23 @@ impl SimConfig {
         Ok(SimParams {
             geometry,
             stiffness,
-            compliance_centre_in_peg_m: Vector3::new(0.0, 0.0, centre),
-            friction,
-            normal_stiffness_n_per_m2: kn,
-            tangential_ratio: kt,
-            onset_m: onset,
-            point_spacing_m: spacing,
-            vertical_edge_spacing_m: vspacing,
+            compliance_centre_in_peg_m: Vector3::new(0.0, 0.0, c.centre_above_tip_mm * 1e-3),
+            friction: k.friction,
+            normal_stiffness_n_per_m2: k.normal_stiffness_n_per_mm2 * 1e6,
+            tangential_ratio: k.tangential_ratio,
+            onset_m: k.onset_um * 1e-6,
+            point_spacing_m: k.point_spacing_mm * 1e-3,
+            vertical_edge_spacing_m: k.vertical_edge_spacing_mm * 1e-3,
             tcp_from_peg,
             base_from_hole: self.hole_pose.to_pose()?,
-            max_substep_m: in_range("solver.max_substep_mm", s.max_substep_mm, 1e-4, 1.0, true)?
-                * 1e-3,
-            max_substep_rad: in_range(
-                "solver.max_substep_deg",
-                s.max_substep_deg,
-                1e-5,
-                1.0,
-                true,
-            )?
-            .to_radians(),
-            max_iterations: s.max_iterations.clamp(1, 10_000),
-            residual_force_n: in_range(
-                "solver.residual_force_n",
-                s.residual_force_n,
-                0.0,
-                10.0,
-                false,
-            )?,
-            residual_torque_nm: in_range(
-                "solver.residual_torque_nm",
-                s.residual_torque_nm,
-                0.0,
-                1.0,
-                false,
-            )?,
-            cull_margin_m: in_range("solver.cull_margin_mm", s.cull_margin_mm, 0.01, 100.0, true)?
-                * 1e-3,
-            linear_speed_m_s: in_range(
-                "motion.linear_speed_mm_s",
-                m.linear_speed_mm_s,
-                0.0,
-                1e4,
-                false,
-            )? * 1e-3,
-            angular_speed_rad_s: in_range(
-                "motion.angular_speed_deg_s",
-                m.angular_speed_deg_s,
-                0.0,
-                1e4,
-                false,
-            )?
-            .to_radians(),
+            max_substep_m: s.max_substep_mm * 1e-3,
+            max_substep_rad: s.max_substep_deg.to_radians(),
+            max_iterations: s.max_iterations,
+            residual_force_n: s.residual_force_n,
+            residual_torque_nm: s.residual_torque_nm,
+            cull_margin_m: s.cull_margin_mm * 1e-3,
+            linear_speed_m_s: m.linear_speed_mm_s * 1e-3,
+            angular_speed_rad_s: m.angular_speed_deg_s.to_radians(),
         })
     }
 }

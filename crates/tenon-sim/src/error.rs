@@ -18,6 +18,9 @@ pub enum SimError {
         /// What it must satisfy.
         reason: String,
     },
+    /// A setting is outside its allowed range.
+    #[error("config: {0}")]
+    Range(#[from] tenon_core::check::RangeError),
     /// A TOML file failed to parse.
     #[error("config file: {0}")]
     Toml(#[from] toml::de::Error),
@@ -41,6 +44,9 @@ pub enum SimError {
         /// Total contact force, newtons.
         force_n: f64,
     },
+    /// An image could not be encoded.
+    #[error("image: {0}")]
+    Image(String),
     /// A scenario file is inconsistent.
     #[error("scenario: {0}")]
     Scenario(String),

@@ -12,11 +12,18 @@ use serde::{Deserialize, Serialize};
 use tenon_core::Wrench;
 use tenon_core::pose::{Pose, rotation_from_rotvec, rotation_from_rpy};
 
+use tenon_core::check::{Limit, check_each};
+
 use crate::config::SimConfig;
 use crate::error::SimError;
 use crate::features::Feature;
 use crate::sensor::{FtSensor, FtSensorConfig};
 use crate::sim::{ContactSim, SubstepRecord};
+
+/// How far from the hole, per axis, a probe's nominal tip may go, mm.
+pub const PROBE_REACH_MM: f64 = 1000.0;
+/// The most sub-steps (output rows) one probe may run: about 1.5 GB of CSV.
+pub const MAX_PROBE_ROWS: u64 = 5_000_000;
 
 /// A probe scenario, as read from TOML.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -63,8 +70,8 @@ impl Default for TipPose {
 
 impl TipPose {
     fn to_pose(self) -> Result<Pose, SimError> {
-        finite("start.tip_mm", &self.tip_mm)?;
-        finite("start.rpy_deg", &self.rpy_deg)?;
+        check_each("start.tip_mm", &self.tip_mm, Limit::finite("mm"))?;
+        check_each("start.rpy_deg", &self.rpy_deg, Limit::finite("deg"))?;
         let [r, p, y] = self.rpy_deg.map(f64::to_radians);
         Ok(Pose::new(
             Vector3::from(self.tip_mm) * 1e-3,
@@ -88,16 +95,6 @@ pub struct PathSegment {
     pub rotate_deg: Option<[f64; 3]>,
     /// How many times to run this segment (an increment repeats from where it ended). Default 1.
     pub repeat: Option<u32>,
-}
-
-fn finite(field: &str, v: &[f64]) -> Result<(), SimError> {
-    if v.iter().all(|x| x.is_finite()) {
-        Ok(())
-    } else {
-        Err(SimError::Scenario(format!(
-            "{field} must be finite numbers"
-        )))
-    }
 }
 
 /// One output row: the state after a sub-step.
@@ -213,12 +210,55 @@ impl Scenario {
     /// Parses a scenario file's text.
     pub fn from_toml(text: &str) -> Result<Self, SimError> {
         let sc: Scenario = toml::from_str(text)?;
-        if sc.path.is_empty() {
+        sc.validate()?;
+        Ok(sc)
+    }
+
+    /// Checks the whole scenario before anything runs: the scene and the sensor, every pose of
+    /// the path within [`PROBE_REACH_MM`] of the hole, and the output size: at most
+    /// [`MAX_PROBE_ROWS`] sub-steps, counted from the path as the simulator will cut it.
+    pub fn validate(&self) -> Result<(), SimError> {
+        if self.path.is_empty() {
             return Err(SimError::Scenario(
                 "the path is empty: add at least one [[path]] segment".into(),
             ));
         }
-        Ok(sc)
+        let params = self.sim.to_params()?;
+        FtSensor::new(&self.sensor, self.seed)?;
+        ContactSim::new(params.clone(), self.start_tcp()?)?;
+        let near = Limit::closed(
+            -PROBE_REACH_MM,
+            PROBE_REACH_MM,
+            "mm",
+            "a probe works near the hole",
+        );
+        check_each("start.tip_mm", &self.start.tip_mm, near)?;
+        let mut tip = self.start.to_pose()?;
+        let mut rows: u64 = 0;
+        for (index, seg) in self.path.iter().enumerate() {
+            let repeat = seg.repeat.unwrap_or(1);
+            Limit::closed(1.0, 1e6, "", "each segment runs at least once")
+                .check(&format!("path[{index}].repeat"), f64::from(repeat))?;
+            for _ in 0..repeat {
+                let next = next_tip(&tip, seg, index)?;
+                let p_mm = next.translation_m * 1e3;
+                check_each(&format!("path[{index}] tip_mm"), p_mm.as_slice(), near)?;
+                let (lin, ang) = tip.distance_to(&next);
+                let steps = (lin / params.max_substep_m)
+                    .max(ang / params.max_substep_rad)
+                    .ceil()
+                    + 1.0;
+                rows = rows.saturating_add(steps as u64);
+                if rows > MAX_PROBE_ROWS {
+                    return Err(SimError::Scenario(format!(
+                        "the path runs past {MAX_PROBE_ROWS} sub-steps (at segment {index}): \
+                         shorten it, lower repeat or raise solver.max_substep_mm"
+                    )));
+                }
+                tip = next;
+            }
+        }
+        Ok(())
     }
 
     /// The features this scenario's geometry has, in report order.
@@ -317,11 +357,11 @@ fn next_tip(tip: &Pose, seg: &PathSegment, index: usize) -> Result<Pose, SimErro
     if absolute {
         let mut next = *tip;
         if let Some(p) = seg.to_tip_mm {
-            finite("path.to_tip_mm", &p)?;
+            check_each("path.to_tip_mm", &p, Limit::finite("mm"))?;
             next.translation_m = Vector3::from(p) * 1e-3;
         }
         if let Some(a) = seg.to_rpy_deg {
-            finite("path.to_rpy_deg", &a)?;
+            check_each("path.to_rpy_deg", &a, Limit::finite("deg"))?;
             let [r, p, y] = a.map(f64::to_radians);
             next.rotation = rotation_from_rpy(r, p, y);
         }
@@ -329,8 +369,8 @@ fn next_tip(tip: &Pose, seg: &PathSegment, index: usize) -> Result<Pose, SimErro
     } else {
         let by = seg.by_mm.unwrap_or([0.0; 3]);
         let rot = seg.rotate_deg.unwrap_or([0.0; 3]);
-        finite("path.by_mm", &by)?;
-        finite("path.rotate_deg", &rot)?;
+        check_each("path.by_mm", &by, Limit::finite("mm"))?;
+        check_each("path.rotate_deg", &rot, Limit::finite("deg"))?;
         let r = rotation_from_rotvec(&(Vector3::from(rot).map(f64::to_radians)));
         Ok(Pose::new(
             tip.translation_m + Vector3::from(by) * 1e-3,
@@ -384,20 +424,52 @@ mod tests {
             Scenario::from_toml("bogus = 1\n[[path]]\nby_mm = [0.0, 0.0, 1.0]\n"),
             Err(SimError::Toml(_))
         ));
+        // Every one of these is refused by from_toml, before anything runs.
         let both = "[[path]]\nby_mm = [0.0, 0.0, 1.0]\nto_tip_mm = [0.0, 0.0, 1.0]\n";
-        let sc = Scenario::from_toml(both).unwrap();
         assert!(matches!(
-            sc.run::<()>(|_| Ok(())),
-            Err(ProbeError::Sim(SimError::Scenario(_)))
+            Scenario::from_toml(both),
+            Err(SimError::Scenario(_))
         ));
         let inside = "[start]\ntip_mm = [5.0, 0.0, -1.0]\n[[path]]\nby_mm = [0.0, 0.0, 1.0]\n";
-        let sc = Scenario::from_toml(inside).unwrap();
         assert!(matches!(
-            sc.run::<()>(|_| Ok(())),
-            Err(ProbeError::Sim(SimError::StartsInCollision { .. }))
+            Scenario::from_toml(inside),
+            Err(SimError::StartsInCollision { .. })
         ));
         let nan = "[[path]]\nby_mm = [nan, 0.0, 1.0]\n";
-        let sc = Scenario::from_toml(nan).unwrap();
-        assert!(sc.run::<()>(|_| Ok(())).is_err());
+        assert!(matches!(Scenario::from_toml(nan), Err(SimError::Range(_))));
+    }
+
+    #[test]
+    fn absurd_probes_are_refused_before_they_run() {
+        let path = "[[path]]\nby_mm = [0.0, 0.0, 1.0]\n";
+        for (bad, field) in [
+            (
+                "[sim.motion]\nlinear_speed_mm_s = 1e-300\n",
+                "motion.linear_speed_mm_s",
+            ),
+            (
+                "[sim.solver]\nmax_iterations = 0\n",
+                "solver.max_iterations",
+            ),
+            ("[start]\ntip_mm = [1e300, 0.0, 2.0]\n", "start.tip_mm[0]"),
+            (
+                "[sim.geometry]\npeg_radius_mm = 1e300\nhole_radius_mm = 2e300\n",
+                "peg.radius_m",
+            ),
+        ] {
+            let e = Scenario::from_toml(&format!("{bad}{path}"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field), "{bad}: {e}");
+        }
+        let far = "[[path]]\nby_mm = [1e12, 0.0, 0.0]\n";
+        let e = Scenario::from_toml(far).unwrap_err().to_string();
+        assert!(e.contains("path[0] tip_mm[0]"), "{e}");
+        let long = "[[path]]\nby_mm = [0.0, 0.0, 0.001]\nrepeat = 4000000000\n";
+        let e = Scenario::from_toml(long).unwrap_err().to_string();
+        assert!(e.contains("repeat"), "{e}");
+        let rows = "[sim.solver]\nmax_substep_mm = 0.0001\n[[path]]\nby_mm = [0.0, 0.0, 900.0]\n";
+        let e = Scenario::from_toml(rows).unwrap_err().to_string();
+        assert!(e.contains("sub-steps"), "{e}");
     }
 }

@@ -24,6 +24,7 @@
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
+use tenon_core::check::{Limit, check_all, check_each};
 use tenon_core::pose::{Pose, rotvec_from_rotation};
 use tenon_core::{Action, Rng, UnitQuaternion, Wrench};
 
@@ -119,54 +120,93 @@ impl Default for EnvConfig {
 impl EnvConfig {
     /// Checks every value: a clear error names the field.
     pub fn validate(&self) -> Result<(), TaskError> {
-        let check = |field: &str, v: f64, ok: bool| {
-            if ok && v.is_finite() {
-                Ok(())
-            } else {
-                Err(TaskError::Config {
-                    field: field.into(),
-                    value: v,
-                    reason: "out of range".into(),
-                })
-            }
-        };
-        check(
-            "random_radius_mm",
-            self.random_radius_mm,
-            self.random_radius_mm >= 0.0,
-        )?;
-        check(
-            "start_height_mm",
-            self.start_height_mm,
-            self.start_height_mm > 0.0,
-        )?;
         let [lo, hi] = self.hole_estimate_error_mm;
-        check(
-            "hole_estimate_error_mm",
-            lo,
-            lo >= 0.0 && hi >= lo && hi.is_finite(),
+        check_all(&[
+            (
+                "env.random_radius_mm",
+                self.random_radius_mm,
+                Limit::closed(0.0, 20.0, "mm", "random starts near the hole"),
+            ),
+            (
+                "env.start_height_mm",
+                self.start_height_mm,
+                Limit::above(0.0, 50.0, "mm", "the peg starts just above the plate"),
+            ),
+            (
+                "env.hole_estimate_error_mm[0]",
+                lo,
+                Limit::closed(0.0, 20.0, "mm", "an estimate within the camera's view"),
+            ),
+            (
+                "env.hole_estimate_error_mm[1]",
+                hi,
+                Limit::closed(lo, 20.0, "mm", "the upper end at least the lower"),
+            ),
+            (
+                "env.success_depth_mm",
+                self.success_depth_mm,
+                Limit::closed(
+                    self.start_height_mm + MIN_INSERTION_MM,
+                    200.0,
+                    "mm",
+                    "success must put the peg's bottom at least 1 mm into the hole: \
+                     start_height_mm + 1 or more",
+                ),
+            ),
+            (
+                "env.max_offset_mm",
+                self.max_offset_mm,
+                Limit::above(
+                    0.0,
+                    50.0,
+                    "mm",
+                    "the zone around the hole an episode stays in",
+                ),
+            ),
+            (
+                "env.max_steps",
+                f64::from(self.max_steps),
+                Limit::closed(1.0, 1e6, "", "an episode's step limit"),
+            ),
+            (
+                "env.step_reward",
+                self.step_reward,
+                Limit::closed(-1.0, 1.0, "", "r_gen per step (the paper: -0.001)"),
+            ),
+            (
+                "env.descent_reward_per_m",
+                self.descent_reward_per_m,
+                Limit::closed(0.0, 1e4, "1/m", "r_ext's scale (the paper: 75)"),
+            ),
+        ])?;
+        check_each(
+            "env.fixed_offset_mm",
+            &self.fixed_offset_mm,
+            Limit::closed(-20.0, 20.0, "mm", "a fixed start near the hole"),
         )?;
-        check(
-            "success_depth_mm",
-            self.success_depth_mm,
-            self.success_depth_mm > 0.0,
-        )?;
-        check(
-            "max_offset_mm",
-            self.max_offset_mm,
-            self.max_offset_mm > 0.0,
-        )?;
-        check("max_steps", f64::from(self.max_steps), self.max_steps > 0)?;
-        for v in self.fixed_offset_mm {
-            check("fixed_offset_mm", v, true)?;
+        if self.aasm && self.aasm_angles_deg.is_empty() {
+            return Err(TaskError::Config {
+                field: "env.aasm_angles_deg".into(),
+                value: 0.0,
+                reason: "is empty while aasm is on: give at least one wrist angle, or set \
+                         aasm = false"
+                    .into(),
+            });
         }
+        check_each(
+            "env.aasm_angles_deg",
+            &self.aasm_angles_deg,
+            Limit::closed(-360.0, 360.0, "deg", "a wrist turn"),
+        )?;
         self.randomization.validate()?;
-        for a in &self.aasm_angles_deg {
-            check("aasm_angles_deg", *a, a.abs() <= 360.0)?;
-        }
         self.tcs.validate()
     }
 }
+
+/// How far below the plate's top a successful episode puts the peg's bottom at least, mm:
+/// `success_depth_mm` counts from the start height, so a depth that does not reach below the
+/// plate would count free-air descents as insertions.
+pub const MIN_INSERTION_MM: f64 = 1.0;
 
 /// Where the hole is and where the peg sits on the tool, as the task needs them.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -18,6 +18,9 @@ pub enum TaskError {
         /// What it must satisfy.
         reason: String,
     },
+    /// A setting is outside its allowed range.
+    #[error("task config: {0}")]
+    Range(#[from] tenon_core::check::RangeError),
     /// `step` was called before `reset`, or after the episode ended.
     #[error("the episode is not running: call reset first")]
     NotRunning,
@@ -31,4 +34,10 @@ pub enum TaskError {
     /// An evaluation row that the protocol does not have.
     #[error("unknown evaluation row {0:?}; the rows are FNT, RT, FT, circular, rectangular")]
     UnknownRow(String),
+    /// Ctrl-C (or SIGTERM) stopped the work.
+    #[error("interrupted")]
+    Interrupted,
+    /// A result could not be formatted for output.
+    #[error("output: {0}")]
+    Output(String),
 }

@@ -85,13 +85,39 @@ pub fn run_episodes_traced<C: Cell>(
     row: &str,
     episodes: u32,
     seed: u64,
-    mut traces: Option<&mut Vec<StepTrace>>,
+    traces: Option<&mut Vec<StepTrace>>,
 ) -> Result<Vec<EpisodeRecord>, TaskError>
 where
     TaskError: From<C::Error>,
 {
-    let mut out = Vec::with_capacity(episodes as usize);
+    let mut out = Vec::with_capacity(episodes.min(1 << 16) as usize);
+    run_episodes_into(env, policy, row, episodes, seed, traces, None, &mut out)?;
+    Ok(out)
+}
+
+/// [`run_episodes_traced`], pushing each finished episode onto `out` as it ends, and
+/// checking `stop` before every step: when it is set the episode in progress is abandoned and
+/// the result is [`TaskError::Interrupted`], with the finished episodes already in `out` (a
+/// robot run keeps what it measured).
+#[allow(clippy::too_many_arguments)]
+pub fn run_episodes_into<C: Cell>(
+    env: &mut PegInHoleEnv<C>,
+    policy: &mut dyn Policy,
+    row: &str,
+    episodes: u32,
+    seed: u64,
+    mut traces: Option<&mut Vec<StepTrace>>,
+    stop: Option<&std::sync::atomic::AtomicBool>,
+    out: &mut Vec<EpisodeRecord>,
+) -> Result<(), TaskError>
+where
+    TaskError: From<C::Error>,
+{
+    let stopped = || stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed));
     for episode in 0..episodes {
+        if stopped() {
+            return Err(TaskError::Interrupted);
+        }
         let s = seed.wrapping_add(u64::from(episode));
         let mut obs = env.reset(s)?;
         policy.reset(s);
@@ -110,6 +136,9 @@ where
             final_offset_mm: 0.0,
         };
         loop {
+            if stopped() {
+                return Err(TaskError::Interrupted);
+            }
             let action = policy.act(&obs)?;
             let r = env.step(action)?;
             if let Some(t) = traces.as_deref_mut() {
@@ -139,7 +168,7 @@ where
         }
         out.push(rec);
     }
-    Ok(out)
+    Ok(())
 }
 
 /// A row of a table.
@@ -245,51 +274,135 @@ pub fn format_table4(rows: &[RowSummary]) -> String {
     s
 }
 
-/// Step traces as CSV (metres, radians, newtons, newton metres).
-pub fn traces_csv(traces: &[StepTrace]) -> String {
-    let mut s = String::from(
-        "row,episode,step,action,reward,tcs_level,retreats,x_m,y_m,z_m,rx_rad,ry_rad,rz_rad,fx_n,fy_n,fz_n,mx_nm,my_nm\n",
-    );
-    for t in traces {
-        s.push_str(&format!(
-            "{},{},{},{},{:.6},{:?},{}",
-            t.row, t.episode, t.step, t.action, t.reward, t.tcs_level, t.retreats
-        ));
-        for v in t.pose.iter().chain(&t.wrench) {
-            s.push_str(&format!(",{v:.6e}"));
-        }
-        s.push('\n');
+/// Writes CSV rows through the `csv` crate: a field with a comma, quote or newline (a
+/// policy's name, say) is quoted, so every row has the header's number of fields.
+fn csv_text(header: &[&str], rows: impl Iterator<Item = Vec<String>>) -> Result<String, TaskError> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let bad = |e: csv::Error| TaskError::Output(format!("writing CSV: {e}"));
+    w.write_record(header).map_err(bad)?;
+    for r in rows {
+        w.write_record(&r).map_err(bad)?;
     }
-    s
+    let bytes = w
+        .into_inner()
+        .map_err(|e| TaskError::Output(format!("writing CSV: {e}")))?;
+    String::from_utf8(bytes).map_err(|e| TaskError::Output(format!("writing CSV: {e}")))
 }
 
-/// The per-episode records as CSV.
-pub fn records_csv(records: &[EpisodeRecord]) -> String {
-    let mut s = String::from(
-        "row,policy,episode,seed,steps,reward,success,aborted,truncated,retreats,final_offset_mm\n",
-    );
-    for r in records {
-        s.push_str(&format!(
-            "{},{},{},{},{},{:.6},{},{},{},{},{:.4}\n",
-            r.row,
-            r.policy,
-            r.episode,
-            r.seed,
-            r.steps,
-            r.reward,
-            u8::from(r.success),
-            u8::from(r.aborted),
-            u8::from(r.truncated),
-            r.retreats,
-            r.final_offset_mm
-        ));
-    }
-    s
+/// The header of `traces.csv`.
+pub const TRACES_HEADER: [&str; 18] = [
+    "row",
+    "episode",
+    "step",
+    "action",
+    "reward",
+    "tcs_level",
+    "retreats",
+    "x_m",
+    "y_m",
+    "z_m",
+    "rx_rad",
+    "ry_rad",
+    "rz_rad",
+    "fx_n",
+    "fy_n",
+    "fz_n",
+    "mx_nm",
+    "my_nm",
+];
+
+/// The header of `episodes.csv`.
+pub const EPISODES_HEADER: [&str; 11] = [
+    "row",
+    "policy",
+    "episode",
+    "seed",
+    "steps",
+    "reward",
+    "success",
+    "aborted",
+    "truncated",
+    "retreats",
+    "final_offset_mm",
+];
+
+/// Every step of the traced episodes as CSV (`traces.csv`).
+pub fn traces_csv(traces: &[StepTrace]) -> Result<String, TaskError> {
+    csv_text(
+        &TRACES_HEADER,
+        traces.iter().map(|t| {
+            let mut r = vec![
+                t.row.to_string(),
+                t.episode.to_string(),
+                t.step.to_string(),
+                t.action.to_string(),
+                format!("{:.6}", t.reward),
+                format!("{:?}", t.tcs_level),
+                t.retreats.to_string(),
+            ];
+            r.extend(t.pose.iter().chain(&t.wrench).map(|v| format!("{v:.6e}")));
+            r
+        }),
+    )
+}
+
+/// The per-episode records as CSV (`episodes.csv`).
+pub fn records_csv(records: &[EpisodeRecord]) -> Result<String, TaskError> {
+    csv_text(
+        &EPISODES_HEADER,
+        records.iter().map(|r| {
+            vec![
+                r.row.to_string(),
+                r.policy.clone(),
+                r.episode.to_string(),
+                r.seed.to_string(),
+                r.steps.to_string(),
+                format!("{:.6}", r.reward),
+                u8::from(r.success).to_string(),
+                u8::from(r.aborted).to_string(),
+                u8::from(r.truncated).to_string(),
+                r.retreats.to_string(),
+                format!("{:.4}", r.final_offset_mm),
+            ]
+        }),
+    )
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_policy_name_with_a_comma_is_quoted_and_every_row_has_the_header_s_fields() {
+        let rec = EpisodeRecord {
+            row: "RT".into(),
+            policy: "agent (fast preset, 22500 steps)".into(),
+            episode: 3,
+            seed: 1003,
+            steps: 29,
+            reward: 1.739_1,
+            success: true,
+            aborted: false,
+            truncated: false,
+            retreats: 0,
+            final_offset_mm: 0.0123,
+        };
+        let text = records_csv(&[rec.clone(), rec]).unwrap_or_else(|e| panic!("{e}"));
+        let mut r = csv::Reader::from_reader(text.as_bytes());
+        assert_eq!(r.headers().unwrap_or_else(|e| panic!("{e}")).len(), 11);
+        let rows: Vec<csv::StringRecord> = r
+            .records()
+            .map(|x| x.unwrap_or_else(|e| panic!("{e}")))
+            .collect();
+        assert_eq!(rows.len(), 2);
+        for row in rows {
+            assert_eq!(row.len(), 11);
+            assert_eq!(&row[1], "agent (fast preset, 22500 steps)");
+            assert_eq!(&row[4], "29");
+            assert_eq!(&row[5], "1.739100");
+        }
+        assert!(text.contains("\"agent (fast preset, 22500 steps)\""));
+    }
 
     #[test]
     fn wilson_matches_known_values() {

@@ -83,7 +83,7 @@ fn the_paper_protocol_fills_both_tables() {
     // One trace row per step of every episode.
     let steps: u32 = report.records.iter().map(|r| r.steps).sum();
     assert_eq!(report.traces.len() as u32, steps);
-    let csv = tenon_task::eval::traces_csv(&report.traces);
+    let csv = tenon_task::eval::traces_csv(&report.traces).unwrap();
     assert_eq!(csv.lines().count() as u32, steps + 1);
     let rows: Vec<&str> = report
         .table3

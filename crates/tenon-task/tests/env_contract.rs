@@ -407,3 +407,53 @@ fn aasm_turns_the_wrist_to_see_the_hole() {
     );
     assert!(turn.abs() > 0.1, "AASM kept the blind angle");
 }
+
+#[test]
+fn a_success_depth_that_does_not_reach_into_the_hole_is_refused() {
+    // Issue 17 item 8: a start 30 mm up with the default 10 mm depth "succeeded" in free air.
+    let high = EnvConfig {
+        start_height_mm: 30.0,
+        ..Default::default()
+    };
+    let e = high.validate().unwrap_err().to_string();
+    assert!(e.contains("env.success_depth_mm"), "{e}");
+    assert!(PegInHoleEnv::simulated(high, &SimCellConfig::default(), 1).is_err());
+    // 1 mm up and 10 mm down (the paper) puts the peg 9 mm into the hole: accepted.
+    assert!(EnvConfig::default().validate().is_ok());
+    let deep_enough = EnvConfig {
+        start_height_mm: 30.0,
+        success_depth_mm: 40.0,
+        ..Default::default()
+    };
+    assert!(deep_enough.validate().is_ok());
+}
+
+#[test]
+fn nonsense_task_settings_are_named_errors() {
+    for (cfg, field) in [
+        (
+            EnvConfig {
+                step_reward: f64::NAN,
+                ..Default::default()
+            },
+            "env.step_reward",
+        ),
+        (
+            EnvConfig {
+                aasm_angles_deg: vec![],
+                ..Default::default()
+            },
+            "env.aasm_angles_deg",
+        ),
+        (
+            EnvConfig {
+                max_steps: 0,
+                ..Default::default()
+            },
+            "env.max_steps",
+        ),
+    ] {
+        let e = cfg.validate().unwrap_err().to_string();
+        assert!(e.contains(field), "{e}");
+    }
+}

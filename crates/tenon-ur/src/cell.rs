@@ -14,6 +14,7 @@ use std::path::Path;
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
+use tenon_core::check::{Limit, check_all};
 use tenon_core::{Pose, Rng, Wrench};
 use tenon_sim::camera::{Camera, CameraConfig, GrayImage};
 use tenon_sim::config::PoseConfig;
@@ -44,6 +45,9 @@ pub struct RobotSection {
     pub frequency_hz: f64,
     /// Use registers 24..47 (when a fieldbus owns 0..23). Default false.
     pub upper_range_registers: bool,
+    /// How far the arm reaches from its base, mm: a hole pose farther away is refused before
+    /// the robot moves. Default 850 (a UR5e; UR3e 500, UR10e 1300, UR20 1750).
+    pub reach_mm: f64,
 }
 
 impl Default for RobotSection {
@@ -55,6 +59,7 @@ impl Default for RobotSection {
             script_port: 30003,
             frequency_hz: 0.0,
             upper_range_registers: false,
+            reach_mm: 850.0,
         }
     }
 }
@@ -296,16 +301,6 @@ pub struct UrCellConfig {
     pub env: EnvConfig,
 }
 
-fn positive(field: &str, v: f64) -> Result<(), UrError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(UrError::Config(format!(
-            "{field} = {v} must be a finite number > 0"
-        )))
-    }
-}
-
 impl UrCellConfig {
     /// Reads and checks a cell file.
     pub fn load(path: &Path) -> Result<Self, UrError> {
@@ -321,15 +316,104 @@ impl UrCellConfig {
 
     /// Checks every value.
     pub fn validate(&self) -> Result<(), UrError> {
-        let m = &self.motion;
-        positive("motion.speed_mm_s", m.speed_mm_s)?;
-        positive("motion.accel_mm_s2", m.accel_mm_s2)?;
-        positive("motion.stop_decel_mm_s2", m.stop_decel_mm_s2)?;
-        positive("motion.travel_speed_mm_s", m.travel_speed_mm_s)?;
-        positive("motion.clearance_mm", m.clearance_mm)?;
-        positive("motion.travel_force_limit_n", m.travel_force_limit_n)?;
-        positive("task.tcp_to_peg_bottom_mm", self.task.tcp_to_peg_bottom_mm)?;
-        positive("ft.max_age_ms", self.ft.max_age_ms)?;
+        let (m, r) = (&self.motion, &self.robot);
+        check_all(&[
+            (
+                "motion.speed_mm_s",
+                m.speed_mm_s,
+                Limit::closed(
+                    0.1,
+                    250.0,
+                    "mm/s",
+                    "slower never arrives; faster is no contact task",
+                ),
+            ),
+            (
+                "motion.accel_mm_s2",
+                m.accel_mm_s2,
+                Limit::closed(1.0, 1e4, "mm/s^2", "the UR's tool acceleration range"),
+            ),
+            (
+                "motion.stop_decel_mm_s2",
+                m.stop_decel_mm_s2,
+                Limit::closed(10.0, 1e4, "mm/s^2", "a stop must stop within millimetres"),
+            ),
+            (
+                "motion.travel_speed_mm_s",
+                m.travel_speed_mm_s,
+                Limit::closed(1.0, 250.0, "mm/s", "travel between episodes near the work"),
+            ),
+            (
+                "motion.clearance_mm",
+                m.clearance_mm,
+                Limit::above(0.0, 200.0, "mm", "a lift above the plate between episodes"),
+            ),
+            (
+                "motion.travel_force_limit_n",
+                m.travel_force_limit_n,
+                Limit::above(
+                    0.0,
+                    150.0,
+                    "N",
+                    "a travel contact stops below the UR's force limit",
+                ),
+            ),
+            (
+                "task.tcp_to_peg_bottom_mm",
+                self.task.tcp_to_peg_bottom_mm,
+                Limit::above(0.0, 1000.0, "mm", "a tool within a metre of the flange"),
+            ),
+            (
+                "ft.max_age_ms",
+                self.ft.max_age_ms,
+                Limit::closed(
+                    1.0,
+                    1000.0,
+                    "ms",
+                    "older readings cannot guard a moving peg",
+                ),
+            ),
+            (
+                "robot.frequency_hz",
+                r.frequency_hz,
+                Limit::closed(
+                    0.0,
+                    500.0,
+                    "Hz",
+                    "0 = the controller's best; RTDE streams up to 500 Hz",
+                ),
+            ),
+            (
+                "robot.reach_mm",
+                r.reach_mm,
+                Limit::closed(
+                    100.0,
+                    2000.0,
+                    "mm",
+                    "UR arms reach 500 (UR3e) to 1750 mm (UR20)",
+                ),
+            ),
+        ])?;
+        if r.frequency_hz > 0.0 && r.frequency_hz < 1.0 {
+            return Err(UrError::Config(format!(
+                "robot.frequency_hz = {} is below 1 Hz: a guarded move needs a reading every few \
+                 milliseconds (0 picks the controller's best)",
+                r.frequency_hz
+            )));
+        }
+        let hole = self
+            .task
+            .hole_pose
+            .to_pose()
+            .map_err(|e| UrError::Config(format!("task.hole_pose: {e}")))?;
+        let hole_mm = hole.translation_m.norm() * 1e3;
+        if hole_mm + self.task.tcp_to_peg_bottom_mm > r.reach_mm {
+            return Err(UrError::Config(format!(
+                "task.hole_pose is {hole_mm:.0} mm from the base, and the TCP sits {} mm above \
+                 the peg: out of the robot's reach (robot.reach_mm = {})",
+                self.task.tcp_to_peg_bottom_mm, r.reach_mm
+            )));
+        }
         let no_device = self.ft.device.as_deref().is_none_or(str::is_empty);
         if self.ft.kind == FtKind::Ft300 && no_device {
             return Err(UrError::Config(
@@ -343,17 +427,6 @@ impl UrCellConfig {
                 "ft.kind = \"netft\" needs ft.device, the box's address (e.g. \"192.168.1.1\")"
                     .into(),
             ));
-        }
-        if m.speed_mm_s > 250.0 || m.travel_speed_mm_s > 250.0 {
-            return Err(UrError::Config(
-                "motion speeds above 250 mm/s are refused for a contact task".into(),
-            ));
-        }
-        let f = self.robot.frequency_hz;
-        if !(f.is_finite() && (0.0..=500.0).contains(&f)) {
-            return Err(UrError::Config(format!(
-                "robot.frequency_hz = {f} must be in [0, 500] (0 = the controller's best)"
-            )));
         }
         if self.robot.host.trim().is_empty() {
             return Err(UrError::Config("robot.host is empty".into()));
@@ -443,6 +516,9 @@ pub struct UrCell {
     /// An external F/T sensor; `None` reads the UR's own.
     ft: Option<Box<dyn FtSource + Send>>,
     last: RobotState,
+    /// Set by Ctrl-C: a guarded move in progress sends stopL and ends with
+    /// [`UrError::Interrupted`].
+    interrupt: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 impl std::fmt::Debug for UrCell {
@@ -514,7 +590,14 @@ impl UrCell {
             real_camera,
             ft,
             last,
+            interrupt: None,
         })
+    }
+
+    /// Gives the cell a flag (a Ctrl-C handler's) that stops a guarded move: the robot is
+    /// sent stopL within one RTDE package and the move ends with [`UrError::Interrupted`].
+    pub fn set_interrupt(&mut self, flag: std::sync::Arc<std::sync::atomic::AtomicBool>) {
+        self.interrupt = Some(flag);
     }
 
     fn sim_camera(cfg: &UrCellConfig) -> Result<SimCamera, UrError> {
@@ -595,7 +678,8 @@ impl UrCell {
         let (lin, ang) = start.distance_to(target);
         // Generous: the move's nominal time twice over, plus two seconds.
         let nominal_s = lin / speed_m_s + ang / (speed_m_s * 10.0) + speed_m_s / accel;
-        let limit = std::time::Duration::from_secs_f64(2.0 * nominal_s + 2.0);
+        // Validated speeds and reach bound this to minutes; the clamp keeps it a Duration.
+        let limit = std::time::Duration::from_secs_f64((2.0 * nominal_s + 2.0).clamp(2.0, 3600.0));
         let deadline = std::time::Instant::now() + limit;
         self.robot.move_l(target, speed_m_s, accel, true)?;
         let mut seen_running = false;
@@ -612,6 +696,14 @@ impl UrCell {
                     return Err(e);
                 }
             };
+            if self
+                .interrupt
+                .as_ref()
+                .is_some_and(|f| f.load(std::sync::atomic::Ordering::Relaxed))
+            {
+                self.robot.stop_l(decel, false)?;
+                return Err(UrError::Interrupted);
+            }
             if on_poll(&pose, &wrench) == PollAction::Stop {
                 self.robot.stop_l(decel, false)?;
                 break;

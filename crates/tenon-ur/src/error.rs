@@ -69,6 +69,9 @@ pub enum UrError {
         #[source]
         source: CodecError,
     },
+    /// Ctrl-C (or SIGTERM) stopped a move: the robot was sent stopL.
+    #[error("interrupted: the robot was stopped (stopL)")]
+    Interrupted,
     /// No answer within the time limit.
     #[error("timed out after {:.3} s waiting for {what}", after.as_secs_f64())]
     Timeout {
@@ -129,6 +132,9 @@ pub enum UrError {
     /// A bad cell file.
     #[error("cell file: {0}")]
     Config(String),
+    /// A setting is outside its allowed range.
+    #[error("cell file: {0}")]
+    Range(#[from] tenon_core::check::RangeError),
     /// The external F/T sensor failed: a stale or missing sample, a lost stream. Guarded
     /// motion stops on it.
     #[error("F/T sensor: {0}")]

@@ -265,22 +265,26 @@ fn io_err(context: String) -> impl FnOnce(std::io::Error) -> UrError {
     move |source| UrError::Io { context, source }
 }
 
-fn finite(what: &str, v: &[f64]) -> Result<(), UrError> {
-    if v.iter().all(|x| x.is_finite()) {
-        Ok(())
-    } else {
-        Err(UrError::Argument(format!("{what} {v:?} is not finite")))
-    }
+/// ur_rtde's argument ranges (its `verifyValueIsWithin`), checked by [`tenon_core::check`]; a
+/// refusal is [`UrError::Argument`], before anything is sent.
+mod limits {
+    use tenon_core::check::Limit;
+    pub const POSE: Limit = Limit::finite("m or rad");
+    pub const SPEED: Limit = Limit::closed(0.0, 3.0, "m/s", "ur_rtde's tool speed range");
+    pub const ACCEL: Limit =
+        Limit::closed(0.0, 150.0, "m/s^2", "ur_rtde's tool acceleration range");
+    pub const SPEED_TIME: Limit = Limit::closed(0.0, 1e6, "s", "a speedL duration");
+    pub const SERVO_TIME: Limit = Limit::closed(0.0, 10.0, "s", "a servoL step");
+    pub const LOOKAHEAD: Limit = Limit::closed(0.03, 0.2, "s", "ur_rtde's servoL lookahead range");
+    pub const GAIN: Limit = Limit::closed(100.0, 2000.0, "", "ur_rtde's servoL gain range");
 }
 
-fn in_range(what: &str, v: f64, lo: f64, hi: f64) -> Result<(), UrError> {
-    if v.is_finite() && (lo..=hi).contains(&v) {
-        Ok(())
-    } else {
-        Err(UrError::Argument(format!(
-            "{what} = {v} is outside [{lo}, {hi}]"
-        )))
-    }
+fn arg(what: &str, values: &[f64], limit: tenon_core::check::Limit) -> Result<(), UrError> {
+    let checked = match values {
+        [v] => limit.check(what, *v).map(drop),
+        _ => tenon_core::check::check_each(what, values, limit),
+    };
+    checked.map_err(|e| UrError::Argument(e.to_string()))
 }
 
 impl UrRobot {
@@ -538,9 +542,9 @@ impl UrRobot {
         asynchronous: bool,
     ) -> Result<(), UrError> {
         let p = pose.to_ur();
-        finite("moveL pose", &p)?;
-        in_range("moveL speed_m_s", speed_m_s, 0.0, 3.0)?;
-        in_range("moveL accel_m_s2", accel_m_s2, 0.0, 150.0)?;
+        arg("moveL pose", &p, limits::POSE)?;
+        arg("moveL speed_m_s", &[speed_m_s], limits::SPEED)?;
+        arg("moveL accel_m_s2", &[accel_m_s2], limits::ACCEL)?;
         let mut v = vec![Value::Int32(cmd::MOVE_L)];
         v.extend(p.iter().map(|x| Value::Double(*x)));
         v.push(Value::Double(speed_m_s));
@@ -551,7 +555,7 @@ impl UrRobot {
 
     /// `stopL`: decelerate the tool at `decel_m_s2` (also ends an async moveL).
     pub fn stop_l(&mut self, decel_m_s2: f64, asynchronous: bool) -> Result<(), UrError> {
-        in_range("stopL decel_m_s2", decel_m_s2, 0.0, 150.0)?;
+        arg("stopL decel_m_s2", &[decel_m_s2], limits::ACCEL)?;
         let v = vec![
             Value::Int32(cmd::STOP_L),
             Value::Double(decel_m_s2),
@@ -568,9 +572,9 @@ impl UrRobot {
         accel_m_s2: f64,
         time_s: f64,
     ) -> Result<(), UrError> {
-        finite("speedL twist", &twist)?;
-        in_range("speedL accel_m_s2", accel_m_s2, 0.0, 150.0)?;
-        in_range("speedL time_s", time_s, 0.0, 1e6)?;
+        arg("speedL twist", &twist, limits::POSE)?;
+        arg("speedL accel_m_s2", &[accel_m_s2], limits::ACCEL)?;
+        arg("speedL time_s", &[time_s], limits::SPEED_TIME)?;
         let mut v = vec![Value::Int32(cmd::SPEED_L)];
         v.extend(twist.iter().map(|x| Value::Double(*x)));
         v.push(Value::Double(accel_m_s2));
@@ -580,7 +584,7 @@ impl UrRobot {
 
     /// `speedStop`.
     pub fn speed_stop(&mut self, decel_m_s2: f64) -> Result<(), UrError> {
-        in_range("speedStop decel_m_s2", decel_m_s2, 0.0, 150.0)?;
+        arg("speedStop decel_m_s2", &[decel_m_s2], limits::ACCEL)?;
         let v = vec![
             Value::Int32(cmd::SPEED_STOP),
             Value::Double(decel_m_s2),
@@ -599,10 +603,10 @@ impl UrRobot {
         gain: f64,
     ) -> Result<(), UrError> {
         let p = pose.to_ur();
-        finite("servoL pose", &p)?;
-        in_range("servoL time_s", time_s, 0.0, 10.0)?;
-        in_range("servoL lookahead_s", lookahead_s, 0.03, 0.2)?;
-        in_range("servoL gain", gain, 100.0, 2000.0)?;
+        arg("servoL pose", &p, limits::POSE)?;
+        arg("servoL time_s", &[time_s], limits::SERVO_TIME)?;
+        arg("servoL lookahead_s", &[lookahead_s], limits::LOOKAHEAD)?;
+        arg("servoL gain", &[gain], limits::GAIN)?;
         let mut v = vec![Value::Int32(cmd::SERVO_L)];
         v.extend(p.iter().map(|x| Value::Double(*x)));
         v.extend([0.0, 0.0, time_s, lookahead_s, gain].map(Value::Double));

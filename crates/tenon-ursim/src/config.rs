@@ -3,6 +3,7 @@
 use std::net::IpAddr;
 
 use serde::{Deserialize, Serialize};
+use tenon_core::check::{Limit, check_all};
 use tenon_sim::config::PoseConfig;
 use tenon_sim::{FtSensorConfig, SimConfig};
 
@@ -38,6 +39,14 @@ pub struct UrSimConfig {
     /// A speedL or servoL motion stops when its client has sent nothing for this long, s.
     /// A closed connection stops any motion at once. Default 1.
     pub watchdog_s: f64,
+    /// How far the emulated arm reaches from its base, mm: a moveL or servoL target farther
+    /// away is refused, as a controller refuses an unreachable pose. Default 850 (a UR5e).
+    pub reach_mm: f64,
+    /// Connections each server holds at most; more are closed at once. Default 16.
+    pub max_connections: u32,
+    /// A connection that sends nothing for this long is closed, s (an RTDE connection only
+    /// before it starts streaming: a receive-only client sends nothing after that). Default 600.
+    pub idle_timeout_s: f64,
     /// What the dashboard's `is in remote control` answers. Default true.
     pub remote_control: bool,
     /// Where the TCP is at power-on, in the hole frame: position (mm) and R-P-Y (deg).
@@ -65,6 +74,9 @@ impl Default for UrSimConfig {
             tick_hz: 500.0,
             protective_stop_force_n: 150.0,
             watchdog_s: 1.0,
+            reach_mm: 850.0,
+            max_connections: 16,
+            idle_timeout_s: 600.0,
             remote_control: true,
             start_in_hole: PoseConfig {
                 position_mm: [0.0, 0.0, 90.0],
@@ -91,16 +103,6 @@ impl UrSimConfig {
     }
 }
 
-fn positive(field: &str, v: f64, max: f64) -> Result<(), UrSimError> {
-    if v.is_finite() && v > 0.0 && v <= max {
-        Ok(())
-    } else {
-        Err(UrSimError::Config(format!(
-            "{field} = {v} must be in (0, {max}]"
-        )))
-    }
-}
-
 impl UrSimConfig {
     /// Parses a TOML document.
     pub fn from_toml(text: &str) -> Result<Self, UrSimError> {
@@ -119,10 +121,49 @@ impl UrSimConfig {
     /// Checks every value.
     pub fn validate(&self) -> Result<(), UrSimError> {
         self.bind_addr()?;
-        positive("time_scale", self.time_scale, 100.0)?;
-        positive("tick_hz", self.tick_hz, 1000.0)?;
-        positive("protective_stop_force_n", self.protective_stop_force_n, 1e4)?;
-        positive("watchdog_s", self.watchdog_s, 3600.0)?;
+        check_all(&[
+            (
+                "time_scale",
+                self.time_scale,
+                Limit::closed(0.01, 100.0, "", "simulated seconds per wall second"),
+            ),
+            (
+                "tick_hz",
+                self.tick_hz,
+                Limit::closed(
+                    10.0,
+                    1000.0,
+                    "Hz",
+                    "a controller cycle (an e-Series runs at 500)",
+                ),
+            ),
+            (
+                "protective_stop_force_n",
+                self.protective_stop_force_n,
+                Limit::above(0.0, 1e4, "N", "a force limit"),
+            ),
+            (
+                "watchdog_s",
+                self.watchdog_s,
+                Limit::closed(0.001, 3600.0, "s", "a silence that stops real-time motion"),
+            ),
+            (
+                "reach_mm",
+                self.reach_mm,
+                Limit::closed(100.0, 2000.0, "mm", "UR arms reach 500 to 1750 mm"),
+            ),
+            (
+                "max_connections",
+                f64::from(self.max_connections),
+                Limit::closed(1.0, 1000.0, "", "connections per server"),
+            ),
+            (
+                "idle_timeout_s",
+                self.idle_timeout_s,
+                Limit::closed(0.1, 86_400.0, "s", "a silent connection's life"),
+            ),
+        ])
+        .map_err(|e| UrSimError::Config(e.to_string()))?;
         if self.serial_number.is_empty() || !self.serial_number.bytes().all(|b| b.is_ascii_digit())
         {
             return Err(UrSimError::Config(format!(

@@ -20,6 +20,9 @@ pub enum UrSimError {
         #[source]
         source: std::io::Error,
     },
+    /// One of the emulator's threads died (a bug); every server was stopped.
+    #[error("the emulator stopped: {0}")]
+    Died(String),
     /// The simulator refused the scene.
     #[error(transparent)]
     Sim(#[from] tenon_sim::SimError),

@@ -19,6 +19,7 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 
 use nalgebra::{UnitQuaternion, Vector3};
+use tenon_core::check::Limit;
 use tenon_core::{Pose, Wrench};
 use tenon_sim::{ContactSim, FtSensor};
 use tenon_ur::robot::{cmd, runtime, safety_bits};
@@ -42,6 +43,18 @@ const NOMINAL_Q: [f64; 6] = {
     use std::f64::consts::FRAC_PI_2;
     [0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0]
 };
+
+/// Tool speeds a controller takes (ur_rtde's range): anything else from the wire is refused.
+const WIRE_SPEED: Limit = Limit::closed(0.0, 3.0, "m/s", "the UR's tool speed range");
+/// Tool rotation speeds, rad/s.
+const WIRE_ANGULAR_SPEED: Limit = Limit::closed(
+    0.0,
+    2.0 * std::f64::consts::PI,
+    "rad/s",
+    "a turn a second at most",
+);
+/// Tool accelerations, m/s^2.
+const WIRE_ACCEL: Limit = Limit::closed(0.0, 150.0, "m/s^2", "the UR's tool acceleration range");
 
 /// A trapezoidal profile over a unit path.
 #[derive(Debug, Clone, Copy)]
@@ -451,9 +464,26 @@ impl Robot {
         self.safety_mode
     }
 
+    /// Whether a target pose is one the arm can reach: finite and within `reach_mm` of the
+    /// base, as a controller refuses an unreachable target.
+    fn reachable(&self, to: &Pose, what: &str) -> bool {
+        let d_mm = to.translation_m.norm() * 1e3;
+        let ok = to.is_finite() && d_mm <= self.cfg.reach_mm;
+        if !ok {
+            tracing::warn!(
+                "{what} to a pose {d_mm:.0} mm from the base (reach {} mm): refused",
+                self.cfg.reach_mm
+            );
+        }
+        ok
+    }
+
     fn start_line(&mut self, to: Pose, v: f64, a: f64, asynchronous: bool) -> bool {
-        if !(v.is_finite() && v > 0.0 && a.is_finite() && a > 0.0 && to.is_finite()) {
+        if !(WIRE_SPEED.contains(v) && v > 0.0 && WIRE_ACCEL.contains(a) && a > 0.0) {
             tracing::warn!("moveL with speed {v}, acceleration {a}: refused");
+            return false;
+        }
+        if !self.reachable(&to, "moveL") {
             return false;
         }
         let from = self.sim.base_from_tcp();
@@ -470,10 +500,15 @@ impl Robot {
             self.motion = Motion::Idle;
             return true;
         }
+        let profile = Profile::new(vs, as_);
+        if !(profile.total.is_finite() && profile.t_acc.is_finite() && profile.total > 0.0) {
+            tracing::warn!("moveL whose profile has no finite duration: refused");
+            return false;
+        }
         self.motion = Motion::Line {
             from,
             to,
-            profile: Profile::new(vs, as_),
+            profile,
             t: 0.0,
             asynchronous,
         };
@@ -535,7 +570,16 @@ impl Robot {
                 let twist: [f64; 6] = std::array::from_fn(|k| self.dbl_in(k));
                 let accel = self.dbl_in(6);
                 let t = self.dbl_in(7);
-                if twist.iter().all(|v| v.is_finite()) && accel.is_finite() && accel > 0.0 {
+                let (lin, ang) = (
+                    Vector3::new(twist[0], twist[1], twist[2]).norm(),
+                    Vector3::new(twist[3], twist[4], twist[5]).norm(),
+                );
+                if WIRE_SPEED.contains(lin)
+                    && WIRE_ANGULAR_SPEED.contains(ang)
+                    && WIRE_ACCEL.contains(accel)
+                    && accel > 0.0
+                    && t.is_finite()
+                {
                     self.motion = Motion::Speed {
                         twist,
                         accel,
@@ -544,7 +588,9 @@ impl Robot {
                 }
             }
             cmd::SERVO_L => {
-                if let Some(target) = self.pose_in() {
+                if let Some(target) = self.pose_in()
+                    && self.reachable(&target, "servoL")
+                {
                     let t = self.dbl_in(8);
                     self.target = target;
                     self.motion = Motion::Servo {

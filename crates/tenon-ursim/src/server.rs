@@ -10,7 +10,7 @@
 //!
 //! A malformed package closes its connection with a log line; the emulator keeps running.
 
-use std::io::{BufRead, BufReader, ErrorKind, Read, Write};
+use std::io::{ErrorKind, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -31,9 +31,22 @@ pub(crate) struct Shared {
     robot: Mutex<Robot>,
     stop: AtomicBool,
     next_conn: AtomicU64,
+    /// Why a thread died, if one did: the emulator then stops every server (a frozen clock
+    /// behind live sockets would look alive and lie).
+    failure: Mutex<Option<String>>,
 }
 
 impl Shared {
+    /// Records a dead thread and stops everything.
+    fn fail(&self, what: &str, why: String) {
+        tracing::error!("the emulator's {what} thread died: {why}; stopping the emulator");
+        let mut f = self.failure.lock().unwrap_or_else(|p| p.into_inner());
+        if f.is_none() {
+            *f = Some(format!("{what} thread died: {why}"));
+        }
+        self.stop.store(true, Ordering::Relaxed);
+    }
+
     fn robot(&self) -> MutexGuard<'_, Robot> {
         // A panicking thread would be a bug; keep serving the others with the data as is.
         self.robot.lock().unwrap_or_else(|p| p.into_inner())
@@ -89,30 +102,44 @@ impl UrSim {
             robot: Mutex::new(Robot::new(cfg)?),
             stop: AtomicBool::new(false),
             next_conn: AtomicU64::new(1),
+            failure: Mutex::new(None),
         });
         let mut threads = Vec::new();
         let s = shared.clone();
         let (tick_hz, time_scale) = (cfg.tick_hz, cfg.time_scale);
         threads.push(std::thread::spawn(move || {
-            control_loop(&s, tick_hz, time_scale)
+            guarded(&s, "control", || control_loop(&s, tick_hz, time_scale))
         }));
         let s = shared.clone();
         let c = cfg.clone();
+        let max = cfg.max_connections as usize;
         threads.push(std::thread::spawn(move || {
-            accept_loop(rtde_l, &s, move |stream, sh, id| {
-                serve_rtde(stream, sh, id, &c)
+            let sh = s.clone();
+            guarded(&sh, "RTDE accept", || {
+                accept_loop(rtde_l, &s, max, "RTDE", move |stream, sh, id| {
+                    serve_rtde(stream, sh, id, &c)
+                })
             })
         }));
         let s = shared.clone();
         let c = cfg.clone();
         threads.push(std::thread::spawn(move || {
-            accept_loop(dash_l, &s, move |stream, sh, _| {
-                serve_dashboard(stream, sh, &c)
+            let sh = s.clone();
+            guarded(&sh, "dashboard accept", || {
+                accept_loop(dash_l, &s, max, "dashboard", move |stream, sh, _| {
+                    serve_dashboard(stream, sh, &c)
+                })
             })
         }));
         let s = shared.clone();
+        let idle = Duration::from_secs_f64(cfg.idle_timeout_s);
         threads.push(std::thread::spawn(move || {
-            accept_loop(script_l, &s, |stream, sh, _| serve_script(stream, sh))
+            let sh = s.clone();
+            guarded(&sh, "script accept", || {
+                accept_loop(script_l, &s, max, "script", move |stream, sh, _| {
+                    serve_script(stream, sh, idle)
+                })
+            })
         }));
         Ok(Self {
             shared,
@@ -176,10 +203,26 @@ impl UrSim {
         self.stop_threads();
     }
 
-    /// Blocks until `stop` is set (for the CLI: a signal handler sets it).
-    pub fn run_until(&self, stop: &AtomicBool) {
+    /// Blocks until `stop` is set (for the CLI: a signal handler sets it); an error if one of
+    /// the emulator's threads died, which stops it.
+    pub fn run_until(&self, stop: &AtomicBool) -> Result<(), UrSimError> {
         while !stop.load(Ordering::Relaxed) && !self.shared.stop.load(Ordering::Relaxed) {
             std::thread::sleep(Duration::from_millis(50));
+        }
+        self.health()
+    }
+
+    /// `Err` with the reason once any of the emulator's threads has died (every server is
+    /// then stopped).
+    pub fn health(&self) -> Result<(), UrSimError> {
+        match &*self
+            .shared
+            .failure
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+        {
+            Some(why) => Err(UrSimError::Died(why.clone())),
+            None => Ok(()),
         }
     }
 
@@ -194,6 +237,19 @@ impl UrSim {
 impl Drop for UrSim {
     fn drop(&mut self) {
         self.stop_threads();
+    }
+}
+
+/// Runs a thread's body; a panic (a bug) stops the whole emulator loudly instead of leaving
+/// its servers answering for a dead thread.
+fn guarded(shared: &Shared, what: &str, body: impl FnOnce()) {
+    if let Err(p) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(body)) {
+        let why = p
+            .downcast_ref::<&str>()
+            .map(|s| (*s).to_owned())
+            .or_else(|| p.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "a panic".into());
+        shared.fail(what, why);
     }
 }
 
@@ -214,13 +270,23 @@ fn control_loop(shared: &Shared, tick_hz: f64, time_scale: f64) {
     }
 }
 
-fn accept_loop<F>(listener: TcpListener, shared: &Arc<Shared>, serve: F)
-where
+fn accept_loop<F>(
+    listener: TcpListener,
+    shared: &Arc<Shared>,
+    max: usize,
+    what: &'static str,
+    serve: F,
+) where
     F: Fn(TcpStream, &Arc<Shared>, u64) + Send + Sync + Clone + 'static,
 {
     let mut workers: Vec<JoinHandle<()>> = Vec::new();
     while !shared.stop.load(Ordering::Relaxed) {
+        workers.retain(|w| !w.is_finished());
         match listener.accept() {
+            Ok((stream, peer)) if workers.len() >= max => {
+                tracing::warn!(%peer, "{what}: {max} connections held already; closing the new one");
+                drop(stream);
+            }
             Ok((stream, peer)) => {
                 tracing::debug!(%peer, "connection");
                 let _ = stream.set_nonblocking(false);
@@ -228,7 +294,10 @@ where
                 let id = shared.next_conn.fetch_add(1, Ordering::Relaxed);
                 let s = shared.clone();
                 let f = serve.clone();
-                workers.push(std::thread::spawn(move || f(stream, &s, id)));
+                workers.push(std::thread::spawn(move || {
+                    let sh = s.clone();
+                    guarded(&sh, what, || f(stream, &s, id));
+                }));
             }
             Err(e) if e.kind() == ErrorKind::WouldBlock => {
                 std::thread::sleep(Duration::from_millis(5))
@@ -238,22 +307,31 @@ where
                 std::thread::sleep(Duration::from_millis(50));
             }
         }
-        workers.retain(|w| !w.is_finished());
     }
     for w in workers {
         let _ = w.join();
     }
 }
 
-/// Reads into `buf` with a short timeout so the stop flag is seen; false when the peer
-/// closed or failed.
-fn fill(stream: &mut TcpStream, buf: &mut Vec<u8>) -> bool {
+/// What one bounded read gave.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Fill {
+    /// Bytes arrived.
+    Data,
+    /// Nothing within the read timeout.
+    Quiet,
+    /// The peer closed or the socket failed.
+    Closed,
+}
+
+/// Reads into `buf` with a short timeout so the stop flag is seen.
+fn fill(stream: &mut TcpStream, buf: &mut Vec<u8>) -> Fill {
     let mut chunk = [0u8; 8192];
     match stream.read(&mut chunk) {
-        Ok(0) => false,
+        Ok(0) => Fill::Closed,
         Ok(n) => {
             buf.extend_from_slice(&chunk[..n]);
-            true
+            Fill::Data
         }
         Err(e)
             if matches!(
@@ -261,9 +339,21 @@ fn fill(stream: &mut TcpStream, buf: &mut Vec<u8>) -> bool {
                 ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
             ) =>
         {
-            true
+            Fill::Quiet
         }
-        Err(_) => false,
+        Err(_) => Fill::Closed,
+    }
+}
+
+/// Gives a connection's input fields back when its thread ends, however it ends.
+struct ReleaseInputs<'a> {
+    shared: &'a Shared,
+    id: u64,
+}
+
+impl Drop for ReleaseInputs<'_> {
+    fn drop(&mut self) {
+        self.shared.robot().release(self.id);
     }
 }
 
@@ -302,9 +392,21 @@ fn serve_rtde(mut stream: TcpStream, shared: &Arc<Shared>, id: u64, cfg: &UrSimC
     };
     let mut buf = Vec::new();
     let alive = Arc::new(AtomicBool::new(true));
+    let _release = ReleaseInputs { shared, id };
+    let idle = Duration::from_secs_f64(cfg.idle_timeout_s);
+    let mut heard = Instant::now();
     'outer: while !shared.stop.load(Ordering::Relaxed) {
-        if !fill(&mut stream, &mut buf) {
-            break;
+        match fill(&mut stream, &mut buf) {
+            Fill::Closed => break,
+            Fill::Data => heard = Instant::now(),
+            Fill::Quiet => {
+                // A receive-only client is silent once it streams; before that, silence
+                // holds a connection slot for nothing.
+                if !conn.streaming.load(Ordering::Relaxed) && heard.elapsed() > idle {
+                    tracing::warn!(conn = id, "RTDE connection idle before start: closing");
+                    break;
+                }
+            }
         }
         loop {
             let n = match frame_len(&buf) {
@@ -333,7 +435,6 @@ fn serve_rtde(mut stream: TcpStream, shared: &Arc<Shared>, id: u64, cfg: &UrSimC
     if let Some(t) = conn.streamer.take() {
         let _ = t.join();
     }
-    shared.robot().release(id);
 }
 
 fn reply(conn: &RtdeConn, p: Package) -> bool {
@@ -382,7 +483,9 @@ fn handle_rtde(
                 .map(|n| field_type(n, Direction::Output))
                 .collect();
             let f = frequency_hz.unwrap_or(125.0);
-            let rate_ok = f.is_finite() && f > 0.0 && f <= cfg.tick_hz;
+            // The controller streams at 1 Hz to its cycle rate; a slower stream cannot guard a
+            // motion, and a rate like 1e-300 would be a period of 1e300 s.
+            let rate_ok = (1.0..=cfg.tick_hz).contains(&f);
             conn.output =
                 (types.iter().all(Option::is_some) && rate_ok && !names.is_empty()).then(|| {
                     OutputRecipe {
@@ -624,7 +727,10 @@ fn dashboard_reply(line: &str, shared: &Shared, cfg: &UrSimConfig) -> (String, b
     (r, false)
 }
 
-fn serve_dashboard(stream: TcpStream, shared: &Arc<Shared>, cfg: &UrSimConfig) {
+/// The longest dashboard command line, bytes (a real controller's commands are far shorter).
+const DASHBOARD_LINE_MAX: usize = 4096;
+
+fn serve_dashboard(mut stream: TcpStream, shared: &Arc<Shared>, cfg: &UrSimConfig) {
     let _ = stream.set_read_timeout(Some(Duration::from_millis(50)));
     let Ok(mut writer) = stream.try_clone() else {
         return;
@@ -635,25 +741,31 @@ fn serve_dashboard(stream: TcpStream, shared: &Arc<Shared>, cfg: &UrSimConfig) {
     {
         return;
     }
-    let mut reader = BufReader::new(stream);
-    let mut line = String::new();
+    let idle = Duration::from_secs_f64(cfg.idle_timeout_s);
+    let mut heard = Instant::now();
+    let mut buf: Vec<u8> = Vec::new();
     while !shared.stop.load(Ordering::Relaxed) {
-        match reader.read_line(&mut line) {
-            Ok(0) => return,
-            Ok(_) if line.ends_with('\n') => {
-                let (r, quit) = dashboard_reply(&line, shared, cfg);
-                line.clear();
-                if writer.write_all(format!("{r}\n").as_bytes()).is_err() || quit {
-                    return;
-                }
+        // Lines are cut as they arrive, and the limit is checked on what is buffered, so a
+        // peer that never sends a newline holds at most one line's worth of memory.
+        while let Some(n) = buf.iter().position(|&b| b == b'\n') {
+            let line: Vec<u8> = buf.drain(..=n).collect();
+            let (r, quit) = dashboard_reply(&String::from_utf8_lossy(&line), shared, cfg);
+            if writer.write_all(format!("{r}\n").as_bytes()).is_err() || quit {
+                return;
             }
-            Ok(_) => {}
-            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
-            Err(_) => return,
         }
-        if line.len() > 4096 {
-            tracing::warn!("dashboard line over 4096 bytes: closing");
+        if buf.len() > DASHBOARD_LINE_MAX {
+            tracing::warn!("dashboard line over {DASHBOARD_LINE_MAX} bytes: closing");
             return;
+        }
+        match fill(&mut stream, &mut buf) {
+            Fill::Closed => return,
+            Fill::Data => heard = Instant::now(),
+            Fill::Quiet if heard.elapsed() > idle => {
+                tracing::warn!("dashboard connection idle for {idle:?}: closing");
+                return;
+            }
+            Fill::Quiet => {}
         }
     }
 }
@@ -708,12 +820,16 @@ pub fn take_programs(text: &str) -> (Vec<String>, usize) {
     (programs, consumed)
 }
 
-fn serve_script(mut stream: TcpStream, shared: &Arc<Shared>) {
+fn serve_script(mut stream: TcpStream, shared: &Arc<Shared>, idle: Duration) {
     let _ = stream.set_read_timeout(Some(Duration::from_millis(50)));
     let mut buf = Vec::new();
+    let mut heard = Instant::now();
     while !shared.stop.load(Ordering::Relaxed) {
-        if !fill(&mut stream, &mut buf) {
-            return;
+        match fill(&mut stream, &mut buf) {
+            Fill::Closed => return,
+            Fill::Data => heard = Instant::now(),
+            Fill::Quiet if heard.elapsed() > idle => return,
+            Fill::Quiet => continue,
         }
         let text = String::from_utf8_lossy(&buf).into_owned();
         let (programs, consumed) = take_programs(&text);

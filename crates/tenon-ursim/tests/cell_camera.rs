@@ -21,7 +21,7 @@ fn a_folder_of_frames_is_the_cells_camera() {
     for (name, v) in [("000.png", 10u8), ("001.png", 200u8)] {
         std::fs::write(
             d.join(name),
-            tenon_sim::png::encode(64, 48, 1, &[v; 64 * 48]),
+            tenon_sim::png::encode(64, 48, 1, &[v; 64 * 48]).unwrap(),
         )
         .unwrap();
     }
