@@ -7,12 +7,19 @@
 //! (Power loss needs `fsync`: [`ExperienceLog::sync`] runs at every checkpoint.)
 //!
 //! ```text
-//! file   = magic "TENONXP1" | version u32 LE | record*
+//! file   = magic "TENONXP1" | version u32 LE (2) | run id u64 LE | record*
+//!          (version 1, still read: no run id)
 //! record = payload length u32 LE | CRC-32 of payload u32 LE | payload
 //! payload (reset) = 0u8 | obs
 //! payload (step)  = 1u8 | action u8 | flags u8 (1 terminated, 2 truncated, 4 demo) | reward f32 LE | obs
 //! obs    = 11 x f32 LE (pose, wrench; SI) | 10 000 pixels u8
 //! ```
+//!
+//! The run id ties the log to its run's checkpoints (a checkpoint of another run is refused),
+//! and a checkpoint also holds the digest of the records it covers ([`LogContents::digest`]),
+//! so a checkpoint and a log that were not written together never resume. Reading never
+//! changes the file: a torn tail is cut only by [`ExperienceLog::open_for_append`], once the
+//! caller has checked everything.
 
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
@@ -23,8 +30,9 @@ use crate::network::{IMAGE_PIXELS, VECTOR_LEN};
 use crate::replay::{Experience, StoredObs};
 
 const MAGIC: &[u8; 8] = b"TENONXP1";
-const VERSION: u32 = 1;
-const HEADER_LEN: u64 = 12;
+const VERSION: u32 = 2;
+const HEADER_LEN_V1: usize = 12;
+const HEADER_LEN_V2: usize = 20;
 const OBS_LEN: usize = VECTOR_LEN * 4 + IMAGE_PIXELS;
 const RESET_LEN: usize = 1 + OBS_LEN;
 const STEP_LEN: usize = 1 + 1 + 1 + 4 + OBS_LEN;
@@ -109,6 +117,28 @@ pub struct LogContents {
     pub torn_tail_bytes: u64,
     /// Byte length of the whole records with the header.
     pub good_len: u64,
+    /// The run id of the header (`None` in a version-1 log).
+    pub run_id: Option<u64>,
+    /// Each whole record's CRC-32, in order (for [`LogContents::digest`]).
+    pub record_crcs: Vec<u32>,
+}
+
+impl LogContents {
+    /// The digest of the first `n` records: a CRC-32 over their CRCs. A checkpoint stores it
+    /// for the records it covers.
+    pub fn digest(&self, n: u64) -> Option<u32> {
+        let n = usize::try_from(n).ok()?;
+        Some(digest_of(self.record_crcs.get(..n)?))
+    }
+}
+
+/// A CRC-32 over a sequence of record CRCs.
+pub fn digest_of(crcs: &[u32]) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    for c in crcs {
+        h.update(&c.to_le_bytes());
+    }
+    h.finalize()
 }
 
 /// An open log, appending.
@@ -117,19 +147,22 @@ pub struct ExperienceLog {
     path: PathBuf,
     file: File,
     records: u64,
+    /// The running digest of every record appended or read.
+    digest: crc32fast::Hasher,
 }
 
 impl ExperienceLog {
-    /// Creates a new, empty log; an error if the file exists.
-    pub fn create(path: &Path) -> Result<Self, AgentError> {
+    /// Creates a new, empty log of run `run_id`; an error if the file exists.
+    pub fn create(path: &Path, run_id: u64) -> Result<Self, AgentError> {
         let mut file = OpenOptions::new()
             .write(true)
             .create_new(true)
             .open(path)
             .map_err(|e| AgentError::io(format!("creating {}", path.display()), e))?;
-        let mut header = Vec::with_capacity(12);
+        let mut header = Vec::with_capacity(HEADER_LEN_V2);
         header.extend_from_slice(MAGIC);
         header.extend_from_slice(&VERSION.to_le_bytes());
+        header.extend_from_slice(&run_id.to_le_bytes());
         file.write_all(&header)
             .and_then(|()| file.sync_all())
             .map_err(|e| AgentError::io(format!("writing {}", path.display()), e))?;
@@ -137,6 +170,7 @@ impl ExperienceLog {
             path: path.to_owned(),
             file,
             records: 0,
+            digest: crc32fast::Hasher::new(),
         })
     }
 
@@ -154,24 +188,39 @@ impl ExperienceLog {
             )));
         }
         let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
-        if version != VERSION {
-            return Err(AgentError::ExperienceLog(format!(
-                "{name} has format version {version}; this tenon reads version {VERSION}"
-            )));
-        }
-        let mut at = 12_usize;
+        let (mut at, run_id) = match version {
+            1 => (HEADER_LEN_V1, None),
+            2 => match bytes.get(12..HEADER_LEN_V2) {
+                Some(b) => (
+                    HEADER_LEN_V2,
+                    Some(u64::from_le_bytes(b.try_into().unwrap_or([0; 8]))),
+                ),
+                None => {
+                    return Err(AgentError::ExperienceLog(format!(
+                        "{name}: the header is cut short"
+                    )));
+                }
+            },
+            _ => {
+                return Err(AgentError::ExperienceLog(format!(
+                    "{name} has format version {version}; this tenon reads versions 1 and 2"
+                )));
+            }
+        };
         let mut records = Vec::new();
+        let mut record_crcs = Vec::new();
         while at < bytes.len() {
             let whole = bytes.get(at..at + 8).and_then(|h| {
                 let len = u32::from_le_bytes([h[0], h[1], h[2], h[3]]) as usize;
                 let crc = u32::from_le_bytes([h[4], h[5], h[6], h[7]]);
                 let payload = bytes.get(at + 8..at + 8 + len)?;
-                (crc32fast::hash(payload) == crc).then_some((len, payload))
+                (crc32fast::hash(payload) == crc).then_some((len, crc, payload))
             });
-            let decoded = whole.and_then(|(len, p)| decode(p).map(|r| (len, r)));
+            let decoded = whole.and_then(|(len, crc, p)| decode(p).map(|r| (len, crc, r)));
             match decoded {
-                Some((len, record)) => {
+                Some((len, crc, record)) => {
                     records.push(record);
+                    record_crcs.push(crc);
                     at += 8 + len;
                 }
                 None => {
@@ -192,12 +241,21 @@ impl ExperienceLog {
             records,
             torn_tail_bytes: (bytes.len() - at) as u64,
             good_len: at as u64,
+            run_id,
+            record_crcs,
         })
     }
 
     /// Opens an existing log to append, cutting a torn tail; returns its records too.
     pub fn open(path: &Path) -> Result<(Self, LogContents), AgentError> {
         let contents = Self::read(path)?;
+        let log = Self::open_for_append(path, &contents)?;
+        Ok((log, contents))
+    }
+
+    /// Opens the log that [`read`](Self::read) gave `contents` of, to append after its last
+    /// whole record: only here is a torn tail cut off. Call it once everything else checked.
+    pub fn open_for_append(path: &Path, contents: &LogContents) -> Result<Self, AgentError> {
         let mut file = OpenOptions::new()
             .write(true)
             .open(path)
@@ -212,14 +270,18 @@ impl ExperienceLog {
                 .and_then(|()| file.sync_all())
                 .map_err(|e| AgentError::io(format!("truncating {}", path.display()), e))?;
         }
-        file.seek(SeekFrom::Start(contents.good_len.max(HEADER_LEN)))
+        file.seek(SeekFrom::Start(contents.good_len))
             .map_err(|e| AgentError::io(format!("seeking {}", path.display()), e))?;
-        let log = Self {
+        let mut digest = crc32fast::Hasher::new();
+        for c in &contents.record_crcs {
+            digest.update(&c.to_le_bytes());
+        }
+        Ok(Self {
             path: path.to_owned(),
             file,
             records: contents.records.len() as u64,
-        };
-        Ok((log, contents))
+            digest,
+        })
     }
 
     /// Appends one record with a single write.
@@ -229,13 +291,20 @@ impl ExperienceLog {
         // Payloads are 10 kB; the length always fits.
         #[allow(clippy::cast_possible_truncation)]
         buf.extend_from_slice(&(payload.len() as u32).to_le_bytes());
-        buf.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+        let crc = crc32fast::hash(&payload);
+        buf.extend_from_slice(&crc.to_le_bytes());
         buf.extend_from_slice(&payload);
         self.file
             .write_all(&buf)
             .map_err(|e| AgentError::io(format!("appending to {}", self.path.display()), e))?;
         self.records += 1;
+        self.digest.update(&crc.to_le_bytes());
         Ok(())
+    }
+
+    /// The digest of every record in the log ([`LogContents::digest`] of all of them).
+    pub fn digest(&self) -> u32 {
+        self.digest.clone().finalize()
     }
 
     /// Flushes the log to the disk.
@@ -303,7 +372,7 @@ mod tests {
     #[test]
     fn a_log_reads_back_what_was_appended_and_appends_after_reopening() {
         let path = temp("roundtrip");
-        let mut log = ExperienceLog::create(&path).unwrap_or_else(|e| panic!("{e}"));
+        let mut log = ExperienceLog::create(&path, 7).unwrap_or_else(|e| panic!("{e}"));
         for r in &records()[..2] {
             log.append(r).unwrap_or_else(|e| panic!("{e}"));
         }
@@ -316,7 +385,7 @@ mod tests {
         assert_eq!(all.records, records());
         assert_eq!(all.torn_tail_bytes, 0);
         assert!(
-            ExperienceLog::create(&path).is_err(),
+            ExperienceLog::create(&path, 7).is_err(),
             "never overwrites a log"
         );
     }
@@ -324,7 +393,7 @@ mod tests {
     #[test]
     fn a_torn_last_record_is_cut_and_the_rest_kept() {
         let path = temp("torn");
-        let mut log = ExperienceLog::create(&path).unwrap_or_else(|e| panic!("{e}"));
+        let mut log = ExperienceLog::create(&path, 7).unwrap_or_else(|e| panic!("{e}"));
         for r in &records() {
             log.append(r).unwrap_or_else(|e| panic!("{e}"));
         }
@@ -350,7 +419,7 @@ mod tests {
     #[test]
     fn damage_in_the_middle_and_foreign_files_are_errors() {
         let path = temp("damage");
-        let mut log = ExperienceLog::create(&path).unwrap_or_else(|e| panic!("{e}"));
+        let mut log = ExperienceLog::create(&path, 7).unwrap_or_else(|e| panic!("{e}"));
         for r in &records() {
             log.append(r).unwrap_or_else(|e| panic!("{e}"));
         }

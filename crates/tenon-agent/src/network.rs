@@ -8,7 +8,7 @@
 //! ```
 //!
 //! The paper gives no sizes; [`NetworkConfig::paper`] takes those of the measurement in
-//! `research/learning-stack.md` (an Atari-style CNN, 256-wide layers), [`NetworkConfig::fast`]
+//! `docs/research/learning-stack.md` (an Atari-style CNN, 256-wide layers), [`NetworkConfig::fast`]
 //! a network about a fifth of its cost per sample. Weights are initialised from our own seeded
 //! RNG (uniform in `±1/sqrt(fan_in)`, PyTorch's default for these layers), so a seed gives the
 //! same network on every backend.

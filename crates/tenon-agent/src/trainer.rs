@@ -418,6 +418,12 @@ pub struct Counters {
     pub recent: VecDeque<bool>,
     /// The random action being repeated and the steps of it left (ez-greedy).
     pub repeat: Option<(u8, u32)>,
+    /// The latest step's work after the environment moved is not done: `Some(n)` gradient
+    /// updates of its phase are left (then the target copy, evaluation and checkpoint that
+    /// are due). Ctrl-C interrupts between two updates; a resume finishes the phase first,
+    /// so it goes on bit for bit. `None` between steps.
+    #[serde(default)]
+    pub unfinished: Option<u32>,
 }
 
 /// The episode in progress.
@@ -473,6 +479,28 @@ pub struct CheckpointMeta {
     pub episode: Option<EpisodeProgress>,
     /// The best evaluation so far.
     pub best: Option<EvalSummary>,
+    /// The run's id, as in its experience log's header ([`run_id`]); 0 in checkpoints from
+    /// before it existed.
+    #[serde(default)]
+    pub run_id: u64,
+    /// The digest of the `log_records` records this checkpoint covers
+    /// ([`crate::explog::LogContents::digest`]); absent in checkpoints from before it existed.
+    #[serde(default)]
+    pub log_digest: Option<u32>,
+}
+
+/// The id of a run: a digest of its resolved configuration less the step budget (which a
+/// resume may extend). Written into the experience log's header and every checkpoint, so a
+/// checkpoint of another run (another preset, seed, network or task) is refused; a run with
+/// the very same configuration on the simulator is the same run, bit for bit.
+pub fn run_id(cfg: &TrainConfig) -> Result<u64, AgentError> {
+    let mut c = cfg.clone();
+    c.total_steps = 0;
+    let text = toml::to_string(&c)
+        .map_err(|e| AgentError::Config(format!("encoding the configuration: {e}")))?;
+    let lo = crc32fast::hash(text.as_bytes());
+    let hi = crc32fast::hash(format!("tenon run {text}").as_bytes());
+    Ok((u64::from(hi) << 32) | u64::from(lo))
 }
 
 /// Why [`Trainer::run`] returned.
@@ -530,6 +558,12 @@ pub struct Trainer<C: Cell = SimCell> {
     last_loss: f64,
     started: Instant,
     steps_at_start: u64,
+    run_id: u64,
+    /// The stop flag of [`Trainer::run`], polled between gradient updates and evaluation
+    /// steps so Ctrl-C is seen within one update.
+    stop: Option<Arc<AtomicBool>>,
+    /// When the last checkpoint was written (for the cell's time-based cadence).
+    last_save: Instant,
 }
 
 /// The parts of a trainer that a new run and a resumed one build differently.
@@ -566,12 +600,44 @@ impl SavedRun {
     /// Reads the checkpoint of the run in `dir`; `total_steps`, when given, replaces the
     /// budget (to train on).
     pub fn open(dir: &Path, total_steps: Option<u64>) -> Result<Self, AgentError> {
-        let (meta, state): (CheckpointMeta, _) = checkpoint::load(&dir.join(CHECKPOINT))?;
+        let path = dir.join(CHECKPOINT);
+        if !path.exists() && dir.join(LOG).exists() {
+            return Err(AgentError::Checkpoint(format!(
+                "{} has an experience log but no checkpoint.ckpt: the run stopped before its \
+                 first checkpoint was written (tenon writes one at step 0 since this check \
+                 exists); start a new run",
+                dir.display()
+            )));
+        }
+        let (meta, state): (CheckpointMeta, _) = checkpoint::load(&path)?;
         let mut config = meta.config.clone();
         if let Some(t) = total_steps {
+            if t < meta.counters.env_steps {
+                return Err(AgentError::Config(format!(
+                    "--steps {t} is below the {} steps the run has taken: give the new total \
+                     budget (more than {})",
+                    meta.counters.env_steps, meta.counters.env_steps
+                )));
+            }
             config.total_steps = t;
         }
         config.validate()?;
+        // The run's config.toml must say what the checkpoint does: an edit would be ignored
+        // silently otherwise (the budget aside, which --steps changes).
+        let on_disk = dir.join(CONFIG);
+        let text = std::fs::read_to_string(&on_disk)
+            .map_err(|e| AgentError::io(format!("reading {}", on_disk.display()), e))?;
+        let mut written: TrainConfig = toml::from_str(&text)
+            .map_err(|e| AgentError::Config(format!("{}: {e}", on_disk.display())))?;
+        written.total_steps = meta.config.total_steps;
+        if written != meta.config {
+            return Err(AgentError::Config(format!(
+                "{} differs from the configuration in the checkpoint: a resumed run goes on \
+                 with the settings it was trained with. Undo the edit, or start a new run \
+                 (tenon train --config) to change them",
+                on_disk.display()
+            )));
+        }
         Ok(Self {
             dir: dir.to_owned(),
             meta,
@@ -585,6 +651,11 @@ impl SavedRun {
         &self.config
     }
 }
+
+/// On a robot, a checkpoint at least this often, environment steps.
+pub const CELL_CHECKPOINT_STEPS: u64 = 200;
+/// On a robot, a checkpoint at least this often, seconds.
+pub const CELL_CHECKPOINT_S: f64 = 60.0;
 
 const CHECKPOINT: &str = "checkpoint.ckpt";
 const BEST: &str = "best.ckpt";
@@ -678,18 +749,22 @@ where
         cfg.validate()?;
         std::fs::create_dir_all(dir)
             .map_err(|e| AgentError::io(format!("creating {}", dir.display()), e))?;
-        if dir.join(LOG).exists() || dir.join(CHECKPOINT).exists() {
+        if let Some(f) = [LOG, CHECKPOINT, CONFIG, BEST]
+            .iter()
+            .find(|f| std::fs::symlink_metadata(dir.join(f)).is_ok())
+        {
             return Err(AgentError::Config(format!(
-                "{} already holds a run; resume it with --resume, or pick another folder",
+                "{} already holds a run's {f}; resume it with --resume, or pick another folder",
                 dir.display()
             )));
         }
+        let id = run_id(&cfg)?;
         let toml = toml::to_string_pretty(&cfg)
             .map_err(|e| AgentError::Config(format!("writing the configuration: {e}")))?;
-        checkpoint::write_atomic(&dir.join(CONFIG), toml.as_bytes())?;
         let learner = BurnLearner::on_device(cfg.learner.clone(), cfg.seed, device)?;
         let replay = ReplayBuffer::new(cfg.replay)?;
-        let log = ExperienceLog::create(&dir.join(LOG))?;
+        let log = ExperienceLog::create(&dir.join(LOG), id)?;
+        checkpoint::write_atomic(&dir.join(CONFIG), toml.as_bytes())?;
         let demo_policy = cfg.demo_policy.teacher(env.geometry().action.z_peg_m);
         let meta = CheckpointMeta {
             explore_rng: Rng::derive(cfg.seed, "explore"),
@@ -700,6 +775,8 @@ where
             log_records: 0,
             episode: None,
             best: None,
+            run_id: id,
+            log_digest: None,
         };
         let parts = Parts {
             env,
@@ -710,7 +787,11 @@ where
             task_obs: None,
             demo_policy,
         };
-        Self::assemble(dir, meta, parts)
+        let mut t = Self::assemble(dir, meta, parts)?;
+        // A checkpoint at step 0: a run killed before its first periodic checkpoint resumes
+        // from here, keeping every step it logged.
+        t.save()?;
+        Ok(t)
     }
 
     /// The trainer of the run in `dir` at the state `meta` (a fresh run's, or a checkpoint's
@@ -746,6 +827,9 @@ where
             best: meta.best,
             last_loss: f64::NAN,
             started: Instant::now(),
+            run_id: meta.run_id,
+            stop: None,
+            last_save: Instant::now(),
         })
     }
 
@@ -766,17 +850,44 @@ where
         let dir = dir.as_path();
         let mut learner = BurnLearner::on_device(cfg.learner.clone(), cfg.seed, device)?;
         learner.import(&state)?;
-        let (log, contents) = ExperienceLog::open(&dir.join(LOG))?;
-        let records = contents.records;
-        let have = records.len() as u64;
+        // Read and check everything before anything is changed: only then is a torn tail
+        // cut, so a refused resume leaves the folder as it found it.
+        let log_path = dir.join(LOG);
+        let contents = ExperienceLog::read(&log_path)?;
+        let have = contents.records.len() as u64;
         if have < meta.log_records {
             return Err(AgentError::ExperienceLog(format!(
                 "the checkpoint covers {} records but {} holds {have}: the log is not the \
                  one this checkpoint was written with",
                 meta.log_records,
-                dir.join(LOG).display()
+                log_path.display()
             )));
         }
+        let expected_id = run_id(&cfg)?;
+        for (what, id) in [
+            ("the checkpoint", meta.run_id),
+            ("the experience log", contents.run_id.unwrap_or(0)),
+        ] {
+            if id != 0 && id != expected_id {
+                return Err(AgentError::Checkpoint(format!(
+                    "{what} belongs to another run (id {id:016x}, this run is {expected_id:016x}): \
+                     a checkpoint resumes only the run that wrote it"
+                )));
+            }
+        }
+        if let Some(d) = meta.log_digest
+            && contents.digest(meta.log_records) != Some(d)
+        {
+            return Err(AgentError::Checkpoint(format!(
+                "the checkpoint's {} experience records differ from the first {} of {}: the \
+                 checkpoint and the log were not written together",
+                meta.log_records,
+                meta.log_records,
+                log_path.display()
+            )));
+        }
+        let log = ExperienceLog::open_for_append(&log_path, &contents)?;
+        let records = contents.records;
         let mut replay = ReplayBuffer::new(cfg.replay)?;
         for r in &records {
             replay.push(r)?;
@@ -832,11 +943,14 @@ where
                 extra.len()
             );
             episode = None;
+            // The steps since went on past any phase the checkpoint left open.
+            counters.unfinished = None;
         }
         let meta = CheckpointMeta {
             config: cfg,
             counters,
             episode,
+            run_id: expected_id,
             ..meta
         };
         let parts = Parts {
@@ -881,6 +995,8 @@ where
             log_records: self.log.records(),
             episode: self.episode.clone(),
             best: self.best,
+            run_id: self.run_id,
+            log_digest: Some(self.log.digest()),
         }
     }
 
@@ -889,6 +1005,7 @@ where
         self.log.sync()?;
         let state = self.learner.export()?;
         checkpoint::save(&self.dir.join(CHECKPOINT), &self.meta(), &state)?;
+        self.last_save = Instant::now();
         self.metrics.flush()
     }
 
@@ -1010,41 +1127,89 @@ where
                     .scalar(steps, "charts/demo", if ep.demo { 1.0 } else { 0.0 })?;
             }
         }
-        // Learning.
-        if steps > self.cfg.learning_starts && steps.is_multiple_of(self.cfg.train_every) {
-            for _ in 0..self.cfg.gradient_steps {
-                let batch = self
-                    .replay
-                    .sample(self.cfg.batch_size, &mut self.sample_rng)?;
-                let stats = self.learner.update(&batch)?;
-                self.counters.updates += 1;
-                self.last_loss = stats.loss;
-                if self.counters.updates.is_multiple_of(100) {
-                    self.metrics.scalar(steps, "losses/td_loss", stats.loss)?;
-                    self.metrics
-                        .scalar(steps, "losses/q_values", stats.mean_q)?;
-                }
+        // Learning, target copy, evaluation, checkpoint: see `finish_step`.
+        let due = steps > self.cfg.learning_starts && steps.is_multiple_of(self.cfg.train_every);
+        self.counters.unfinished = Some(if due { self.cfg.gradient_steps } else { 0 });
+        self.finish_step()?;
+        Ok(())
+    }
+
+    fn stopping(&self) -> bool {
+        self.stop
+            .as_ref()
+            .is_some_and(|s| s.load(Ordering::Relaxed))
+    }
+
+    /// The work of a step after the environment moved: the gradient updates left of its phase,
+    /// the target copy, the evaluation and the checkpoint that are due. Returns false when
+    /// the stop flag cut it short; `counters.unfinished` then says what is left, and the
+    /// checkpoint the caller saves carries it.
+    fn finish_step(&mut self) -> Result<bool, AgentError> {
+        let Some(mut left) = self.counters.unfinished else {
+            return Ok(true);
+        };
+        let steps = self.counters.env_steps;
+        while left > 0 {
+            if self.stopping() {
+                self.counters.unfinished = Some(left);
+                return Ok(false);
             }
+            let batch = self
+                .replay
+                .sample(self.cfg.batch_size, &mut self.sample_rng)?;
+            let stats = self.learner.update(&batch)?;
+            self.counters.updates += 1;
+            self.last_loss = stats.loss;
+            if self.counters.updates.is_multiple_of(100) {
+                self.metrics.scalar(steps, "losses/td_loss", stats.loss)?;
+                self.metrics
+                    .scalar(steps, "losses/q_values", stats.mean_q)?;
+            }
+            left -= 1;
         }
+        self.counters.unfinished = Some(0);
+        // A copy is idempotent: doing it again after an interrupted evaluation changes nothing.
         if steps.is_multiple_of(self.cfg.target_update_steps) {
             self.learner.sync_target();
         }
         if self.eval_env.is_some()
             && self.cfg.eval_every_steps > 0
             && steps.is_multiple_of(self.cfg.eval_every_steps)
+            && self.evaluate(true)?.is_none()
         {
-            self.evaluate_and_keep_best()?;
+            // Interrupted: the evaluation runs again, from its first episode, on resume.
+            return Ok(false);
         }
-        if steps.is_multiple_of(self.cfg.checkpoint_every_steps) {
+        self.counters.unfinished = None;
+        if steps.is_multiple_of(self.cfg.checkpoint_every_steps) || self.cell_checkpoint_due(steps)
+        {
             self.save()?;
         }
-        Ok(())
+        Ok(true)
+    }
+
+    /// On a cell that cannot replay episodes (a robot), a checkpoint at least every
+    /// [`CELL_CHECKPOINT_STEPS`] steps or [`CELL_CHECKPOINT_S`] seconds, whichever comes first:
+    /// robot time is what a crash would cost.
+    fn cell_checkpoint_due(&self, steps: u64) -> bool {
+        !self.env.cell().replays_episodes()
+            && (steps.is_multiple_of(CELL_CHECKPOINT_STEPS)
+                || self.last_save.elapsed().as_secs_f64() >= CELL_CHECKPOINT_S)
     }
 
     /// Greedy episodes on the evaluation environment (random starts); keeps `best.ckpt`.
     /// An error without an evaluation environment.
     pub fn evaluate_and_keep_best(&mut self) -> Result<EvalSummary, AgentError> {
+        self.evaluate(false)?
+            .ok_or_else(|| AgentError::Config("the evaluation was interrupted".into()))
+    }
+
+    /// [`Trainer::evaluate_and_keep_best`]; with `interruptible`, `None` when the stop flag
+    /// was raised (checked before every episode step; nothing is recorded then).
+    fn evaluate(&mut self, interruptible: bool) -> Result<Option<EvalSummary>, AgentError> {
         let steps = self.counters.env_steps;
+        let stop = self.stop.clone().filter(|_| interruptible);
+        let stopped = || stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed));
         let Some(eval_env) = self.eval_env.as_mut() else {
             return Err(AgentError::Config(
                 "this run has no evaluation environment; evaluate its checkpoint instead".into(),
@@ -1056,6 +1221,9 @@ where
         for k in 0..self.cfg.eval_episodes {
             let mut obs = eval_env.reset(0xe7a1_0000 + u64::from(k))?;
             for _ in 0..self.cfg.eval_max_steps {
+                if stopped() {
+                    return Ok(None);
+                }
                 let s = StoredObs::from_observation(&obs)?;
                 let a = greedy(&self.learner.q_values(&s.to_batch())?);
                 let r = eval_env.step(Action::wrapping(a))?;
@@ -1093,7 +1261,7 @@ where
             checkpoint::save(&self.dir.join(BEST), &self.meta(), &state)?;
         }
         self.metrics.flush()?;
-        Ok(summary)
+        Ok(Some(summary))
     }
 
     /// What the progress display shows now.
@@ -1126,12 +1294,31 @@ where
         stop: &Arc<AtomicBool>,
         mut on_progress: impl FnMut(&Progress),
     ) -> Result<Stop, AgentError> {
-        while self.counters.env_steps < self.cfg.total_steps {
+        self.stop = Some(stop.clone());
+        loop {
             if stop.load(Ordering::Relaxed) {
                 self.save()?;
                 return Ok(Stop::Interrupted);
             }
-            self.step()?;
+            if self.counters.unfinished.is_some() {
+                // A phase that a stop cut short (in this process or before a resume).
+                self.finish_step()?;
+                continue;
+            }
+            if self.counters.env_steps >= self.cfg.total_steps {
+                break;
+            }
+            match self.step() {
+                Ok(()) => {}
+                // A robot cell stops its move on the same flag (stopL) and fails the step;
+                // nothing of it was logged, and a resume on a robot cuts that episode.
+                Err(e) if stop.load(Ordering::Relaxed) => {
+                    tracing::warn!("the step in progress was stopped: {e}");
+                    self.save()?;
+                    return Ok(Stop::Interrupted);
+                }
+                Err(e) => return Err(e),
+            }
             if self.counters.env_steps.is_multiple_of(200) {
                 on_progress(&self.progress());
             }

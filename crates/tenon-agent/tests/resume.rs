@@ -251,3 +251,139 @@ fn a_damaged_checkpoint_is_a_clear_error() {
     assert!(Trainer::create(&d, tiny(20)).is_err());
     assert!(Trainer::resume(&dir("nothing-here"), None).is_err());
 }
+
+/// Issue 17 item 4: a run killed before its first periodic checkpoint resumes from the one
+/// written at step 0, keeping every step it logged.
+#[test]
+fn a_run_killed_before_its_first_periodic_checkpoint_resumes_with_its_experience() {
+    let d = dir("early-kill");
+    let mut t = Trainer::create(&d, tiny(100)).unwrap_or_else(|e| panic!("{e}"));
+    for _ in 0..25 {
+        t.step().unwrap_or_else(|e| panic!("{e}"));
+    }
+    // As if SIGKILLed: no save.
+    drop(t);
+    let log_before = log_bytes(&d);
+    let mut t = Trainer::resume(&d, None).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(t.counters().env_steps, 25, "the logged steps count");
+    assert_eq!(log_bytes(&d), log_before);
+    run(&mut t);
+    assert_eq!(t.counters().env_steps, 100);
+}
+
+/// Items 5 and 6: a checkpoint of another run is refused, and a refused resume changes
+/// nothing in the folder (a torn tail stays until a resume is accepted).
+#[test]
+fn a_foreign_checkpoint_is_refused_and_the_folder_is_left_as_it_was() {
+    let a = dir("foreign-a");
+    let mut t = Trainer::create(&a, tiny(30)).unwrap_or_else(|e| panic!("{e}"));
+    run(&mut t);
+    drop(t);
+    let b = dir("foreign-b");
+    let other = TrainConfig {
+        seed: 99,
+        ..tiny(30)
+    };
+    let mut t = Trainer::create(&b, other).unwrap_or_else(|e| panic!("{e}"));
+    run(&mut t);
+    drop(t);
+    // b's checkpoint into a's folder, and a crash's torn tail on a's log.
+    std::fs::copy(b.join("checkpoint.ckpt"), a.join("checkpoint.ckpt"))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let mut log = log_bytes(&a);
+    log.extend_from_slice(&[0x11, 0x27, 0, 0, 1, 2, 3]);
+    std::fs::write(a.join("experience.log"), &log).unwrap_or_else(|e| panic!("{e}"));
+    let err = Trainer::resume(&a, Some(40))
+        .map(|_| ())
+        .expect_err("a foreign checkpoint was accepted")
+        .to_string();
+    assert!(err.contains("differs from the configuration"), "{err}");
+    assert_eq!(log_bytes(&a), log, "a refused resume cut the log");
+    // The same config text on disk too: the run id still tells them apart.
+    std::fs::copy(b.join("config.toml"), a.join("config.toml")).unwrap_or_else(|e| panic!("{e}"));
+    let err = Trainer::resume(&a, Some(40))
+        .map(|_| ())
+        .expect_err("a foreign checkpoint was accepted")
+        .to_string();
+    assert!(err.contains("another run"), "{err}");
+    assert_eq!(log_bytes(&a), log, "a refused resume cut the log");
+}
+
+/// Item 13: an edited config.toml, a budget below the steps taken, and a new run in a folder
+/// that holds a run's config are refused.
+#[test]
+fn edited_configs_shrunk_budgets_and_reused_folders_are_refused() {
+    let d = dir("edited");
+    let mut t = Trainer::create(&d, tiny(30)).unwrap_or_else(|e| panic!("{e}"));
+    run(&mut t);
+    drop(t);
+    let err = Trainer::resume(&d, Some(10))
+        .map(|_| ())
+        .expect_err("a budget below the steps taken was accepted")
+        .to_string();
+    assert!(err.contains("below the 30 steps"), "{err}");
+    let path = d.join("config.toml");
+    let text = std::fs::read_to_string(&path).unwrap_or_default();
+    std::fs::write(&path, text.replace("batch_size = 8", "batch_size = 16"))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let err = Trainer::resume(&d, Some(40))
+        .map(|_| ())
+        .expect_err("an edited config.toml was ignored")
+        .to_string();
+    assert!(err.contains("config.toml differs"), "{err}");
+    std::fs::write(&path, &text).unwrap_or_else(|e| panic!("{e}"));
+    assert!(Trainer::resume(&d, Some(40)).is_ok());
+    let only_config = dir("only-config");
+    std::fs::create_dir_all(&only_config).unwrap_or_else(|e| panic!("{e}"));
+    std::fs::write(only_config.join("config.toml"), "x").unwrap_or_else(|e| panic!("{e}"));
+    assert!(Trainer::create(&only_config, tiny(30)).is_err());
+    assert_eq!(
+        std::fs::read(only_config.join("config.toml")).unwrap_or_default(),
+        b"x",
+        "a new run overwrote a config.toml"
+    );
+}
+
+/// Item 10: Ctrl-C lands between two gradient updates of a long phase, not after it; the
+/// resume finishes the phase first and the run ends bit for bit as if never stopped.
+#[test]
+fn ctrl_c_inside_a_long_gradient_phase_stops_between_updates_and_resumes_exactly() {
+    let cfg = |steps| TrainConfig {
+        gradient_steps: 300,
+        ..tiny(steps)
+    };
+    let a = dir("phase-straight");
+    let mut straight = Trainer::create(&a, cfg(48)).unwrap_or_else(|e| panic!("{e}"));
+    run(&mut straight);
+    let mut caught_mid_phase = false;
+    for attempt in 0..3 {
+        let b = dir(&format!("phase-stopped-{attempt}"));
+        let mut t = Trainer::create(&b, cfg(48)).unwrap_or_else(|e| panic!("{e}"));
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = stop.clone();
+        // Raised from another thread, as the signal handler does, well inside the learning.
+        let raiser = std::thread::spawn(move || {
+            std::thread::sleep(std::time::Duration::from_millis(700));
+            s.store(true, std::sync::atomic::Ordering::Relaxed);
+        });
+        let how = t.run(&stop, |_| {}).unwrap_or_else(|e| panic!("{e}"));
+        let _ = raiser.join();
+        drop(t);
+        let (meta, _): (CheckpointMeta, _) =
+            checkpoint::load(&b.join("checkpoint.ckpt")).unwrap_or_else(|e| panic!("{e}"));
+        caught_mid_phase |=
+            how == Stop::Interrupted && meta.counters.unfinished.is_some_and(|n| n > 0);
+        let mut resumed = Trainer::resume(&b, None).unwrap_or_else(|e| panic!("{e}"));
+        run(&mut resumed);
+        assert_eq!(straight.counters(), resumed.counters());
+        assert_eq!(weights_bits(&straight), weights_bits(&resumed));
+        assert_eq!(log_bytes(&a), log_bytes(&b));
+        if caught_mid_phase {
+            break;
+        }
+    }
+    assert!(
+        caught_mid_phase,
+        "the stop never landed inside a gradient phase"
+    );
+}

@@ -514,7 +514,7 @@ impl tenon_task::Policy for Broken {
     }
 }
 
-fn probe(scenario: &PathBuf, out: &PathBuf, seed: Option<u64>) -> Result<()> {
+fn probe(scenario: &std::path::Path, out: &std::path::Path, seed: Option<u64>) -> Result<()> {
     let text = std::fs::read_to_string(scenario)
         .with_context(|| format!("reading {}", scenario.display()))?;
     let mut sc = Scenario::from_toml(&text)

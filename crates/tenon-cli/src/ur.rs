@@ -145,7 +145,8 @@ fn train_on_cell(args: &RunArgs, cfg: &UrCellConfig) -> Result<()> {
                     "the cell file's [env] differs from the run's; the run's settings are kept"
                 );
             }
-            let cell = connect(cfg)?;
+            let mut cell = connect(cfg)?;
+            cell.set_interrupt(stop.clone());
             let env = PegInHoleEnv::new(cell, saved.config().env.clone(), geometry)?;
             let t = Trainer::resume_with(saved, device, env, None)
                 .with_context(|| format!("resuming the run in {}", dir.display()))?;
@@ -164,13 +165,15 @@ fn train_on_cell(args: &RunArgs, cfg: &UrCellConfig) -> Result<()> {
                 .out
                 .clone()
                 .unwrap_or_else(|| PathBuf::from("train-run-cell"));
-            let cell = connect(cfg)?;
+            let mut cell = connect(cfg)?;
+            cell.set_interrupt(stop.clone());
             let env = PegInHoleEnv::new(cell, tcfg.env.clone(), geometry)?;
             let t = Trainer::create_with(&dir, tcfg, device, env, None)
                 .with_context(|| format!("starting a run in {}", dir.display()))?;
             // Keep the cell file with the run, for the record.
-            std::fs::copy(&args.cell, dir.join("cell.toml"))
-                .with_context(|| format!("copying {} into the run", args.cell.display()))?;
+            let cell_text = std::fs::read(&args.cell)
+                .with_context(|| format!("reading {}", args.cell.display()))?;
+            crate::write_output(&dir.join("cell.toml"), &cell_text)?;
             (t, dir)
         }
     };

@@ -120,3 +120,27 @@ fn rows_selects_rows_and_an_unknown_row_is_an_error() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown evaluation row \"XY\""));
 }
+
+/// Issue 17 items 11 and 13: an `--out` that is a file, and an absurd episode count, are
+/// refused before any episode runs.
+#[test]
+fn eval_refuses_bad_outputs_and_counts_before_running() {
+    let file = std::env::temp_dir().join(format!("tenon-eval-out-file-{}", std::process::id()));
+    std::fs::write(&file, "keep me").unwrap();
+    let run = tenon()
+        .args(["eval", "--episodes", "200", "--out"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("is not a folder"), "{err}");
+    assert!(!String::from_utf8_lossy(&run.stdout).contains("Table 3"));
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
+    let run = tenon()
+        .args(["eval", "--episodes", "4294967295"])
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("must be in [1, 1000000]"));
+}

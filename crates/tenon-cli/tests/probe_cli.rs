@@ -85,3 +85,75 @@ fn a_bad_scenario_is_a_clear_error() {
     assert!(!missing.status.success());
     assert!(String::from_utf8_lossy(&missing.stderr).contains("reading"));
 }
+
+/// Issue 17 item 7: `--out` through a symlink writes its target and keeps the link; a device
+/// or a folder is refused before anything runs; a failed probe leaves no temporary file.
+#[test]
+fn the_output_never_clobbers_links_devices_or_folders() {
+    let dir = scratch("outputs");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let target = dir.join("real.csv");
+    std::fs::write(&target, "old").unwrap();
+    let link = dir.join("link.csv");
+    std::os::unix::fs::symlink("real.csv", &link).unwrap();
+    run_ok(
+        tenon()
+            .args(["probe", "--scenario"])
+            .arg(example())
+            .arg("--out")
+            .arg(&link),
+    );
+    assert!(
+        std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+    assert!(
+        std::fs::read_to_string(&target)
+            .unwrap()
+            .starts_with("segment,")
+    );
+    for bad in [Path::new("/dev/null"), dir.as_path()] {
+        let run = tenon()
+            .args(["probe", "--scenario"])
+            .arg(example())
+            .arg("--out")
+            .arg(bad)
+            .output()
+            .unwrap();
+        assert!(!run.status.success(), "{}", bad.display());
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(err.contains("refusing to replace"), "{err}");
+    }
+    assert!(!std::fs::metadata("/dev/null").unwrap().is_file());
+    // A probe that fails mid-run (the path drives the peg through the plate) leaves nothing.
+    let through = dir.join("through.toml");
+    std::fs::write(
+        &through,
+        "[[path]]\nby_mm = [0.0, 0.0, -0.5]\nrepeat = 40\n",
+    )
+    .unwrap();
+    let out = dir.join("through.csv");
+    let run = tenon()
+        .args(["probe", "--scenario"])
+        .arg(&through)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    if run.status.success() {
+        assert_eq!(
+            names,
+            ["link.csv", "real.csv", "through.csv", "through.toml"]
+        );
+    } else {
+        assert_eq!(names, ["link.csv", "real.csv", "through.toml"]);
+    }
+}

@@ -303,7 +303,7 @@ fn check_clearance(c: f64, axis: &'static str) -> Result<(), CoreError> {
 
 /// Peg and hole as written in a configuration file, in millimetres and degrees.
 ///
-/// The defaults are the set-up of `research/simulator.md`: a 20 mm round peg, 40 mm long, in a
+/// The defaults are the set-up of `docs/research/simulator.md`: a 20 mm round peg, 40 mm long, in a
 /// 20.10 mm hole (0.05 mm radial clearance, below the paper's 0.1 mm tolerance) through a 20 mm
 /// plate, with a 1 mm x 45 deg chamfer.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -1,5 +1,5 @@
 //! CRC-16/MODBUS: init 0xFFFF, reflected polynomial 0xA001, no final xor; sent low byte first
-//! (protocols.md 3). Check value: `crc16(b"123456789") == 0x4B37`.
+//! (docs/research/protocols.md 3). Check value: `crc16(b"123456789") == 0x4B37`.
 
 /// The CRC of `bytes`.
 pub fn crc16(bytes: &[u8]) -> u16 {
@@ -39,7 +39,7 @@ mod tests {
     #[test]
     fn check_value_and_the_manuals_frames() {
         assert_eq!(crc16(b"123456789"), 0x4B37);
-        // FC03 read of 6 registers from 180 (protocols.md 3; the manual's table has a typo).
+        // FC03 read of 6 registers from 180 (docs/research/protocols.md 3; the manual's table has a typo).
         assert_eq!(
             with_crc(&[0x09, 0x03, 0x00, 0xB4, 0x00, 0x06]),
             [0x09, 0x03, 0x00, 0xB4, 0x00, 0x06, 0x84, 0xA6]

@@ -1,4 +1,4 @@
-//! Robotiq FT 300: Modbus RTU and the 100 Hz data stream (protocols.md 3).
+//! Robotiq FT 300: Modbus RTU and the 100 Hz data stream (docs/research/protocols.md 3).
 //!
 //! The serial line is 19200 bps, 8N1, no flow control; the sensor is Modbus slave 9.
 //!

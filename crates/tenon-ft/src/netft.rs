@@ -1,5 +1,5 @@
 //! ATI Net F/T: the UDP RDT protocol and the calibration from `/netftapi2.xml`
-//! (protocols.md 4).
+//! (docs/research/protocols.md 4).
 //!
 //! ```text
 //! request (UDP to port 49152, 8 bytes BE):  u16 0x1234, u16 command, u32 sample_count

@@ -1,6 +1,6 @@
 //! Simulator configuration: the TOML form (millimetres, degrees) and the validated SI form.
 //!
-//! Defaults follow `research/simulator.md`: a 20 mm peg in a 20.10 mm hole held with a lateral
+//! Defaults follow `docs/research/simulator.md`: a 20 mm peg in a 20.10 mm hole held with a lateral
 //! stiffness of 20 N/mm and a tilt stiffness of 50 N m/rad about the top of the peg, 40 mm above
 //! its tip, with Coulomb friction 0.3 (dry steel on steel is 0.15-0.6).
 

@@ -3,7 +3,7 @@
 //!
 //! Main types: [`ContactSim`] (the contact solver, [`sim`]), [`SimConfig`] / [`SimParams`]
 //! ([`config`]), [`FtSensor`] ([`sensor`]), and the scripted-path runner behind `tenon probe`
-//! ([`scenario`]). Theory and the validation plan: `research/simulator.md` in the shared folder;
+//! ([`scenario`]). Theory and the validation plan: `docs/research/simulator.md`;
 //! the tests in `tests/whitney.rs` check the solver against Whitney's quasi-static closed forms.
 //!
 //! Deterministic: no hidden randomness, no threads, no hash-map iteration; the sensor's noise

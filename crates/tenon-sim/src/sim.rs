@@ -1,4 +1,4 @@
-//! The quasi-static compliant-contact simulator (approach B of `research/simulator.md`).
+//! The quasi-static compliant-contact simulator (approach B of `docs/research/simulator.md`).
 //!
 //! State: the commanded TCP pose and the peg's deflection `delta = (v, w)` from its nominal pose
 //! in the gripper, taken at the compliance centre in the nominal peg frame (`v` metres, `w` a

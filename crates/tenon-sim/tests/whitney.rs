@@ -1,5 +1,5 @@
 //! The simulator against Whitney's quasi-static theory of compliantly supported rigid parts
-//! (Whitney 1982; the closed forms and tolerances of `research/simulator.md`, section 1 and its
+//! (Whitney 1982; the closed forms and tolerances of `docs/research/simulator.md`, section 1 and its
 //! list of checks). Conventions of the tilt plane: see `common::Support`.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
@@ -328,7 +328,7 @@ fn two_point_sliding_obeys_statics_and_the_compliance_closed_form() {
             return;
         }
         let s = r.support();
-        // Statics of two-point sliding (research/simulator.md, section 1).
+        // Statics of two-point sliding (docs/research/simulator.md, section 1).
         let n2 = (s.m + MU * R_PEG * s.fx) / l;
         let n1 = s.fx + n2;
         assert!(n1 > 0.0 && n2 > 0.0);

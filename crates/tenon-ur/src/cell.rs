@@ -815,3 +815,42 @@ impl Cell for UrCell {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn refused(edit: impl FnOnce(&mut UrCellConfig)) -> String {
+        let mut c = UrCellConfig::default();
+        edit(&mut c);
+        match c.validate() {
+            Ok(()) => panic!("accepted: {c:?}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    /// Issue 17 items 2, 3 and 8: values that passed validation and then panicked or
+    /// travelled, now refused before the robot is touched.
+    #[test]
+    fn absurd_cell_values_are_refused_with_the_field_named() {
+        UrCellConfig::default()
+            .validate()
+            .unwrap_or_else(|e| panic!("{e}"));
+        let e = refused(|c| c.motion.speed_mm_s = 1e-300);
+        assert!(e.contains("motion.speed_mm_s = 1e-300"), "{e}");
+        let e = refused(|c| c.motion.accel_mm_s2 = 1e-300);
+        assert!(e.contains("motion.accel_mm_s2"), "{e}");
+        let e = refused(|c| c.task.tcp_to_peg_bottom_mm = 1e300);
+        assert!(e.contains("task.tcp_to_peg_bottom_mm"), "{e}");
+        let e = refused(|c| c.task.hole_pose.position_mm = [1e200, 0.0, 0.0]);
+        assert!(e.contains("position_mm"), "{e}");
+        let e = refused(|c| c.task.hole_pose.position_mm = [5000.0, 0.0, 0.0]);
+        assert!(e.contains("out of the robot's reach"), "{e}");
+        let e = refused(|c| c.robot.frequency_hz = 1e-300);
+        assert!(e.contains("robot.frequency_hz"), "{e}");
+        let e = refused(|c| c.robot.frequency_hz = 0.001);
+        assert!(e.contains("below 1 Hz"), "{e}");
+        let e = refused(|c| c.env.start_height_mm = 30.0);
+        assert!(e.contains("success_depth_mm"), "{e}");
+    }
+}

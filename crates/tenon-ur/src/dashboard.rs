@@ -1,5 +1,5 @@
 //! The dashboard server client (TCP 29999): one `\n`-terminated line per command, one line
-//! back (protocols.md 2.1).
+//! back (docs/research/protocols.md 2.1).
 
 use std::io::{BufRead, BufReader, Write};
 use std::net::{SocketAddr, TcpStream};

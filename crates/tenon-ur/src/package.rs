@@ -1,4 +1,4 @@
-//! RTDE framing and packages (protocols.md 1.1 and 1.2), for both ends of the connection.
+//! RTDE framing and packages (docs/research/protocols.md 1.1 and 1.2), for both ends of the connection.
 //!
 //! Every package is
 //!

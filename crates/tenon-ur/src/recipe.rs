@@ -1,4 +1,4 @@
-//! Recipes (protocols.md 1.4): the ordered fields of a data package, agreed by a setup request
+//! Recipes (docs/research/protocols.md 1.4): the ordered fields of a data package, agreed by a setup request
 //! and its reply.
 //!
 //! A setup reply names one type per requested field. `NOT_FOUND` (an unknown name) or `IN_USE`

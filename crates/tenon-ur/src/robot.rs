@@ -1,5 +1,5 @@
 //! A UR robot over RTDE: the state it streams, and control through our own URScript program
-//! with ur_rtde's register handshake (protocols.md 2.3, 2.5).
+//! with ur_rtde's register handshake (docs/research/protocols.md 2.3, 2.5).
 //!
 //! [`UrRobot::connect`] sets up one RTDE connection that both receives the state and writes the
 //! command registers, connects the dashboard, and uploads `tenon_control.script` to port

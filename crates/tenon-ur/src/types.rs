@@ -1,4 +1,4 @@
-//! RTDE data types and the controller's field table (protocols.md sections 1.3 and 1.5).
+//! RTDE data types and the controller's field table (docs/research/protocols.md sections 1.3 and 1.5).
 //!
 //! One table serves the client and the emulator. It matters to be exact: ur_rtde decodes the
 //! output packages with its own name-to-type table, not with the types the controller returns,
@@ -215,7 +215,7 @@ pub enum Direction {
     Input,
 }
 
-/// Output fields with fixed names (protocols.md 1.5, the official table).
+/// Output fields with fixed names (docs/research/protocols.md 1.5, the official table).
 const OUTPUT_FIELDS: &[(&str, RtdeType)] = {
     use RtdeType::*;
     &[

@@ -182,3 +182,20 @@ impl UrSimConfig {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `tenon ursim --help` points at examples/ursim.toml: it exists, parses, and says the
+    /// defaults.
+    #[test]
+    fn the_example_emulator_config_is_valid_and_states_the_defaults() {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../examples/ursim.toml");
+        let text =
+            std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let cfg = UrSimConfig::from_toml(&text).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(cfg, UrSimConfig::default());
+    }
+}

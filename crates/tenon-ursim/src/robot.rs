@@ -2,7 +2,7 @@
 //! contact simulator underneath.
 //!
 //! [`Robot::tick`] runs once per control cycle (2 ms of wall time at 500 Hz). It does what a
-//! URScript program speaking ur_rtde's register handshake does in one `sync()` (protocols.md
+//! URScript program speaking ur_rtde's register handshake does in one `sync()` (docs/research/protocols.md
 //! 2.3), then advances the motion and the contact model by the cycle's simulated time:
 //! - command 255 ends the program; real-time commands (speedL, servoL) set the motion and
 //!   write "ready" (1); command 0 clears; any other command runs once and writes "done" (2),
@@ -603,7 +603,7 @@ impl Robot {
         }
     }
 
-    /// One pass of the program's loop (protocols.md 2.3).
+    /// One pass of the program's loop (docs/research/protocols.md 2.3).
     fn program_cycle(&mut self) {
         if self.runtime_state != runtime::PLAYING || self.safety_mode != SAFETY_NORMAL {
             return;

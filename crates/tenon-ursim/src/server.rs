@@ -3,7 +3,7 @@
 //! - RTDE (30004): per connection, protocol versions 1 and 2, the official field table,
 //!   `NOT_FOUND` for unknown fields, input recipe ids from 1 per connection, `IN_USE` across
 //!   connections (released on disconnect), output packages streamed at the requested rate by
-//!   a writer thread, never an unsolicited text message (protocols.md 2.6).
+//!   a writer thread, never an unsolicited text message (docs/research/protocols.md 2.6).
 //! - Dashboard (29999): a welcome line, then one reply line per command.
 //! - Script (30003): a complete `def ...():` ... `end` program starts it (the body is not
 //!   interpreted: the emulator plays the register handshake itself).

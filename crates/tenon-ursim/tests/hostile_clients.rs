@@ -1,0 +1,146 @@
+//! The emulator cannot be killed or frozen by its clients (issue 17, items 1, 2 and 9): absurd
+//! values from the wire are refused and the control loop keeps running, an absurd output rate
+//! is refused without killing the connection's thread (its inputs are released), a dashboard
+//! line without a newline is cut at the limit, and connections are capped and time out.
+#![allow(clippy::unwrap_used)]
+
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::time::{Duration, Instant};
+
+use tenon_ur::client::{RtdeClient, Timeouts};
+use tenon_ur::robot::UrRobot;
+use tenon_ursim::{UrSim, UrSimConfig};
+
+fn emulator(cfg: UrSimConfig) -> UrSim {
+    UrSim::start(&cfg).unwrap()
+}
+
+/// Simulated time advances: the control loop is alive.
+fn assert_clock_runs(sim: &UrSim) {
+    let t0 = sim.snapshot().time_s;
+    std::thread::sleep(Duration::from_millis(100));
+    assert!(sim.snapshot().time_s > t0, "the emulator's clock is frozen");
+    sim.health().unwrap();
+}
+
+#[test]
+fn an_absurd_movel_target_is_refused_and_the_clock_keeps_running() {
+    let sim = emulator(UrSimConfig::on_free_ports());
+    let mut robot = UrRobot::connect(&sim.ur_config()).unwrap();
+    let start = robot.state().unwrap().base_from_tcp();
+    let mut far = start;
+    far.translation_m.x = 1e300;
+    // Finite, so it passes the client; the controller must refuse it.
+    let _ = robot.move_l(&far, 0.05, 0.5, false);
+    assert_clock_runs(&sim);
+    let (d, _) = sim.snapshot().base_from_tcp.distance_to(&start);
+    assert!(d < 1e-6, "the robot moved {d} m toward an unreachable pose");
+    // Out of reach but plausible: refused as well.
+    let mut out = start;
+    out.translation_m.x = 5.0;
+    let _ = robot.move_l(&out, 0.05, 0.5, false);
+    assert_clock_runs(&sim);
+    // And the robot still obeys a sane move.
+    let mut down = start;
+    down.translation_m.z -= 1e-3;
+    robot.move_l(&down, 0.02, 0.5, false).unwrap();
+    let (d, _) = sim.snapshot().base_from_tcp.distance_to(&down);
+    assert!(d < 1e-5, "{d}");
+}
+
+#[test]
+fn an_absurd_output_rate_is_refused_and_the_inputs_stay_free() {
+    let sim = emulator(UrSimConfig::on_free_ports());
+    for f in [1e-300, 0.001, 1e300, f64::NAN] {
+        let mut c = RtdeClient::connect(sim.rtde_addr(), Timeouts::default()).unwrap();
+        c.negotiate(2).unwrap();
+        assert!(
+            c.setup_outputs(f, &["timestamp"]).is_err() || c.start().is_err(),
+            "{f} Hz"
+        );
+        // The same connection still takes an input recipe: its thread is alive.
+        c.setup_inputs(&["input_int_register_30".into()]).unwrap();
+        c.close();
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    // Its inputs went back when it closed: another client gets them.
+    let mut c = RtdeClient::connect(sim.rtde_addr(), Timeouts::default()).unwrap();
+    c.negotiate(2).unwrap();
+    c.setup_inputs(&["input_int_register_30".into()]).unwrap();
+    assert_clock_runs(&sim);
+}
+
+#[test]
+fn a_dashboard_line_without_a_newline_is_cut_at_the_limit() {
+    let sim = emulator(UrSimConfig::on_free_ports());
+    let mut s = TcpStream::connect(sim.dashboard_addr()).unwrap();
+    s.set_write_timeout(Some(Duration::from_secs(5))).unwrap();
+    let chunk = vec![b'x'; 64 * 1024];
+    let mut sent = 0usize;
+    // The emulator closes the connection after about 4 kB; writes fail soon after.
+    while sent < 64 << 20 {
+        if s.write_all(&chunk).is_err() {
+            break;
+        }
+        sent += chunk.len();
+    }
+    assert!(sent < 64 << 20, "64 MB without a newline were all accepted");
+    let mut d = TcpStream::connect(sim.dashboard_addr()).unwrap();
+    d.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+    let mut b = [0u8; 256];
+    assert!(d.read(&mut b).unwrap() > 0, "the dashboard stopped serving");
+}
+
+#[test]
+fn connections_are_capped_and_silent_ones_time_out() {
+    let cfg = UrSimConfig {
+        max_connections: 4,
+        idle_timeout_s: 0.5,
+        ..UrSimConfig::on_free_ports()
+    };
+    let sim = emulator(cfg);
+    let held: Vec<TcpStream> = (0..4)
+        .map(|_| TcpStream::connect(sim.dashboard_addr()).unwrap())
+        .collect();
+    std::thread::sleep(Duration::from_millis(100));
+    // A fifth is closed at once (after the welcome line at most).
+    let mut extra = TcpStream::connect(sim.dashboard_addr()).unwrap();
+    extra
+        .set_read_timeout(Some(Duration::from_secs(2)))
+        .unwrap();
+    let mut b = [0u8; 256];
+    assert_eq!(
+        extra.read(&mut b).unwrap_or(0),
+        0,
+        "a fifth connection was served"
+    );
+    // The four silent ones are closed after the idle timeout, and the slots come back.
+    let t = Instant::now();
+    for mut h in held {
+        h.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        let mut buf = Vec::new();
+        let _ = h.read_to_end(&mut buf);
+    }
+    assert!(t.elapsed() < Duration::from_secs(5));
+    std::thread::sleep(Duration::from_millis(100));
+    let mut again = TcpStream::connect(sim.dashboard_addr()).unwrap();
+    again
+        .set_read_timeout(Some(Duration::from_secs(2)))
+        .unwrap();
+    assert!(again.read(&mut b).unwrap() > 0);
+}
+
+#[test]
+fn absurd_emulator_settings_are_refused() {
+    for bad in [
+        "time_scale = 1e-300",
+        "tick_hz = 1e-300",
+        "reach_mm = 1e300",
+        "max_connections = 0",
+        "idle_timeout_s = nan",
+    ] {
+        let e = UrSimConfig::from_toml(bad).unwrap_err().to_string();
+        assert!(e.contains(bad.split(' ').next().unwrap()), "{bad}: {e}");
+    }
+}
