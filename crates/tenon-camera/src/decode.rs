@@ -9,6 +9,11 @@ use tenon_sim::roi::luma;
 
 use crate::error::CameraError;
 
+/// The largest frame side read, pixels (any camera tenon drives is far below).
+pub const MAX_SIDE_PX: usize = 16_384;
+/// The largest decoded frame, bytes.
+const MAX_FRAME_BYTES: usize = 1 << 30;
+
 fn image_err(path: &Path, reason: impl Into<String>) -> CameraError {
     CameraError::Image {
         path: path.display().to_string(),
@@ -45,8 +50,18 @@ fn decode_png(bytes: &[u8], path: &Path) -> Result<GrayImage, CameraError> {
     let mut reader = decoder
         .read_info()
         .map_err(|e| image_err(path, e.to_string()))?;
+    // The header's size is checked before the buffer is allocated: a 100 000 x 100 000
+    // header in a tiny file must be an error, not a 10 GB allocation.
+    let (hw, hh) = (reader.info().width, reader.info().height);
+    if hw as usize > MAX_SIDE_PX || hh as usize > MAX_SIDE_PX {
+        return Err(image_err(
+            path,
+            format!("size {hw}x{hh}: frames up to {MAX_SIDE_PX} pixels a side"),
+        ));
+    }
     let size = reader
         .output_buffer_size()
+        .filter(|&n| n <= MAX_FRAME_BYTES)
         .ok_or_else(|| image_err(path, "too large"))?;
     let mut buf = vec![0u8; size];
     let info = reader
@@ -115,7 +130,7 @@ fn decode_pnm(bytes: &[u8], path: &Path) -> Result<GrayImage, CameraError> {
     // Exactly one whitespace byte before the data.
     i += 1;
     let (w, h, max) = (fields[0], fields[1], fields[2]);
-    if w == 0 || h == 0 || w > 1 << 15 || h > 1 << 15 {
+    if w == 0 || h == 0 || w > MAX_SIDE_PX || h > MAX_SIDE_PX {
         return Err(image_err(path, format!("size {w}x{h}")));
     }
     if max == 0 || max > 255 {
@@ -160,6 +175,37 @@ mod tests {
         assert!(decode_gray(b"P5 3 2 255 \x00", Path::new("short.pgm")).is_err());
         assert!(decode_gray(b"GIF89a", Path::new("x.gif")).is_err());
         assert!(decode_gray(b"P5 0 2 255 ", Path::new("zero.pgm")).is_err());
+    }
+
+    /// Issue 17 item 11: a PNG whose header claims 100000x100000 is refused before any
+    /// allocation.
+    #[test]
+    fn a_png_header_claiming_a_huge_size_is_an_error_not_an_allocation() {
+        let mut png = tenon_sim::png::encode(4, 3, 1, &[7; 12]).unwrap();
+        // IHDR's width and height (bytes 16..24), with the chunk's CRC made right again.
+        png[16..20].copy_from_slice(&100_000u32.to_be_bytes());
+        png[20..24].copy_from_slice(&100_000u32.to_be_bytes());
+        let crc = crc32(&png[12..29]);
+        png[29..33].copy_from_slice(&crc.to_be_bytes());
+        let e = decode_gray(&png, Path::new("huge.png"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("100000x100000"), "{e}");
+    }
+
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut crc = 0xFFFF_FFFFu32;
+        for &b in bytes {
+            crc ^= u32::from(b);
+            for _ in 0..8 {
+                crc = if crc & 1 != 0 {
+                    (crc >> 1) ^ 0xEDB8_8320
+                } else {
+                    crc >> 1
+                };
+            }
+        }
+        !crc
     }
 
     #[test]

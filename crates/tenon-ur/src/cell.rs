@@ -685,6 +685,8 @@ impl UrCell {
         let mut seen_running = false;
         loop {
             let st = self.robot.next_state()?;
+            // Alive: the program stops the move if these stop coming.
+            self.robot.kick()?;
             st.check_safety()?;
             self.last = st.clone();
             let pose = st.base_from_tcp();

@@ -23,9 +23,22 @@ use crate::types::Value;
 /// Our control program, with `{OFFSET}` where the register offset goes.
 pub const CONTROL_SCRIPT: &str = include_str!("tenon_control.script");
 
+/// How long an asynchronous move runs on without tenon's heartbeat before the control program
+/// stops it, s. The UR cell bumps the heartbeat (input int register o+5) with every state
+/// package of a guarded move, so a stalled or crashed tenon never leaves the arm moving
+/// unwatched. (The controller's own `rtde_set_watchdog` watches a register for the whole
+/// program, which would stop it during the learner's updates between moves; ur_rtde, too,
+/// leaves it off until the user arms it.)
+pub const MOVE_WATCHDOG_S: f64 = 0.25;
+
+/// The input int register, above the offset, of the move heartbeat.
+pub const HEARTBEAT_REGISTER: u32 = 5;
+
 /// The program text to upload for register offset `offset` (0 or 24).
 pub fn control_script(offset: u32) -> String {
-    CONTROL_SCRIPT.replace("{OFFSET}", &offset.to_string())
+    CONTROL_SCRIPT
+        .replace("{OFFSET}", &offset.to_string())
+        .replace("{MOVE_WATCHDOG_S}", &MOVE_WATCHDOG_S.to_string())
 }
 
 /// Command ids (ur_rtde's `rtde.h` numbering).
@@ -242,6 +255,7 @@ impl UrConfig {
 #[derive(Debug, Clone)]
 struct Recipes {
     cmd: Recipe,
+    heartbeat: Recipe,
     move_l: Recipe,
     servo: Recipe,
     speed: Recipe,
@@ -259,6 +273,8 @@ pub struct UrRobot {
     offset: u32,
     controller_version: [u32; 4],
     last: RobotState,
+    /// The last heartbeat value sent.
+    beat: i32,
 }
 
 fn io_err(context: String) -> impl FnOnce(std::io::Error) -> UrError {
@@ -329,6 +345,7 @@ impl UrRobot {
         };
         let recipes = Recipes {
             cmd: rtde.setup_inputs(&with(0, None))?,
+            heartbeat: rtde.setup_inputs(&[i(HEARTBEAT_REGISTER)])?,
             move_l: rtde.setup_inputs(&with(8, Some(1)))?,
             servo: rtde.setup_inputs(&with(11, None))?,
             speed: rtde.setup_inputs(&with(8, None))?,
@@ -345,6 +362,7 @@ impl UrRobot {
             offset,
             controller_version,
             last: first,
+            beat: 0,
         };
         robot.clear()?;
         robot.start_program()?;
@@ -404,6 +422,14 @@ impl UrRobot {
         let v = self.rtde.next_output()?;
         self.last = RobotState::from_values(&v)?;
         Ok(self.last.clone())
+    }
+
+    /// Bumps the move heartbeat: call it with every state package while an asynchronous move
+    /// runs; without it the program stops the move after [`MOVE_WATCHDOG_S`].
+    pub fn kick(&mut self) -> Result<(), UrError> {
+        self.beat = self.beat.wrapping_add(1);
+        let r = self.recipes.heartbeat.clone();
+        self.send(&r, &[Value::Int32(self.beat)])
     }
 
     fn upload(&mut self) -> Result<(), UrError> {

@@ -28,6 +28,8 @@ use tenon_ur::types::{RtdeType, Value};
 use crate::config::UrSimConfig;
 use crate::error::UrSimError;
 
+/// The heartbeat's input int register above the offset.
+const HEARTBEAT: usize = tenon_ur::robot::HEARTBEAT_REGISTER as usize;
 /// `robot_mode` RUNNING.
 const ROBOT_MODE_RUNNING: i32 = 7;
 /// `safety_mode` NORMAL.
@@ -189,6 +191,9 @@ pub struct Robot {
     watchdog_tripped: bool,
     protective_stops: u32,
     programs_loaded: u32,
+    /// tenon's move heartbeat: the last value seen and how long it has not changed, s (`None`
+    /// for a program without one).
+    heartbeat: Option<(i32, f64)>,
 }
 
 fn integrate(pose: &Pose, lin: &Vector3<f64>, ang: &Vector3<f64>, dt: f64) -> Pose {
@@ -236,6 +241,7 @@ impl Robot {
             watchdog_tripped: false,
             protective_stops: 0,
             programs_loaded: 0,
+            heartbeat: None,
         };
         // Let the sensor filter settle at power-on.
         for _ in 0..50 {
@@ -402,8 +408,11 @@ impl Robot {
     // --- The program ---------------------------------------------------------------------
 
     /// A program arrived on the script port. `offset` is its register offset (0 or 24).
-    pub fn load_program(&mut self, offset: usize) {
+    /// Starts a program at register `offset`; `heartbeat`: it is tenon's, whose asynchronous
+    /// moves stop when the heartbeat register goes quiet ([`tenon_ur::robot::MOVE_WATCHDOG_S`]).
+    pub fn load_program(&mut self, offset: usize, heartbeat: bool) {
         self.offset = if offset == 24 { 24 } else { 0 };
+        self.heartbeat = heartbeat.then(|| (self.int_in(HEARTBEAT), 0.0));
         self.runtime_state = runtime::PLAYING;
         self.executing = false;
         self.busy = Busy::None;
@@ -603,6 +612,33 @@ impl Robot {
         }
     }
 
+    /// What tenon's program does each cycle of an asynchronous move: stop it when the
+    /// heartbeat has not changed for [`tenon_ur::robot::MOVE_WATCHDOG_S`].
+    fn watch_heartbeat(&mut self, dt_s: f64) {
+        let beat = self.int_in(HEARTBEAT);
+        let moving_async = matches!(
+            self.motion,
+            Motion::Line {
+                asynchronous: true,
+                ..
+            }
+        );
+        let Some((last, quiet)) = self.heartbeat.as_mut() else {
+            return;
+        };
+        if !moving_async || beat != *last {
+            (*last, *quiet) = (beat, 0.0);
+            return;
+        }
+        *quiet += dt_s;
+        if *quiet > tenon_ur::robot::MOVE_WATCHDOG_S {
+            tracing::warn!("no heartbeat from the client during an asynchronous move: stopping it");
+            *quiet = 0.0;
+            self.motion = Motion::Stop { decel: 2.0 };
+            self.set_progress(false);
+        }
+    }
+
     /// One pass of the program's loop (docs/research/protocols.md 2.3).
     fn program_cycle(&mut self) {
         if self.runtime_state != runtime::PLAYING || self.safety_mode != SAFETY_NORMAL {
@@ -765,6 +801,7 @@ impl Robot {
     /// One control cycle of `dt_s` simulated seconds.
     pub fn tick(&mut self, dt_s: f64) {
         self.program_cycle();
+        self.watch_heartbeat(dt_s);
         if matches!(self.motion, Motion::Speed { .. } | Motion::Servo { .. })
             && self.last_input.elapsed().as_secs_f64() > self.cfg.watchdog_s
         {
@@ -855,7 +892,7 @@ mod tests {
     #[test]
     fn sync_movel_reports_done_only_after_arriving() {
         let mut r = robot();
-        r.load_program(0);
+        r.load_program(0, false);
         let start = r.sim.base_from_tcp();
         let mut goal = start;
         goal.translation_m.z -= 5e-3;
@@ -879,7 +916,7 @@ mod tests {
     fn pressing_on_the_plate_raises_a_protective_stop_and_backs_off() {
         let mut r = robot();
         r.cfg.protective_stop_force_n = 30.0;
-        r.load_program(0);
+        r.load_program(0, false);
         // Off the hole by 5 mm, then straight down into the plate.
         let hole = r.sim.params().base_from_hole;
         let over = hole
@@ -910,7 +947,7 @@ mod tests {
     fn speedl_stops_when_the_client_goes_silent() {
         let mut r = robot();
         r.cfg.watchdog_s = 0.05;
-        r.load_program(0);
+        r.load_program(0, false);
         write(
             &mut r,
             &[(0, cmd::SPEED_L)],

@@ -836,7 +836,8 @@ fn serve_script(mut stream: TcpStream, shared: &Arc<Shared>, idle: Duration) {
         for p in &programs {
             let offset = program_offset(p);
             tracing::info!(bytes = p.len(), offset, "program received");
-            shared.robot().load_program(offset);
+            let heartbeat = p.contains("tenon_heartbeat");
+            shared.robot().load_program(offset, heartbeat);
         }
         if consumed > 0 {
             // `consumed` counts bytes of the lossy text; ASCII programs map 1:1.

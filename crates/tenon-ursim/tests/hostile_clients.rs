@@ -144,3 +144,32 @@ fn absurd_emulator_settings_are_refused() {
         assert!(e.contains(bad.split(' ').next().unwrap()), "{bad}: {e}");
     }
 }
+
+/// Issue 17 item 15: if tenon stalls mid-move (no heartbeat with the state packages), the
+/// control program stops the move within its watchdog time; with the heartbeat it runs on.
+#[test]
+fn a_stalled_client_mid_move_gets_the_move_stopped() {
+    let sim = emulator(UrSimConfig::on_free_ports());
+    let mut robot = UrRobot::connect(&sim.ur_config()).unwrap();
+    let start = robot.state().unwrap().base_from_tcp();
+    let mut far = start;
+    far.translation_m.z -= 30e-3;
+    // 30 mm at 20 mm/s: 1.5 s, if nobody stops it.
+    robot.move_l(&far, 0.02, 0.5, true).unwrap();
+    // Watched: kicked with every package for 0.5 s, it keeps moving.
+    let t = Instant::now();
+    while t.elapsed() < Duration::from_millis(500) {
+        robot.next_state().unwrap();
+        robot.kick().unwrap();
+    }
+    assert!(sim.snapshot().moving, "a watched move was stopped");
+    // Stalled: no heartbeat. The move stops well before its end.
+    std::thread::sleep(Duration::from_secs_f64(
+        tenon_ur::robot::MOVE_WATCHDOG_S + 0.4,
+    ));
+    let snap = sim.snapshot();
+    assert!(!snap.moving, "the move went on without a heartbeat");
+    let left = snap.base_from_tcp.translation_m.z - far.translation_m.z;
+    assert!(left > 10e-3, "only {left} m short of the end");
+    assert!(!robot.state().unwrap().async_running());
+}
