@@ -39,13 +39,14 @@ enum Command {
         #[arg(long)]
         seed: Option<u64>,
     },
-    /// Plot an evaluation run (a `tenon eval --out` folder): fig11.png (reward and completion
-    /// steps per episode) and, with `--traces`, fig12.png (F/T of the row's first episode in the
-    /// TCS zones).
+    /// Plot a run folder: an evaluation (`tenon eval --out`) gives fig11.png (reward and
+    /// completion steps per episode) and, with `--traces`, fig12.png (Fz and Mx of the row's
+    /// first episode over the TCS zones); a training run (`tenon train --out`) gives
+    /// training.png (success and loss against environment steps).
     Plot {
         /// The run folder.
         run: PathBuf,
-        /// The table row to plot (FNT, RT, FT, circular, rectangular).
+        /// The table row to plot of an evaluation (FNT, RT, FT, circular, rectangular).
         #[arg(long, default_value = "RT")]
         row: String,
     },

@@ -1,215 +1,49 @@
-//! `tenon plot RUN`: PNG figures of an evaluation run, after the paper's fig. 11 (reward and
-//! completion steps per episode) and fig. 12 (the F/T reading of an episode against the TCS
-//! zones). A small raster canvas with a 5x7 bitmap font; no plotting crate.
+//! `tenon plot RUN`: PNG figures of a run folder, drawn with `plotters`.
+//!
+//! - An evaluation run (`tenon eval --out`): `fig11.png`, after the paper's fig. 11 (episode
+//!   reward, and completion steps of the successful episodes, per episode of one row), and with
+//!   `--traces` `fig12.png`, after fig. 12 (Fz and Mx of the row's first episode, step by step,
+//!   over the TCS zones of table 2: safe, warning, dangerous, with a legend).
+//! - A training run (`tenon train --out`): `training.png`, the learning curve from its
+//!   `metrics.csv` (success of each finished episode as a moving mean over 20, the greedy
+//!   evaluations' success rate, and the TD loss, against environment steps).
+//!
+//! Every CSV is read with the `csv` crate, so a quoted policy name stays one field, and the
+//! values drawn are the values read ([`read_episodes`], [`read_metrics`] are what a test
+//! checks). Text uses DejaVu Sans, embedded by the `dejavu` crate, so a figure looks the same
+//! on a machine without fonts.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use std::path::Path;
+use plotters::prelude::*;
 use tenon_task::TcsThresholds;
 
-/// An RGB canvas.
-struct Canvas {
-    w: usize,
-    h: usize,
-    px: Vec<u8>,
-}
+const W: u32 = 1200;
+const H: u32 = 520;
+const SAFE: RGBColor = RGBColor(222, 242, 222);
+const WARNING: RGBColor = RGBColor(250, 230, 200);
+const DANGEROUS: RGBColor = RGBColor(250, 210, 210);
+const LINE: RGBColor = RGBColor(31, 90, 180);
+const SECOND: RGBColor = RGBColor(230, 120, 20);
 
-type Rgb = [u8; 3];
-const BLACK: Rgb = [20, 20, 20];
-const GRID: Rgb = [225, 225, 225];
-const BLUE: Rgb = [31, 90, 180];
-const ORANGE: Rgb = [230, 140, 30];
-
-/// 5x7 glyphs, one byte per row, bit 4 the leftmost column.
-fn glyph(c: char) -> [u8; 7] {
-    match c.to_ascii_uppercase() {
-        '0' => [14, 17, 19, 21, 25, 17, 14],
-        '1' => [4, 12, 4, 4, 4, 4, 14],
-        '2' => [14, 17, 1, 2, 4, 8, 31],
-        '3' => [31, 2, 4, 2, 1, 17, 14],
-        '4' => [2, 6, 10, 18, 31, 2, 2],
-        '5' => [31, 16, 30, 1, 1, 17, 14],
-        '6' => [6, 8, 16, 30, 17, 17, 14],
-        '7' => [31, 1, 2, 4, 8, 8, 8],
-        '8' => [14, 17, 17, 14, 17, 17, 14],
-        '9' => [14, 17, 17, 15, 1, 2, 12],
-        '.' => [0, 0, 0, 0, 0, 12, 12],
-        '-' => [0, 0, 0, 31, 0, 0, 0],
-        '(' => [2, 4, 8, 8, 8, 4, 2],
-        ')' => [8, 4, 2, 2, 2, 4, 8],
-        '/' => [1, 1, 2, 4, 8, 16, 16],
-        ':' => [0, 12, 12, 0, 12, 12, 0],
-        'A' => [14, 17, 17, 31, 17, 17, 17],
-        'C' => [14, 17, 16, 16, 16, 17, 14],
-        'D' => [28, 18, 17, 17, 17, 18, 28],
-        'E' => [31, 16, 16, 30, 16, 16, 31],
-        'F' => [31, 16, 16, 30, 16, 16, 16],
-        'G' => [14, 17, 16, 23, 17, 17, 15],
-        'I' => [14, 4, 4, 4, 4, 4, 14],
-        'L' => [16, 16, 16, 16, 16, 16, 31],
-        'M' => [17, 27, 21, 21, 17, 17, 17],
-        'N' => [17, 17, 25, 21, 19, 17, 17],
-        'O' => [14, 17, 17, 17, 17, 17, 14],
-        'P' => [30, 17, 17, 30, 16, 16, 16],
-        'R' => [30, 17, 17, 30, 20, 18, 17],
-        'S' => [15, 16, 16, 14, 1, 1, 30],
-        'T' => [31, 4, 4, 4, 4, 4, 4],
-        'U' => [17, 17, 17, 17, 17, 17, 14],
-        'W' => [17, 17, 17, 21, 21, 21, 10],
-        'X' => [17, 17, 10, 4, 10, 17, 17],
-        'Y' => [17, 17, 10, 4, 4, 4, 4],
-        'Z' => [31, 1, 2, 4, 8, 16, 31],
-        _ => [0; 7],
-    }
-}
-
-impl Canvas {
-    fn new(w: usize, h: usize) -> Self {
-        Self {
-            w,
-            h,
-            px: vec![255; w * h * 3],
-        }
-    }
-
-    fn set(&mut self, x: i64, y: i64, c: Rgb) {
-        if x >= 0 && y >= 0 && (x as usize) < self.w && (y as usize) < self.h {
-            let i = 3 * (y as usize * self.w + x as usize);
-            self.px[i..i + 3].copy_from_slice(&c);
-        }
-    }
-
-    fn rect(&mut self, x0: i64, y0: i64, x1: i64, y1: i64, c: Rgb) {
-        for y in y0.min(y1)..=y0.max(y1) {
-            for x in x0.min(x1)..=x0.max(x1) {
-                self.set(x, y, c);
-            }
-        }
-    }
-
-    fn line(&mut self, (x0, y0): (f64, f64), (x1, y1): (f64, f64), c: Rgb) {
-        let n = ((x1 - x0).abs().max((y1 - y0).abs()).ceil() as usize).max(1);
-        for k in 0..=n {
-            let t = k as f64 / n as f64;
-            let (x, y) = (x0 + (x1 - x0) * t, y0 + (y1 - y0) * t);
-            self.set(x.round() as i64, y.round() as i64, c);
-            self.set(x.round() as i64, y.round() as i64 + 1, c);
-        }
-    }
-
-    /// Text at 2x scale, top-left at (x, y).
-    fn text(&mut self, x: i64, y: i64, s: &str, c: Rgb) {
-        for (k, ch) in s.chars().enumerate() {
-            let g = glyph(ch);
-            for (row, bits) in g.iter().enumerate() {
-                for col in 0..5 {
-                    if bits & (16 >> col) != 0 {
-                        let (px, py) = (x + 12 * k as i64 + 2 * col, y + 2 * row as i64);
-                        self.rect(px, py, px + 1, py + 1, c);
-                    }
-                }
-            }
-        }
-    }
-
-    fn save(&self, path: &Path) -> Result<()> {
-        crate::write_output(path, &tenon_sim::png::encode(self.w, self.h, 3, &self.px)?)
-    }
-}
-
-/// A plot panel: data coordinates mapped into a pixel box, with axes, ticks and a title.
-struct Panel {
-    x0: f64,
-    y0: f64,
-    w: f64,
-    h: f64,
-    xr: (f64, f64),
-    yr: (f64, f64),
-}
-
-/// A tick label with enough decimals to tell ticks `spacing` apart.
-fn nice(v: f64, spacing: f64) -> String {
-    let decimals = (1.0 - spacing.abs().max(1e-12).log10().floor()).clamp(0.0, 6.0) as usize;
-    format!("{v:.decimals$}")
-}
-
-impl Panel {
-    fn map(&self, x: f64, y: f64) -> (f64, f64) {
-        let span = |r: (f64, f64)| (r.1 - r.0).max(1e-12);
-        (
-            self.x0 + (x - self.xr.0) / span(self.xr) * self.w,
-            self.y0 + self.h - (y - self.yr.0) / span(self.yr) * self.h,
-        )
-    }
-
-    fn frame(&self, c: &mut Canvas, title: &str, xlabel: &str) {
-        for k in 0..=4 {
-            let y = self.yr.0 + (self.yr.1 - self.yr.0) * f64::from(k) / 4.0;
-            let (_, py) = self.map(self.xr.0, y);
-            c.line((self.x0, py), (self.x0 + self.w, py), GRID);
-            c.text(
-                self.x0 as i64 - 80,
-                py as i64 - 7,
-                &nice(y, (self.yr.1 - self.yr.0) / 4.0),
-                BLACK,
-            );
-            let x = self.xr.0 + (self.xr.1 - self.xr.0) * f64::from(k) / 4.0;
-            let (px, _) = self.map(x, self.yr.0);
-            c.text(
-                px as i64 - 12,
-                (self.y0 + self.h) as i64 + 8,
-                &nice(x, (self.xr.1 - self.xr.0) / 4.0),
-                BLACK,
-            );
-        }
-        c.line((self.x0, self.y0), (self.x0, self.y0 + self.h), BLACK);
-        c.line(
-            (self.x0, self.y0 + self.h),
-            (self.x0 + self.w, self.y0 + self.h),
-            BLACK,
-        );
-        c.text(self.x0 as i64, self.y0 as i64 - 24, title, BLACK);
-        c.text(
-            (self.x0 + self.w) as i64 - 12 * xlabel.len() as i64,
-            (self.y0 + self.h) as i64 + 28,
-            xlabel,
-            BLACK,
-        );
-    }
-
-    fn polyline(&self, c: &mut Canvas, pts: &[(f64, f64)], color: Rgb) {
-        for pair in pts.windows(2) {
-            c.line(
-                self.map(pair[0].0, pair[0].1),
-                self.map(pair[1].0, pair[1].1),
-                color,
-            );
-        }
-        for p in pts {
-            let (x, y) = self.map(p.0, p.1);
-            c.rect(
-                x as i64 - 2,
-                y as i64 - 2,
-                x as i64 + 2,
-                y as i64 + 2,
-                color,
-            );
-        }
-    }
-}
-
-fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (lo, hi) = vals.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
-        (a.min(v), b.max(v))
+/// Registers the embedded font once; plotters draws every label with it.
+fn font() -> Result<()> {
+    static ONCE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let ok = ONCE.get_or_init(|| {
+        plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular())
+            .is_ok()
     });
-    if !lo.is_finite() {
-        return (0.0, 1.0);
+    if *ok {
+        Ok(())
+    } else {
+        bail!("the embedded DejaVu Sans font could not be loaded")
     }
-    let pad = ((hi - lo) * 0.08).max(1e-3);
-    (lo - pad, hi + pad)
 }
 
-/// Reads a CSV file with the `csv` crate (quoted fields, such as an agent's policy name with a
-/// comma, stay one field); a row whose field count differs from the header's is an error.
+/// Reads a CSV file with the `csv` crate (quoted fields stay one field); a row whose field
+/// count differs from the header's is an error.
 fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<String>>)> {
     let mut r =
         csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
@@ -234,159 +68,455 @@ fn column(header: &[String], name: &str) -> Result<usize> {
         .with_context(|| format!("no column {name}"))
 }
 
-/// Writes fig11.png and, if the run has traces, fig12.png into `run`.
-pub fn plot(run: &Path, row: &str) -> Result<Vec<std::path::PathBuf>> {
-    let (header, rows) = read_csv(&run.join("episodes.csv"))?;
-    let (c_row, c_reward, c_steps, c_success) = (
-        column(&header, "row")?,
-        column(&header, "reward")?,
-        column(&header, "steps")?,
-        column(&header, "success")?,
+fn num(v: &str) -> Result<f64> {
+    v.parse::<f64>()
+        .with_context(|| format!("not a number: {v:?}"))
+}
+
+/// One episode of an evaluation row, as `episodes.csv` has it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodePoint {
+    /// The policy's name.
+    pub policy: String,
+    /// The episode's reward (ER).
+    pub reward: f64,
+    /// Steps taken.
+    pub steps: f64,
+    /// Whether it succeeded.
+    pub success: bool,
+}
+
+/// The episodes of `row` in `RUN/episodes.csv`, in order.
+pub fn read_episodes(run: &Path, row: &str) -> Result<Vec<EpisodePoint>> {
+    let path = run.join("episodes.csv");
+    let (header, rows) = read_csv(&path)?;
+    let c = |n| column(&header, n);
+    let (c_row, c_policy, c_reward, c_steps, c_success) = (
+        c("row")?,
+        c("policy")?,
+        c("reward")?,
+        c("steps")?,
+        c("success")?,
     );
-    let num = |v: &str| {
-        v.parse::<f64>()
-            .with_context(|| format!("not a number: {v}"))
-    };
     let mut eps = Vec::new();
-    for r in rows
-        .iter()
-        .filter(|r| r.get(c_row).is_some_and(|v| v == row))
-    {
-        eps.push((num(&r[c_reward])?, num(&r[c_steps])?, r[c_success] == "1"));
+    for r in rows.iter().filter(|r| r[c_row] == row) {
+        eps.push(EpisodePoint {
+            policy: r[c_policy].clone(),
+            reward: num(&r[c_reward])?,
+            steps: num(&r[c_steps])?,
+            success: r[c_success] == "1",
+        });
     }
     if eps.is_empty() {
+        bail!("no episodes of row {row} in {}", path.display());
+    }
+    Ok(eps)
+}
+
+/// Every scalar of `RUN/metrics.csv` by key: `(step, value)` in file order.
+pub fn read_metrics(run: &Path) -> Result<BTreeMap<String, Vec<(f64, f64)>>> {
+    let (header, rows) = read_csv(&run.join("metrics.csv"))?;
+    let (c_step, c_key, c_value) = (
+        column(&header, "step")?,
+        column(&header, "key")?,
+        column(&header, "value")?,
+    );
+    let mut out: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
+    for r in &rows {
+        out.entry(r[c_key].clone())
+            .or_default()
+            .push((num(&r[c_step])?, num(&r[c_value])?));
+    }
+    Ok(out)
+}
+
+/// `[lo, hi]` padded by 8%, or `[0, 1]` for no values.
+fn span(vals: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in vals.filter(|v| v.is_finite()) {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if lo > hi {
+        return (0.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.08).max(1e-3);
+    (lo - pad, hi + pad)
+}
+
+/// A tick label with as many decimals as the axis span needs (none for spans over 20).
+fn tick(v: f64, (lo, hi): (f64, f64)) -> String {
+    let span = (hi - lo).abs().max(1e-12);
+    let decimals = (2.0 - span.log10().floor()).clamp(0.0, 6.0) as usize;
+    let decimals = if span > 20.0 { 0 } else { decimals };
+    format!("{v:.decimals$}")
+}
+
+/// Draws into an RGB buffer and writes it as a PNG.
+fn draw_png(
+    path: &Path,
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<()>,
+) -> Result<()> {
+    font()?;
+    let mut buf = vec![255u8; (W * H * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (W, H)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+        draw(&root)?;
+        root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    crate::write_output(
+        path,
+        &tenon_sim::png::encode(W as usize, H as usize, 3, &buf)?,
+    )
+}
+
+fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
+    anyhow::anyhow!("drawing: {e}")
+}
+
+/// One panel: a line of `(x, y)` points with its axes.
+struct Series<'a> {
+    title: String,
+    x_label: &'a str,
+    y_label: &'a str,
+    points: Vec<(f64, f64)>,
+    color: RGBColor,
+    /// Points are drawn as dots too (few, or sparse).
+    dots: bool,
+}
+
+fn panel(
+    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    s: &Series<'_>,
+    x: (f64, f64),
+    y: (f64, f64),
+) -> Result<()> {
+    let mut chart = ChartBuilder::on(area)
+        .caption(&s.title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(42)
+        .y_label_area_size(64)
+        .build_cartesian_2d(x.0..x.1, y.0..y.1)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc(s.x_label)
+        .y_desc(s.y_label)
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .y_label_formatter(&|v| tick(*v, y))
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 16))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()
+        .map_err(err)?;
+    chart
+        .draw_series(LineSeries::new(
+            s.points.iter().copied(),
+            s.color.stroke_width(2),
+        ))
+        .map_err(err)?;
+    if s.dots {
+        chart
+            .draw_series(
+                s.points
+                    .iter()
+                    .map(|p| Circle::new(*p, 3, s.color.filled())),
+            )
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
+/// Writes the figures of the run folder `run` (see the module doc); returns their paths.
+pub fn plot(run: &Path, row: &str) -> Result<Vec<PathBuf>> {
+    let evaluation = run.join("episodes.csv").exists();
+    let training = run.join("metrics.csv").exists();
+    if !evaluation && !training {
         bail!(
-            "no episodes of row {row} in {}",
-            run.join("episodes.csv").display()
+            "reading {}: neither episodes.csv (an evaluation run) nor metrics.csv (a training \
+             run) is there",
+            run.display()
         );
     }
     let mut written = Vec::new();
-    let mut c = Canvas::new(1100, 520);
+    if evaluation {
+        written.extend(plot_evaluation(run, row)?);
+    }
+    if training {
+        written.push(plot_training(run)?);
+    }
+    Ok(written)
+}
+
+fn plot_evaluation(run: &Path, row: &str) -> Result<Vec<PathBuf>> {
+    let eps = read_episodes(run, row)?;
     let n = eps.len() as f64;
+    let policy = eps[0].policy.clone();
     let rewards: Vec<(f64, f64)> = eps
         .iter()
         .enumerate()
-        .map(|(i, e)| (i as f64 + 1.0, e.0))
+        .map(|(i, e)| (i as f64 + 1.0, e.reward))
         .collect();
     let steps: Vec<(f64, f64)> = eps
         .iter()
         .enumerate()
-        .filter(|(_, e)| e.2)
-        .map(|(i, e)| (i as f64 + 1.0, e.1))
+        .filter(|(_, e)| e.success)
+        .map(|(i, e)| (i as f64 + 1.0, e.steps))
         .collect();
-    let left = Panel {
-        x0: 110.0,
-        y0: 70.0,
-        w: 400.0,
-        h: 360.0,
-        xr: (1.0, n.max(2.0)),
-        yr: range(rewards.iter().map(|p| p.1)),
-    };
-    left.frame(&mut c, &format!("{row}: REWARD"), "EPISODE");
-    left.polyline(&mut c, &rewards, BLUE);
-    let right = Panel {
-        x0: 650.0,
-        y0: 70.0,
-        w: 400.0,
-        h: 360.0,
-        xr: (1.0, n.max(2.0)),
-        yr: range(steps.iter().map(|p| p.1)),
-    };
-    right.frame(&mut c, &format!("{row}: STEPS (SUCCESS)"), "EPISODE");
-    right.polyline(&mut c, &steps, ORANGE);
+    let x = (0.5, n + 0.5);
+    let mut written = Vec::new();
     let path = run.join("fig11.png");
-    c.save(&path)?;
+    draw_png(&path, |root| {
+        let (l, r) = root.split_horizontally(W / 2);
+        panel(
+            &l,
+            &Series {
+                title: format!("{row}, {policy}: episode reward"),
+                x_label: "episode",
+                y_label: "episode reward (ER, dimensionless)",
+                points: rewards.clone(),
+                color: LINE,
+                dots: true,
+            },
+            x,
+            span(rewards.iter().map(|p| p.1)),
+        )?;
+        panel(
+            &r,
+            &Series {
+                title: format!("{row}: completion steps of the {} successes", steps.len()),
+                x_label: "episode",
+                y_label: "steps to success",
+                points: steps.clone(),
+                color: SECOND,
+                dots: true,
+            },
+            x,
+            span(steps.iter().map(|p| p.1).chain([0.0])),
+        )
+    })?;
     written.push(path);
 
     let traces = run.join("traces.csv");
-    if traces.exists() {
-        let (header, rows) = read_csv(&traces)?;
-        let (t_row, t_ep, t_step, t_fz, t_mx) = (
-            column(&header, "row")?,
-            column(&header, "episode")?,
-            column(&header, "step")?,
-            column(&header, "fz_n")?,
-            column(&header, "mx_nm")?,
-        );
-        let first: Vec<&Vec<String>> = rows
-            .iter()
-            .filter(|r| r.get(t_row).is_some_and(|v| v == row) && r[t_ep] == "0")
-            .collect();
-        if !first.is_empty() {
-            let fz: Vec<(f64, f64)> = first
-                .iter()
-                .map(|r| Ok((num(&r[t_step])?, num(&r[t_fz])?)))
-                .collect::<Result<_>>()?;
-            let mx: Vec<(f64, f64)> = first
-                .iter()
-                .map(|r| Ok((num(&r[t_step])?, num(&r[t_mx])?)))
-                .collect::<Result<_>>()?;
-            let t = TcsThresholds::default();
-            let mut c = Canvas::new(1100, 520);
-            let xr = (1.0, fz.last().map_or(2.0, |p| p.0.max(2.0)));
-            for (panel, data, warn, danger, title) in [
-                (
-                    Panel {
-                        x0: 110.0,
-                        y0: 70.0,
-                        w: 400.0,
-                        h: 360.0,
-                        xr,
-                        yr: (-1.2 * t.dangerous_force_n[2], 0.3 * t.dangerous_force_n[2]),
-                    },
-                    &fz,
-                    t.warning_force_n[2],
-                    t.dangerous_force_n[2],
-                    "FZ (N)",
-                ),
-                (
-                    Panel {
-                        x0: 650.0,
-                        y0: 70.0,
-                        w: 400.0,
-                        h: 360.0,
-                        xr,
-                        yr: (
-                            -1.2 * t.dangerous_torque_nm[0],
-                            1.2 * t.dangerous_torque_nm[0],
-                        ),
-                    },
-                    &mx,
-                    t.warning_torque_nm[0],
-                    t.dangerous_torque_nm[0],
-                    "MX (NM)",
-                ),
-            ] {
-                // The TCS zones: safe (green), warning (orange) and dangerous (red), both signs.
-                for (lo, hi, color) in [
-                    (-warn, warn, [225, 245, 225]),
-                    (warn, danger, [250, 232, 205]),
-                    (-danger, -warn, [250, 232, 205]),
-                    (danger, 1e9, [250, 215, 215]),
-                    (-1e9, -danger, [250, 215, 215]),
-                ] {
-                    let (lo, hi) = (lo.max(panel.yr.0), hi.min(panel.yr.1));
-                    if lo < hi {
-                        let (_, y0) = panel.map(panel.xr.0, hi);
-                        let (_, y1) = panel.map(panel.xr.0, lo);
-                        c.rect(
-                            panel.x0 as i64,
-                            y0 as i64,
-                            (panel.x0 + panel.w) as i64,
-                            y1 as i64,
-                            color,
-                        );
-                    }
-                }
-                panel.frame(&mut c, &format!("{row} EPISODE 0: {title}"), "STEP");
-                panel.polyline(&mut c, data, BLUE);
-            }
-            let path = run.join("fig12.png");
-            c.save(&path)?;
-            written.push(path);
-        }
+    if !traces.exists() {
+        return Ok(written);
     }
+    let (header, rows) = read_csv(&traces)?;
+    let c = |n| column(&header, n);
+    let (t_row, t_ep, t_step, t_fz, t_mx) = (
+        c("row")?,
+        c("episode")?,
+        c("step")?,
+        c("fz_n")?,
+        c("mx_nm")?,
+    );
+    let first: Vec<&Vec<String>> = rows
+        .iter()
+        .filter(|r| r[t_row] == row && r[t_ep] == "0")
+        .collect();
+    if first.is_empty() {
+        return Ok(written);
+    }
+    let series = |col: usize| -> Result<Vec<(f64, f64)>> {
+        first
+            .iter()
+            .map(|r| Ok((num(&r[t_step])?, num(&r[col])?)))
+            .collect()
+    };
+    let (fz, mx) = (series(t_fz)?, series(t_mx)?);
+    let t = TcsThresholds::default();
+    let x = (0.5, fz.last().map_or(2.0, |p| p.0.max(2.0)) + 0.5);
+    let path = run.join("fig12.png");
+    draw_png(&path, |root| {
+        let (l, r) = root.split_horizontally(W / 2);
+        for (area, data, warn, danger, title, unit) in [
+            (
+                &l,
+                &fz,
+                t.warning_force_n[2],
+                t.dangerous_force_n[2],
+                "Fz",
+                "Fz (N)",
+            ),
+            (
+                &r,
+                &mx,
+                t.warning_torque_nm[0],
+                t.dangerous_torque_nm[0],
+                "Mx",
+                "Mx (N m)",
+            ),
+        ] {
+            let lo = data.iter().map(|p| p.1).fold(-1.2 * danger, f64::min);
+            let hi = data.iter().map(|p| p.1).fold(1.2 * danger, f64::max);
+            let mut chart = ChartBuilder::on(area)
+                .caption(
+                    format!("{row}, episode 0: {title} in the TCS zones"),
+                    ("sans-serif", 20),
+                )
+                .margin(12)
+                .x_label_area_size(42)
+                .y_label_area_size(64)
+                .build_cartesian_2d(x.0..x.1, lo..hi)
+                .map_err(err)?;
+            // Table 2's zones, both signs: safe below the warning threshold, then warning,
+            // then dangerous.
+            let bands = [
+                (-warn, warn, SAFE, Some("safe")),
+                (warn, danger, WARNING, Some("warning")),
+                (-danger, -warn, WARNING, None),
+                (danger, hi, DANGEROUS, Some("dangerous")),
+                (lo, -danger, DANGEROUS, None),
+            ];
+            for (b_lo, b_hi, colour, label) in bands {
+                let (b_lo, b_hi) = (b_lo.max(lo), b_hi.min(hi));
+                if b_lo >= b_hi {
+                    continue;
+                }
+                let s = chart
+                    .draw_series(std::iter::once(Rectangle::new(
+                        [(x.0, b_lo), (x.1, b_hi)],
+                        colour.filled(),
+                    )))
+                    .map_err(err)?;
+                if let Some(label) = label {
+                    s.label(label).legend(move |(px, py)| {
+                        Rectangle::new([(px, py - 6), (px + 18, py + 6)], colour.filled())
+                    });
+                }
+            }
+            chart
+                .configure_mesh()
+                .x_desc("step")
+                .y_desc(unit)
+                .x_label_formatter(&|v| format!("{v:.0}"))
+                .label_style(("sans-serif", 14))
+                .axis_desc_style(("sans-serif", 16))
+                .light_line_style(RGBColor(235, 235, 235).mix(0.5))
+                .draw()
+                .map_err(err)?;
+            chart
+                .draw_series(LineSeries::new(data.iter().copied(), LINE.stroke_width(2)))
+                .map_err(err)?
+                .label(format!("{title} reading"))
+                .legend(|(px, py)| {
+                    PathElement::new([(px, py), (px + 18, py)], LINE.stroke_width(2))
+                });
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::LowerRight)
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 14))
+                .draw()
+                .map_err(err)?;
+        }
+        Ok(())
+    })?;
+    written.push(path);
     Ok(written)
+}
+
+/// A moving mean over the last `k` values.
+fn moving_mean(points: &[(f64, f64)], k: usize) -> Vec<(f64, f64)> {
+    let mut out = Vec::with_capacity(points.len());
+    let mut sum = 0.0;
+    for (i, (x, y)) in points.iter().enumerate() {
+        sum += y;
+        if i >= k {
+            sum -= points[i - k].1;
+        }
+        out.push((*x, sum / (i + 1).min(k) as f64));
+    }
+    out
+}
+
+fn plot_training(run: &Path) -> Result<PathBuf> {
+    let m = read_metrics(run)?;
+    let empty = Vec::new();
+    let success = m.get("charts/success").unwrap_or(&empty);
+    let eval = m.get("eval/success_rate").unwrap_or(&empty);
+    let loss = m.get("losses/td_loss").unwrap_or(&empty);
+    if success.is_empty() && eval.is_empty() && loss.is_empty() {
+        bail!(
+            "{} holds no charts/success, eval/success_rate or losses/td_loss yet",
+            run.join("metrics.csv").display()
+        );
+    }
+    let last_step = [success, eval, loss]
+        .iter()
+        .filter_map(|s| s.last().map(|p| p.0))
+        .fold(1.0, f64::max);
+    let x = (0.0, last_step * 1.02);
+    let rolling: Vec<(f64, f64)> = moving_mean(success, 20)
+        .into_iter()
+        .map(|(s, v)| (s, 100.0 * v))
+        .collect();
+    let eval_pct: Vec<(f64, f64)> = eval.iter().map(|(s, v)| (*s, 100.0 * v)).collect();
+    let path = run.join("training.png");
+    draw_png(&path, |root| {
+        let (l, r) = root.split_horizontally(W / 2);
+        let mut chart = ChartBuilder::on(&l)
+            .caption("success during training", ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(42)
+            .y_label_area_size(64)
+            .build_cartesian_2d(x.0..x.1, 0.0..105.0)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("environment steps")
+            .y_desc("success (%)")
+            .x_label_formatter(&|v| format!("{v:.0}"))
+            .y_label_formatter(&|v| format!("{v:.0}"))
+            .label_style(("sans-serif", 14))
+            .axis_desc_style(("sans-serif", 16))
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(err)?;
+        chart
+            .draw_series(LineSeries::new(
+                rolling.iter().copied(),
+                LINE.stroke_width(2),
+            ))
+            .map_err(err)?
+            .label("training episodes, mean of the last 20")
+            .legend(|(px, py)| PathElement::new([(px, py), (px + 18, py)], LINE.stroke_width(2)));
+        chart
+            .draw_series(LineSeries::new(
+                eval_pct.iter().copied(),
+                SECOND.stroke_width(2),
+            ))
+            .map_err(err)?
+            .label("greedy evaluations (random starts)")
+            .legend(|(px, py)| PathElement::new([(px, py), (px + 18, py)], SECOND.stroke_width(2)));
+        chart
+            .draw_series(eval_pct.iter().map(|p| Circle::new(*p, 3, SECOND.filled())))
+            .map_err(err)?;
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(err)?;
+        panel(
+            &r,
+            &Series {
+                title: "TD loss".into(),
+                x_label: "environment steps",
+                y_label: "loss (every 100th update)",
+                points: loss.clone(),
+                color: LINE,
+                dots: false,
+            },
+            x,
+            span(loss.iter().map(|p| p.1).chain([0.0])),
+        )
+    })?;
+    Ok(path)
 }
 
 #[cfg(test)]
@@ -394,16 +524,119 @@ mod tests {
     use super::*;
 
     #[test]
-    fn digits_have_glyphs_and_unknown_characters_are_blank() {
-        for ch in "0123456789.-REWARDSTEPISODFZNMX()".chars() {
-            assert!(glyph(ch).iter().any(|b| *b != 0), "{ch}");
+    fn missing_runs_are_clear_errors() {
+        let err = plot(Path::new("/nonexistent/run"), "FT").unwrap_err();
+        assert!(format!("{err:#}").contains("neither episodes.csv"));
+    }
+
+    /// Issue 17 item 14: an agent's evaluation (its name has commas) is plotted from the
+    /// values in episodes.csv, not from fields shifted by the commas.
+    #[test]
+    fn an_agents_evaluation_is_plotted_from_the_values_it_wrote() {
+        use tenon_task::eval::{EpisodeRecord, records_csv};
+        let dir = std::env::temp_dir().join(format!("tenon-plot-agent-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
+        let records: Vec<EpisodeRecord> = (0..5)
+            .map(|k| EpisodeRecord {
+                row: "RT".into(),
+                policy: "agent (fast preset, 22500 steps)".into(),
+                episode: k,
+                seed: 1000 + u64::from(k),
+                steps: 25 + k,
+                reward: 1.7 + 0.01 * f64::from(k),
+                success: k != 3,
+                aborted: false,
+                truncated: k == 3,
+                retreats: 0,
+                final_offset_mm: 0.01,
+            })
+            .collect();
+        let text = records_csv(&records).unwrap_or_else(|e| panic!("{e}"));
+        std::fs::write(dir.join("episodes.csv"), text).unwrap_or_else(|e| panic!("{e}"));
+        let files = plot(&dir, "RT").unwrap_or_else(|e| panic!("{e:#}"));
+        assert_eq!(files, [dir.join("fig11.png")]);
+        let got = read_episodes(&dir, "RT").unwrap_or_else(|e| panic!("{e:#}"));
+        assert_eq!(got.len(), 5);
+        for (g, r) in got.iter().zip(&records) {
+            assert_eq!(g.policy, r.policy);
+            assert!(
+                (g.reward - r.reward).abs() < 1e-6,
+                "{} vs {}",
+                g.reward,
+                r.reward
+            );
+            assert_eq!(g.steps, f64::from(r.steps));
+            assert_eq!(g.success, r.success);
         }
-        assert_eq!(glyph('~'), [0; 7]);
+        let png = std::fs::read(dir.join("fig11.png")).unwrap_or_default();
+        let mut reader = png::Decoder::new(std::io::Cursor::new(&png))
+            .read_info()
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!((reader.info().width, reader.info().height), (W, H));
+        let mut buf = vec![0; reader.output_buffer_size().unwrap_or(0)];
+        reader
+            .next_frame(&mut buf)
+            .unwrap_or_else(|e| panic!("{e}"));
+        // Compressed, and not blank: the line's blue is in it.
+        assert!(png.len() < 200_000, "{} bytes", png.len());
+        assert!(buf.chunks(3).any(|p| p == [LINE.0, LINE.1, LINE.2]));
     }
 
     #[test]
-    fn missing_runs_are_clear_errors() {
-        let err = plot(Path::new("/nonexistent/run"), "FT").unwrap_err();
-        assert!(format!("{err:#}").contains("reading"));
+    fn a_training_run_gives_its_learning_curve() {
+        let dir = std::env::temp_dir().join(format!("tenon-plot-train-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
+        let mut text = String::from("step,wall_time_s,key,value\n");
+        for k in 1..=40 {
+            text.push_str(&format!(
+                "{},{}.0,charts/success,{}\n",
+                30 * k,
+                k,
+                u8::from(k % 3 != 0)
+            ));
+            if k % 10 == 0 {
+                text.push_str(&format!(
+                    "{},{}.0,eval/success_rate,{}\n",
+                    30 * k,
+                    k,
+                    f64::from(k) / 40.0
+                ));
+                text.push_str(&format!(
+                    "{},{}.0,losses/td_loss,{}\n",
+                    30 * k,
+                    k,
+                    1.0 / f64::from(k)
+                ));
+            }
+        }
+        std::fs::write(dir.join("metrics.csv"), text).unwrap_or_else(|e| panic!("{e}"));
+        let files = plot(&dir, "RT").unwrap_or_else(|e| panic!("{e:#}"));
+        assert_eq!(files, [dir.join("training.png")]);
+        let m = read_metrics(&dir).unwrap_or_else(|e| panic!("{e:#}"));
+        assert_eq!(m["charts/success"].len(), 40);
+        assert_eq!(
+            m["eval/success_rate"],
+            [(300.0, 0.25), (600.0, 0.5), (900.0, 0.75), (1200.0, 1.0)]
+        );
+        std::fs::write(dir.join("metrics.csv"), "step,wall_time_s,key,value\n")
+            .unwrap_or_else(|e| panic!("{e}"));
+        let e = plot(&dir, "RT").unwrap_err();
+        assert!(format!("{e:#}").contains("no charts/success"), "{e:#}");
+    }
+
+    #[test]
+    fn the_moving_mean_averages_what_it_has_then_the_last_k() {
+        let p: Vec<(f64, f64)> = [1.0, 0.0, 1.0, 1.0]
+            .iter()
+            .enumerate()
+            .map(|(i, v)| (i as f64, *v))
+            .collect();
+        let m = moving_mean(&p, 2);
+        assert_eq!(
+            m.iter().map(|q| q.1).collect::<Vec<_>>(),
+            [1.0, 0.5, 0.5, 1.0]
+        );
     }
 }
