@@ -11,6 +11,7 @@ use std::process::ExitCode;
 use tenon_sim::scenario::{ProbeError, ProbeRow, Scenario};
 
 mod plot;
+mod progress;
 mod ur;
 
 #[derive(Parser)]
@@ -20,6 +21,9 @@ mod ur;
     about = "Learning-based peg-in-hole assembly: simulator, agent and robot cell"
 )]
 struct Cli {
+    /// More log output: -v info, -vv debug (RUST_LOG, in tracing's EnvFilter syntax, overrides).
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
     #[command(subcommand)]
     command: Command,
 }
@@ -324,33 +328,23 @@ pub(crate) fn drive_training<C: tenon_task::Cell>(
 where
     tenon_task::TaskError: From<C::Error>,
 {
-    use std::io::IsTerminal;
     use tenon_agent::trainer::Stop;
-    let tty = std::io::stderr().is_terminal();
-    let started = std::time::Instant::now();
-    let mut last_line = std::time::Instant::now();
+    progress::log_to_file(&dir.join("tenon.log"))?;
+    let start = trainer.counters().env_steps;
+    let mut bar = progress::Progress::new("training", trainer.config().total_steps, "steps");
+    bar.set(start, "starting");
     let outcome = trainer.run(stop, |p| {
-        let line = format!(
-            "step {}/{} | episodes {} | success {:.0}% | eps {:.3} | loss {:.4} | {:.0} steps/s | {:.0} s",
-            p.env_steps,
-            p.total_steps,
+        let msg = format!(
+            "episodes {} | success {:.0}% | eps {:.3} | loss {:.4} | {:.0} steps/s",
             p.episodes,
             100.0 * p.success_rate,
             p.epsilon,
             p.loss,
             p.steps_per_s,
-            started.elapsed().as_secs_f64()
         );
-        if tty {
-            eprint!("\r{line}   ");
-        } else if last_line.elapsed().as_secs_f64() >= 10.0 || p.env_steps >= p.total_steps {
-            eprintln!("{line}");
-            last_line = std::time::Instant::now();
-        }
+        bar.set(p.env_steps, &msg);
     });
-    if tty {
-        eprintln!();
-    }
+    bar.finish();
     match outcome.context("training")? {
         Stop::Finished => println!(
             "finished {} steps; checkpoint in {}",
@@ -392,7 +386,9 @@ fn eval(args: &EvalArgs) -> Result<()> {
     let (checkpoint, out, rows) = (checkpoint.as_ref(), out.as_ref(), rows.as_deref());
     use tenon_task::cell::SimCellConfig;
     use tenon_task::env::{EnvConfig, TaskGeometry};
-    use tenon_task::eval::{ROWS, format_table3, format_table4, paper_protocol_rows, records_csv};
+    use tenon_task::eval::{
+        ROWS, format_table3, format_table4, paper_protocol_with_progress, records_csv,
+    };
     use tenon_task::{Policy, RandomPolicy, SpiralPolicy};
     if !(1..=MAX_EVAL_EPISODES).contains(&episodes) {
         bail!("--episodes {episodes} must be in [1, {MAX_EVAL_EPISODES}] per row");
@@ -438,16 +434,24 @@ fn eval(args: &EvalArgs) -> Result<()> {
         Some(r) => r.iter().map(String::as_str).collect(),
         None => ROWS.to_vec(),
     };
-    let report = paper_protocol_rows(
+    let total = u64::from(episodes) * rows.len() as u64;
+    let mut bar = progress::Progress::new("eval", total, "episodes");
+    let (mut done, mut ok) = (0_u64, 0_u64);
+    let report = paper_protocol_with_progress(
         &env,
         &SimCellConfig::default(),
         &make,
-        episodes,
-        seed,
+        (episodes, seed),
         traces,
         &rows,
+        &mut |r| {
+            done += 1;
+            ok += u64::from(r.success);
+            bar.set(done, &format!("row {} | {ok}/{done} successes", r.row));
+        },
     )
     .context("running the evaluation")?;
+    bar.finish();
     if !report.table3.is_empty() {
         println!(
             "Table 3 (FNT: untrained, i.e. random, fixed start; RT: random starts within 4 mm; FT: fixed 3 mm start)\n"
@@ -561,13 +565,7 @@ fn probe(scenario: &std::path::Path, out: &std::path::Path, seed: Option<u64>) -
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .init();
+    progress::init_logging(cli.verbose);
     let result = match &cli.command {
         Command::Probe {
             scenario,

@@ -246,16 +246,30 @@ pub fn run(args: &RunArgs) -> Result<()> {
     cell.set_interrupt(stop.clone());
     let mut env = PegInHoleEnv::new(cell, env_cfg, geometry)?;
     let mut records = Vec::new();
+    let mut bar = crate::progress::Progress::new(&args.row, u64::from(args.episodes), "episodes");
+    let (mut done, mut ok) = (0_u64, 0_u64);
+    let mut on_episode = |r: &tenon_task::eval::EpisodeRecord| {
+        done += 1;
+        ok += u64::from(r.success);
+        bar.set(
+            done,
+            &format!("{ok}/{done} successes, last {} steps", r.steps),
+        );
+    };
     let ran = run_episodes_into(
         &mut env,
         policy.as_mut(),
         &args.row,
         args.episodes,
         row_seed,
-        None,
-        Some(&stop),
+        tenon_task::eval::Hooks {
+            stop: Some(&stop),
+            on_episode: Some(&mut on_episode),
+            ..Default::default()
+        },
         &mut records,
     );
+    bar.finish();
     let interrupted = match ran {
         Ok(()) => false,
         Err(e) if is_interrupt(&e) => true,

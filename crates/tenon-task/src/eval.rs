@@ -91,28 +91,46 @@ where
     TaskError: From<C::Error>,
 {
     let mut out = Vec::with_capacity(episodes.min(1 << 16) as usize);
-    run_episodes_into(env, policy, row, episodes, seed, traces, None, &mut out)?;
+    let hooks = Hooks {
+        traces,
+        ..Hooks::default()
+    };
+    run_episodes_into(env, policy, row, episodes, seed, hooks, &mut out)?;
     Ok(out)
 }
 
-/// [`run_episodes_traced`], pushing each finished episode onto `out` as it ends, and
-/// checking `stop` before every step: when it is set the episode in progress is abandoned and
-/// the result is [`TaskError::Interrupted`], with the finished episodes already in `out` (a
-/// robot run keeps what it measured).
-#[allow(clippy::too_many_arguments)]
+/// What a caller may hook into a run of episodes ([`run_episodes_into`]).
+#[derive(Default)]
+pub struct Hooks<'a> {
+    /// Every step is appended here.
+    pub traces: Option<&'a mut Vec<StepTrace>>,
+    /// Checked before every step: when set, the episode in progress is abandoned and the run
+    /// ends with [`TaskError::Interrupted`].
+    pub stop: Option<&'a std::sync::atomic::AtomicBool>,
+    /// Called with each finished episode (a progress display).
+    pub on_episode: Option<&'a mut dyn FnMut(&EpisodeRecord)>,
+}
+
+/// [`run_episodes_traced`] with [`Hooks`], pushing each finished episode onto `out` as it
+/// ends: after an error or a stop, the finished episodes are already in `out` (a robot run
+/// keeps what it measured).
 pub fn run_episodes_into<C: Cell>(
     env: &mut PegInHoleEnv<C>,
     policy: &mut dyn Policy,
     row: &str,
     episodes: u32,
     seed: u64,
-    mut traces: Option<&mut Vec<StepTrace>>,
-    stop: Option<&std::sync::atomic::AtomicBool>,
+    hooks: Hooks<'_>,
     out: &mut Vec<EpisodeRecord>,
 ) -> Result<(), TaskError>
 where
     TaskError: From<C::Error>,
 {
+    let Hooks {
+        mut traces,
+        stop,
+        mut on_episode,
+    } = hooks;
     let stopped = || stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed));
     for episode in 0..episodes {
         if stopped() {
@@ -165,6 +183,9 @@ where
                 rec.truncated = r.truncated;
                 break;
             }
+        }
+        if let Some(f) = on_episode.as_deref_mut() {
+            f(&rec);
         }
         out.push(rec);
     }
@@ -495,6 +516,28 @@ pub fn paper_protocol_rows(
     with_traces: bool,
     rows: &[&str],
 ) -> Result<ProtocolReport, TaskError> {
+    paper_protocol_with_progress(
+        env_cfg,
+        cell_cfg,
+        make_policy,
+        (episodes, seed),
+        with_traces,
+        rows,
+        &mut |_| {},
+    )
+}
+
+/// [`paper_protocol_rows`], calling `on_episode` with each finished episode (for a progress
+/// display); `(episodes, seed)` per row and the base seed.
+pub fn paper_protocol_with_progress(
+    env_cfg: &crate::env::EnvConfig,
+    cell_cfg: &crate::cell::SimCellConfig,
+    make_policy: &dyn Fn(&crate::env::TaskGeometry) -> Box<dyn Policy>,
+    (episodes, seed): (u32, u64),
+    with_traces: bool,
+    rows: &[&str],
+    on_episode: &mut dyn FnMut(&EpisodeRecord),
+) -> Result<ProtocolReport, TaskError> {
     if let Some(bad) = rows.iter().find(|r| !ROWS.contains(r)) {
         return Err(TaskError::UnknownRow((*bad).to_owned()));
     }
@@ -523,8 +566,21 @@ pub fn paper_protocol_rows(
         } else {
             make_policy(env.geometry())
         };
-        let sink = if with_traces { Some(&mut traces) } else { None };
-        let rows = run_episodes_traced(&mut env, policy.as_mut(), row, episodes, row_seed, sink)?;
+        let hooks = Hooks {
+            traces: with_traces.then_some(&mut traces),
+            stop: None,
+            on_episode: Some(&mut *on_episode),
+        };
+        let mut rows = Vec::with_capacity(episodes.min(1 << 16) as usize);
+        run_episodes_into(
+            &mut env,
+            policy.as_mut(),
+            row,
+            episodes,
+            row_seed,
+            hooks,
+            &mut rows,
+        )?;
         let summary = summarize(&rows);
         records.extend(rows);
         Ok(summary)
