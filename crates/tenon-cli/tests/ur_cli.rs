@@ -198,3 +198,59 @@ fn ft_check_reads_the_urs_own_wrench_without_moving_it() {
     assert!(n > 100, "{last}");
     assert_eq!(sim.snapshot().programs_loaded, 0, "no program uploaded");
 }
+
+/// Issue 17 item 10: Ctrl-C in `tenon run` stops the robot (stopL) and writes the finished
+/// episodes, within about a second, instead of dying mid-moveL.
+#[test]
+fn ctrl_c_in_run_stops_the_robot_and_keeps_the_episodes() {
+    let sim = tenon_ursim::UrSim::start(&tenon_ursim::UrSimConfig {
+        time_scale: 2.0,
+        ..tenon_ursim::UrSimConfig::on_free_ports()
+    })
+    .unwrap();
+    let cell = write(
+        "run-ctrl-c.toml",
+        &toml::to_string(&sim.cell_config()).unwrap(),
+    );
+    let out_dir = std::env::temp_dir().join(format!("tenon-ur-cli-{}-run-out", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out_dir);
+    let child = tenon()
+        .args([
+            "run",
+            "--policy",
+            "spiral",
+            "--row",
+            "FT",
+            "--episodes",
+            "50",
+            "--cell",
+        ])
+        .arg(&cell)
+        .arg("--out")
+        .arg(&out_dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Let it connect and start moving.
+    let t = std::time::Instant::now();
+    while !sim.snapshot().moving && t.elapsed() < std::time::Duration::from_secs(20) {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert!(sim.snapshot().moving, "the robot never moved");
+    std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("interrupted after") && err.contains("stopL"),
+        "{err}"
+    );
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    assert!(!sim.snapshot().moving, "the robot moves on after Ctrl-C");
+    let csv = std::fs::read_to_string(out_dir.join("episodes.csv")).unwrap();
+    assert!(csv.starts_with("row,policy,episode,seed"), "{csv}");
+}

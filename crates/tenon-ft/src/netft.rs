@@ -135,11 +135,9 @@ fn number(xml: &str, name: &str) -> Result<f64, FtError> {
     let v: f64 = text
         .parse()
         .map_err(|_| FtError::Config(format!("<{name}> is {text:?}, not a number")))?;
-    if v.is_finite() && v > 0.0 {
-        Ok(v)
-    } else {
-        Err(FtError::Config(format!("<{name}> = {v} must be > 0")))
-    }
+    tenon_core::check::Limit::above(0.0, f64::MAX, "", "a calibration factor or rate")
+        .check(&format!("<{name}>"), v)
+        .map_err(|e| FtError::Config(format!("the Net F/T configuration: {e}")))
 }
 
 /// Newtons per unit of a force unit name.

@@ -97,15 +97,10 @@ pub struct FtSensor {
 }
 
 fn non_negative(field: &str, v: f64) -> Result<f64, SimError> {
-    if v.is_finite() && v >= 0.0 {
-        Ok(v)
-    } else {
-        Err(SimError::Config {
-            field: field.into(),
-            value: v,
-            reason: "must be a finite number >= 0".into(),
-        })
-    }
+    Ok(
+        tenon_core::check::Limit::closed(0.0, 1e6, "", "a sensor model's magnitude, 0 for none")
+            .check(field, v)?,
+    )
 }
 
 impl FtSensor {

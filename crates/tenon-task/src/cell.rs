@@ -6,6 +6,7 @@
 //! F/T sensor model; the UR cell (its own issue) does the same over RTDE.
 
 use serde::{Deserialize, Serialize};
+use tenon_core::check::Limit;
 use tenon_core::{Pose, Rng, Wrench};
 use tenon_sim::camera::{Camera, CameraConfig, GrayImage};
 use tenon_sim::{ContactSim, FtSensor, FtSensorConfig, SimConfig, SimError};
@@ -95,33 +96,47 @@ fn draw(rng: &mut Rng, range: Option<[f64; 2]>, base: f64) -> f64 {
 impl Randomization {
     /// Checks the ranges.
     pub fn validate(&self) -> Result<(), SimError> {
-        let ranges = [
-            ("friction", self.friction),
-            ("stiffness_scale", self.stiffness_scale),
-            ("sensor_noise_scale", self.sensor_noise_scale),
-        ];
-        for (name, r) in ranges {
-            if let Some([lo, hi]) = r
-                && !(lo.is_finite() && hi.is_finite() && lo >= 0.0 && hi >= lo)
-            {
-                return Err(SimError::Config {
-                    field: format!("randomization.{name}"),
-                    value: lo,
-                    reason: format!("needs 0 <= low <= high, got [{lo}, {hi}]"),
-                });
+        let mut rows = Vec::new();
+        for (name, r, max, why) in [
+            ("friction", self.friction, 2.0, "a Coulomb coefficient"),
+            (
+                "stiffness_scale",
+                self.stiffness_scale,
+                100.0,
+                "a factor on the stiffness",
+            ),
+            (
+                "sensor_noise_scale",
+                self.sensor_noise_scale,
+                100.0,
+                "a factor on the noise",
+            ),
+        ] {
+            if let Some([lo, hi]) = r {
+                rows.push((name, lo, Limit::closed(0.0, max, "", why)));
+                rows.push((
+                    name,
+                    hi,
+                    Limit::closed(lo.max(0.0), max, "", "the high end at least the low"),
+                ));
             }
         }
-        for (name, v) in [
-            ("grasp_offset_mm", self.grasp_offset_mm),
-            ("grasp_tilt_deg", self.grasp_tilt_deg),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(SimError::Config {
-                    field: format!("randomization.{name}"),
-                    value: v,
-                    reason: "must be >= 0".into(),
-                });
-            }
+        rows.push((
+            "grasp_offset_mm",
+            self.grasp_offset_mm,
+            Limit::closed(0.0, 10.0, "mm", "a peg that far off is not held"),
+        ));
+        rows.push((
+            "grasp_tilt_deg",
+            self.grasp_tilt_deg,
+            Limit::closed(0.0, 15.0, "deg", "a peg tilted that far is not held"),
+        ));
+        let rows: Vec<(String, f64, Limit)> = rows
+            .into_iter()
+            .map(|(n, v, l)| (format!("randomization.{n}"), v, l))
+            .collect();
+        for (field, v, limit) in &rows {
+            limit.check(field, *v)?;
         }
         Ok(())
     }
@@ -205,13 +220,8 @@ impl SimCell {
     /// from `seed`.
     pub fn new(cfg: &SimCellConfig, base_from_tcp: Pose, seed: u64) -> Result<Self, SimError> {
         let params = cfg.sim.to_params()?;
-        if !(cfg.poll_rate_hz.is_finite() && cfg.poll_rate_hz > 0.0) {
-            return Err(SimError::Config {
-                field: "cell.poll_rate_hz".into(),
-                value: cfg.poll_rate_hz,
-                reason: "must be a finite number > 0".into(),
-            });
-        }
+        Limit::closed(1.0, 10_000.0, "Hz", "an F/T sensor's sample rate")
+            .check("cell.poll_rate_hz", cfg.poll_rate_hz)?;
         // One poll per sensor period at the configured TCP speeds.
         let poll_linear_m = params.linear_speed_m_s / cfg.poll_rate_hz;
         let poll_angular_rad = params.angular_speed_rad_s / cfg.poll_rate_hz;

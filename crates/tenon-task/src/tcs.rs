@@ -19,6 +19,7 @@
 //! Verdicts are data; a sensor that fails is an error of the cell, not a TCS level.
 
 use serde::{Deserialize, Serialize};
+use tenon_core::check::Limit;
 use tenon_core::{Pose, Wrench};
 
 use crate::error::TaskError;
@@ -95,29 +96,37 @@ impl Default for TcsThresholds {
 impl TcsThresholds {
     /// Checks that every threshold is positive and every warning is below its danger.
     pub fn validate(&self) -> Result<(), TaskError> {
+        const AXES: [&str; 6] = ["Fx", "Fy", "Fz", "Mx", "My", "Mz"];
         let pairs = self
             .warning_force_n
             .iter()
             .zip(&self.dangerous_force_n)
             .chain(self.warning_torque_nm.iter().zip(&self.dangerous_torque_nm));
         for (i, (w, d)) in pairs.enumerate() {
-            if !(w.is_finite() && d.is_finite() && *w > 0.0 && w < d) {
-                return Err(TaskError::Config {
-                    field: format!("tcs threshold {i} (Fx Fy Fz Mx My Mz)"),
-                    value: *w,
-                    reason: format!(
-                        "needs 0 < warning < dangerous, got warning {w}, dangerous {d}"
-                    ),
-                });
-            }
+            let unit = if i < 3 { "N" } else { "N m" };
+            tenon_core::check::check_all(&[
+                (
+                    &format!("tcs warning threshold {}", AXES[i]),
+                    *w,
+                    Limit::above(0.0, 1e4, unit, "a positive threshold"),
+                ),
+                (
+                    &format!("tcs dangerous threshold {}", AXES[i]),
+                    *d,
+                    Limit {
+                        min_open: true,
+                        ..Limit::closed(*w, 1e4, unit, "above the warning threshold (table 2)")
+                    },
+                ),
+            ])?;
         }
-        if self.abort_after == 0 {
-            return Err(TaskError::Config {
-                field: "tcs.abort_after".into(),
-                value: 0.0,
-                reason: "must be at least 1".into(),
-            });
-        }
+        Limit::closed(
+            1.0,
+            1e6,
+            "readings",
+            "Dangerous readings in a row that abort",
+        )
+        .check("tcs.abort_after", f64::from(self.abort_after))?;
         Ok(())
     }
 
