@@ -17,6 +17,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use tenon_task::TcsThresholds;
 
@@ -173,6 +174,42 @@ fn draw_png(
 
 fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
     anyhow::anyhow!("drawing: {e}")
+}
+
+/// A chart of `f64` against `f64` on a bitmap.
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// A line of `points` with its entry in the legend.
+fn labelled_line(
+    chart: &mut Chart<'_, '_>,
+    points: &[(f64, f64)],
+    colour: RGBColor,
+    label: impl Into<String>,
+) -> Result<()> {
+    chart
+        .draw_series(LineSeries::new(
+            points.iter().copied(),
+            colour.stroke_width(2),
+        ))
+        .map_err(err)?
+        .label(label)
+        .legend(move |(px, py)| {
+            PathElement::new([(px, py), (px + 18, py)], colour.stroke_width(2))
+        });
+    Ok(())
+}
+
+/// The legend, in the lower right corner.
+fn legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>) -> Result<()> {
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()
+        .map_err(err)
 }
 
 /// One panel: a line of `(x, y)` points with its axes.
@@ -396,21 +433,8 @@ fn plot_evaluation(run: &Path, row: &str) -> Result<Vec<PathBuf>> {
                 .light_line_style(RGBColor(235, 235, 235).mix(0.5))
                 .draw()
                 .map_err(err)?;
-            chart
-                .draw_series(LineSeries::new(data.iter().copied(), LINE.stroke_width(2)))
-                .map_err(err)?
-                .label(format!("{title} reading"))
-                .legend(|(px, py)| {
-                    PathElement::new([(px, py), (px + 18, py)], LINE.stroke_width(2))
-                });
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::LowerRight)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 14))
-                .draw()
-                .map_err(err)?;
+            labelled_line(&mut chart, data, LINE, format!("{title} reading"))?;
+            legend(&mut chart)?;
         }
         Ok(())
     })?;
@@ -475,33 +499,22 @@ fn plot_training(run: &Path) -> Result<PathBuf> {
             .light_line_style(RGBColor(235, 235, 235))
             .draw()
             .map_err(err)?;
-        chart
-            .draw_series(LineSeries::new(
-                rolling.iter().copied(),
-                LINE.stroke_width(2),
-            ))
-            .map_err(err)?
-            .label("training episodes, mean of the last 20")
-            .legend(|(px, py)| PathElement::new([(px, py), (px + 18, py)], LINE.stroke_width(2)));
-        chart
-            .draw_series(LineSeries::new(
-                eval_pct.iter().copied(),
-                SECOND.stroke_width(2),
-            ))
-            .map_err(err)?
-            .label("greedy evaluations (random starts)")
-            .legend(|(px, py)| PathElement::new([(px, py), (px + 18, py)], SECOND.stroke_width(2)));
+        labelled_line(
+            &mut chart,
+            &rolling,
+            LINE,
+            "training episodes, mean of the last 20",
+        )?;
+        labelled_line(
+            &mut chart,
+            &eval_pct,
+            SECOND,
+            "greedy evaluations (random starts)",
+        )?;
         chart
             .draw_series(eval_pct.iter().map(|p| Circle::new(*p, 3, SECOND.filled())))
             .map_err(err)?;
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 14))
-            .draw()
-            .map_err(err)?;
+        legend(&mut chart)?;
         panel(
             &r,
             &Series {
