@@ -1,11 +1,11 @@
 //! Image files to grayscale frames: PNG (any colour type, 8 or 16 bits) and binary PGM/PPM
-//! (P5, P6). Colour goes to gray by [`tenon_sim::roi::luma`], the conversion every source
+//! (P5, P6). Colour goes to gray by [`tenon_core::image::luma`], the conversion every source
 //! shares.
 
 use std::path::Path;
 
-use tenon_sim::camera::GrayImage;
-use tenon_sim::roi::luma;
+use tenon_core::image::GrayImage;
+use tenon_core::image::luma;
 
 use crate::error::CameraError;
 

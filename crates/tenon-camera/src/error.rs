@@ -38,5 +38,5 @@ pub enum CameraError {
     },
     /// A bad region of interest or frame.
     #[error(transparent)]
-    Roi(#[from] tenon_sim::SimError),
+    Roi(#[from] tenon_core::CoreError),
 }

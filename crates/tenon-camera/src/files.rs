@@ -12,7 +12,7 @@ use crate::{Frame, FrameSource};
 #[derive(Debug)]
 pub struct FileSource {
     path: PathBuf,
-    frame: tenon_sim::camera::GrayImage,
+    frame: tenon_core::image::GrayImage,
     seq: u64,
 }
 

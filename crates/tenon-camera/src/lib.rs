@@ -2,7 +2,7 @@
 //!
 //! A [`FrameSource`] gives full grayscale frames; a [`RoiCamera`] crops each to the agent's
 //! 100x100 view with the region-of-interest code the simulator's camera uses
-//! ([`tenon_sim::roi`]), so a real frame and a simulated frame are framed and resampled by the
+//! ([`tenon_core::image`]), so a real frame and a simulated frame are framed and resampled by the
 //! same function.
 //!
 //! - [`files`]: one image file, or a folder of them (a recording).
@@ -17,7 +17,7 @@ pub mod v4l_source;
 
 use std::time::Instant;
 
-use tenon_sim::camera::GrayImage;
+use tenon_core::image::GrayImage;
 
 pub use error::CameraError;
 pub use files::{DirSource, FileSource};
@@ -63,14 +63,14 @@ impl RoiCamera {
         source: Box<dyn FrameSource + Send>,
         roi_px: [[f64; 2]; 4],
     ) -> Result<Self, CameraError> {
-        tenon_sim::roi::check_quad(&roi_px)?;
+        tenon_core::image::check_quad(&roi_px)?;
         Ok(Self { source, roi_px })
     }
 
     /// The agent's 100x100 view of the next frame.
     pub fn capture(&mut self) -> Result<GrayImage, CameraError> {
         let frame = self.source.next_frame()?;
-        Ok(tenon_sim::roi::crop(&frame.image, &self.roi_px)?)
+        Ok(tenon_core::image::crop(&frame.image, &self.roi_px)?)
     }
 
     /// The next full frame, uncropped (to choose the ROI).

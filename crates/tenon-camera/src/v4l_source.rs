@@ -7,7 +7,7 @@
 
 use std::time::Instant;
 
-use tenon_sim::camera::GrayImage;
+use tenon_core::image::GrayImage;
 use v4l::buffer::Type;
 use v4l::io::mmap::Stream;
 use v4l::io::traits::CaptureStream;

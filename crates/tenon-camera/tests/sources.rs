@@ -8,7 +8,8 @@ use std::path::PathBuf;
 use nalgebra::{UnitQuaternion, Vector3};
 use tenon_camera::{CameraError, DirSource, FileSource, FrameSource, RoiCamera};
 use tenon_core::Pose;
-use tenon_sim::camera::{Camera, CameraConfig, GrayImage};
+use tenon_core::image::GrayImage;
+use tenon_sim::camera::{Camera, CameraConfig};
 use tenon_sim::{ContactSim, SimConfig};
 
 fn dir(name: &str) -> PathBuf {

@@ -188,7 +188,7 @@ pub(crate) fn write_output(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
 
 /// A grayscale frame as RGB with the region of interest's quad drawn in red.
 pub(crate) fn frame_with_roi(
-    full: &tenon_sim::camera::GrayImage,
+    full: &tenon_core::image::GrayImage,
     quad: Option<&[[f64; 2]; 4]>,
 ) -> Vec<u8> {
     let mut rgb: Vec<u8> = full.pixels.iter().flat_map(|p| [*p, *p, *p]).collect();

@@ -413,7 +413,7 @@ pub fn camera_check(args: &CameraCheckArgs) -> Result<()> {
     let full = &frame.image;
     let quad = cfg.camera.roi_px;
     if let Some(q) = &quad {
-        tenon_sim::roi::check_quad(q).context("camera.roi_px")?;
+        tenon_core::image::check_quad(q).context("camera.roi_px")?;
     }
     let rgb = crate::frame_with_roi(full, quad.as_ref());
     crate::write_output(
@@ -427,7 +427,7 @@ pub fn camera_check(args: &CameraCheckArgs) -> Result<()> {
         full.height
     );
     if let Some(q) = quad {
-        let view = tenon_sim::roi::crop(full, &q)?;
+        let view = tenon_core::image::crop(full, &q)?;
         let stem = args.out.file_stem().map_or_else(
             || "camera-check".into(),
             |s| s.to_string_lossy().into_owned(),

@@ -16,6 +16,7 @@ pub mod action;
 pub mod check;
 pub mod error;
 pub mod geometry;
+pub mod image;
 pub mod output;
 pub mod pose;
 pub mod rng;

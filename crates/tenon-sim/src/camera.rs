@@ -21,6 +21,7 @@ use tenon_core::{Pose, Rng};
 use crate::error::SimError;
 use crate::sim::ContactSim;
 use tenon_core::check::{Limit, check_all, check_each};
+use tenon_core::image::{GrayImage, ROI_SIZE, check_quad, pixel_centre};
 
 /// Largest radiance spread (full scale 1) among a pixel's four neighbours for which the
 /// adaptive renderer takes their mean instead of tracing it: about 8 grey levels (the mean of
@@ -29,13 +30,6 @@ const INTERPOLATE_SPREAD: f64 = 0.03;
 
 /// Stride of the grid [`Camera::render_roi`] traces first (a power of two).
 const COARSE_STRIDE: usize = 4;
-
-/// Side of the square image the agent sees, pixels.
-pub const ROI_SIZE: usize = 100;
-
-/// Intensity (0-255) below which a pixel counts as black (the hole) for AASM: 40, about a
-/// sixth of full scale. Lit metal reads above 60 with the default exposure.
-pub const BLACK_LEVEL: u8 = 40;
 
 /// Camera settings, in millimetres, degrees and pixels.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -81,24 +75,6 @@ impl Default for CameraConfig {
             noise: 0.01,
             blur_px: 0.6,
         }
-    }
-}
-
-/// A grayscale image, row-major, `u8`.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct GrayImage {
-    /// Width, pixels.
-    pub width: usize,
-    /// Height, pixels.
-    pub height: usize,
-    /// `width * height` intensities.
-    pub pixels: Vec<u8>,
-}
-
-impl GrayImage {
-    /// Pixels below [`BLACK_LEVEL`].
-    pub fn black_pixels(&self) -> usize {
-        self.pixels.iter().filter(|p| **p < BLACK_LEVEL).count()
     }
 }
 
@@ -355,7 +331,7 @@ impl Camera {
                 if !q.iter().flatten().all(|v| v.is_finite()) {
                     return Err(bad("roi_px", f64::NAN));
                 }
-                crate::roi::check_quad(&q)?;
+                check_quad(&q)?;
                 q
             }
             None => cam.default_roi(sim)?,
@@ -437,7 +413,7 @@ impl Camera {
     /// The full frame's pixel position of ROI output pixel `(i, j)` (bilinear in the quad).
     /// The same mapping a real frame's crop uses ([`crate::roi`]).
     fn roi_point(&self, i: usize, j: usize) -> [f64; 2] {
-        crate::roi::pixel_centre(&self.roi_px, i, j, ROI_SIZE)
+        pixel_centre(&self.roi_px, i, j, ROI_SIZE)
     }
 
     /// The agent's 100x100 image of the simulator's current state.

@@ -14,7 +14,6 @@ pub mod config;
 pub mod error;
 pub mod features;
 pub mod png;
-pub mod roi;
 pub mod scenario;
 pub mod sensor;
 pub mod shapes;

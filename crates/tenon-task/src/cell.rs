@@ -7,8 +7,9 @@
 
 use serde::{Deserialize, Serialize};
 use tenon_core::check::Limit;
+use tenon_core::image::GrayImage;
 use tenon_core::{Pose, Rng, Wrench};
-use tenon_sim::camera::{Camera, CameraConfig, GrayImage};
+use tenon_sim::camera::{Camera, CameraConfig};
 use tenon_sim::{ContactSim, FtSensor, FtSensorConfig, SimConfig, SimError};
 
 /// What a poll callback tells the moving robot.

@@ -393,7 +393,7 @@ fn aasm_turns_the_wrist_to_see_the_hole() {
         let px = obs.image.unwrap();
         (
             px.iter()
-                .filter(|p| **p < tenon_sim::camera::BLACK_LEVEL)
+                .filter(|p| **p < tenon_core::image::BLACK_LEVEL)
                 .count(),
             obs.pose[5],
         )

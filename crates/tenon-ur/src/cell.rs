@@ -15,8 +15,9 @@ use std::path::Path;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use tenon_core::check::{Limit, check_all};
+use tenon_core::image::GrayImage;
 use tenon_core::{Pose, Rng, Wrench};
-use tenon_sim::camera::{Camera, CameraConfig, GrayImage};
+use tenon_sim::camera::{Camera, CameraConfig};
 use tenon_sim::config::PoseConfig;
 use tenon_sim::{ContactSim, SimConfig};
 use tenon_task::cell::{Cell, PollAction, Randomization};
@@ -442,7 +443,7 @@ impl UrCellConfig {
         let cam = &self.camera;
         if matches!(cam.kind, CameraKind::V4l | CameraKind::Files) {
             match &cam.roi_px {
-                Some(q) => tenon_sim::roi::check_quad(q)
+                Some(q) => tenon_core::image::check_quad(q)
                     .map_err(|e| UrError::Config(format!("camera.roi_px: {e}")))?,
                 None => {
                     return Err(UrError::Config(

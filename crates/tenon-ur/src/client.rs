@@ -21,20 +21,7 @@ use crate::package::{Package, Sender, frame_len};
 use crate::recipe::Recipe;
 use crate::types::Value;
 
-/// Where a client stands.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ClientState {
-    /// TCP connected, protocol not yet agreed (version 1 assumed).
-    Connected,
-    /// Protocol version agreed.
-    Negotiated,
-    /// At least one recipe set up.
-    Configured,
-    /// Output packages are streaming.
-    Streaming,
-    /// The connection failed or was closed; reconnect.
-    Disconnected,
-}
+pub use crate::state::ClientState;
 
 /// Time limits of a connection. Every wait in the client has one.
 #[derive(Debug, Clone, Copy, PartialEq)]

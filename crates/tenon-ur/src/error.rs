@@ -117,7 +117,7 @@ pub enum UrError {
     #[error("the client is {state:?}; {call} needs it {needs}")]
     State {
         /// The state it is in.
-        state: crate::client::ClientState,
+        state: crate::state::ClientState,
         /// The call made.
         call: &'static str,
         /// What the call needs.

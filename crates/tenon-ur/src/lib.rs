@@ -17,6 +17,7 @@ pub mod error;
 pub mod package;
 pub mod recipe;
 pub mod robot;
+pub mod state;
 pub mod types;
 
 pub use cell::{UrCell, UrCellConfig};

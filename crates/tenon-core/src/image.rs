@@ -1,14 +1,39 @@
-//! The agent's region of interest, shared by the simulator's camera and real frame sources
-//! (`tenon-camera`): four corners in the full frame, clockwise from top left, mapped
-//! bilinearly onto the 100x100 output; and the grayscale conversion of colour frames.
+//! Grayscale frames and the agent's region of interest, below both the simulator's camera
+//! (`tenon-sim`) and the real frame sources (`tenon-camera`): [`GrayImage`]; four corners in
+//! the full frame, clockwise from top left, mapped bilinearly onto the 100x100 output; and the
+//! grayscale conversion of colour frames.
 //!
 //! The simulator casts one ray through [`pixel_centre`] of every output pixel; a real frame is
 //! sampled there by [`crop`], averaging `s x s` bilinear samples over each output pixel's
 //! footprint so that a large ROI does not alias. Both go through the same corner mapping, so a
 //! real frame and a simulated one frame the same part of the scene.
 
-use crate::camera::{GrayImage, ROI_SIZE};
-use crate::error::SimError;
+use crate::error::CoreError;
+
+/// Side of the square image the agent sees, pixels.
+pub const ROI_SIZE: usize = 100;
+
+/// Intensity (0-255) below which a pixel counts as black (the hole) for AASM: 40, about a
+/// sixth of full scale. Lit metal reads above 60 with the default exposure.
+pub const BLACK_LEVEL: u8 = 40;
+
+/// A grayscale image, row-major, `u8`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct GrayImage {
+    /// Width, pixels.
+    pub width: usize,
+    /// Height, pixels.
+    pub height: usize,
+    /// `width * height` intensities.
+    pub pixels: Vec<u8>,
+}
+
+impl GrayImage {
+    /// Pixels below [`BLACK_LEVEL`].
+    pub fn black_pixels(&self) -> usize {
+        self.pixels.iter().filter(|p| **p < BLACK_LEVEL).count()
+    }
+}
 
 /// The full-frame position of `(u, v)` in `[0, 1]^2` of the quad `[a, b, c, d]`
 /// (top left, top right, bottom right, bottom left), pixels.
@@ -33,8 +58,8 @@ pub fn pixel_centre(quad: &[[f64; 2]; 4], i: usize, j: usize, n: usize) -> [f64;
 
 /// Checks four corners: finite, and a quad of nonzero area whose corners go around one way
 /// (a twisted "bow tie" would flip part of the image).
-pub fn check_quad(quad: &[[f64; 2]; 4]) -> Result<(), SimError> {
-    let bad = |reason: &str| SimError::Config {
+pub fn check_quad(quad: &[[f64; 2]; 4]) -> Result<(), CoreError> {
+    let bad = |reason: &str| CoreError::OutOfRange {
         field: "camera.roi_px".into(),
         value: f64::NAN,
         reason: reason.into(),
@@ -82,10 +107,10 @@ fn bilinear(frame: &GrayImage, x: f64, y: f64) -> f64 {
 
 /// The 100x100 crop of a full grayscale frame: each output pixel averages `s x s` bilinear
 /// samples over its footprint, `s` the footprint's size in frame pixels (1 to 8).
-pub fn crop(frame: &GrayImage, quad: &[[f64; 2]; 4]) -> Result<GrayImage, SimError> {
+pub fn crop(frame: &GrayImage, quad: &[[f64; 2]; 4]) -> Result<GrayImage, CoreError> {
     check_quad(quad)?;
     if frame.width == 0 || frame.height == 0 || frame.pixels.len() != frame.width * frame.height {
-        return Err(SimError::Config {
+        return Err(CoreError::OutOfRange {
             field: "frame".into(),
             value: frame.pixels.len() as f64,
             reason: format!(
