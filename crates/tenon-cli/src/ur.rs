@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use tenon_task::env::{PegInHoleEnv, StartMode};
+use tenon_task::env::PegInHoleEnv;
 use tenon_task::eval::{format_table3, records_csv, run_episodes_into, summarize};
 use tenon_task::{Policy, RandomPolicy, SpiralPolicy};
 use tenon_ur::cell::{UrCell, UrCellConfig};
@@ -208,14 +208,15 @@ pub fn run(args: &RunArgs) -> Result<()> {
             crate::MAX_EVAL_EPISODES
         );
     }
-    // The row numbering of tenon_task::eval::paper_protocol_rows, so seeds match.
-    let (k, mode, untrained) = match args.row.as_str() {
-        "FNT" => (0, StartMode::Fixed, true),
-        "RT" => (1, StartMode::Random, false),
-        "FT" => (2, StartMode::Fixed, false),
-        other => bail!("--row {other:?}: a UR cell runs FT, RT or FNT"),
-    };
-    let row_seed = args.seed.wrapping_add(1000 * k);
+    // The protocol's own row, so the seeds match `tenon eval` on the simulator.
+    let row = tenon_task::eval::EvalRow::by_name(&args.row)?;
+    if row.shape.is_some() {
+        bail!(
+            "--row {}: a UR cell runs FT, RT or FNT (the peg is the one in the gripper)",
+            args.row
+        );
+    }
+    let (mode, untrained, row_seed) = (row.start_mode, row.untrained, row.seed(args.seed));
     let env_cfg = tenon_task::EnvConfig {
         start_mode: mode,
         ..cfg.env.clone()

@@ -394,6 +394,21 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_rows_are_the_protocols_in_order_with_their_seeds() {
+        let names: Vec<&str> = PAPER_ROWS.iter().map(|r| r.name).collect();
+        assert_eq!(names, ROWS);
+        for (k, r) in PAPER_ROWS.iter().enumerate() {
+            assert_eq!(r.seed(7), 7 + 1000 * k as u64);
+            assert_eq!(
+                EvalRow::by_name(r.name).map(|x| x.index).ok(),
+                Some(k as u64)
+            );
+        }
+        assert!(EvalRow::by_name("XX").is_err());
+        assert!(PAPER_ROWS[0].untrained && PAPER_ROWS.iter().filter(|r| r.untrained).count() == 1);
+    }
+
+    #[test]
     fn a_policy_name_with_a_comma_is_quoted_and_every_row_has_the_header_s_fields() {
         let rec = EpisodeRecord {
             row: "RT".into(),
@@ -506,6 +521,96 @@ pub fn paper_protocol(
 /// The rows of the paper's protocol, in order.
 pub const ROWS: [&str; 5] = ["FNT", "RT", "FT", "circular", "rectangular"];
 
+/// Which table a row belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Table {
+    /// Table 3: FNT, RT, FT.
+    Three,
+    /// Table 4: the circular and the rectangular peg.
+    Four,
+}
+
+/// One row of the paper's evaluation, as the simulator and a robot cell both run it: where its
+/// episodes start, on which peg, with which policy, from which seeds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EvalRow {
+    /// Its name in the tables (`"RT"`).
+    pub name: &'static str,
+    /// Its place in the protocol: episode `i` of the row uses seed `base + 1000 * index + i`.
+    pub index: u64,
+    /// Fixed or random starts.
+    pub start_mode: crate::env::StartMode,
+    /// The peg it runs on; `None` keeps the cell's.
+    pub shape: Option<tenon_core::geometry::ShapeKind>,
+    /// The row of the agent without training (FNT).
+    pub untrained: bool,
+    /// The table it is printed in.
+    pub table: Table,
+}
+
+impl EvalRow {
+    /// The seed of the row's first episode, from the protocol's base seed.
+    pub fn seed(&self, base: u64) -> u64 {
+        base.wrapping_add(1000 * self.index)
+    }
+
+    /// The row called `name`.
+    pub fn by_name(name: &str) -> Result<&'static EvalRow, TaskError> {
+        PAPER_ROWS
+            .iter()
+            .find(|r| r.name == name)
+            .ok_or_else(|| TaskError::UnknownRow(name.to_owned()))
+    }
+}
+
+/// The paper's protocol, row by row (tables 3 and 4), in [`ROWS`] order.
+pub const PAPER_ROWS: [EvalRow; 5] = {
+    use crate::env::StartMode::{Fixed, Random};
+    use tenon_core::geometry::ShapeKind::{Rectangular, Round};
+    [
+        EvalRow {
+            name: "FNT",
+            index: 0,
+            start_mode: Fixed,
+            shape: None,
+            untrained: true,
+            table: Table::Three,
+        },
+        EvalRow {
+            name: "RT",
+            index: 1,
+            start_mode: Random,
+            shape: None,
+            untrained: false,
+            table: Table::Three,
+        },
+        EvalRow {
+            name: "FT",
+            index: 2,
+            start_mode: Fixed,
+            shape: None,
+            untrained: false,
+            table: Table::Three,
+        },
+        EvalRow {
+            name: "circular",
+            index: 3,
+            start_mode: Random,
+            shape: Some(Round),
+            untrained: false,
+            table: Table::Four,
+        },
+        EvalRow {
+            name: "rectangular",
+            index: 4,
+            start_mode: Random,
+            shape: Some(Rectangular),
+            untrained: false,
+            table: Table::Four,
+        },
+    ]
+};
+
 /// [`paper_protocol`] for some of its rows (names of [`ROWS`]); each row keeps its seeds.
 pub fn paper_protocol_rows(
     env_cfg: &crate::env::EnvConfig,
@@ -538,30 +643,23 @@ pub fn paper_protocol_with_progress(
     rows: &[&str],
     on_episode: &mut dyn FnMut(&EpisodeRecord),
 ) -> Result<ProtocolReport, TaskError> {
-    if let Some(bad) = rows.iter().find(|r| !ROWS.contains(r)) {
-        return Err(TaskError::UnknownRow((*bad).to_owned()));
+    for r in rows {
+        EvalRow::by_name(r)?;
     }
-    use crate::env::StartMode;
-    use tenon_core::geometry::ShapeKind;
     let mut records = Vec::new();
     let mut traces = Vec::new();
-    let mut run = |row: &str,
-                   k: u64,
-                   mode: StartMode,
-                   shape: Option<ShapeKind>,
-                   untrained: bool|
-     -> Result<RowSummary, TaskError> {
+    let mut run = |row: &EvalRow| -> Result<RowSummary, TaskError> {
         let cfg = crate::env::EnvConfig {
-            start_mode: mode,
+            start_mode: row.start_mode,
             ..env_cfg.clone()
         };
         let mut cell = cell_cfg.clone();
-        if let Some(shape) = shape {
+        if let Some(shape) = row.shape {
             cell.sim.geometry.shape = shape;
         }
-        let row_seed = seed.wrapping_add(1000 * k);
+        let row_seed = row.seed(seed);
         let mut env = PegInHoleEnv::simulated(cfg, &cell, row_seed)?;
-        let mut policy: Box<dyn Policy> = if untrained {
+        let mut policy: Box<dyn Policy> = if row.untrained {
             Box::new(crate::policy::RandomPolicy::default())
         } else {
             make_policy(env.geometry())
@@ -571,49 +669,27 @@ pub fn paper_protocol_with_progress(
             stop: None,
             on_episode: Some(&mut *on_episode),
         };
-        let mut rows = Vec::with_capacity(episodes.min(1 << 16) as usize);
+        let mut out = Vec::with_capacity(episodes.min(1 << 16) as usize);
         run_episodes_into(
             &mut env,
             policy.as_mut(),
-            row,
+            row.name,
             episodes,
             row_seed,
             hooks,
-            &mut rows,
+            &mut out,
         )?;
-        let summary = summarize(&rows);
-        records.extend(rows);
+        let summary = summarize(&out);
+        records.extend(out);
         Ok(summary)
     };
-    let want = |r: &str| rows.contains(&r);
-    let mut table3 = Vec::new();
-    if want("FNT") {
-        table3.push(run("FNT", 0, StartMode::Fixed, None, true)?);
-    }
-    if want("RT") {
-        table3.push(run("RT", 1, StartMode::Random, None, false)?);
-    }
-    if want("FT") {
-        table3.push(run("FT", 2, StartMode::Fixed, None, false)?);
-    }
-    let mut table4 = Vec::new();
-    if want("circular") {
-        table4.push(run(
-            "circular",
-            3,
-            StartMode::Random,
-            Some(ShapeKind::Round),
-            false,
-        )?);
-    }
-    if want("rectangular") {
-        table4.push(run(
-            "rectangular",
-            4,
-            StartMode::Random,
-            Some(ShapeKind::Rectangular),
-            false,
-        )?);
+    let (mut table3, mut table4) = (Vec::new(), Vec::new());
+    for row in PAPER_ROWS.iter().filter(|r| rows.contains(&r.name)) {
+        let summary = run(row)?;
+        match row.table {
+            Table::Three => table3.push(summary),
+            Table::Four => table4.push(summary),
+        }
     }
     Ok(ProtocolReport {
         table3,
