@@ -213,17 +213,10 @@ impl NetworkConfig {
         )
         .check("network size", weights)
         .map_err(|e| AgentError::Config(e.to_string()))?;
-        let finite = self
-            .pose_scale
-            .iter()
-            .chain(&self.wrench_scale)
-            .all(|s| s.is_finite() && *s > 0.0);
-        if !finite {
-            return Err(AgentError::Config(
-                "network: input scales must be finite and > 0".into(),
-            ));
-        }
-        Ok(())
+        let scale = Limit::above(0.0, 1e9, "", "an input's scale factor");
+        check_each("network.pose_scale", &self.pose_scale, scale)
+            .and_then(|()| check_each("network.wrench_scale", &self.wrench_scale, scale))
+            .map_err(|e| AgentError::Config(e.to_string()))
     }
 }
 

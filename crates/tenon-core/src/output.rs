@@ -77,7 +77,19 @@ impl OutputFile {
             })?
             .to_string_lossy()
             .into_owned();
-        let tmp = target.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
+        // One temporary name per target: a process killed mid-write (SIGKILL cannot be
+        // cleaned up after) leaves at most this one file, which the next write replaces.
+        // Whatever stands there is removed, not followed, before a fresh file is made.
+        let tmp = target.with_file_name(format!(".{name}.tmp"));
+        match std::fs::remove_file(&tmp) {
+            Err(e) if e.kind() != io::ErrorKind::NotFound => {
+                return Err(io::Error::new(
+                    e.kind(),
+                    format!("clearing {}: {e}", tmp.display()),
+                ));
+            }
+            _ => {}
+        }
         let file = OpenOptions::new()
             .write(true)
             .create_new(true)

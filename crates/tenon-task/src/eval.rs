@@ -75,27 +75,8 @@ pub fn run_episodes<C: Cell>(
 where
     TaskError: From<C::Error>,
 {
-    run_episodes_traced(env, policy, row, episodes, seed, None)
-}
-
-/// [`run_episodes`], appending every step to `traces` when given.
-pub fn run_episodes_traced<C: Cell>(
-    env: &mut PegInHoleEnv<C>,
-    policy: &mut dyn Policy,
-    row: &str,
-    episodes: u32,
-    seed: u64,
-    traces: Option<&mut Vec<StepTrace>>,
-) -> Result<Vec<EpisodeRecord>, TaskError>
-where
-    TaskError: From<C::Error>,
-{
     let mut out = Vec::with_capacity(episodes.min(1 << 16) as usize);
-    let hooks = Hooks {
-        traces,
-        ..Hooks::default()
-    };
-    run_episodes_into(env, policy, row, episodes, seed, hooks, &mut out)?;
+    run_episodes_into(env, policy, row, episodes, seed, Hooks::default(), &mut out)?;
     Ok(out)
 }
 
@@ -111,7 +92,7 @@ pub struct Hooks<'a> {
     pub on_episode: Option<&'a mut dyn FnMut(&EpisodeRecord)>,
 }
 
-/// [`run_episodes_traced`] with [`Hooks`], pushing each finished episode onto `out` as it
+/// [`run_episodes`] with [`Hooks`], pushing each finished episode onto `out` as it
 /// ends: after an error or a stop, the finished episodes are already in `out` (a robot run
 /// keeps what it measured).
 pub fn run_episodes_into<C: Cell>(

@@ -432,10 +432,6 @@ impl UrCellConfig {
         if self.robot.host.trim().is_empty() {
             return Err(UrError::Config("robot.host is empty".into()));
         }
-        self.task
-            .hole_pose
-            .to_pose()
-            .map_err(|e| UrError::Config(format!("task.hole_pose: {e}")))?;
         self.ft
             .tcp_from_sensor
             .to_pose()

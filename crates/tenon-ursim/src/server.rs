@@ -564,7 +564,9 @@ fn handle_rtde(
                 let version = conn.version;
                 let shared = shared.clone();
                 conn.streamer = Some(std::thread::spawn(move || {
-                    stream_outputs(&shared, &out, version, &streaming, &alive, &writer)
+                    guarded(&shared, "RTDE output", || {
+                        stream_outputs(&shared, &out, version, &streaming, &alive, &writer)
+                    })
                 }));
             }
             reply(conn, Package::StartReply { accepted: ok })
