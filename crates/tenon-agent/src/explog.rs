@@ -25,6 +25,8 @@ use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
+use tenon_core::Action;
+
 use crate::error::AgentError;
 use crate::network::{IMAGE_PIXELS, VECTOR_LEN};
 use crate::replay::{Experience, StoredObs};
@@ -54,7 +56,7 @@ pub fn encode(record: &Experience) -> Vec<u8> {
             next,
         } => {
             out.push(1);
-            out.push(*action);
+            out.push(u8::from(*action));
             out.push(u8::from(*terminated) | (u8::from(*truncated) << 1) | (u8::from(*demo) << 2));
             out.extend_from_slice(&reward.to_le_bytes());
             next
@@ -96,7 +98,7 @@ pub fn decode(payload: &[u8]) -> Option<Experience> {
                 return None;
             }
             Some(Experience::Step {
-                action: *payload.get(1)?,
+                action: Action::new(usize::from(*payload.get(1)?)).ok()?,
                 terminated: flags & 1 != 0,
                 truncated: flags & 2 != 0,
                 demo: flags & 4 != 0,
@@ -337,7 +339,7 @@ mod tests {
         vec![
             Experience::Reset(obs(1)),
             Experience::Step {
-                action: 14,
+                action: Action::wrapping(14),
                 reward: -0.25,
                 terminated: false,
                 truncated: true,
@@ -345,7 +347,7 @@ mod tests {
                 next: obs(2),
             },
             Experience::Step {
-                action: 3,
+                action: Action::wrapping(3),
                 reward: 1.5,
                 terminated: true,
                 truncated: false,
@@ -367,6 +369,14 @@ mod tests {
         for r in records() {
             assert_eq!(decode(&encode(&r)), Some(r));
         }
+    }
+
+    #[test]
+    fn a_step_with_an_action_outside_the_33_does_not_decode() {
+        let mut bytes = encode(&records()[1]);
+        assert!(decode(&bytes).is_some());
+        bytes[1] = 33;
+        assert_eq!(decode(&bytes), None);
     }
 
     #[test]

@@ -1,5 +1,7 @@
-//! A trained agent as a [`tenon_task::Policy`]: greedy on the online network of a checkpoint,
-//! so `tenon eval --checkpoint` runs it through the same evaluation as the baselines.
+//! A learner as a [`tenon_task::Policy`]: greedy on its online network, so `tenon eval
+//! --checkpoint` and the trainer's own evaluation run it through the same evaluation as the
+//! baselines. [`GreedyAgent`] owns its learner (a checkpoint's); [`Greedy`] borrows one (the
+//! trainer's, between updates).
 
 use std::path::Path;
 
@@ -12,14 +14,50 @@ use crate::learner::{BurnLearner, QLearner};
 use crate::replay::StoredObs;
 use crate::trainer::{CheckpointMeta, greedy};
 
+/// Greedy action of a borrowed learner's online network.
+#[derive(Debug)]
+pub struct Greedy<'a, L: QLearner> {
+    learner: &'a L,
+    name: &'a str,
+}
+
+impl<'a, L: QLearner> Greedy<'a, L> {
+    /// The greedy policy of `learner`, called `name` in tables.
+    pub fn new(learner: &'a L, name: &'a str) -> Self {
+        Self { learner, name }
+    }
+}
+
+/// The greedy action of `learner` on `observation`.
+fn greedy_action<L: QLearner>(learner: &L, observation: &Observation) -> Result<Action, TaskError> {
+    let obs =
+        StoredObs::from_observation(observation).map_err(|e| TaskError::Policy(e.to_string()))?;
+    let q = learner
+        .q_values(&obs.to_batch())
+        .map_err(|e| TaskError::Policy(e.to_string()))?;
+    Ok(greedy(&q))
+}
+
+impl<L: QLearner> Policy for Greedy<'_, L> {
+    fn reset(&mut self, _seed: u64) {}
+
+    fn act(&mut self, observation: &Observation) -> Result<Action, TaskError> {
+        greedy_action(self.learner, observation)
+    }
+
+    fn name(&self) -> String {
+        self.name.to_owned()
+    }
+}
+
 /// Greedy action of a trained network.
 #[derive(Debug)]
-pub struct GreedyAgent {
-    learner: BurnLearner,
+pub struct GreedyAgent<L: QLearner = BurnLearner> {
+    learner: L,
     name: String,
 }
 
-impl GreedyAgent {
+impl GreedyAgent<BurnLearner> {
     /// The agent of the checkpoint at `path` (a run's `checkpoint.ckpt` or `best.ckpt`).
     pub fn load(path: &Path) -> Result<Self, AgentError> {
         let (meta, state): (CheckpointMeta, _) = checkpoint::load(path)?;
@@ -46,9 +84,11 @@ impl GreedyAgent {
             ),
         })
     }
+}
 
+impl<L: QLearner> GreedyAgent<L> {
     /// The agent around a learner.
-    pub fn new(learner: BurnLearner, name: impl Into<String>) -> Self {
+    pub fn new(learner: L, name: impl Into<String>) -> Self {
         Self {
             learner,
             name: name.into(),
@@ -56,17 +96,11 @@ impl GreedyAgent {
     }
 }
 
-impl Policy for GreedyAgent {
+impl<L: QLearner> Policy for GreedyAgent<L> {
     fn reset(&mut self, _seed: u64) {}
 
     fn act(&mut self, observation: &Observation) -> Result<Action, TaskError> {
-        let obs = StoredObs::from_observation(observation)
-            .map_err(|e| TaskError::Policy(e.to_string()))?;
-        let q = self
-            .learner
-            .q_values(&obs.to_batch())
-            .map_err(|e| TaskError::Policy(e.to_string()))?;
-        Ok(Action::wrapping(greedy(&q)))
+        greedy_action(&self.learner, observation)
     }
 
     fn name(&self) -> String {

@@ -15,7 +15,7 @@
 //! the experience log rebuilds it exactly on resume.
 
 use serde::{Deserialize, Serialize};
-use tenon_core::{NUM_ACTIONS, Rng};
+use tenon_core::{Action, Rng};
 
 use crate::error::AgentError;
 use crate::learner::{ObsBatch, TrainBatch};
@@ -77,8 +77,8 @@ pub enum Experience {
     Reset(StoredObs),
     /// A step of the open episode.
     Step {
-        /// Action index 0..33.
-        action: u8,
+        /// The action.
+        action: Action,
         /// The step's reward.
         reward: f32,
         /// The episode ended in a terminal state (success, failure, TCS abort).
@@ -300,9 +300,10 @@ impl ReplayBuffer {
                         "a step with no episode open (missing reset)".into(),
                     ));
                 };
-                if usize::from(*action) >= NUM_ACTIONS || !reward.is_finite() {
+                if !reward.is_finite() {
                     return Err(AgentError::ExperienceLog(format!(
-                        "step with action {action} and reward {reward}"
+                        "step with action {} and reward {reward}",
+                        action.index()
                     )));
                 }
                 check_obs(next)?;
@@ -314,13 +315,13 @@ impl ReplayBuffer {
                 if self.t_state.len() < self.cfg.capacity {
                     self.t_state.push(state);
                     self.t_next.push(next_id);
-                    self.t_action.push(*action);
+                    self.t_action.push(u8::from(*action));
                     self.t_reward.push(*reward);
                     self.t_flags.push(flags);
                 } else {
                     self.t_state[t] = state;
                     self.t_next[t] = next_id;
-                    self.t_action[t] = *action;
+                    self.t_action[t] = u8::from(*action);
                     self.t_reward[t] = *reward;
                     self.t_flags[t] = flags;
                 }
@@ -414,7 +415,7 @@ mod tests {
 
     fn step(tag: u8, reward: f32, terminated: bool, truncated: bool) -> Experience {
         Experience::Step {
-            action: tag % 33,
+            action: Action::wrapping(usize::from(tag)),
             reward,
             terminated,
             truncated,
@@ -606,17 +607,6 @@ mod tests {
         let mut bad = obs(1);
         bad.image.pop();
         assert!(b.push(&Experience::Reset(bad)).is_err());
-        assert!(
-            b.push(&Experience::Step {
-                action: 33,
-                reward: 0.0,
-                terminated: false,
-                truncated: false,
-                demo: false,
-                next: obs(2)
-            })
-            .is_err()
-        );
         assert!(b.push(&step(1, f32::NAN, false, false)).is_err());
         assert_eq!(b.len(), 0);
         assert_eq!(b.current_observation().map(|o| o.image[0]), Some(0));

@@ -204,7 +204,7 @@ fn targets() -> Vec<Target> {
         vec![
             tenon_agent::explog::encode(&Experience::Reset(obs.clone())),
             tenon_agent::explog::encode(&Experience::Step {
-                action: 5,
+                action: tenon_core::Action::wrapping(5),
                 reward: -0.001,
                 terminated: false,
                 truncated: true,

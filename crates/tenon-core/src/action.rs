@@ -66,9 +66,25 @@ pub enum ActionKind {
     },
 }
 
-/// One of the 33 actions, by index.
+/// One of the 33 actions, by index. Serialised as its index; deserialising an index outside
+/// `0..33` is an error.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(try_from = "u8", into = "u8")]
 pub struct Action(u8);
+
+impl TryFrom<u8> for Action {
+    type Error = CoreError;
+
+    fn try_from(index: u8) -> Result<Self, CoreError> {
+        Action::new(usize::from(index))
+    }
+}
+
+impl From<Action> for u8 {
+    fn from(a: Action) -> u8 {
+        a.0
+    }
+}
 
 /// Direction table, in index order: (is_rotation, axis, sign).
 const DIRECTIONS: [(bool, Axis, f64); 11] = [

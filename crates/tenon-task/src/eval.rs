@@ -90,6 +90,9 @@ pub struct Hooks<'a> {
     pub stop: Option<&'a std::sync::atomic::AtomicBool>,
     /// Called with each finished episode (a progress display).
     pub on_episode: Option<&'a mut dyn FnMut(&EpisodeRecord)>,
+    /// An episode is cut after this many steps, as a truncation (a greedy policy can stall
+    /// far inside the environment's own limit); `None` leaves only the environment's.
+    pub max_steps: Option<u32>,
 }
 
 /// [`run_episodes`] with [`Hooks`], pushing each finished episode onto `out` as it
@@ -111,6 +114,7 @@ where
         mut traces,
         stop,
         mut on_episode,
+        max_steps,
     } = hooks;
     let stopped = || stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed));
     for episode in 0..episodes {
@@ -158,10 +162,11 @@ where
             rec.retreats += r.info.retreats;
             rec.final_offset_mm = r.info.offset_m * 1e3;
             obs = r.observation;
-            if r.terminated || r.truncated {
+            let cut = max_steps.is_some_and(|m| r.info.steps >= m);
+            if r.terminated || r.truncated || cut {
                 rec.success = r.info.success;
                 rec.aborted = r.info.aborted;
-                rec.truncated = r.truncated;
+                rec.truncated = r.truncated || (cut && !r.terminated);
                 break;
             }
         }
@@ -649,6 +654,7 @@ pub fn paper_protocol_with_progress(
             traces: with_traces.then_some(&mut traces),
             stop: None,
             on_episode: Some(&mut *on_episode),
+            max_steps: None,
         };
         let mut out = Vec::with_capacity(episodes.min(1 << 16) as usize);
         run_episodes_into(

@@ -3,7 +3,7 @@
 //!
 //! Both act through the same environment, action set and TCS as the agent.
 
-use tenon_core::{Action, Rng};
+use tenon_core::{Action, NUM_ACTIONS, Rng};
 
 use crate::env::Observation;
 
@@ -42,7 +42,7 @@ impl Policy for RandomPolicy {
     }
 
     fn act(&mut self, _: &Observation) -> Result<Action, crate::TaskError> {
-        Ok(Action::wrapping(self.rng.below(33) as usize))
+        Ok(Action::wrapping(self.rng.below(NUM_ACTIONS as u64) as usize))
     }
 
     fn name(&self) -> String {

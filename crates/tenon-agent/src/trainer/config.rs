@@ -1,0 +1,369 @@
+//! The training configuration: every setting of a run, the two presets, TOML overrides and
+//! validation. Why `fast` departs from `paper` where it does, and what each departure measured,
+//! is in the README ("Presets"); this module holds only the values.
+
+use serde::{Deserialize, Serialize};
+use tenon_core::check::{Limit, check_all};
+use tenon_core::geometry::ShapeKind;
+use tenon_task::SpiralPolicy;
+use tenon_task::env::{EnvConfig, StartMode};
+
+use crate::error::AgentError;
+use crate::learner::{LearnerConfig, Loss};
+use crate::nadam::NadamConfig;
+use crate::network::NetworkConfig;
+use crate::replay::ReplayConfig;
+
+/// Epsilon of eq. 11: `max(end, end + (start - end) (1 - steps / decay_steps))`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpsilonConfig {
+    /// At step 0. Paper 1.0.
+    pub start: f64,
+    /// The floor. Paper 0.1.
+    pub end: f64,
+    /// Steps of the linear decay. Paper 30 000.
+    pub decay_steps: u64,
+}
+
+impl EpsilonConfig {
+    /// Epsilon after `steps` environment steps.
+    pub fn at(&self, steps: u64) -> f64 {
+        #[allow(clippy::cast_precision_loss)]
+        let frac = steps as f64 / self.decay_steps.max(1) as f64;
+        (self.end + (self.start - self.end) * (1.0 - frac)).max(self.end)
+    }
+}
+
+/// The teacher of the demonstration episodes ([`TrainConfig::demo_policy`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DemoPolicy {
+    /// The blind spiral search, centred where it starts.
+    #[default]
+    Spiral,
+    /// The spiral search told where the hole is: over it first, then down.
+    Guided,
+}
+
+impl DemoPolicy {
+    /// The teacher, for a tool whose TCP is `plate_tcp_height_m` above the plate when the
+    /// peg touches it.
+    pub(crate) fn teacher(self, plate_tcp_height_m: f64) -> SpiralPolicy {
+        match self {
+            DemoPolicy::Spiral => SpiralPolicy::with_plate_height(plate_tcp_height_m),
+            DemoPolicy::Guided => SpiralPolicy::guided(plate_tcp_height_m),
+        }
+    }
+}
+
+/// Everything a training run is; written resolved into the run folder and the checkpoints.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// The preset this started from (`paper` or `fast`), for the record.
+    pub preset: String,
+    /// Seed of everything random: network init, exploration, sampling, episodes.
+    pub seed: u64,
+    /// Environment steps to train for.
+    pub total_steps: u64,
+    /// Steps of pure experience before the first update (the warm-up).
+    pub learning_starts: u64,
+    /// Batch size. Paper 32.
+    pub batch_size: usize,
+    /// Environment steps between gradient phases.
+    pub train_every: u64,
+    /// Gradient steps per phase; with `train_every` the update-to-data ratio.
+    pub gradient_steps: u32,
+    /// Environment steps between target-network copies. Paper 1000.
+    pub target_update_steps: u64,
+    /// Training episodes are cut after this many steps, as a time limit (truncated, so the
+    /// return bootstraps through it); 0 leaves only the environment's own limit (`Step_max`,
+    /// which also scales `r_suc`, stays as configured in `env`).
+    pub train_max_steps: u32,
+    /// Episodes of the spiral-search baseline run first, through the same environment and
+    /// TCS, their experience logged and replayed like the agent's own (a scripted search is
+    /// what a cell's integrator would run anyway). 0 in the paper.
+    pub demo_episodes: u32,
+    /// Who runs the demonstration episodes: `spiral`, the blind spiral search (the default),
+    /// or `guided`, the spiral search told where the taught hole centre is
+    /// ([`SpiralPolicy::guided`]: exact in the simulator; on a robot, the integrator's taught
+    /// hole pose). The agent sees neither; it learns from the moves they make.
+    #[serde(default)]
+    pub demo_policy: DemoPolicy,
+    /// In the agent's own episodes, the fraction of steps on which the teacher
+    /// (`demo_policy`) acts instead, its step marked as a demonstration for the large-margin
+    /// loss: demonstrations on the states the agent itself reaches (as DAgger labels them),
+    /// where the demonstration episodes alone show only the teacher's states. 0 (the default,
+    /// and the paper) never.
+    #[serde(default)]
+    pub teacher_step_fraction: f64,
+    /// Exploration.
+    pub epsilon: EpsilonConfig,
+    /// Temporally extended exploration (ez-greedy, Dabney et al. 2021): an exploring step
+    /// repeats its random action for a duration drawn from a zeta distribution with this
+    /// exponent (durations 1..=100), so random moves add up to millimetres instead of
+    /// jittering in place. `None` is plain epsilon-greedy (the paper).
+    pub explore_repeat_exponent: Option<f64>,
+    /// Longest ez-greedy repeat, steps (longer walks carry the peg out of the 10 mm zone).
+    pub explore_repeat_max: u32,
+    /// Replay buffer and return horizon.
+    pub replay: ReplayConfig,
+    /// Network, optimizer, loss.
+    pub learner: LearnerConfig,
+    /// The task (start mode, truncation, TCS, randomisation).
+    pub env: EnvConfig,
+    /// The peg and hole of the simulated cell: `round` (the default; the paper's main task)
+    /// or `rectangular` (table 4's second row).
+    #[serde(default)]
+    pub peg_shape: ShapeKind,
+    /// Environment steps between checkpoints (and log syncs).
+    pub checkpoint_every_steps: u64,
+    /// Environment steps between greedy evaluations; 0 for none.
+    pub eval_every_steps: u64,
+    /// Episodes per greedy evaluation (random starts, as RT).
+    pub eval_episodes: u32,
+    /// Step limit of an evaluation episode (a greedy policy can stall).
+    pub eval_max_steps: u32,
+}
+
+impl TrainConfig {
+    /// Table 1 of the paper, exactly; never changes meaning. Random starts within 4 mm.
+    pub fn paper() -> Self {
+        Self {
+            preset: "paper".into(),
+            seed: 0,
+            total_steps: 60_000,
+            learning_starts: 1_000,
+            batch_size: 32,
+            train_every: 1,
+            gradient_steps: 1,
+            target_update_steps: 1_000,
+            train_max_steps: 0,
+            explore_repeat_exponent: None,
+            explore_repeat_max: 10,
+            demo_episodes: 0,
+            demo_policy: DemoPolicy::Spiral,
+            teacher_step_fraction: 0.0,
+            epsilon: EpsilonConfig {
+                start: 1.0,
+                end: 0.1,
+                decay_steps: 30_000,
+            },
+            replay: ReplayConfig::default(),
+            learner: LearnerConfig {
+                network: NetworkConfig::paper(),
+                nadam: NadamConfig::default(),
+                double_dqn: false,
+                loss: Loss::HalfSquared,
+                demo_loss_weight: 0.0,
+                demo_margin: 0.8,
+            },
+            env: EnvConfig {
+                start_mode: StartMode::Random,
+                ..EnvConfig::default()
+            },
+            peg_shape: ShapeKind::Round,
+            checkpoint_every_steps: 5_000,
+            eval_every_steps: 5_000,
+            eval_episodes: 20,
+            eval_max_steps: 300,
+        }
+    }
+
+    /// What reaches the goal quickest on a 2-core CPU: `paper` with the departures of the
+    /// README's "Presets" table, where each is measured or reasoned (a smaller network with
+    /// inputs of order one, Double DQN and Huber, 100 demonstration episodes of the guided
+    /// teacher with the large-margin loss, and the teacher on a quarter of the agent's steps).
+    pub fn fast() -> Self {
+        let mut c = Self::paper();
+        c.preset = "fast".into();
+        c.total_steps = 40_000;
+        c.learning_starts = 1_000;
+        c.train_every = 2;
+        c.target_update_steps = 500;
+        c.train_max_steps = 300;
+        c.demo_episodes = 100;
+        c.demo_policy = DemoPolicy::Guided;
+        c.teacher_step_fraction = 0.25;
+        c.epsilon.decay_steps = 10_000;
+        c.epsilon.end = 0.05;
+        c.learner = LearnerConfig {
+            network: NetworkConfig::fast(),
+            nadam: NadamConfig {
+                learning_rate: 2.5e-4,
+                ..NadamConfig::default()
+            },
+            double_dqn: true,
+            loss: Loss::Huber,
+            demo_loss_weight: 1.0,
+            demo_margin: 0.8,
+        };
+        c.replay.capacity = 50_000;
+        c.checkpoint_every_steps = 2_000;
+        c.eval_every_steps = 2_500;
+        c
+    }
+
+    /// The named preset.
+    pub fn preset(name: &str) -> Result<Self, AgentError> {
+        match name {
+            "paper" => Ok(Self::paper()),
+            "fast" => Ok(Self::fast()),
+            other => Err(AgentError::Config(format!(
+                "unknown preset {other:?}; the presets are paper and fast"
+            ))),
+        }
+    }
+
+    /// This configuration with the fields of the TOML text `overrides` replaced (tables merge
+    /// key by key, so a file names only what it changes). Unknown keys are errors.
+    pub fn with_overrides(&self, overrides: &str) -> Result<Self, AgentError> {
+        fn merge(base: &mut toml::Table, over: toml::Table) {
+            for (k, v) in over {
+                match (base.get_mut(&k), v) {
+                    (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+                    (_, v) => {
+                        base.insert(k, v);
+                    }
+                }
+            }
+        }
+        let over: toml::Table = toml::from_str(overrides)
+            .map_err(|e| AgentError::Config(format!("reading the configuration: {e}")))?;
+        let mut base = toml::Table::try_from(self)
+            .map_err(|e| AgentError::Config(format!("encoding the preset: {e}")))?;
+        merge(&mut base, over);
+        let cfg: Self = base
+            .try_into()
+            .map_err(|e| AgentError::Config(format!("in the configuration: {e}")))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks every part.
+    pub fn validate(&self) -> Result<(), AgentError> {
+        self.replay.validate()?;
+        self.learner.network.validate()?;
+        self.learner.nadam.validate()?;
+        self.env.validate()?;
+        let (e, l) = (&self.epsilon, &self.learner);
+        let count = |max: f64, why: &'static str| Limit::closed(1.0, max, "", why);
+        let mut rows = vec![
+            (
+                "total_steps",
+                self.total_steps as f64,
+                count(1e9, "a run of at least one step"),
+            ),
+            (
+                "learning_starts",
+                self.learning_starts as f64,
+                Limit::closed(0.0, 1e9, "steps", "a warm-up"),
+            ),
+            (
+                "batch_size",
+                self.batch_size as f64,
+                count(4096.0, "a minibatch that fits in memory"),
+            ),
+            (
+                "train_every",
+                self.train_every as f64,
+                count(1e6, "steps between gradient phases"),
+            ),
+            (
+                "gradient_steps",
+                f64::from(self.gradient_steps),
+                count(1000.0, "updates per phase; 0 would never learn"),
+            ),
+            (
+                "target_update_steps",
+                self.target_update_steps as f64,
+                count(1e7, "steps between target copies"),
+            ),
+            (
+                "train_max_steps",
+                f64::from(self.train_max_steps),
+                Limit::closed(0.0, 1e6, "steps", "0 = the environment's own limit"),
+            ),
+            (
+                "demo_episodes",
+                f64::from(self.demo_episodes),
+                Limit::closed(0.0, 1e6, "", "teacher episodes first"),
+            ),
+            (
+                "teacher_step_fraction",
+                self.teacher_step_fraction,
+                Limit::closed(0.0, 1.0, "", "a fraction of the agent's steps"),
+            ),
+            (
+                "epsilon.start",
+                e.start,
+                Limit::closed(0.0, 1.0, "", "a probability"),
+            ),
+            (
+                "epsilon.end",
+                e.end,
+                Limit::closed(
+                    0.0,
+                    e.start.clamp(0.0, 1.0),
+                    "",
+                    "a probability no larger than epsilon.start",
+                ),
+            ),
+            (
+                "epsilon.decay_steps",
+                e.decay_steps as f64,
+                Limit::closed(0.0, 1e9, "steps", "the decay's length"),
+            ),
+            (
+                "explore_repeat_max",
+                f64::from(self.explore_repeat_max),
+                count(1000.0, "steps one random action repeats"),
+            ),
+            (
+                "checkpoint_every_steps",
+                self.checkpoint_every_steps as f64,
+                count(1e7, "steps between checkpoints"),
+            ),
+            (
+                "eval_every_steps",
+                self.eval_every_steps as f64,
+                Limit::closed(0.0, 1e9, "steps", "0 = no evaluation"),
+            ),
+            (
+                "eval_max_steps",
+                f64::from(self.eval_max_steps),
+                count(1e6, "an evaluation episode's limit"),
+            ),
+            (
+                "learner.demo_loss_weight",
+                l.demo_loss_weight,
+                Limit::closed(0.0, 100.0, "", "the large-margin loss's weight"),
+            ),
+            (
+                "learner.demo_margin",
+                l.demo_margin,
+                Limit::closed(0.0, 100.0, "", "the large-margin loss's margin"),
+            ),
+        ];
+        if self.eval_every_steps > 0 {
+            rows.push((
+                "eval_episodes",
+                f64::from(self.eval_episodes),
+                count(
+                    10_000.0,
+                    "episodes per greedy evaluation (0 scores nothing)",
+                ),
+            ));
+        }
+        if let Some(mu) = self.explore_repeat_exponent {
+            rows.push((
+                "explore_repeat_exponent",
+                mu,
+                Limit::above(1.0, 100.0, "", "a zeta distribution's exponent"),
+            ));
+        }
+        check_all(&rows).map_err(|e| AgentError::Config(e.to_string()))?;
+        Ok(())
+    }
+}

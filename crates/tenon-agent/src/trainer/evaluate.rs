@@ -1,0 +1,94 @@
+//! The periodic greedy evaluation during training: the online network acting greedily from
+//! random starts on the evaluation environment, run by [`tenon_task::eval`] exactly as
+//! `tenon eval` runs a checkpoint, and the best of these kept as `best.ckpt`.
+
+use tenon_task::TaskError;
+use tenon_task::cell::Cell;
+use tenon_task::eval::{EpisodeRecord, Hooks, run_episodes_into};
+
+use super::{BEST, EvalSummary, Trainer};
+use crate::checkpoint;
+use crate::error::AgentError;
+use crate::learner::QLearner;
+use crate::policy::Greedy;
+
+/// Seed of the first evaluation episode; episode `k` uses this plus `k`, at every evaluation,
+/// so that evaluations compare like with like.
+pub(crate) const EVAL_SEED: u64 = 0xe7a1_0000;
+
+impl<C: Cell, L: QLearner> Trainer<C, L>
+where
+    TaskError: From<C::Error>,
+{
+    /// Greedy episodes on the evaluation environment (random starts); keeps `best.ckpt`.
+    /// An error without an evaluation environment.
+    pub fn evaluate_and_keep_best(&mut self) -> Result<EvalSummary, AgentError> {
+        self.evaluate(false)?
+            .ok_or_else(|| AgentError::Config("the evaluation was interrupted".into()))
+    }
+
+    /// [`Trainer::evaluate_and_keep_best`]; with `interruptible`, `None` when the stop flag
+    /// was raised (checked before every episode step; nothing is recorded then).
+    pub(crate) fn evaluate(
+        &mut self,
+        interruptible: bool,
+    ) -> Result<Option<EvalSummary>, AgentError> {
+        let steps = self.counters.env_steps;
+        let stop = self.stop.clone().filter(|_| interruptible);
+        let Some(eval_env) = self.eval_env.as_mut() else {
+            return Err(AgentError::Config(
+                "this run has no evaluation environment; evaluate its checkpoint instead".into(),
+            ));
+        };
+        let mut records = Vec::with_capacity(self.cfg.eval_episodes as usize);
+        let hooks = Hooks {
+            stop: stop.as_deref(),
+            max_steps: Some(self.cfg.eval_max_steps),
+            ..Hooks::default()
+        };
+        let mut policy = Greedy::new(&self.learner, "training evaluation");
+        match run_episodes_into(
+            eval_env,
+            &mut policy,
+            "eval",
+            self.cfg.eval_episodes,
+            EVAL_SEED,
+            hooks,
+            &mut records,
+        ) {
+            Ok(()) => {}
+            Err(TaskError::Interrupted) => return Ok(None),
+            Err(e) => return Err(e.into()),
+        }
+        let summary = summarize(steps, &records);
+        self.metrics
+            .scalar(steps, "eval/success_rate", summary.success_rate)?;
+        self.metrics
+            .scalar(steps, "eval/episode_reward", summary.mean_reward)?;
+        if let Some(n) = summary.mean_success_steps {
+            self.metrics.scalar(steps, "eval/success_steps", n)?;
+        }
+        let improved = self.best.is_none_or(|b| summary.better_than(&b));
+        if improved {
+            self.best = Some(summary);
+            let state = self.learner.export()?;
+            checkpoint::save(&self.dir.join(BEST), &self.meta(), &state)?;
+        }
+        self.metrics.flush()?;
+        Ok(Some(summary))
+    }
+}
+
+/// The summary of an evaluation's episodes, at `at_step`.
+fn summarize(at_step: u64, records: &[EpisodeRecord]) -> EvalSummary {
+    let n = records.len().max(1) as f64;
+    let wins: Vec<&EpisodeRecord> = records.iter().filter(|r| r.success).collect();
+    let success_steps: u64 = wins.iter().map(|r| u64::from(r.steps)).sum();
+    #[allow(clippy::cast_precision_loss)]
+    EvalSummary {
+        at_step,
+        success_rate: wins.len() as f64 / n,
+        mean_reward: records.iter().map(|r| r.reward).sum::<f64>() / n,
+        mean_success_steps: (!wins.is_empty()).then(|| success_steps as f64 / wins.len() as f64),
+    }
+}

@@ -1,0 +1,615 @@
+//! The training loop, read top to bottom as cleanrl's `dqn.py`: act epsilon-greedily (eq. 11),
+//! log the experience, store it, learn from n-step batches after the warm-up, copy the target
+//! network every 1000 steps, evaluate greedily now and then and keep the best checkpoint.
+//!
+//! Robot time is precious, so nothing is ever lost:
+//! - every reset and step goes to the append-only experience log before anything uses it;
+//! - the step counter behind epsilon lives in the checkpoint, with the RNG states, the optimizer
+//!   and the episode in progress;
+//! - a stop (SIGINT, or the step budget) saves a checkpoint; [`Trainer::resume`] then goes on
+//!   bit for bit as if never stopped. On the simulator an episode depends on its seed alone, so
+//!   an episode interrupted mid-way is rebuilt by resetting with its seed and replaying its
+//!   logged actions, each observation checked against the log;
+//! - after a crash, the experience logged since the last checkpoint is added to the replay
+//!   buffer and counted (only the gradient steps since that checkpoint are redone).
+//!
+//! Run folder: `config.toml` (the resolved configuration, written before step 0),
+//! `experience.log`, `checkpoint.ckpt`, `best.ckpt`, `metrics.csv`, `events.out.tfevents.*`.
+//!
+//! The loop's parts, one module each:
+//! - `config`: [`TrainConfig`], its presets and validation;
+//! - `state`: what a checkpoint holds ([`CheckpointMeta`], [`Counters`]) and the run's id;
+//! - `step`: one environment step in named phases (begin the episode, choose the action, act
+//!   and log, close the episode; then learn, copy the target, evaluate, checkpoint);
+//! - `evaluate`: the periodic greedy evaluation, through [`tenon_task::eval`] like
+//!   `tenon eval`;
+//! - `resume`: [`SavedRun`] and the checks and repairs of a resume.
+//!
+//! The trainer is generic over the cell (the simulator by default, or a robot) and over the
+//! learner ([`QLearner`]; burn's by default).
+
+mod config;
+mod evaluate;
+mod resume;
+mod state;
+mod step;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use burn::tensor::Device;
+use tenon_core::Rng;
+use tenon_task::cell::{Cell, SimCellConfig};
+use tenon_task::env::{EnvConfig, StartMode};
+use tenon_task::{Observation, PegInHoleEnv, SimCell, SpiralPolicy, TaskError};
+
+use crate::checkpoint;
+use crate::error::AgentError;
+use crate::explog::ExperienceLog;
+use crate::learner::{BurnLearner, QLearner};
+use crate::metrics::MetricsSink;
+use crate::replay::{Experience, ReplayBuffer};
+
+pub use config::{DemoPolicy, EpsilonConfig, TrainConfig};
+pub use resume::SavedRun;
+pub use state::{CheckpointMeta, Counters, EpisodeProgress, EvalSummary, run_id};
+pub use step::greedy;
+
+/// Why [`Trainer::run`] returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stop {
+    /// The step budget is spent.
+    Finished,
+    /// The stop flag was raised (SIGINT); a checkpoint was saved.
+    Interrupted,
+}
+
+/// What the progress display shows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    /// Environment steps.
+    pub env_steps: u64,
+    /// Of the budget.
+    pub total_steps: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Success rate over the last 20 episodes.
+    pub success_rate: f64,
+    /// Epsilon now.
+    pub epsilon: f64,
+    /// Latest loss.
+    pub loss: f64,
+    /// Environment steps per second in this process.
+    pub steps_per_s: f64,
+}
+
+/// The trainer, on the simulator (the default) or on any other cell (a UR robot).
+///
+/// On a cell whose episodes cannot be replayed ([`Cell::replays_episodes`] false, a robot), a
+/// resume cuts the episode that was in progress, as after a crash, instead of rebuilding it;
+/// and without an evaluation environment the periodic greedy evaluation is skipped (robot time
+/// is better spent training; evaluate the checkpoint afterwards).
+pub struct Trainer<C: Cell = SimCell, L: QLearner = BurnLearner> {
+    cfg: TrainConfig,
+    dir: PathBuf,
+    env: PegInHoleEnv<C>,
+    eval_env: Option<PegInHoleEnv<C>>,
+    learner: L,
+    replay: ReplayBuffer,
+    log: ExperienceLog,
+    metrics: MetricsSink,
+    counters: Counters,
+    explore_rng: Rng,
+    sample_rng: Rng,
+    episode_rng: Rng,
+    episode: Option<EpisodeProgress>,
+    /// The open episode's latest observation as the task gives it (for the demo policy).
+    task_obs: Option<Observation>,
+    demo_policy: SpiralPolicy,
+    best: Option<EvalSummary>,
+    last_loss: f64,
+    started: Instant,
+    steps_at_start: u64,
+    run_id: u64,
+    /// The stop flag of [`Trainer::run`], polled between gradient updates and evaluation
+    /// steps so Ctrl-C is seen within one update.
+    stop: Option<Arc<AtomicBool>>,
+    /// When the last checkpoint was written (for the cell's time-based cadence).
+    last_save: Instant,
+}
+
+/// The parts of a trainer that a new run and a resumed one build differently.
+struct Parts<C: Cell, L> {
+    env: PegInHoleEnv<C>,
+    eval_env: Option<PegInHoleEnv<C>>,
+    learner: L,
+    replay: ReplayBuffer,
+    log: ExperienceLog,
+    task_obs: Option<Observation>,
+    demo_policy: SpiralPolicy,
+}
+
+impl<C: Cell, L: QLearner> std::fmt::Debug for Trainer<C, L> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer")
+            .field("dir", &self.dir)
+            .field("counters", &self.counters)
+            .finish_non_exhaustive()
+    }
+}
+
+/// On a robot, a checkpoint at least this often, environment steps.
+pub const CELL_CHECKPOINT_STEPS: u64 = 200;
+/// On a robot, a checkpoint at least this often, seconds.
+pub const CELL_CHECKPOINT_S: f64 = 60.0;
+
+pub(crate) const CHECKPOINT: &str = "checkpoint.ckpt";
+pub(crate) const BEST: &str = "best.ckpt";
+pub(crate) const LOG: &str = "experience.log";
+pub(crate) const CONFIG: &str = "config.toml";
+
+pub(crate) fn make_envs(
+    cfg: &TrainConfig,
+) -> Result<(PegInHoleEnv<SimCell>, PegInHoleEnv<SimCell>), AgentError> {
+    let mut cell = SimCellConfig::default();
+    cell.sim.geometry.shape = cfg.peg_shape;
+    let env = PegInHoleEnv::simulated(cfg.env.clone(), &cell, cfg.seed)?;
+    let eval_cfg = EnvConfig {
+        start_mode: StartMode::Random,
+        ..cfg.env.clone()
+    };
+    let eval_env = PegInHoleEnv::simulated(eval_cfg, &cell, cfg.seed ^ 0x5eed)?;
+    Ok((env, eval_env))
+}
+
+impl Trainer<SimCell> {
+    /// Starts a new run in `dir` (created; an error if it already holds a run), on burn-flex.
+    pub fn create(dir: &Path, cfg: TrainConfig) -> Result<Self, AgentError> {
+        Self::create_on(dir, cfg, Device::flex())
+    }
+
+    /// [`Trainer::create`] with the networks on `device` (see [`crate::learner::device_by_name`]). Results
+    /// are bit-exact per device, not across devices.
+    pub fn create_on(dir: &Path, cfg: TrainConfig, device: Device) -> Result<Self, AgentError> {
+        cfg.validate()?;
+        let (env, eval_env) = make_envs(&cfg)?;
+        Self::create_with(dir, cfg, device, env, Some(eval_env))
+    }
+
+    /// Resumes the run in `dir` from its checkpoint and experience log. `total_steps`, when
+    /// given, replaces the budget (to train on).
+    pub fn resume(dir: &Path, total_steps: Option<u64>) -> Result<Self, AgentError> {
+        Self::resume_on(dir, total_steps, Device::flex())
+    }
+
+    /// [`Trainer::resume`] with the networks on `device`.
+    pub fn resume_on(
+        dir: &Path,
+        total_steps: Option<u64>,
+        device: Device,
+    ) -> Result<Self, AgentError> {
+        let saved = SavedRun::open(dir, total_steps)?;
+        let (env, eval_env) = make_envs(saved.config())?;
+        Self::resume_with(saved, device, env, Some(eval_env))
+    }
+}
+
+impl<C: Cell> Trainer<C, BurnLearner>
+where
+    TaskError: From<C::Error>,
+{
+    /// Starts a new run in `dir` on the given environments (`eval_env`: where the periodic
+    /// greedy evaluation runs; `None` skips it), with burn's learner on `device`.
+    pub fn create_with(
+        dir: &Path,
+        cfg: TrainConfig,
+        device: Device,
+        env: PegInHoleEnv<C>,
+        eval_env: Option<PegInHoleEnv<C>>,
+    ) -> Result<Self, AgentError> {
+        cfg.validate()?;
+        let learner = BurnLearner::on_device(cfg.learner.clone(), cfg.seed, device)?;
+        Self::create_with_learner(dir, cfg, learner, env, eval_env)
+    }
+
+    /// Resumes a run opened with [`SavedRun::open`] on the given environments (built from
+    /// [`SavedRun::config`], as the run's were), with burn's learner on `device`.
+    pub fn resume_with(
+        saved: SavedRun,
+        device: Device,
+        env: PegInHoleEnv<C>,
+        eval_env: Option<PegInHoleEnv<C>>,
+    ) -> Result<Self, AgentError> {
+        let cfg = saved.config();
+        let learner = BurnLearner::on_device(cfg.learner.clone(), cfg.seed, device)?;
+        Self::resume_with_learner(saved, learner, env, eval_env)
+    }
+}
+
+impl<C: Cell, L: QLearner> Trainer<C, L>
+where
+    TaskError: From<C::Error>,
+{
+    /// Starts a new run in `dir` with `learner` (freshly built from `cfg.learner` and
+    /// `cfg.seed`) on the given environments (`eval_env`: where the periodic greedy evaluation
+    /// runs; `None` skips it).
+    pub fn create_with_learner(
+        dir: &Path,
+        cfg: TrainConfig,
+        learner: L,
+        env: PegInHoleEnv<C>,
+        eval_env: Option<PegInHoleEnv<C>>,
+    ) -> Result<Self, AgentError> {
+        cfg.validate()?;
+        std::fs::create_dir_all(dir)
+            .map_err(|e| AgentError::io(format!("creating {}", dir.display()), e))?;
+        if let Some(f) = [LOG, CHECKPOINT, CONFIG, BEST]
+            .iter()
+            .find(|f| std::fs::symlink_metadata(dir.join(f)).is_ok())
+        {
+            return Err(AgentError::Config(format!(
+                "{} already holds a run's {f}; resume it with --resume, or pick another folder",
+                dir.display()
+            )));
+        }
+        let id = run_id(&cfg)?;
+        let toml = toml::to_string_pretty(&cfg)
+            .map_err(|e| AgentError::Config(format!("writing the configuration: {e}")))?;
+        let replay = ReplayBuffer::new(cfg.replay)?;
+        let log = ExperienceLog::create(&dir.join(LOG), id)?;
+        checkpoint::write_atomic(&dir.join(CONFIG), toml.as_bytes())?;
+        let demo_policy = cfg.demo_policy.teacher(env.geometry().action.z_peg_m);
+        let meta = CheckpointMeta {
+            explore_rng: Rng::derive(cfg.seed, "explore"),
+            sample_rng: Rng::derive(cfg.seed, "replay-sample"),
+            episode_rng: Rng::derive(cfg.seed, "episode-seeds"),
+            config: cfg,
+            counters: Counters::default(),
+            log_records: 0,
+            episode: None,
+            best: None,
+            run_id: id,
+            log_digest: None,
+        };
+        let parts = Parts {
+            env,
+            eval_env,
+            learner,
+            replay,
+            log,
+            task_obs: None,
+            demo_policy,
+        };
+        let mut t = Self::assemble(dir, meta, parts)?;
+        // A checkpoint at step 0: a run killed before its first periodic checkpoint resumes
+        // from here, keeping every step it logged.
+        t.save()?;
+        Ok(t)
+    }
+
+    /// The trainer of the run in `dir` at the state `meta` (a fresh run's, or a checkpoint's
+    /// with the counters and open episode as the log left them).
+    fn assemble(dir: &Path, meta: CheckpointMeta, parts: Parts<C, L>) -> Result<Self, AgentError> {
+        let metrics = MetricsSink::open(dir)?;
+        let Parts {
+            env,
+            eval_env,
+            learner,
+            replay,
+            log,
+            task_obs,
+            demo_policy,
+        } = parts;
+        Ok(Self {
+            cfg: meta.config,
+            dir: dir.to_owned(),
+            env,
+            eval_env,
+            learner,
+            replay,
+            log,
+            metrics,
+            steps_at_start: meta.counters.env_steps,
+            counters: meta.counters,
+            explore_rng: meta.explore_rng,
+            task_obs,
+            demo_policy,
+            sample_rng: meta.sample_rng,
+            episode_rng: meta.episode_rng,
+            episode: meta.episode,
+            best: meta.best,
+            last_loss: f64::NAN,
+            started: Instant::now(),
+            run_id: meta.run_id,
+            stop: None,
+            last_save: Instant::now(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+
+    /// The counters.
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// The learner.
+    pub fn learner(&self) -> &L {
+        &self.learner
+    }
+
+    /// The best evaluation so far.
+    pub fn best(&self) -> Option<EvalSummary> {
+        self.best
+    }
+
+    fn meta(&self) -> CheckpointMeta {
+        CheckpointMeta {
+            config: self.cfg.clone(),
+            counters: self.counters.clone(),
+            explore_rng: self.explore_rng.clone(),
+            sample_rng: self.sample_rng.clone(),
+            episode_rng: self.episode_rng.clone(),
+            log_records: self.log.records(),
+            episode: self.episode.clone(),
+            best: self.best,
+            run_id: self.run_id,
+            log_digest: Some(self.log.digest()),
+        }
+    }
+
+    /// Syncs the log and writes the checkpoint (atomically).
+    pub fn save(&mut self) -> Result<(), AgentError> {
+        self.log.sync()?;
+        let state = self.learner.export()?;
+        checkpoint::save(&self.dir.join(CHECKPOINT), &self.meta(), &state)?;
+        self.last_save = Instant::now();
+        self.metrics.flush()
+    }
+
+    fn record(&mut self, r: &Experience) -> Result<(), AgentError> {
+        // The log first: experience is never lost, even if what follows fails.
+        self.log.append(r)?;
+        self.replay.push(r)
+    }
+
+    /// What the progress display shows now.
+    pub fn progress(&self) -> Progress {
+        let recent = &self.counters.recent;
+        #[allow(clippy::cast_precision_loss)]
+        let success_rate = if recent.is_empty() {
+            0.0
+        } else {
+            recent.iter().filter(|s| **s).count() as f64 / recent.len() as f64
+        };
+        let secs = self.started.elapsed().as_secs_f64().max(1e-9);
+        #[allow(clippy::cast_precision_loss)]
+        let steps_per_s = (self.counters.env_steps - self.steps_at_start) as f64 / secs;
+        Progress {
+            env_steps: self.counters.env_steps,
+            total_steps: self.cfg.total_steps,
+            episodes: self.counters.episodes,
+            success_rate,
+            epsilon: self.cfg.epsilon.at(self.counters.env_steps),
+            loss: self.last_loss,
+            steps_per_s,
+        }
+    }
+
+    /// Trains until the budget is spent or `stop` is raised; either way a checkpoint is saved.
+    /// `on_progress` is called about every 200 steps.
+    pub fn run(
+        &mut self,
+        stop: &Arc<AtomicBool>,
+        mut on_progress: impl FnMut(&Progress),
+    ) -> Result<Stop, AgentError> {
+        self.stop = Some(stop.clone());
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                self.save()?;
+                return Ok(Stop::Interrupted);
+            }
+            if self.counters.unfinished.is_some() {
+                // A phase that a stop cut short (in this process or before a resume).
+                self.finish_step()?;
+                continue;
+            }
+            if self.counters.env_steps >= self.cfg.total_steps {
+                break;
+            }
+            match self.step() {
+                Ok(()) => {}
+                // A robot cell stops its move on the same flag (stopL) and fails the step;
+                // nothing of it was logged, and a resume on a robot cuts that episode.
+                Err(e) if stop.load(Ordering::Relaxed) => {
+                    tracing::warn!("the step in progress was stopped: {e}");
+                    self.save()?;
+                    return Ok(Stop::Interrupted);
+                }
+                Err(e) => return Err(e),
+            }
+            if self.counters.env_steps.is_multiple_of(200) {
+                on_progress(&self.progress());
+            }
+        }
+        self.save()?;
+        on_progress(&self.progress());
+        Ok(Stop::Finished)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learner::Loss;
+    use step::zeta_duration;
+    use tenon_core::Rng;
+
+    #[test]
+    fn epsilon_follows_eq_11() {
+        let e = TrainConfig::paper().epsilon;
+        assert!((e.at(0) - 1.0).abs() < 1e-12);
+        assert!((e.at(15_000) - 0.55).abs() < 1e-12);
+        assert!((e.at(30_000) - 0.1).abs() < 1e-12);
+        assert!((e.at(90_000) - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_paper_preset_is_table_1() {
+        let c = TrainConfig::paper();
+        assert_eq!(c.replay.n_step, 4);
+        assert!((c.replay.gamma - 0.95).abs() < 1e-12);
+        assert!((c.learner.nadam.learning_rate - 1e-4).abs() < 1e-18);
+        assert_eq!(c.batch_size, 32);
+        assert_eq!(c.replay.capacity, 100_000);
+        assert_eq!(c.target_update_steps, 1000);
+        assert_eq!(c.learner.loss, Loss::HalfSquared);
+        assert!(!c.learner.double_dqn);
+        c.validate().unwrap_or_else(|e| panic!("{e}"));
+        TrainConfig::fast()
+            .validate()
+            .unwrap_or_else(|e| panic!("{e}"));
+    }
+
+    #[test]
+    fn a_config_file_overrides_only_what_it_names() {
+        let c = TrainConfig::paper()
+            .with_overrides("total_steps = 123\n[replay]\ncapacity = 500\n")
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(c.total_steps, 123);
+        assert_eq!(c.replay.capacity, 500);
+        assert_eq!(c.replay.n_step, 4);
+        assert_eq!(c.learner, TrainConfig::paper().learner);
+        let err = TrainConfig::paper()
+            .with_overrides("[replay]\ncapacty = 5\n")
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("capacty"), "{err}");
+        assert!(
+            TrainConfig::paper()
+                .with_overrides("batch_size = 0")
+                .is_err()
+        );
+        assert!(TrainConfig::paper().with_overrides("not toml [").is_err());
+    }
+
+    #[test]
+    fn ez_greedy_durations_follow_the_zeta_law() {
+        let mut rng = Rng::seed_from_u64(1);
+        let draws: Vec<u32> = (0..20_000)
+            .map(|_| zeta_duration(2.0, 100, &mut rng))
+            .collect();
+        assert!(draws.iter().all(|n| (1..=100).contains(n)));
+        let frac = |k: u32| draws.iter().filter(|n| **n == k).count() as f64 / 20_000.0;
+        // P(1) = 1 / H(100, 2) = 1 / 1.6350 = 0.6116, P(2) = P(1) / 4.
+        assert!((frac(1) - 0.6116).abs() < 0.015, "{}", frac(1));
+        assert!((frac(2) - 0.1529).abs() < 0.01, "{}", frac(2));
+    }
+
+    #[test]
+    fn training_can_run_on_the_rectangular_peg() {
+        let c = TrainConfig::fast()
+            .with_overrides("peg_shape = \"rectangular\"")
+            .unwrap_or_else(|e| panic!("{e}"));
+        let (env, eval_env) = make_envs(&c).unwrap_or_else(|e| panic!("{e}"));
+        assert!(!env.geometry().round_peg && !eval_env.geometry().round_peg);
+        let (env, _) = make_envs(&TrainConfig::fast()).unwrap_or_else(|e| panic!("{e}"));
+        assert!(env.geometry().round_peg);
+        assert!(
+            TrainConfig::fast()
+                .with_overrides("peg_shape = \"oval\"")
+                .is_err()
+        );
+    }
+
+    #[test]
+    fn greedy_takes_the_first_maximum() {
+        let mut q = vec![0.0_f32; 33];
+        q[5] = 2.0;
+        q[9] = 2.0;
+        assert_eq!(greedy(&q).index(), 5);
+    }
+
+    #[test]
+    fn bad_configurations_are_refused() {
+        let mut c = TrainConfig::fast();
+        c.epsilon.end = 0.5;
+        c.epsilon.start = 0.2;
+        assert!(c.validate().is_err());
+        let mut c = TrainConfig::fast();
+        c.batch_size = 0;
+        assert!(c.validate().is_err());
+        assert!(TrainConfig::preset("nope").is_err());
+        for bad in [
+            "teacher_step_fraction = 1.5",
+            "teacher_step_fraction = -0.1",
+        ] {
+            let err = TrainConfig::fast()
+                .with_overrides(bad)
+                .map(|_| ())
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("teacher_step_fraction"), "{err}");
+        }
+        let err = TrainConfig::fast()
+            .with_overrides("demo_policy = \"oracle\"")
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("oracle"), "{err}");
+    }
+
+    #[test]
+    fn nonsense_in_a_config_file_is_refused_before_the_run_starts() {
+        // Issue 17 item 11: each of these was accepted, or failed only after the run began.
+        for (bad, field) in [
+            ("[learner]\ndemo_loss_weight = nan", "demo_loss_weight"),
+            ("gradient_steps = 0", "gradient_steps"),
+            ("eval_episodes = 0", "eval_episodes"),
+            ("[replay]\ncapacity = 100000000000", "replay.capacity"),
+            ("[replay]\nn_step = 1000000", "replay.n_step"),
+            ("[env]\naasm_angles_deg = []", "aasm_angles_deg"),
+            ("total_steps = 0", "total_steps"),
+            ("[env]\nstep_reward = nan", "step_reward"),
+            ("[learner.nadam]\nlearning_rate = 1e30", "learning_rate"),
+            ("batch_size = 100000", "batch_size"),
+            (
+                "[learner.network]\nimage_features = 100000000",
+                "image_features",
+            ),
+            ("[env]\nstart_height_mm = 30.0", "success_depth_mm"),
+        ] {
+            let err = TrainConfig::fast()
+                .with_overrides(bad)
+                .map(|_| ())
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains(field), "{bad}: {err}");
+        }
+        // No evaluation: eval_episodes is not used and not checked.
+        TrainConfig::fast()
+            .with_overrides("eval_every_steps = 0\neval_episodes = 0")
+            .unwrap_or_else(|e| panic!("{e}"));
+    }
+
+    /// A configuration written before the teacher settings existed still reads, with the
+    /// blind spiral and no teacher steps: old runs resume as they were.
+    #[test]
+    fn configurations_without_the_teacher_settings_keep_their_meaning() {
+        let mut table =
+            toml::Table::try_from(TrainConfig::paper()).unwrap_or_else(|e| panic!("{e}"));
+        table.remove("demo_policy");
+        table.remove("teacher_step_fraction");
+        let c: TrainConfig = table.try_into().unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(c, TrainConfig::paper());
+        let fast = TrainConfig::fast();
+        assert_eq!(fast.demo_policy, DemoPolicy::Guided);
+        assert!((fast.teacher_step_fraction - 0.25).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,281 @@
+//! Resuming a run: [`SavedRun`] reads the checkpoint and checks it against the run folder's
+//! configuration; [`Trainer::resume_with_learner`] checks the experience log against the
+//! checkpoint (its run id, its length, the digest of the records the checkpoint covers) before
+//! it changes anything, then refills the replay from the log and rebuilds or cuts the episode
+//! in progress.
+
+use std::path::{Path, PathBuf};
+
+use tenon_task::cell::Cell;
+use tenon_task::{Observation, PegInHoleEnv, Policy, SpiralPolicy, TaskError};
+
+use super::{
+    CHECKPOINT, CONFIG, CheckpointMeta, EpisodeProgress, LOG, Parts, TrainConfig, Trainer, run_id,
+};
+use crate::checkpoint;
+use crate::error::AgentError;
+use crate::explog::ExperienceLog;
+use crate::learner::QLearner;
+use crate::replay::{Experience, ReplayBuffer, StoredObs};
+
+/// A run's checkpoint, read once: its configuration tells how to build the environments to
+/// resume it on ([`Trainer::resume_with`]).
+#[derive(Debug)]
+pub struct SavedRun {
+    dir: PathBuf,
+    meta: CheckpointMeta,
+    pub(super) state: crate::learner::LearnerState,
+    config: TrainConfig,
+}
+
+impl SavedRun {
+    /// Reads the checkpoint of the run in `dir`; `total_steps`, when given, replaces the
+    /// budget (to train on).
+    pub fn open(dir: &Path, total_steps: Option<u64>) -> Result<Self, AgentError> {
+        let path = dir.join(CHECKPOINT);
+        if !path.exists() && dir.join(LOG).exists() {
+            return Err(AgentError::Checkpoint(format!(
+                "{} has an experience log but no checkpoint.ckpt: the run stopped before its \
+                 first checkpoint was written (tenon writes one at step 0 since this check \
+                 exists); start a new run",
+                dir.display()
+            )));
+        }
+        let (meta, state): (CheckpointMeta, _) = checkpoint::load(&path)?;
+        let mut config = meta.config.clone();
+        if let Some(t) = total_steps {
+            if t < meta.counters.env_steps {
+                return Err(AgentError::Config(format!(
+                    "--steps {t} is below the {} steps the run has taken: give the new total \
+                     budget (more than {})",
+                    meta.counters.env_steps, meta.counters.env_steps
+                )));
+            }
+            config.total_steps = t;
+        }
+        config.validate()?;
+        // The run's config.toml must say what the checkpoint does: an edit would be ignored
+        // silently otherwise (the budget aside, which --steps changes).
+        let on_disk = dir.join(CONFIG);
+        let text = std::fs::read_to_string(&on_disk)
+            .map_err(|e| AgentError::io(format!("reading {}", on_disk.display()), e))?;
+        let mut written: TrainConfig = toml::from_str(&text)
+            .map_err(|e| AgentError::Config(format!("{}: {e}", on_disk.display())))?;
+        written.total_steps = meta.config.total_steps;
+        if written != meta.config {
+            return Err(AgentError::Config(format!(
+                "{} differs from the configuration in the checkpoint: a resumed run goes on \
+                 with the settings it was trained with. Undo the edit, or start a new run \
+                 (tenon train --config) to change them",
+                on_disk.display()
+            )));
+        }
+        Ok(Self {
+            dir: dir.to_owned(),
+            meta,
+            state,
+            config,
+        })
+    }
+
+    /// The run's resolved configuration, budget replaced.
+    pub fn config(&self) -> &TrainConfig {
+        &self.config
+    }
+}
+
+impl<C: Cell, L: QLearner> Trainer<C, L>
+where
+    TaskError: From<C::Error>,
+{
+    /// Resumes a run opened with [`SavedRun::open`] with `learner` (freshly built from the
+    /// run's configuration; the checkpoint's weights and optimizer state are imported into it)
+    /// on the given environments (built from [`SavedRun::config`], as the run's were).
+    pub fn resume_with_learner(
+        saved: SavedRun,
+        mut learner: L,
+        mut env: PegInHoleEnv<C>,
+        eval_env: Option<PegInHoleEnv<C>>,
+    ) -> Result<Self, AgentError> {
+        let SavedRun {
+            dir,
+            meta,
+            state,
+            config: cfg,
+        } = saved;
+        let dir = dir.as_path();
+        learner.import(&state)?;
+        // Read and check everything before anything is changed: only then is a torn tail
+        // cut, so a refused resume leaves the folder as it found it.
+        let log_path = dir.join(LOG);
+        let contents = ExperienceLog::read(&log_path)?;
+        let have = contents.records.len() as u64;
+        if have < meta.log_records {
+            return Err(AgentError::ExperienceLog(format!(
+                "the checkpoint covers {} records but {} holds {have}: the log is not the \
+                 one this checkpoint was written with",
+                meta.log_records,
+                log_path.display()
+            )));
+        }
+        let expected_id = run_id(&cfg)?;
+        for (what, id) in [
+            ("the checkpoint", meta.run_id),
+            ("the experience log", contents.run_id.unwrap_or(0)),
+        ] {
+            if id != 0 && id != expected_id {
+                return Err(AgentError::Checkpoint(format!(
+                    "{what} belongs to another run (id {id:016x}, this run is {expected_id:016x}): \
+                     a checkpoint resumes only the run that wrote it"
+                )));
+            }
+        }
+        if let Some(d) = meta.log_digest
+            && contents.digest(meta.log_records) != Some(d)
+        {
+            return Err(AgentError::Checkpoint(format!(
+                "the checkpoint's {} experience records differ from the first {} of {}: the \
+                 checkpoint and the log were not written together",
+                meta.log_records,
+                meta.log_records,
+                log_path.display()
+            )));
+        }
+        let log = ExperienceLog::open_for_append(&log_path, &contents)?;
+        let records = contents.records;
+        let mut replay = ReplayBuffer::new(cfg.replay)?;
+        for r in &records {
+            replay.push(r)?;
+        }
+        let mut counters = meta.counters.clone();
+        let mut episode = meta.episode.clone();
+        let mut demo_policy = cfg.demo_policy.teacher(env.geometry().action.z_peg_m);
+        let mut task_obs = None;
+        let extra = &records[usize::try_from(meta.log_records).unwrap_or(usize::MAX)..];
+        if extra.is_empty() && env.cell().replays_episodes() {
+            // A clean stop: rebuild the episode in progress exactly.
+            if let Some(ep) = &episode {
+                task_obs = Some(replay_episode(
+                    &mut env,
+                    ep,
+                    &records,
+                    &mut demo_policy,
+                    cfg.teacher_step_fraction > 0.0,
+                )?);
+            }
+        } else if extra.is_empty() {
+            // A clean stop on a robot: the episode in progress cannot be played again. Its
+            // steps are kept; the episode is cut there, as after a crash.
+            if let Some(ep) = &episode {
+                tracing::warn!(
+                    steps = ep.steps,
+                    "resuming on a cell that cannot replay episodes: the episode in progress \
+                     is cut after its {} logged steps",
+                    ep.steps
+                );
+            }
+            episode = None;
+        } else {
+            // A crash after the checkpoint: keep and count what was experienced since; the
+            // interrupted episode is cut there (the replay's windows stop at the break).
+            for r in extra {
+                if let Experience::Step {
+                    terminated,
+                    truncated,
+                    ..
+                } = r
+                {
+                    counters.env_steps += 1;
+                    if *terminated || *truncated {
+                        counters.episodes += 1;
+                    }
+                }
+            }
+            tracing::warn!(
+                records = extra.len(),
+                "resuming after a crash: {} experience records since the checkpoint were kept; \
+                 the episode in progress is cut",
+                extra.len()
+            );
+            episode = None;
+            // The steps since went on past any phase the checkpoint left open.
+            counters.unfinished = None;
+        }
+        let meta = CheckpointMeta {
+            config: cfg,
+            counters,
+            episode,
+            run_id: expected_id,
+            ..meta
+        };
+        let parts = Parts {
+            env,
+            eval_env,
+            learner,
+            replay,
+            log,
+            task_obs,
+            demo_policy,
+        };
+        Self::assemble(dir, meta, parts)
+    }
+}
+
+/// Rebuilds the episode in progress on a deterministic environment: reset with its seed, then
+/// its logged actions, every observation checked against the log.
+/// A demonstration episode (and any episode, when the teacher may act in the agent's own,
+/// `teacher_every_episode`) also replays through the teacher, whose state it rebuilds; the
+/// steps it took are checked against the log too. Returns the episode's latest observation.
+fn replay_episode<C: Cell>(
+    env: &mut PegInHoleEnv<C>,
+    ep: &EpisodeProgress,
+    records: &[Experience],
+    demo_policy: &mut SpiralPolicy,
+    teacher_every_episode: bool,
+) -> Result<Observation, AgentError>
+where
+    TaskError: From<C::Error>,
+{
+    let start = usize::try_from(ep.log_start).unwrap_or(usize::MAX);
+    let Some(Experience::Reset(first)) = records.get(start) else {
+        return Err(AgentError::ExperienceLog(format!(
+            "the checkpoint's episode starts at record {start}, which is not a reset"
+        )));
+    };
+    let mismatch = |k: usize| {
+        AgentError::ExperienceLog(format!(
+            "the interrupted episode (seed {}) did not replay identically at step {k}: the \
+             simulator or its configuration changed since the checkpoint",
+            ep.seed
+        ))
+    };
+    let mut obs = env.reset(ep.seed)?;
+    if StoredObs::from_observation(&obs)? != *first {
+        return Err(mismatch(0));
+    }
+    let teacher_sees = ep.demo || teacher_every_episode;
+    if teacher_sees {
+        demo_policy.reset(ep.seed);
+        demo_policy.set_hole_estimate_error(env.hole_estimate_error_m());
+    }
+    for (k, r) in records.iter().skip(start + 1).enumerate() {
+        let Experience::Step {
+            action, next, demo, ..
+        } = r
+        else {
+            return Err(mismatch(k + 1));
+        };
+        if teacher_sees {
+            let taught = demo_policy.act(&obs)?;
+            if *demo && taught != *action {
+                return Err(mismatch(k + 1));
+            }
+        }
+        let result = env.step(*action)?;
+        if StoredObs::from_observation(&result.observation)? != *next {
+            return Err(mismatch(k + 1));
+        }
+        obs = result.observation;
+    }
+    Ok(obs)
+}

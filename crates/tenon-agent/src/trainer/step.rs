@@ -1,0 +1,283 @@
+//! One environment step of the loop, in named phases:
+//!
+//! 1. [`Trainer::begin_episode`]: a new episode when none is open (its seed, the teacher's
+//!    reset, the reset record);
+//! 2. [`Trainer::choose_action`]: the teacher, an ez-greedy repeat, a random draw (eq. 11) or
+//!    the greedy action, in that order of precedence;
+//! 3. [`Trainer::act`]: the move, the training time limit, the step record;
+//! 4. [`Trainer::close_episode`]: the counters and the episode metrics when it ended;
+//! 5. [`Trainer::finish_step`]: the gradient updates that fall on the step, the target copy,
+//!    the evaluation and the checkpoint that are due; interruptible between two updates.
+//!
+//! The random draws happen in the order they always did, so that a run is bit for bit the
+//! run a resume rebuilds.
+
+use std::sync::atomic::Ordering;
+
+use tenon_core::{Action, NUM_ACTIONS, Rng};
+use tenon_task::cell::Cell;
+use tenon_task::{Policy, StepResult, TaskError};
+
+use super::{CELL_CHECKPOINT_S, CELL_CHECKPOINT_STEPS, EpisodeProgress, Trainer};
+use crate::error::AgentError;
+use crate::learner::QLearner;
+use crate::replay::{Experience, StoredObs};
+
+/// Whom the step's action came from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Choice {
+    pub(crate) action: Action,
+    /// The teacher's: a demonstration for the large-margin loss.
+    pub(crate) demo: bool,
+    /// Epsilon at this step (for the episode metrics).
+    pub(crate) epsilon: f64,
+}
+
+impl<C: Cell, L: QLearner> Trainer<C, L>
+where
+    TaskError: From<C::Error>,
+{
+    /// One environment step (starting an episode first when none is open), and the learning
+    /// that falls on it.
+    pub fn step(&mut self) -> Result<(), AgentError> {
+        self.begin_episode()?;
+        let choice = self.choose_action()?;
+        let result = self.act(choice)?;
+        self.close_episode(&result, choice.epsilon)?;
+        // Learning, target copy, evaluation, checkpoint: see `finish_step`.
+        let steps = self.counters.env_steps;
+        let due = steps > self.cfg.learning_starts && steps.is_multiple_of(self.cfg.train_every);
+        self.counters.unfinished = Some(if due { self.cfg.gradient_steps } else { 0 });
+        self.finish_step()?;
+        Ok(())
+    }
+
+    /// Phase 1: opens an episode when none is: draws its seed, resets the cell and the teacher
+    /// (when it may act), and logs the reset.
+    fn begin_episode(&mut self) -> Result<(), AgentError> {
+        if self.episode.is_some() {
+            return Ok(());
+        }
+        let seed = self.episode_rng.next_u64();
+        let first = self.env.reset(seed)?;
+        let obs = StoredObs::from_observation(&first)?;
+        let demo = self.counters.episodes < u64::from(self.cfg.demo_episodes);
+        if demo || self.cfg.teacher_step_fraction > 0.0 {
+            self.demo_policy.reset(seed);
+            self.demo_policy
+                .set_hole_estimate_error(self.env.hole_estimate_error_m());
+        }
+        self.episode = Some(EpisodeProgress {
+            seed,
+            steps: 0,
+            reward: 0.0,
+            log_start: self.log.records(),
+            demo,
+        });
+        self.task_obs = Some(first);
+        self.record(&Experience::Reset(obs))
+    }
+
+    /// Phase 2: the action. The teacher sees every step of an episode it may act in, so that
+    /// its state follows the episode (and replays identically on resume); it acts in a
+    /// demonstration episode, and on `teacher_step_fraction` of the agent's own steps.
+    /// Otherwise an ez-greedy repeat goes on, or epsilon (eq. 11) draws a random action, or
+    /// the online network's greedy action is taken.
+    fn choose_action(&mut self) -> Result<Choice, AgentError> {
+        let demo_episode = self.episode.as_ref().is_some_and(|e| e.demo);
+        let obs = self.replay.current_observation().ok_or_else(|| {
+            AgentError::ExperienceLog("the replay buffer lost the open episode's state".into())
+        })?;
+        let teacher = if demo_episode || self.cfg.teacher_step_fraction > 0.0 {
+            let task_obs = self.task_obs.as_ref().ok_or_else(|| {
+                AgentError::ExperienceLog("the episode has no observation for the teacher".into())
+            })?;
+            Some(self.demo_policy.act(task_obs)?)
+        } else {
+            None
+        };
+        let demo = demo_episode
+            || (self.cfg.teacher_step_fraction > 0.0
+                && self.explore_rng.uniform() < self.cfg.teacher_step_fraction);
+        let epsilon = self.cfg.epsilon.at(self.counters.env_steps);
+        let action = match (self.counters.repeat, teacher) {
+            (_, Some(a)) if demo => a,
+            (Some((a, left)), _) if left > 0 => {
+                self.counters.repeat = Some((a, left - 1));
+                a
+            }
+            _ if self.explore_rng.uniform() < epsilon => {
+                // A draw below 33 (`NUM_ACTIONS` fits in a u64).
+                let a = Action::wrapping(self.explore_rng.below(NUM_ACTIONS as u64) as usize);
+                if let Some(mu) = self.cfg.explore_repeat_exponent {
+                    let n = zeta_duration(mu, self.cfg.explore_repeat_max, &mut self.explore_rng);
+                    self.counters.repeat = Some((a, n - 1));
+                }
+                a
+            }
+            _ => greedy(&self.learner.q_values(&obs.to_batch())?),
+        };
+        Ok(Choice {
+            action,
+            demo,
+            epsilon,
+        })
+    }
+
+    /// Phase 3: the move through the TCS, cut by the training time limit (a truncation, never
+    /// a terminal), and its record (log first, then replay).
+    fn act(&mut self, choice: Choice) -> Result<StepResult, AgentError> {
+        let mut result = self.env.step(choice.action)?;
+        let steps_in_episode = self.episode.as_ref().map_or(0, |e| e.steps) + 1;
+        if self.cfg.train_max_steps > 0
+            && steps_in_episode >= self.cfg.train_max_steps
+            && !result.terminated
+        {
+            result.truncated = true;
+        }
+        let next = StoredObs::from_observation(&result.observation)?;
+        self.task_obs = Some(result.observation.clone());
+        #[allow(clippy::cast_possible_truncation)]
+        let reward = result.reward as f32;
+        self.record(&Experience::Step {
+            action: choice.action,
+            reward,
+            terminated: result.terminated,
+            truncated: result.truncated,
+            demo: choice.demo,
+            next,
+        })?;
+        self.counters.env_steps += 1;
+        if let Some(ep) = self.episode.as_mut() {
+            ep.steps += 1;
+            ep.reward += result.reward;
+        }
+        Ok(result)
+    }
+
+    /// Phase 4: when the step ended the episode, the counters and its metrics.
+    fn close_episode(&mut self, result: &StepResult, epsilon: f64) -> Result<(), AgentError> {
+        if !(result.terminated || result.truncated) {
+            return Ok(());
+        }
+        let steps = self.counters.env_steps;
+        let ep = self.episode.take();
+        self.counters.repeat = None;
+        self.counters.episodes += 1;
+        self.counters.recent.push_back(result.info.success);
+        if self.counters.recent.len() > 20 {
+            self.counters.recent.pop_front();
+        }
+        if let Some(ep) = ep {
+            let flag = |b: bool| if b { 1.0 } else { 0.0 };
+            self.metrics
+                .scalar(steps, "charts/episode_reward", ep.reward)?;
+            self.metrics
+                .scalar(steps, "charts/episode_length", f64::from(ep.steps))?;
+            self.metrics
+                .scalar(steps, "charts/success", flag(result.info.success))?;
+            self.metrics.scalar(steps, "charts/epsilon", epsilon)?;
+            self.metrics.scalar(steps, "charts/demo", flag(ep.demo))?;
+        }
+        Ok(())
+    }
+
+    pub(crate) fn stopping(&self) -> bool {
+        self.stop
+            .as_ref()
+            .is_some_and(|s| s.load(Ordering::Relaxed))
+    }
+
+    /// Phase 5: the work of a step after the environment moved: the gradient updates left of
+    /// its phase, the target copy, the evaluation and the checkpoint that are due. Returns
+    /// false when the stop flag cut it short; `counters.unfinished` then says what is left,
+    /// and the checkpoint the caller saves carries it.
+    pub(crate) fn finish_step(&mut self) -> Result<bool, AgentError> {
+        let Some(left) = self.counters.unfinished else {
+            return Ok(true);
+        };
+        if !self.learn(left)? {
+            return Ok(false);
+        }
+        let steps = self.counters.env_steps;
+        // A copy is idempotent: doing it again after an interrupted evaluation changes nothing.
+        if steps.is_multiple_of(self.cfg.target_update_steps) {
+            self.learner.sync_target();
+        }
+        if self.eval_env.is_some()
+            && self.cfg.eval_every_steps > 0
+            && steps.is_multiple_of(self.cfg.eval_every_steps)
+            && self.evaluate(true)?.is_none()
+        {
+            // Interrupted: the evaluation runs again, from its first episode, on resume.
+            return Ok(false);
+        }
+        self.counters.unfinished = None;
+        if steps.is_multiple_of(self.cfg.checkpoint_every_steps) || self.cell_checkpoint_due(steps)
+        {
+            self.save()?;
+        }
+        Ok(true)
+    }
+
+    /// `left` gradient updates on sampled n-step batches; false (with `counters.unfinished`
+    /// saying how many are left) when the stop flag came first.
+    fn learn(&mut self, mut left: u32) -> Result<bool, AgentError> {
+        let steps = self.counters.env_steps;
+        while left > 0 {
+            if self.stopping() {
+                self.counters.unfinished = Some(left);
+                return Ok(false);
+            }
+            let batch = self
+                .replay
+                .sample(self.cfg.batch_size, &mut self.sample_rng)?;
+            let stats = self.learner.update(&batch)?;
+            self.counters.updates += 1;
+            self.last_loss = stats.loss;
+            if self.counters.updates.is_multiple_of(100) {
+                self.metrics.scalar(steps, "losses/td_loss", stats.loss)?;
+                self.metrics
+                    .scalar(steps, "losses/q_values", stats.mean_q)?;
+            }
+            left -= 1;
+        }
+        self.counters.unfinished = Some(0);
+        Ok(true)
+    }
+
+    /// On a cell that cannot replay episodes (a robot), a checkpoint at least every
+    /// [`CELL_CHECKPOINT_STEPS`] steps or [`CELL_CHECKPOINT_S`] seconds, whichever comes first:
+    /// robot time is what a crash would cost.
+    fn cell_checkpoint_due(&self, steps: u64) -> bool {
+        !self.env.cell().replays_episodes()
+            && (steps.is_multiple_of(CELL_CHECKPOINT_STEPS)
+                || self.last_save.elapsed().as_secs_f64() >= CELL_CHECKPOINT_S)
+    }
+}
+
+/// A duration in `1..=max` with `P(n)` proportional to `n^-mu`, by inverse transform.
+pub(crate) fn zeta_duration(mu: f64, max: u32, rng: &mut Rng) -> u32 {
+    let weight = |n: u32| f64::from(n).powf(-mu);
+    let total: f64 = (1..=max).map(weight).sum();
+    let mut u = rng.uniform() * total;
+    for n in 1..=max {
+        u -= weight(n);
+        if u <= 0.0 {
+            return n;
+        }
+    }
+    max
+}
+
+/// The greedy action of Q values (the first of equal maxima; the first action when `q` is
+/// empty).
+pub fn greedy(q: &[f32]) -> Action {
+    let mut best = 0;
+    for (i, v) in q.iter().enumerate().take(NUM_ACTIONS) {
+        if *v > q[best] {
+            best = i;
+        }
+    }
+    Action::wrapping(best)
+}
