@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail};
 use tenon_task::env::PegInHoleEnv;
 use tenon_task::eval::{format_table3, records_csv, run_episodes_into, summarize};
 use tenon_task::{Policy, RandomPolicy, SpiralPolicy};
-use tenon_ur::cell::{UrCell, UrCellConfig};
+use tenon_ur::{UrCell, UrCellConfig};
 use tenon_ursim::{UrSim, UrSimConfig};
 
 /// What `tenon ursim` serves.
@@ -298,12 +298,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
 fn is_interrupt(e: &tenon_task::TaskError) -> bool {
     match e {
         tenon_task::TaskError::Interrupted => true,
-        tenon_task::TaskError::Cell(inner) => {
-            matches!(
-                inner.downcast_ref::<tenon_ur::UrError>(),
-                Some(tenon_ur::UrError::Interrupted)
-            )
-        }
+        tenon_task::TaskError::Cell(inner) => inner
+            .downcast_ref::<tenon_ur::CellError>()
+            .is_some_and(tenon_ur::CellError::is_interrupted),
         _ => false,
     }
 }
@@ -340,7 +337,7 @@ pub fn ft_check(args: &FtCheckArgs) -> Result<()> {
     if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 3600.0) {
         bail!("--seconds must be in (0, 3600]");
     }
-    let Some(mut ft) = tenon_ur::cell::open_ft(&cfg.ft).context("opening the F/T sensor")? else {
+    let Some(mut ft) = tenon_ur::open_ft(&cfg.ft).context("opening the F/T sensor")? else {
         return ur_wrench_check(&cfg, args.seconds);
     };
     println!("{}", ft.describe());
@@ -406,7 +403,7 @@ pub fn camera_check(args: &CameraCheckArgs) -> Result<()> {
         .with_context(|| format!("reading {}", args.cell.display()))?;
     let cfg: UrCellConfig =
         toml_from_str(&text).with_context(|| format!("in {}", args.cell.display()))?;
-    let Some(mut source) = tenon_ur::cell::open_frame_source(&cfg.camera)? else {
+    let Some(mut source) = tenon_ur::open_frame_source(&cfg.camera)? else {
         bail!("the cell's [camera] kind is not a real camera (v4l or files)");
     };
     println!("{}", source.describe());
@@ -459,11 +456,11 @@ fn toml_from_str(text: &str) -> Result<UrCellConfig> {
 /// RTDE connection (no program is uploaded, nothing moves).
 fn ur_wrench_check(cfg: &UrCellConfig, seconds: f64) -> Result<()> {
     use std::time::{Duration, Instant};
-    use tenon_ur::client::{RtdeClient, resolve};
-    use tenon_ur::types::Value;
+    use tenon_rtde::client::{RtdeClient, resolve};
+    use tenon_rtde::types::Value;
     let r = &cfg.robot;
     let addr = resolve(&r.host, r.rtde_port)?;
-    let mut rtde = RtdeClient::connect(addr, tenon_ur::Timeouts::default())
+    let mut rtde = RtdeClient::connect(addr, tenon_rtde::Timeouts::default())
         .with_context(|| format!("connecting to the UR at {addr}"))?;
     rtde.negotiate(2)?;
     let version = rtde.controller_version()?;

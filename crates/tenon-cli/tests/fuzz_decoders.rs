@@ -120,7 +120,7 @@ fn example(name: &str) -> Vec<u8> {
 }
 
 fn targets() -> Vec<Target> {
-    use tenon_ur::package::{Package, Sender, frame_len};
+    use tenon_rtde::package::{Package, Sender, frame_len};
     let client_pkgs = [
         Package::RequestProtocolVersion { version: 2 },
         Package::GetUrControlVersion,
@@ -261,7 +261,7 @@ fn targets() -> Vec<Target> {
                 b"URSoftware 5.11.1.108318 (Sep 11 2023)".to_vec(),
                 b"URSoftware 3.15.7.106331".to_vec(),
             ],
-            decode: Box::new(|b| tenon_ur::dashboard::parse_version(&text(b)).is_some()),
+            decode: Box::new(|b| tenon_rtde::dashboard::parse_version(&text(b)).is_some()),
         },
         Target {
             name: "FT 300 stream (frames, CRC, resync) and Modbus replies",

@@ -1,4 +1,4 @@
-//! The error types of `tenon-ur`: [`CodecError`] for bytes that are not RTDE, [`UrError`] for
+//! The error types of `tenon-rtde`: [`CodecError`] for bytes that are not RTDE, [`UrError`] for
 //! everything a robot connection can fail with.
 
 use std::time::Duration;
@@ -129,26 +129,10 @@ pub enum UrError {
     /// A bad argument (non-finite pose, speed out of range).
     #[error("invalid argument: {0}")]
     Argument(String),
-    /// A bad cell file.
-    #[error("cell file: {0}")]
+    /// A bad connection setting (a host that resolves to no address).
+    #[error("robot configuration: {0}")]
     Config(String),
-    /// A setting is outside its allowed range.
-    #[error("cell file: {0}")]
-    Range(#[from] tenon_core::check::RangeError),
-    /// The external F/T sensor failed: a stale or missing sample, a lost stream. Guarded
-    /// motion stops on it.
-    #[error("F/T sensor: {0}")]
-    Ft(#[from] tenon_ft::FtError),
-    /// The camera failed: a missing device, a bad frame, a recording that ended.
-    #[error("camera: {0}")]
-    Camera(#[from] tenon_camera::CameraError),
     /// The stream from the robot stopped.
     #[error("the connection to {0} was closed")]
     Closed(String),
-}
-
-impl From<UrError> for tenon_task::TaskError {
-    fn from(e: UrError) -> Self {
-        tenon_task::TaskError::Cell(Box::new(e))
-    }
 }

@@ -2,9 +2,9 @@
 //! package, "incomplete" or an error, never a panic; and what it encodes it decodes back.
 
 use proptest::prelude::*;
-use tenon_ur::package::{Package, Sender, frame_len};
-use tenon_ur::recipe::Recipe;
-use tenon_ur::types::{Direction, RtdeType, Value, field_type};
+use tenon_rtde::package::{Package, Sender, frame_len};
+use tenon_rtde::recipe::Recipe;
+use tenon_rtde::types::{Direction, RtdeType, Value, field_type};
 
 fn decode_stream(bytes: &[u8], sender: Sender, version: u16) {
     let mut buf = bytes;

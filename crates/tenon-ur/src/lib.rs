@@ -1,30 +1,24 @@
-//! Universal Robots over RTDE.
+//! A Universal Robots arm as the task's cell.
 //!
-//! - [`types`], [`package`], [`recipe`]: the RTDE codec, shared by the client and the emulator
-//!   (`tenon-ursim`). It never panics on bytes from the network.
-//! - [`client`]: one RTDE connection with an explicit [`client::ClientState`].
-//! - [`dashboard`]: the dashboard server client.
-//! - [`robot`]: a robot's state and control through our own URScript program
-//!   (`tenon_control.script`) with ur_rtde's register handshake.
-//! - [`cell`]: the task's [`tenon_task::Cell`] on a UR: guarded motions for the TCS.
+//! - [`config`]: the cell file ([`UrCellConfig`]): the controller, the hole, speeds, the F/T
+//!   sensor and the camera, validated before the robot is touched;
+//! - [`sources`]: opening the F/T sensor and the camera a cell file selects;
+//! - [`cell`]: [`UrCell`], the task's [`tenon_task::Cell`] on a UR: guarded motions for the
+//!   TCS, episodes started clear of the plate;
+//! - [`error`]: [`CellError`].
 //!
-//! Nothing here binds a server socket; the emulator lives in `tenon-ursim`.
+//! The robot protocol itself (RTDE, the dashboard, the control program) is `tenon-rtde`'s;
+//! the emulator is `tenon-ursim`'s. Nothing here binds a server socket.
 
 pub mod cell;
-pub mod client;
-pub mod dashboard;
+pub mod config;
 pub mod error;
-pub mod package;
-pub mod recipe;
-pub mod robot;
-pub mod state;
-pub mod types;
+pub mod sources;
 
-pub use cell::{UrCell, UrCellConfig};
-pub use client::{ClientState, RtdeClient, Timeouts};
-pub use dashboard::Dashboard;
-pub use error::{CodecError, UrError};
-pub use package::{Package, Sender};
-pub use recipe::Recipe;
-pub use robot::{RobotState, UrConfig, UrRobot};
-pub use types::{Direction, RtdeType, Value, field_type};
+pub use cell::UrCell;
+pub use config::{
+    CameraKind, CameraSection, FtKind, FtSection, MotionSection, RobotSection, TaskSection,
+    UrCellConfig,
+};
+pub use error::CellError;
+pub use sources::{open_camera, open_frame_source, open_ft};

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use tenon_ur::cell::{CameraKind, FtKind, UrCellConfig};
+use tenon_ur::{CameraKind, FtKind, UrCellConfig};
 
 fn load(name: &str) -> UrCellConfig {
     let p = Path::new(env!("CARGO_MANIFEST_DIR"))

@@ -21,15 +21,15 @@ use std::time::Instant;
 use nalgebra::{UnitQuaternion, Vector3};
 use tenon_core::check::Limit;
 use tenon_core::{Pose, Wrench};
+use tenon_rtde::robot::{cmd, runtime, safety_bits};
+use tenon_rtde::types::{RtdeType, Value};
 use tenon_sim::{ContactSim, FtSensor};
-use tenon_ur::robot::{cmd, runtime, safety_bits};
-use tenon_ur::types::{RtdeType, Value};
 
 use crate::config::UrSimConfig;
 use crate::error::UrSimError;
 
 /// The heartbeat's input int register above the offset.
-const HEARTBEAT: usize = tenon_ur::robot::HEARTBEAT_REGISTER as usize;
+const HEARTBEAT: usize = tenon_rtde::robot::HEARTBEAT_REGISTER as usize;
 /// `robot_mode` RUNNING.
 const ROBOT_MODE_RUNNING: i32 = 7;
 /// `safety_mode` NORMAL.
@@ -409,7 +409,7 @@ impl Robot {
 
     /// A program arrived on the script port. `offset` is its register offset (0 or 24).
     /// Starts a program at register `offset`; `heartbeat`: it is tenon's, whose asynchronous
-    /// moves stop when the heartbeat register goes quiet ([`tenon_ur::robot::MOVE_WATCHDOG_S`]).
+    /// moves stop when the heartbeat register goes quiet ([`tenon_rtde::robot::MOVE_WATCHDOG_S`]).
     pub fn load_program(&mut self, offset: usize, heartbeat: bool) {
         self.offset = if offset == 24 { 24 } else { 0 };
         self.heartbeat = heartbeat.then(|| (self.int_in(HEARTBEAT), 0.0));
@@ -613,7 +613,7 @@ impl Robot {
     }
 
     /// What tenon's program does each cycle of an asynchronous move: stop it when the
-    /// heartbeat has not changed for [`tenon_ur::robot::MOVE_WATCHDOG_S`].
+    /// heartbeat has not changed for [`tenon_rtde::robot::MOVE_WATCHDOG_S`].
     fn watch_heartbeat(&mut self, dt_s: f64) {
         let beat = self.int_in(HEARTBEAT);
         let moving_async = matches!(
@@ -631,7 +631,7 @@ impl Robot {
             return;
         }
         *quiet += dt_s;
-        if *quiet > tenon_ur::robot::MOVE_WATCHDOG_S {
+        if *quiet > tenon_rtde::robot::MOVE_WATCHDOG_S {
             tracing::warn!("no heartbeat from the client during an asynchronous move: stopping it");
             *quiet = 0.0;
             self.motion = Motion::Stop { decel: 2.0 };

@@ -17,9 +17,9 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use tenon_ur::package::{Package, Sender, frame_len};
-use tenon_ur::recipe::{IN_USE, NOT_FOUND};
-use tenon_ur::types::{Direction, RtdeType, Value, field_type};
+use tenon_rtde::package::{Package, Sender, frame_len};
+use tenon_rtde::recipe::{IN_USE, NOT_FOUND};
+use tenon_rtde::types::{Direction, RtdeType, Value, field_type};
 
 use crate::config::UrSimConfig;
 use crate::error::UrSimError;
@@ -168,8 +168,8 @@ impl UrSim {
     }
 
     /// Connection settings for tenon-ur's client pointed at this emulator.
-    pub fn ur_config(&self) -> tenon_ur::UrConfig {
-        let mut c = tenon_ur::UrConfig::new(&self.rtde.ip().to_string());
+    pub fn ur_config(&self) -> tenon_rtde::UrConfig {
+        let mut c = tenon_rtde::UrConfig::new(&self.rtde.ip().to_string());
         c.rtde_port = self.rtde.port();
         c.dashboard_port = self.dashboard.port();
         c.script_port = self.script.port();
@@ -709,7 +709,7 @@ fn dashboard_reply(line: &str, shared: &Shared, cfg: &UrSimConfig) -> (String, b
         }
         "programState" => {
             let playing =
-                shared.robot().snapshot().runtime_state == tenon_ur::robot::runtime::PLAYING;
+                shared.robot().snapshot().runtime_state == tenon_rtde::robot::runtime::PLAYING;
             if playing {
                 "PLAYING <unnamed>".into()
             } else {
@@ -718,7 +718,7 @@ fn dashboard_reply(line: &str, shared: &Shared, cfg: &UrSimConfig) -> (String, b
         }
         "running" => {
             let playing =
-                shared.robot().snapshot().runtime_state == tenon_ur::robot::runtime::PLAYING;
+                shared.robot().snapshot().runtime_state == tenon_rtde::robot::runtime::PLAYING;
             format!("Program running: {playing}")
         }
         "power on" => "Powering on".into(),
@@ -868,8 +868,8 @@ mod tests {
 
     #[test]
     fn the_register_offset_is_read_from_either_program() {
-        assert_eq!(program_offset(&tenon_ur::robot::control_script(24)), 24);
-        assert_eq!(program_offset(&tenon_ur::robot::control_script(0)), 0);
+        assert_eq!(program_offset(&tenon_rtde::robot::control_script(24)), 24);
+        assert_eq!(program_offset(&tenon_rtde::robot::control_script(0)), 0);
         assert_eq!(
             program_offset("def x():\n  # int register offset\n24\nend\n"),
             24

@@ -3,8 +3,8 @@
 #![allow(clippy::unwrap_used)]
 
 use tenon_task::cell::Cell;
-use tenon_ur::UrError;
-use tenon_ur::cell::{CameraKind, UrCell};
+use tenon_ur::CellError;
+use tenon_ur::{CameraKind, UrCell};
 use tenon_ursim::{UrSim, UrSimConfig};
 
 fn emulator() -> UrSim {
@@ -37,7 +37,7 @@ fn a_folder_of_frames_is_the_cells_camera() {
     let b = cell.capture().unwrap().unwrap();
     assert!(b.pixels.iter().all(|p| *p == 200));
     // The recording has ended: an error, not a stale image.
-    assert!(matches!(cell.capture(), Err(UrError::Camera(_))));
+    assert!(matches!(cell.capture(), Err(CellError::Camera(_))));
     let _ = std::fs::remove_dir_all(&d);
 }
 

@@ -6,7 +6,7 @@ use tenon_task::cell::SimCellConfig;
 use tenon_task::env::{EnvConfig, PegInHoleEnv, StartMode};
 use tenon_task::eval::{paper_protocol_rows, run_episodes, summarize};
 use tenon_task::{Policy, SpiralPolicy};
-use tenon_ur::cell::{CameraKind, UrCell};
+use tenon_ur::{CameraKind, UrCell};
 use tenon_ursim::{UrSim, UrSimConfig};
 
 const EPISODES: u32 = 2;

@@ -8,8 +8,8 @@ use std::time::Duration;
 use tenon_core::{Pose, Wrench};
 use tenon_ft::{Ft300Emulator, Ft300Faults};
 use tenon_task::cell::{Cell, PollAction};
-use tenon_ur::UrError;
-use tenon_ur::cell::{FtKind, UrCell};
+use tenon_ur::CellError;
+use tenon_ur::{FtKind, UrCell};
 use tenon_ursim::{UrSim, UrSimConfig};
 
 fn setup() -> (UrSim, Ft300Emulator, UrCell) {
@@ -69,7 +69,7 @@ fn a_stalled_sensor_stops_the_motion_as_a_fault() {
         })
         .unwrap_err();
     assert!(
-        matches!(&err, UrError::Ft(tenon_ft::FtError::Stale { .. })),
+        matches!(&err, CellError::Ft(tenon_ft::FtError::Stale { .. })),
         "{err}"
     );
     std::thread::sleep(Duration::from_millis(100));
@@ -91,7 +91,7 @@ fn a_missing_sensor_device_fails_before_the_robot_moves() {
     assert!(err.to_string().contains("/dev/tenon-no-such-tty"), "{err}");
     assert_eq!(sim.snapshot().programs_loaded, 0);
     cfg.ft.device = None;
-    assert!(matches!(UrCell::connect(&cfg), Err(UrError::Config(_))));
+    assert!(matches!(UrCell::connect(&cfg), Err(CellError::Config(_))));
 }
 
 #[test]

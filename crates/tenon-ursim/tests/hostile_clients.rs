@@ -8,8 +8,8 @@ use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
-use tenon_ur::client::{RtdeClient, Timeouts};
-use tenon_ur::robot::UrRobot;
+use tenon_rtde::client::{RtdeClient, Timeouts};
+use tenon_rtde::robot::UrRobot;
 use tenon_ursim::{UrSim, UrSimConfig};
 
 fn emulator(cfg: UrSimConfig) -> UrSim {
@@ -165,7 +165,7 @@ fn a_stalled_client_mid_move_gets_the_move_stopped() {
     assert!(sim.snapshot().moving, "a watched move was stopped");
     // Stalled: no heartbeat. The move stops well before its end.
     std::thread::sleep(Duration::from_secs_f64(
-        tenon_ur::robot::MOVE_WATCHDOG_S + 0.4,
+        tenon_rtde::robot::MOVE_WATCHDOG_S + 0.4,
     ));
     let snap = sim.snapshot();
     assert!(!snap.moving, "the move went on without a heartbeat");

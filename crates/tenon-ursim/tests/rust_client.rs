@@ -6,11 +6,11 @@ use std::net::TcpStream;
 use std::time::Duration;
 
 use tenon_core::{Pose, Wrench};
+use tenon_rtde::UrError;
+use tenon_rtde::client::{RtdeClient, Timeouts};
+use tenon_rtde::robot::{UrConfig, UrRobot, runtime};
 use tenon_task::cell::{Cell, PollAction};
-use tenon_ur::UrError;
-use tenon_ur::cell::UrCell;
-use tenon_ur::client::{RtdeClient, Timeouts};
-use tenon_ur::robot::{UrConfig, UrRobot, runtime};
+use tenon_ur::UrCell;
 use tenon_ursim::{UrSim, UrSimConfig};
 
 fn emulator(time_scale: f64) -> UrSim {

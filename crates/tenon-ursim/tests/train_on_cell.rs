@@ -12,7 +12,7 @@ use tenon_agent::network::{ConvLayer, NetworkConfig};
 use tenon_agent::trainer::CheckpointMeta;
 use tenon_agent::trainer::{SavedRun, Stop, TrainConfig, Trainer};
 use tenon_task::env::PegInHoleEnv;
-use tenon_ur::cell::{CameraKind, UrCell, UrCellConfig};
+use tenon_ur::{CameraKind, UrCell, UrCellConfig};
 use tenon_ursim::{UrSim, UrSimConfig};
 
 fn tiny(total_steps: u64) -> TrainConfig {
