@@ -1,7 +1,8 @@
-//! The `tenon` binary: `train` (the agent on the simulator, resumable), `eval` (the paper's
-//! evaluation tables for a baseline or a trained checkpoint), `probe` (a scripted TCP path on
-//! the contact simulator), `render` (the camera's view) and `plot` (figures of an evaluation).
-//! The hardware commands come with their issues.
+//! The `tenon` binary. `train` and `eval` run on a cell: the simulator by default, or a UR
+//! robot or the emulator with `--cell FILE` (`train`, `eval`); `ursim` is the emulator,
+//! `ft-check` and `camera-check` the wiring checks of a cell (`ur`); `probe` runs a scripted
+//! TCP path on the contact simulator, `render` draws the camera's view, and `plot` the
+//! figures of a run (`plot`).
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
@@ -10,8 +11,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use tenon_sim::scenario::{ProbeError, ProbeRow, Scenario};
 
+mod eval;
 mod plot;
 mod progress;
+mod train;
 mod ur;
 
 #[derive(Parser)]
@@ -57,90 +60,31 @@ enum Command {
     /// Render what the eye-in-hand camera sees: the agent's 100x100 crop and the full frame
     /// with the region of interest drawn.
     Render(RenderArgs),
-    /// Train the agent on the simulator. Writes the run folder (resolved config, experience
-    /// log, checkpoints, metrics.csv, TensorBoard events); Ctrl-C saves and exits, and
-    /// `--resume` goes on exactly where it stopped.
-    Train(TrainArgs),
-    /// Evaluate a policy with the paper's protocol on the simulator: table 3 (FNT, RT, FT) and
-    /// table 4 (round and rectangular peg), with 95% Wilson intervals on the success rates.
-    Eval(EvalArgs),
+    /// Train the agent on the simulator, or on a UR cell with --cell. Writes the run folder
+    /// (resolved config, experience log, checkpoints, metrics.csv, TensorBoard events);
+    /// Ctrl-C saves and exits, and `--resume` goes on exactly where it stopped.
+    Train(train::TrainArgs),
+    /// Evaluate a policy with the paper's protocol: on the simulator, table 3 (FNT, RT, FT)
+    /// and table 4 (round and rectangular peg); on a UR cell (--cell), the table-3 rows with
+    /// the same episode seeds. 95% Wilson intervals on the success rates.
+    Eval(eval::EvalArgs),
     /// Run the UR emulator: RTDE (30004), dashboard (29999) and script (30003) servers on
     /// 127.0.0.1, backed by the contact simulator, until Ctrl-C.
     Ursim(ur::UrSimArgs),
-    /// Evaluate a policy on a UR cell (a real robot or the emulator) described by a cell file,
-    /// with the same episode seeds as `tenon eval` on the simulator.
-    Run(ur::RunArgs),
+    /// Replaced: `tenon eval --cell FILE` evaluates on a cell, `tenon train --cell FILE`
+    /// trains on one.
+    #[command(hide = true)]
+    Run {
+        /// Whatever was given.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Read the cell's external F/T sensor live, with the measured rate and the dropped and
     /// damaged samples: the first check after wiring a sensor.
     FtCheck(ur::FtCheckArgs),
     /// Grab a frame from the cell's camera: the full frame with the region of interest drawn,
     /// and the agent's 100x100 view, to choose and check `camera.roi_px`.
     CameraCheck(ur::CameraCheckArgs),
-}
-
-/// What `tenon eval` runs.
-#[derive(Debug, Clone, clap::Args)]
-struct EvalArgs {
-    /// `random`, `spiral`, or `guided` (the spiral told where the hole is: the teacher of
-    /// the fast preset's demonstrations, not a fair baseline); ignored with --checkpoint.
-    #[arg(long, default_value = "spiral")]
-    policy: PolicyArg,
-    /// A trained agent's checkpoint (a run's best.ckpt or checkpoint.ckpt), run greedily.
-    #[arg(long)]
-    checkpoint: Option<PathBuf>,
-    /// The agent for the rectangular-peg row (one trained with `peg_shape = "rectangular"`);
-    /// without it that row runs --checkpoint's agent.
-    #[arg(long, requires = "checkpoint")]
-    rect_checkpoint: Option<PathBuf>,
-    /// Evaluation protocol; `paper` is tables 3 and 4.
-    #[arg(long, default_value = "paper")]
-    protocol: ProtocolArg,
-    /// Episodes per row (the paper used 24).
-    #[arg(long, default_value_t = 24)]
-    episodes: u32,
-    /// Base seed of the episodes.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Step limit per episode (the paper's Step_max is 5000).
-    #[arg(long, default_value_t = 5000)]
-    max_steps: u32,
-    /// Folder for episodes.csv and report.json (created if missing).
-    #[arg(long)]
-    out: Option<PathBuf>,
-    /// Also write traces.csv (every step: action, reward, TCS level, pose, wrench) to --out.
-    #[arg(long, requires = "out")]
-    traces: bool,
-    /// Only these rows (FNT, RT, FT, circular, rectangular), comma-separated; each keeps
-    /// its seeds.
-    #[arg(long, value_delimiter = ',')]
-    rows: Option<Vec<String>>,
-}
-
-/// What `tenon train` does.
-#[derive(Debug, Clone, clap::Args)]
-struct TrainArgs {
-    /// Hyper-parameter preset: `paper` (table 1 exactly) or `fast` (the quickest to the goal
-    /// on a CPU; see the README for each departure).
-    #[arg(long, default_value = "fast", conflicts_with = "resume")]
-    preset: String,
-    /// TOML file of fields to change from the preset (tables merge key by key).
-    #[arg(long, conflicts_with = "resume")]
-    config: Option<PathBuf>,
-    /// Go on with the run in this folder, from its checkpoint and experience log.
-    #[arg(long)]
-    resume: Option<PathBuf>,
-    /// Run folder of a new run.
-    #[arg(long, default_value = "train-run", conflicts_with = "resume")]
-    out: PathBuf,
-    /// Environment steps to train for (overrides the preset, or extends a resumed run).
-    #[arg(long)]
-    steps: Option<u64>,
-    /// Seed of a new run.
-    #[arg(long, conflicts_with = "resume")]
-    seed: Option<u64>,
-    /// Tensor device: `flex` (pure-Rust CPU) or `cuda` (a build with `--features cuda`).
-    #[arg(long, default_value = "flex")]
-    device: String,
 }
 
 /// What `tenon render` draws.
@@ -159,24 +103,6 @@ struct RenderArgs {
     /// Seed of exposure and noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-}
-
-/// Policies `tenon eval` can run.
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
-enum PolicyArg {
-    /// Uniform over the 33 actions.
-    Random,
-    /// Spiral search under a light force.
-    Spiral,
-    /// The spiral search told where the hole is (the fast preset's teacher).
-    Guided,
-}
-
-/// Evaluation protocols.
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
-enum ProtocolArg {
-    /// Tables 3 and 4 of the paper.
-    Paper,
 }
 
 /// Writes a result file without clobbering: a symlink is followed, a device, FIFO or folder
@@ -261,227 +187,6 @@ pub(crate) fn interrupt_flag() -> Result<std::sync::Arc<std::sync::atomic::Atomi
     Ok(stop)
 }
 
-fn train(args: &TrainArgs) -> Result<()> {
-    use tenon_agent::trainer::Trainer;
-    let stop = interrupt_flag()?;
-    let device = tenon_agent::learner::device_by_name(&args.device)?;
-    let (mut trainer, dir) = match &args.resume {
-        Some(dir) => {
-            let t = Trainer::resume_on(dir, args.steps, device)
-                .with_context(|| format!("resuming the run in {}", dir.display()))?;
-            say_resumed(dir, t.counters());
-            (t, dir.clone())
-        }
-        None => {
-            let cfg =
-                resolve_train_config(&args.preset, args.config.as_deref(), args.steps, args.seed)?;
-            let t = Trainer::create_on(&args.out, cfg, device)
-                .with_context(|| format!("starting a run in {}", args.out.display()))?;
-            (t, args.out.clone())
-        }
-    };
-    let resume = format!("tenon train --resume {}", dir.display());
-    drive_training(&mut trainer, &dir, &stop, &resume)
-}
-
-/// The line a resume prints.
-pub(crate) fn say_resumed(dir: &std::path::Path, c: &tenon_agent::trainer::Counters) {
-    eprintln!(
-        "resumed {} at step {} ({} episodes)",
-        dir.display(),
-        c.env_steps,
-        c.episodes
-    );
-}
-
-/// A preset, a config file of overrides, and the flags over both.
-pub(crate) fn resolve_train_config(
-    preset: &str,
-    config: Option<&std::path::Path>,
-    steps: Option<u64>,
-    seed: Option<u64>,
-) -> Result<tenon_agent::trainer::TrainConfig> {
-    let mut cfg = tenon_agent::trainer::TrainConfig::preset(preset)?;
-    if let Some(path) = config {
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        cfg = cfg
-            .with_overrides(&text)
-            .with_context(|| format!("in {}", path.display()))?;
-    }
-    if let Some(s) = steps {
-        cfg.total_steps = s;
-    }
-    if let Some(s) = seed {
-        cfg.seed = s;
-    }
-    Ok(cfg)
-}
-
-/// Runs a trainer to its budget or to Ctrl-C, with the progress line, and says how it ended.
-pub(crate) fn drive_training<C: tenon_task::Cell>(
-    trainer: &mut tenon_agent::trainer::Trainer<C>,
-    dir: &std::path::Path,
-    stop: &std::sync::Arc<std::sync::atomic::AtomicBool>,
-    resume_command: &str,
-) -> Result<()>
-where
-    tenon_task::TaskError: From<C::Error>,
-{
-    use tenon_agent::trainer::Stop;
-    progress::log_to_file(&dir.join("tenon.log"))?;
-    let start = trainer.counters().env_steps;
-    let mut bar = progress::Progress::new("training", trainer.config().total_steps, "steps");
-    bar.set(start, "starting");
-    let outcome = trainer.run(stop, |p| {
-        let msg = format!(
-            "episodes {} | success {:.0}% | eps {:.3} | loss {:.4} | {:.0} steps/s",
-            p.episodes,
-            100.0 * p.success_rate,
-            p.epsilon,
-            p.loss,
-            p.steps_per_s,
-        );
-        bar.set(p.env_steps, &msg);
-    });
-    bar.finish();
-    match outcome.context("training")? {
-        Stop::Finished => println!(
-            "finished {} steps; checkpoint in {}",
-            trainer.counters().env_steps,
-            dir.join("checkpoint.ckpt").display()
-        ),
-        Stop::Interrupted => println!(
-            "interrupted at step {}; saved. Resume with: {resume_command}",
-            trainer.counters().env_steps,
-        ),
-    }
-    if let Some(b) = trainer.best() {
-        println!(
-            "best greedy evaluation: {:.0}% success, reward {:.4}, at step {} ({})",
-            100.0 * b.success_rate,
-            b.mean_reward,
-            b.at_step,
-            dir.join("best.ckpt").display()
-        );
-    }
-    Ok(())
-}
-
-fn eval(args: &EvalArgs) -> Result<()> {
-    let EvalArgs {
-        policy,
-        checkpoint,
-        rect_checkpoint: _,
-        protocol: ProtocolArg::Paper,
-        episodes,
-        seed,
-        max_steps,
-        out,
-        traces,
-        rows,
-    } = args;
-    let (policy, episodes, seed, max_steps, traces) =
-        (*policy, *episodes, *seed, *max_steps, *traces);
-    let (checkpoint, out, rows) = (checkpoint.as_ref(), out.as_ref(), rows.as_deref());
-    use tenon_task::cell::SimCellConfig;
-    use tenon_task::env::{EnvConfig, TaskGeometry};
-    use tenon_task::eval::{
-        ROWS, format_table3, format_table4, paper_protocol_with_progress, records_csv,
-    };
-    use tenon_task::{Policy, RandomPolicy, SpiralPolicy};
-    if !(1..=MAX_EVAL_EPISODES).contains(&episodes) {
-        bail!("--episodes {episodes} must be in [1, {MAX_EVAL_EPISODES}] per row");
-    }
-    if let Some(dir) = out {
-        check_out_dir(dir, &["episodes.csv", "traces.csv", "report.json"])?;
-    }
-    let env = EnvConfig {
-        max_steps,
-        ..EnvConfig::default()
-    };
-    // Read and check the checkpoint once, before any episode runs; each row builds its agent
-    // from these bytes.
-    let read = |path: Option<&PathBuf>| -> Result<Option<Vec<u8>>> {
-        let Some(path) = path else { return Ok(None) };
-        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-        tenon_agent::policy::GreedyAgent::from_bytes(&bytes)
-            .with_context(|| format!("loading {}", path.display()))?;
-        Ok(Some(bytes))
-    };
-    let checkpoint = read(checkpoint)?;
-    let rect_checkpoint = read(args.rect_checkpoint.as_ref())?;
-    let make = move |g: &TaskGeometry| -> Box<dyn Policy> {
-        // The rectangular row runs the rectangular-peg agent when one is given.
-        let bytes = match &rect_checkpoint {
-            Some(rect) if !g.round_peg => Some(rect),
-            _ => checkpoint.as_ref(),
-        };
-        if let Some(bytes) = bytes {
-            return match tenon_agent::policy::GreedyAgent::from_bytes(bytes) {
-                Ok(agent) => Box::new(agent),
-                // Decoded once already; should it ever fail, every action reports it.
-                Err(e) => Box::new(Broken(e.to_string())),
-            };
-        }
-        match policy {
-            PolicyArg::Random => Box::new(RandomPolicy::default()),
-            PolicyArg::Spiral => Box::new(SpiralPolicy::with_plate_height(g.action.z_peg_m)),
-            PolicyArg::Guided => Box::new(SpiralPolicy::guided(g.action.z_peg_m)),
-        }
-    };
-    let rows: Vec<&str> = match rows {
-        Some(r) => r.iter().map(String::as_str).collect(),
-        None => ROWS.to_vec(),
-    };
-    let total = u64::from(episodes) * rows.len() as u64;
-    let mut bar = progress::Progress::new("eval", total, "episodes");
-    let (mut done, mut ok) = (0_u64, 0_u64);
-    let report = paper_protocol_with_progress(
-        &env,
-        &SimCellConfig::default(),
-        &make,
-        (episodes, seed),
-        traces,
-        &rows,
-        &mut |r| {
-            done += 1;
-            ok += u64::from(r.success);
-            bar.set(done, &format!("row {} | {ok}/{done} successes", r.row));
-        },
-    )
-    .context("running the evaluation")?;
-    bar.finish();
-    if !report.table3.is_empty() {
-        println!(
-            "Table 3 (FNT: untrained, i.e. random, fixed start; RT: random starts within 4 mm; FT: fixed 3 mm start)\n"
-        );
-        println!("{}", format_table3(&report.table3));
-    }
-    if !report.table4.is_empty() {
-        println!("Table 4 (random starts)\n");
-        println!("{}", format_table4(&report.table4));
-    }
-    if let Some(dir) = out {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        let csv = dir.join("episodes.csv");
-        write_output(&csv, records_csv(&report.records)?.as_bytes())?;
-        if traces {
-            let path = dir.join("traces.csv");
-            write_output(
-                &path,
-                tenon_task::eval::traces_csv(&report.traces)?.as_bytes(),
-            )?;
-            println!("wrote {}", path.display());
-        }
-        let json = dir.join("report.json");
-        let text = serde_json::to_string_pretty(&report).context("encoding the report")?;
-        write_output(&json, text.as_bytes())?;
-        println!("wrote {} and {}", csv.display(), json.display());
-    }
-    Ok(())
-}
-
 /// Refuses an output folder that cannot take the results, before any work is done: an
 /// existing non-folder, or a folder whose result files are not regular files.
 pub(crate) fn check_out_dir(dir: &std::path::Path, files: &[&str]) -> Result<()> {
@@ -496,26 +201,6 @@ pub(crate) fn check_out_dir(dir: &std::path::Path, files: &[&str]) -> Result<()>
         }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
         Err(e) => Err(e).with_context(|| format!("--out {}", dir.display())),
-    }
-}
-
-/// The most episodes `tenon eval` runs per row: a million is days of compute and hundreds of
-/// megabytes of records; more is a typo.
-pub(crate) const MAX_EVAL_EPISODES: u32 = 1_000_000;
-
-/// A policy that could not be built: every action is the error.
-struct Broken(String);
-
-impl tenon_task::Policy for Broken {
-    fn reset(&mut self, _seed: u64) {}
-    fn act(
-        &mut self,
-        _: &tenon_task::Observation,
-    ) -> Result<tenon_core::Action, tenon_task::TaskError> {
-        Err(tenon_task::TaskError::Policy(self.0.clone()))
-    }
-    fn name(&self) -> String {
-        "broken".into()
     }
 }
 
@@ -578,10 +263,14 @@ fn main() -> ExitCode {
                 println!("wrote {}", f.display());
             }
         }),
-        Command::Train(args) => train(args),
-        Command::Eval(args) => eval(args),
+        Command::Train(args) => train::train(args),
+        Command::Eval(args) => eval::eval(args),
         Command::Ursim(args) => ur::ursim(args),
-        Command::Run(args) => ur::run(args),
+        Command::Run { .. } => Err(anyhow::anyhow!(
+            "`tenon run` is gone: evaluate on a cell with `tenon eval --cell FILE` (`--row R` \
+             is now `--rows R`) and train on one with `tenon train --cell FILE` (was `tenon run \
+             --train`)"
+        )),
         Command::FtCheck(args) => ur::ft_check(args),
         Command::CameraCheck(args) => ur::camera_check(args),
     };

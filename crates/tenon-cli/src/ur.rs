@@ -1,11 +1,9 @@
-//! `tenon ursim` (the UR emulator) and `tenon run --cell` (the task on a UR cell).
+//! `tenon ursim` (the UR emulator), `tenon ft-check` and `tenon camera-check` (a cell's
+//! wiring checks), and connecting to a cell for `tenon train --cell` and `tenon eval --cell`.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use tenon_task::env::PegInHoleEnv;
-use tenon_task::eval::{format_table3, records_csv, run_episodes_into, summarize};
-use tenon_task::{Policy, RandomPolicy, SpiralPolicy};
 use tenon_ur::{UrCell, UrCellConfig};
 use tenon_ursim::{UrSim, UrSimConfig};
 
@@ -81,111 +79,8 @@ pub fn ursim(args: &UrSimArgs) -> Result<()> {
     ran.context("the emulator failed")
 }
 
-/// What `tenon run` does.
-#[derive(Debug, Clone, clap::Args)]
-pub struct RunArgs {
-    /// The cell file (TOML; see examples/cell-ursim.toml and examples/cell-ur5e-ft300.toml).
-    #[arg(long)]
-    cell: PathBuf,
-    /// `random`, `spiral` or `guided` (the spiral told the taught hole pose); ignored with
-    /// --checkpoint.
-    #[arg(long, default_value = "spiral")]
-    policy: String,
-    /// A trained agent's checkpoint, run greedily.
-    #[arg(long)]
-    checkpoint: Option<PathBuf>,
-    /// Table 3 row: FT (fixed start), RT (random starts within the cell's radius), FNT (the
-    /// random policy from the fixed start).
-    #[arg(long, default_value = "FT")]
-    row: String,
-    /// Episodes.
-    #[arg(long, default_value_t = 4)]
-    episodes: u32,
-    /// Base seed; the row's episodes use the same seeds as `tenon eval` on the simulator.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Evaluating: folder for episodes.csv (created if missing). Training: the new run's
-    /// folder (default `train-run-cell`).
-    #[arg(long)]
-    out: Option<PathBuf>,
-    /// Train on the cell instead of evaluating: a new run in --out, with the same experience
-    /// log, checkpoints and exact counters as on the simulator.
-    #[arg(long)]
-    train: bool,
-    /// Training: hyper-parameter preset (`paper` or `fast`).
-    #[arg(long, default_value = "fast", requires = "train")]
-    preset: String,
-    /// Training: TOML file of fields to change from the preset. The task settings come from
-    /// the cell file's `[env]`.
-    #[arg(long, requires = "train")]
-    config: Option<PathBuf>,
-    /// Training: go on with the run in this folder (the episode that was in progress is cut:
-    /// a robot cannot replay it).
-    #[arg(long, requires = "train")]
-    resume: Option<PathBuf>,
-    /// Training: environment steps to train for (or to extend a resumed run to).
-    #[arg(long, requires = "train")]
-    steps: Option<u64>,
-}
-
-/// Trains on a UR cell: the simulator's trainer with the robot as its cell. There is no
-/// periodic evaluation (robot time goes to training); evaluate the checkpoint with
-/// `tenon run --cell F --checkpoint RUN/checkpoint.ckpt`.
-fn train_on_cell(args: &RunArgs, cfg: &UrCellConfig) -> Result<()> {
-    use tenon_agent::trainer::{SavedRun, Trainer};
-    let stop = crate::interrupt_flag()?;
-    let geometry = cfg.geometry()?;
-    let device = tenon_agent::learner::device_by_name("flex")?;
-    let (mut trainer, dir) = match &args.resume {
-        Some(dir) => {
-            let saved = SavedRun::open(dir, args.steps)
-                .with_context(|| format!("reading the run in {}", dir.display()))?;
-            if saved.config().env != cfg.env {
-                tracing::warn!(
-                    "the cell file's [env] differs from the run's; the run's settings are kept"
-                );
-            }
-            let mut cell = connect(cfg)?;
-            cell.set_interrupt(stop.clone());
-            let env = PegInHoleEnv::new(cell, saved.config().env.clone(), geometry)?;
-            let t = Trainer::resume_with(saved, device, env, None)
-                .with_context(|| format!("resuming the run in {}", dir.display()))?;
-            crate::say_resumed(dir, t.counters());
-            (t, dir.clone())
-        }
-        None => {
-            let mut tcfg = crate::resolve_train_config(
-                &args.preset,
-                args.config.as_deref(),
-                args.steps,
-                Some(args.seed),
-            )?;
-            tcfg.env = cfg.env.clone();
-            let dir = args
-                .out
-                .clone()
-                .unwrap_or_else(|| PathBuf::from("train-run-cell"));
-            let mut cell = connect(cfg)?;
-            cell.set_interrupt(stop.clone());
-            let env = PegInHoleEnv::new(cell, tcfg.env.clone(), geometry)?;
-            let t = Trainer::create_with(&dir, tcfg, device, env, None)
-                .with_context(|| format!("starting a run in {}", dir.display()))?;
-            // Keep the cell file with the run, for the record.
-            let cell_text = std::fs::read(&args.cell)
-                .with_context(|| format!("reading {}", args.cell.display()))?;
-            crate::write_output(&dir.join("cell.toml"), &cell_text)?;
-            (t, dir)
-        }
-    };
-    let resume = format!(
-        "tenon run --cell {} --train --resume {}",
-        args.cell.display(),
-        dir.display()
-    );
-    crate::drive_training(&mut trainer, &dir, &stop, &resume)
-}
-
-fn connect(cfg: &UrCellConfig) -> Result<UrCell> {
+/// Connects to the UR of a cell file, saying where on failure.
+pub(crate) fn connect(cfg: &UrCellConfig) -> Result<UrCell> {
     UrCell::connect(cfg).with_context(|| {
         format!(
             "connecting to the UR at {} (RTDE port {})",
@@ -194,108 +89,8 @@ fn connect(cfg: &UrCellConfig) -> Result<UrCell> {
     })
 }
 
-/// Evaluates a policy on a UR cell (a robot or the emulator), with `tenon eval`'s seeds; or
-/// trains on it with `--train`.
-pub fn run(args: &RunArgs) -> Result<()> {
-    let cfg = UrCellConfig::load(&args.cell)?;
-    if args.train {
-        return train_on_cell(args, &cfg);
-    }
-    if !(1..=crate::MAX_EVAL_EPISODES).contains(&args.episodes) {
-        bail!(
-            "--episodes {} must be in [1, {}]",
-            args.episodes,
-            crate::MAX_EVAL_EPISODES
-        );
-    }
-    // The protocol's own row, so the seeds match `tenon eval` on the simulator.
-    let row = tenon_task::eval::EvalRow::by_name(&args.row)?;
-    if row.shape.is_some() {
-        bail!(
-            "--row {}: a UR cell runs FT, RT or FNT (the peg is the one in the gripper)",
-            args.row
-        );
-    }
-    let (mode, untrained, row_seed) = (row.start_mode, row.untrained, row.seed(args.seed));
-    let env_cfg = tenon_task::EnvConfig {
-        start_mode: mode,
-        ..cfg.env.clone()
-    };
-    let geometry = cfg.geometry()?;
-    let mut policy: Box<dyn Policy> = match (&args.checkpoint, untrained) {
-        (_, true) => Box::new(RandomPolicy::default()),
-        (Some(path), false) => {
-            let bytes =
-                std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-            Box::new(
-                tenon_agent::policy::GreedyAgent::from_bytes(&bytes)
-                    .with_context(|| format!("loading {}", path.display()))?,
-            )
-        }
-        (None, false) => match args.policy.as_str() {
-            "spiral" => Box::new(SpiralPolicy::with_plate_height(geometry.action.z_peg_m)),
-            "guided" => Box::new(SpiralPolicy::guided(geometry.action.z_peg_m)),
-            "random" => Box::new(RandomPolicy::default()),
-            other => bail!("--policy {other:?}: random, spiral or guided"),
-        },
-    };
-    if let Some(dir) = &args.out {
-        crate::check_out_dir(dir, &["episodes.csv"])?;
-    }
-    let stop = crate::interrupt_flag()?;
-    let mut cell = connect(&cfg)?;
-    cell.set_interrupt(stop.clone());
-    let mut env = PegInHoleEnv::new(cell, env_cfg, geometry)?;
-    let mut records = Vec::new();
-    let mut bar = crate::progress::Progress::new(&args.row, u64::from(args.episodes), "episodes");
-    let (mut done, mut ok) = (0_u64, 0_u64);
-    let mut on_episode = |r: &tenon_task::eval::EpisodeRecord| {
-        done += 1;
-        ok += u64::from(r.success);
-        bar.set(
-            done,
-            &format!("{ok}/{done} successes, last {} steps", r.steps),
-        );
-    };
-    let ran = run_episodes_into(
-        &mut env,
-        policy.as_mut(),
-        &args.row,
-        args.episodes,
-        row_seed,
-        tenon_task::eval::Hooks {
-            stop: Some(&stop),
-            on_episode: Some(&mut on_episode),
-            ..Default::default()
-        },
-        &mut records,
-    );
-    bar.finish();
-    let interrupted = match ran {
-        Ok(()) => false,
-        Err(e) if is_interrupt(&e) => true,
-        Err(e) => {
-            // Keep what was measured before the fault.
-            write_records(args.out.as_deref(), &records)?;
-            return Err(e).context("running episodes on the cell");
-        }
-    };
-    if !records.is_empty() {
-        println!("{}", format_table3(&[summarize(&records)]));
-    }
-    write_records(args.out.as_deref(), &records)?;
-    if interrupted {
-        bail!(
-            "interrupted after {} of {} episodes; the robot was sent stopL",
-            records.len(),
-            args.episodes
-        );
-    }
-    Ok(())
-}
-
 /// Whether a task error is Ctrl-C's: the environment's own, or the UR cell's stopped move.
-fn is_interrupt(e: &tenon_task::TaskError) -> bool {
+pub(crate) fn is_interrupt(e: &tenon_task::TaskError) -> bool {
     match e {
         tenon_task::TaskError::Interrupted => true,
         tenon_task::TaskError::Cell(inner) => inner
@@ -303,19 +98,6 @@ fn is_interrupt(e: &tenon_task::TaskError) -> bool {
             .is_some_and(tenon_ur::CellError::is_interrupted),
         _ => false,
     }
-}
-
-/// Writes the finished episodes' records to `DIR/episodes.csv`.
-fn write_records(
-    dir: Option<&std::path::Path>,
-    records: &[tenon_task::eval::EpisodeRecord],
-) -> Result<()> {
-    let Some(dir) = dir else { return Ok(()) };
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let csv = dir.join("episodes.csv");
-    crate::write_output(&csv, records_csv(records)?.as_bytes())?;
-    println!("wrote {} ({} episodes)", csv.display(), records.len());
-    Ok(())
 }
 
 /// What `tenon ft-check` reads.

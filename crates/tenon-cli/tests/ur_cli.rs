@@ -1,4 +1,4 @@
-//! `tenon ursim` and `tenon run --cell` as a user runs them.
+//! `tenon ursim`, and `tenon eval --cell` and `tenon train --cell` on a cell, as a user runs them.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 mod common;
@@ -18,7 +18,7 @@ fn write(name: &str, text: &str) -> std::path::PathBuf {
 fn a_bad_cell_file_is_a_clear_error() {
     let bad_key = write("bad-key.toml", "[robot]\nhots = \"127.0.0.1\"\n");
     let out = tenon()
-        .args(["run", "--cell"])
+        .args(["eval", "--cell"])
         .arg(&bad_key)
         .output()
         .unwrap();
@@ -27,7 +27,7 @@ fn a_bad_cell_file_is_a_clear_error() {
     assert!(err.contains("hots"), "{err}");
     let bad_value = write("bad-value.toml", "[motion]\nspeed_mm_s = -3\n");
     let out = tenon()
-        .args(["run", "--cell"])
+        .args(["eval", "--cell"])
         .arg(&bad_value)
         .output()
         .unwrap();
@@ -47,7 +47,11 @@ fn no_robot_at_the_address_is_a_clear_error() {
         "no-robot.toml",
         &format!("[robot]\nhost = \"127.0.0.1\"\nrtde_port = {port}\n"),
     );
-    let out = tenon().args(["run", "--cell"]).arg(&cell).output().unwrap();
+    let out = tenon()
+        .args(["eval", "--cell"])
+        .arg(&cell)
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -199,7 +203,7 @@ fn ft_check_reads_the_urs_own_wrench_without_moving_it() {
     assert_eq!(sim.snapshot().programs_loaded, 0, "no program uploaded");
 }
 
-/// Issue 17 item 10: Ctrl-C in `tenon run` stops the robot (stopL) and writes the finished
+/// Issue 17 item 10: Ctrl-C in `tenon eval --cell` stops the robot (stopL) and writes the finished
 /// episodes, within about a second, instead of dying mid-moveL.
 #[test]
 fn ctrl_c_in_run_stops_the_robot_and_keeps_the_episodes() {
@@ -216,10 +220,10 @@ fn ctrl_c_in_run_stops_the_robot_and_keeps_the_episodes() {
     let _ = std::fs::remove_dir_all(&out_dir);
     let child = tenon()
         .args([
-            "run",
+            "eval",
             "--policy",
             "spiral",
-            "--row",
+            "--rows",
             "FT",
             "--episodes",
             "50",
@@ -253,4 +257,35 @@ fn ctrl_c_in_run_stops_the_robot_and_keeps_the_episodes() {
     assert!(!sim.snapshot().moving, "the robot moves on after Ctrl-C");
     let csv = std::fs::read_to_string(out_dir.join("episodes.csv")).unwrap();
     assert!(csv.starts_with("row,policy,episode,seed"), "{csv}");
+}
+
+/// Issue 12 item 6: `tenon run` became `tenon eval --cell` and `tenon train --cell`; the old
+/// command says so instead of failing obscurely.
+#[test]
+fn the_old_run_command_points_to_eval_and_train_with_a_cell() {
+    let out = tenon()
+        .args(["run", "--cell", "x.toml", "--row", "FT"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("tenon eval --cell") && err.contains("tenon train --cell"),
+        "{err}"
+    );
+}
+
+/// A cell runs the table-3 rows only; a shape row is refused before the robot is contacted.
+#[test]
+fn a_cell_refuses_the_simulators_shape_rows_before_connecting() {
+    let cell = write("shape-row.toml", "");
+    let out = tenon()
+        .args(["eval", "--rows", "rectangular", "--cell"])
+        .arg(&cell)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("FT, RT or FNT"), "{err}");
+    assert!(!err.contains("connecting"), "{err}");
 }

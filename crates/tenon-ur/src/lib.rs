@@ -5,7 +5,7 @@
 //! - [`sources`]: opening the F/T sensor and the camera a cell file selects;
 //! - [`cell`]: [`UrCell`], the task's [`tenon_task::Cell`] on a UR: guarded motions for the
 //!   TCS, episodes started clear of the plate;
-//! - [`error`]: [`CellError`].
+//! - [`error`]: the cell's error type, [`CellError`].
 //!
 //! The robot protocol itself (RTDE, the dashboard, the control program) is `tenon-rtde`'s;
 //! the emulator is `tenon-ursim`'s. Nothing here binds a server socket.

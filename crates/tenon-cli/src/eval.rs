@@ -1,0 +1,361 @@
+//! `tenon eval [--cell FILE]`: a policy through the paper's protocol (tables 3 and 4) on the
+//! simulator (the default cell), or its table-3 rows on a UR cell (a robot or the emulator)
+//! with the same episode seeds. One policy argument serves both.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use tenon_task::env::{EnvConfig, PegInHoleEnv, TaskGeometry};
+use tenon_task::eval::{
+    EpisodeRecord, EvalRow, Hooks, ProtocolReport, ROWS, RowSummary, StepTrace, Table,
+    format_table3, format_table4, paper_protocol_with_progress, records_csv, run_episodes_into,
+    summarize,
+};
+use tenon_task::{Policy, RandomPolicy, SpiralPolicy};
+use tenon_ur::UrCellConfig;
+
+/// What `tenon eval` runs.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EvalArgs {
+    /// Evaluate on this cell (a cell file, TOML: a UR robot or the emulator; see
+    /// examples/cell-ursim.toml) instead of the simulator. A cell runs the rows FT, RT and FNT
+    /// (its peg is the one in the gripper), with the task settings of its `[env]`.
+    #[arg(long)]
+    cell: Option<PathBuf>,
+    /// The baseline to run; ignored with --checkpoint.
+    #[arg(long, default_value = "spiral")]
+    policy: PolicyArg,
+    /// A trained agent's checkpoint (a run's best.ckpt or checkpoint.ckpt), run greedily.
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// The agent for the rectangular-peg row (one trained with `peg_shape = "rectangular"`);
+    /// without it that row runs --checkpoint's agent. The simulator's only.
+    #[arg(long, requires = "checkpoint", conflicts_with = "cell")]
+    rect_checkpoint: Option<PathBuf>,
+    /// Evaluation protocol; `paper` is tables 3 and 4.
+    #[arg(long, default_value = "paper")]
+    protocol: ProtocolArg,
+    /// Episodes per row (default 24, the paper's; 4 on a cell).
+    #[arg(long)]
+    episodes: Option<u32>,
+    /// Base seed of the episodes.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Step limit per episode (default the paper's Step_max, 5000; a cell file's
+    /// `env.max_steps` on a cell).
+    #[arg(long)]
+    max_steps: Option<u32>,
+    /// Folder for episodes.csv and report.json (created if missing).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Also write traces.csv (every step: action, reward, TCS level, pose, wrench) to --out.
+    #[arg(long, requires = "out")]
+    traces: bool,
+    /// Only these rows (FNT, RT, FT, circular, rectangular), comma-separated; each keeps
+    /// its seeds. Default all five; FT on a cell.
+    #[arg(long, value_delimiter = ',')]
+    rows: Option<Vec<String>>,
+}
+
+/// The baselines: every policy that is not a trained agent.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum PolicyArg {
+    /// Uniform over the 33 actions.
+    Random,
+    /// Spiral search under a light force.
+    Spiral,
+    /// The spiral search told where the hole is (the fast preset's teacher, with privileged
+    /// knowledge of the hole: not a fair baseline).
+    Guided,
+}
+
+impl PolicyArg {
+    /// The baseline for a task of geometry `g`.
+    fn policy(self, g: &TaskGeometry) -> Box<dyn Policy> {
+        match self {
+            PolicyArg::Random => Box::new(RandomPolicy::default()),
+            PolicyArg::Spiral => Box::new(SpiralPolicy::with_plate_height(g.action.z_peg_m)),
+            PolicyArg::Guided => Box::new(SpiralPolicy::guided(g.action.z_peg_m)),
+        }
+    }
+}
+
+/// Evaluation protocols.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum ProtocolArg {
+    /// Tables 3 and 4 of the paper.
+    Paper,
+}
+
+/// The most episodes `tenon eval` runs per row: a million is days of compute and hundreds of
+/// megabytes of records; more is a typo.
+pub(crate) const MAX_EVAL_EPISODES: u32 = 1_000_000;
+
+/// The result files of an evaluation.
+const OUTPUTS: [&str; 3] = ["episodes.csv", "traces.csv", "report.json"];
+
+/// Runs `tenon eval`.
+pub fn eval(args: &EvalArgs) -> Result<()> {
+    let ProtocolArg::Paper = args.protocol;
+    let episodes = args
+        .episodes
+        .unwrap_or(if args.cell.is_some() { 4 } else { 24 });
+    if !(1..=MAX_EVAL_EPISODES).contains(&episodes) {
+        bail!("--episodes {episodes} must be in [1, {MAX_EVAL_EPISODES}] per row");
+    }
+    if let Some(dir) = &args.out {
+        crate::check_out_dir(dir, &OUTPUTS)?;
+    }
+    // Read and check the checkpoints once, before any episode runs; each row builds its
+    // agent from these bytes.
+    let checkpoint = read_checkpoint(args.checkpoint.as_deref())?;
+    let rect_checkpoint = read_checkpoint(args.rect_checkpoint.as_deref())?;
+    let (report, interrupted) = match &args.cell {
+        Some(path) => on_cell(args, path, episodes, checkpoint.as_deref())?,
+        None => (on_sim(args, episodes, checkpoint, rect_checkpoint)?, None),
+    };
+    if !report.table3.is_empty() {
+        println!(
+            "Table 3 (FNT: untrained, i.e. random, fixed start; RT: random starts within the \
+             start radius; FT: fixed start)\n"
+        );
+        println!("{}", format_table3(&report.table3));
+    }
+    if !report.table4.is_empty() {
+        println!("Table 4 (random starts)\n");
+        println!("{}", format_table4(&report.table4));
+    }
+    if let Some(dir) = &args.out {
+        write_report(dir, &report, args.traces)?;
+    }
+    if let Some(planned) = interrupted {
+        bail!(
+            "interrupted after {} of {planned} episodes; the robot was sent stopL",
+            report.records.len()
+        );
+    }
+    Ok(())
+}
+
+/// A checkpoint's bytes, checked to load.
+fn read_checkpoint(path: Option<&Path>) -> Result<Option<Vec<u8>>> {
+    let Some(path) = path else { return Ok(None) };
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    tenon_agent::policy::GreedyAgent::from_bytes(&bytes)
+        .with_context(|| format!("loading {}", path.display()))?;
+    Ok(Some(bytes))
+}
+
+/// The agent of checkpoint bytes already checked by [`read_checkpoint`].
+fn agent(bytes: &[u8]) -> Box<dyn Policy> {
+    match tenon_agent::policy::GreedyAgent::from_bytes(bytes) {
+        Ok(agent) => Box::new(agent),
+        // Decoded once already; should it ever fail, every action reports it.
+        Err(e) => Box::new(Broken(e.to_string())),
+    }
+}
+
+/// The paper's protocol on the simulator.
+fn on_sim(
+    args: &EvalArgs,
+    episodes: u32,
+    checkpoint: Option<Vec<u8>>,
+    rect_checkpoint: Option<Vec<u8>>,
+) -> Result<ProtocolReport> {
+    use tenon_task::cell::SimCellConfig;
+    let env = EnvConfig {
+        max_steps: args.max_steps.unwrap_or(EnvConfig::default().max_steps),
+        ..EnvConfig::default()
+    };
+    let policy = args.policy;
+    let make = move |g: &TaskGeometry| -> Box<dyn Policy> {
+        // The rectangular row runs the rectangular-peg agent when one is given.
+        let bytes = match &rect_checkpoint {
+            Some(rect) if !g.round_peg => Some(rect),
+            _ => checkpoint.as_ref(),
+        };
+        match bytes {
+            Some(bytes) => agent(bytes),
+            None => policy.policy(g),
+        }
+    };
+    let rows: Vec<&str> = match &args.rows {
+        Some(r) => r.iter().map(String::as_str).collect(),
+        None => ROWS.to_vec(),
+    };
+    let total = u64::from(episodes) * rows.len() as u64;
+    let mut bar = crate::progress::Progress::new("eval", total, "episodes");
+    let (mut done, mut ok) = (0_u64, 0_u64);
+    let report = paper_protocol_with_progress(
+        &env,
+        &SimCellConfig::default(),
+        &make,
+        (episodes, args.seed),
+        args.traces,
+        &rows,
+        &mut |r| {
+            done += 1;
+            ok += u64::from(r.success);
+            bar.set(done, &format!("row {} | {ok}/{done} successes", r.row));
+        },
+    )
+    .context("running the evaluation")?;
+    bar.finish();
+    Ok(report)
+}
+
+/// The table-3 rows on a UR cell, with the simulator's seeds. Ctrl-C stops the robot (stopL);
+/// the episodes finished before it are kept, and `Some(planned episodes)` says it happened.
+fn on_cell(
+    args: &EvalArgs,
+    path: &Path,
+    episodes: u32,
+    checkpoint: Option<&[u8]>,
+) -> Result<(ProtocolReport, Option<u64>)> {
+    let cfg = UrCellConfig::load(path)?;
+    let names: Vec<&str> = match &args.rows {
+        Some(r) => r.iter().map(String::as_str).collect(),
+        None => vec!["FT"],
+    };
+    let mut rows: Vec<&EvalRow> = Vec::new();
+    for name in &names {
+        // The protocol's own row, so the seeds match `tenon eval` on the simulator.
+        let row = EvalRow::by_name(name)?;
+        if row.shape.is_some() {
+            bail!(
+                "--rows {name}: a UR cell runs FT, RT or FNT (the peg is the one in the gripper)"
+            );
+        }
+        rows.push(row);
+    }
+    let geometry = cfg.geometry()?;
+    let stop = crate::interrupt_flag()?;
+    let mut cell = crate::ur::connect(&cfg)?;
+    cell.set_interrupt(stop.clone());
+    let env_cfg = EnvConfig {
+        max_steps: args.max_steps.unwrap_or(cfg.env.max_steps),
+        ..cfg.env.clone()
+    };
+    let mut cell = Some(cell);
+    let planned = u64::from(episodes) * rows.len() as u64;
+    let mut bar = crate::progress::Progress::new("eval", planned, "episodes");
+    let (mut done, mut ok) = (0_u64, 0_u64);
+    let mut records: Vec<EpisodeRecord> = Vec::new();
+    let mut traces: Vec<StepTrace> = Vec::new();
+    let mut table3: Vec<RowSummary> = Vec::new();
+    let mut interrupted = None;
+    for row in rows {
+        let Some(c) = cell.take() else { break };
+        let row_cfg = EnvConfig {
+            start_mode: row.start_mode,
+            ..env_cfg.clone()
+        };
+        let mut env = PegInHoleEnv::new(c, row_cfg, geometry)?;
+        let mut policy: Box<dyn Policy> = match checkpoint {
+            _ if row.untrained => Box::new(RandomPolicy::default()),
+            Some(bytes) => agent(bytes),
+            None => args.policy.policy(env.geometry()),
+        };
+        let mut on_episode = |r: &EpisodeRecord| {
+            done += 1;
+            ok += u64::from(r.success);
+            bar.set(
+                done,
+                &format!(
+                    "row {} | {ok}/{done} successes, last {} steps",
+                    r.row, r.steps
+                ),
+            );
+        };
+        let mut out = Vec::new();
+        let ran = run_episodes_into(
+            &mut env,
+            policy.as_mut(),
+            row.name,
+            episodes,
+            row.seed(args.seed),
+            Hooks {
+                traces: args.traces.then_some(&mut traces),
+                stop: Some(&stop),
+                on_episode: Some(&mut on_episode),
+                max_steps: None,
+            },
+            &mut out,
+        );
+        cell = Some(env.into_cell());
+        if !out.is_empty() && row.table == Table::Three {
+            table3.push(summarize(&out));
+        }
+        records.extend(out);
+        match ran {
+            Ok(()) => {}
+            Err(e) if crate::ur::is_interrupt(&e) => {
+                interrupted = Some(planned);
+                break;
+            }
+            Err(e) => {
+                bar.finish();
+                // Keep what was measured before the fault.
+                if let Some(dir) = &args.out {
+                    let report = ProtocolReport {
+                        table3,
+                        table4: Vec::new(),
+                        records,
+                        traces,
+                    };
+                    write_report(dir, &report, args.traces)?;
+                }
+                return Err(e).context("running episodes on the cell");
+            }
+        }
+    }
+    bar.finish();
+    let report = ProtocolReport {
+        table3,
+        table4: Vec::new(),
+        records,
+        traces,
+    };
+    Ok((report, interrupted))
+}
+
+/// Writes `episodes.csv`, `report.json` and, with `traces`, `traces.csv` into `dir`.
+fn write_report(dir: &Path, report: &ProtocolReport, traces: bool) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let csv = dir.join("episodes.csv");
+    crate::write_output(&csv, records_csv(&report.records)?.as_bytes())?;
+    if traces {
+        let path = dir.join("traces.csv");
+        crate::write_output(
+            &path,
+            tenon_task::eval::traces_csv(&report.traces)?.as_bytes(),
+        )?;
+        println!("wrote {}", path.display());
+    }
+    let json = dir.join("report.json");
+    let text = serde_json::to_string_pretty(report).context("encoding the report")?;
+    crate::write_output(&json, text.as_bytes())?;
+    println!(
+        "wrote {} ({} episodes) and {}",
+        csv.display(),
+        report.records.len(),
+        json.display()
+    );
+    Ok(())
+}
+
+/// A policy that could not be built: every action is the error.
+struct Broken(String);
+
+impl Policy for Broken {
+    fn reset(&mut self, _seed: u64) {}
+    fn act(
+        &mut self,
+        _: &tenon_task::Observation,
+    ) -> Result<tenon_core::Action, tenon_task::TaskError> {
+        Err(tenon_task::TaskError::Policy(self.0.clone()))
+    }
+    fn name(&self) -> String {
+        "broken".into()
+    }
+}

@@ -1,0 +1,201 @@
+//! `tenon train [--cell FILE]`: the agent trained on the simulator (the default cell) or on a
+//! UR cell (a robot or the emulator), with the same run folder, experience log, checkpoints
+//! and exact counters either way; Ctrl-C saves, and `--resume` goes on where it stopped.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use anyhow::{Context, Result};
+use tenon_agent::trainer::{Counters, SavedRun, Stop, TrainConfig, Trainer};
+use tenon_task::env::PegInHoleEnv;
+use tenon_ur::UrCellConfig;
+
+/// What `tenon train` does.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrainArgs {
+    /// Train on this cell (a cell file, TOML: a UR robot or the emulator; see
+    /// examples/cell-ursim.toml) instead of the simulator. The task settings then come from
+    /// the cell file's `[env]`, and there is no periodic evaluation (robot time goes to
+    /// training; evaluate the checkpoint with `tenon eval --cell`).
+    #[arg(long)]
+    cell: Option<PathBuf>,
+    /// Hyper-parameter preset: `paper` (table 1 exactly) or `fast` (the quickest to the goal
+    /// on a CPU; see the README for each departure).
+    #[arg(long, default_value = "fast", conflicts_with = "resume")]
+    preset: String,
+    /// TOML file of fields to change from the preset (tables merge key by key).
+    #[arg(long, conflicts_with = "resume")]
+    config: Option<PathBuf>,
+    /// Go on with the run in this folder, from its checkpoint and experience log (on a robot,
+    /// the episode that was in progress is cut: a robot cannot replay it).
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Run folder of a new run (default `train-run`; `train-run-cell` with --cell).
+    #[arg(long, conflicts_with = "resume")]
+    out: Option<PathBuf>,
+    /// Environment steps to train for (overrides the preset, or extends a resumed run).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Seed of a new run.
+    #[arg(long, conflicts_with = "resume")]
+    seed: Option<u64>,
+    /// Tensor device: `flex` (pure-Rust CPU) or `cuda` (a build with `--features cuda`).
+    #[arg(long, default_value = "flex")]
+    device: String,
+}
+
+/// Runs `tenon train`.
+pub fn train(args: &TrainArgs) -> Result<()> {
+    match &args.cell {
+        Some(path) => train_on_cell(args, path),
+        None => train_on_sim(args),
+    }
+}
+
+fn train_on_sim(args: &TrainArgs) -> Result<()> {
+    let stop = crate::interrupt_flag()?;
+    let device = tenon_agent::learner::device_by_name(&args.device)?;
+    let (mut trainer, dir) = match &args.resume {
+        Some(dir) => {
+            let t = Trainer::resume_on(dir, args.steps, device)
+                .with_context(|| format!("resuming the run in {}", dir.display()))?;
+            say_resumed(dir, t.counters());
+            (t, dir.clone())
+        }
+        None => {
+            let cfg = resolve_config(args)?;
+            let dir = args.out.clone().unwrap_or_else(|| "train-run".into());
+            let t = Trainer::create_on(&dir, cfg, device)
+                .with_context(|| format!("starting a run in {}", dir.display()))?;
+            (t, dir)
+        }
+    };
+    let resume = format!("tenon train --resume {}", dir.display());
+    drive(&mut trainer, &dir, &stop, &resume)
+}
+
+/// Trains on a UR cell: the simulator's trainer with the robot as its cell.
+fn train_on_cell(args: &TrainArgs, cell_path: &Path) -> Result<()> {
+    let cfg = UrCellConfig::load(cell_path)?;
+    let stop = crate::interrupt_flag()?;
+    let geometry = cfg.geometry()?;
+    let device = tenon_agent::learner::device_by_name(&args.device)?;
+    let (mut trainer, dir) = match &args.resume {
+        Some(dir) => {
+            let saved = SavedRun::open(dir, args.steps)
+                .with_context(|| format!("reading the run in {}", dir.display()))?;
+            if saved.config().env != cfg.env {
+                tracing::warn!(
+                    "the cell file's [env] differs from the run's; the run's settings are kept"
+                );
+            }
+            let mut cell = crate::ur::connect(&cfg)?;
+            cell.set_interrupt(stop.clone());
+            let env = PegInHoleEnv::new(cell, saved.config().env.clone(), geometry)?;
+            let t = Trainer::resume_with(saved, device, env, None)
+                .with_context(|| format!("resuming the run in {}", dir.display()))?;
+            say_resumed(dir, t.counters());
+            (t, dir.clone())
+        }
+        None => {
+            let mut tcfg = resolve_config(args)?;
+            tcfg.env = cfg.env.clone();
+            let dir = args.out.clone().unwrap_or_else(|| "train-run-cell".into());
+            let mut cell = crate::ur::connect(&cfg)?;
+            cell.set_interrupt(stop.clone());
+            let env = PegInHoleEnv::new(cell, tcfg.env.clone(), geometry)?;
+            let t = Trainer::create_with(&dir, tcfg, device, env, None)
+                .with_context(|| format!("starting a run in {}", dir.display()))?;
+            // Keep the cell file with the run, for the record.
+            let cell_text = std::fs::read(cell_path)
+                .with_context(|| format!("reading {}", cell_path.display()))?;
+            crate::write_output(&dir.join("cell.toml"), &cell_text)?;
+            (t, dir)
+        }
+    };
+    let resume = format!(
+        "tenon train --cell {} --resume {}",
+        cell_path.display(),
+        dir.display()
+    );
+    drive(&mut trainer, &dir, &stop, &resume)
+}
+
+/// The line a resume prints.
+fn say_resumed(dir: &Path, c: &Counters) {
+    eprintln!(
+        "resumed {} at step {} ({} episodes)",
+        dir.display(),
+        c.env_steps,
+        c.episodes
+    );
+}
+
+/// The preset, the config file of overrides, and the flags over both.
+fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
+    let mut cfg = TrainConfig::preset(&args.preset)?;
+    if let Some(path) = &args.config {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        cfg = cfg
+            .with_overrides(&text)
+            .with_context(|| format!("in {}", path.display()))?;
+    }
+    if let Some(s) = args.steps {
+        cfg.total_steps = s;
+    }
+    if let Some(s) = args.seed {
+        cfg.seed = s;
+    }
+    Ok(cfg)
+}
+
+/// Runs a trainer to its budget or to Ctrl-C, with the progress line, and says how it ended.
+fn drive<C: tenon_task::Cell>(
+    trainer: &mut Trainer<C>,
+    dir: &Path,
+    stop: &Arc<AtomicBool>,
+    resume_command: &str,
+) -> Result<()>
+where
+    tenon_task::TaskError: From<C::Error>,
+{
+    crate::progress::log_to_file(&dir.join("tenon.log"))?;
+    let start = trainer.counters().env_steps;
+    let mut bar = crate::progress::Progress::new("training", trainer.config().total_steps, "steps");
+    bar.set(start, "starting");
+    let outcome = trainer.run(stop, |p| {
+        let msg = format!(
+            "episodes {} | success {:.0}% | eps {:.3} | loss {:.4} | {:.0} steps/s",
+            p.episodes,
+            100.0 * p.success_rate,
+            p.epsilon,
+            p.loss,
+            p.steps_per_s,
+        );
+        bar.set(p.env_steps, &msg);
+    });
+    bar.finish();
+    match outcome.context("training")? {
+        Stop::Finished => println!(
+            "finished {} steps; checkpoint in {}",
+            trainer.counters().env_steps,
+            dir.join("checkpoint.ckpt").display()
+        ),
+        Stop::Interrupted => println!(
+            "interrupted at step {}; saved. Resume with: {resume_command}",
+            trainer.counters().env_steps,
+        ),
+    }
+    if let Some(b) = trainer.best() {
+        println!(
+            "best greedy evaluation: {:.0}% success, reward {:.4}, at step {} ({})",
+            100.0 * b.success_rate,
+            b.mean_reward,
+            b.at_step,
+            dir.join("best.ckpt").display()
+        );
+    }
+    Ok(())
+}
