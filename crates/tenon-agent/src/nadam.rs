@@ -127,12 +127,8 @@ impl Nadam {
         })
     }
 
-    /// The hyper-parameters.
-    pub fn config(&self) -> &NadamConfig {
-        &self.config
-    }
-
     /// Steps taken so far.
+    #[cfg(test)]
     pub fn steps(&self) -> u64 {
         self.step
     }

@@ -5,9 +5,9 @@
 //!   on a serial port; [`ft300_emu`] an emulator on a pseudo-terminal.
 //! - [`netft`]: the ATI Net F/T's RDT codec and calibration; [`netft_driver`] its driver over
 //!   UDP (calibration over HTTP or from a file); [`netft_emu`] an emulator on loopback.
-//! - CRC-16/MODBUS: [`crc`].
+//! - CRC-16/MODBUS: `crc` (internal to the FT 300 codec and its emulator).
 
-pub mod crc;
+pub(crate) mod crc;
 pub mod error;
 pub mod ft300;
 pub mod ft300_driver;

@@ -2,7 +2,7 @@
 //!
 //! - [`types`], [`package`], [`recipe`]: the RTDE codec, shared by the client and the emulator
 //!   (`tenon-ursim`). It never panics on bytes from the network.
-//! - [`client`]: one RTDE connection with an explicit [`ClientState`] ([`state`]).
+//! - [`client`]: one RTDE connection with an explicit [`ClientState`].
 //! - [`dashboard`]: the dashboard server client.
 //! - [`robot`]: a robot's state and control through our own URScript program
 //!   (`tenon_control.script`) with ur_rtde's register handshake, and a move heartbeat.
@@ -17,7 +17,7 @@ pub mod error;
 pub mod package;
 pub mod recipe;
 pub mod robot;
-pub mod state;
+mod state;
 pub mod types;
 
 pub use client::{RtdeClient, Timeouts};

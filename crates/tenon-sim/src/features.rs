@@ -58,7 +58,7 @@ impl Feature {
 
 /// One sample point.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SamplePoint {
+pub(crate) struct SamplePoint {
     /// The feature it belongs to.
     pub feature: Feature,
     /// Position in its body's frame (peg frame for peg features, hole frame for hole features).
@@ -123,7 +123,7 @@ fn rectangle(
 }
 
 /// The sample points of a validated configuration.
-pub fn sample_points(params: &SimParams) -> Vec<SamplePoint> {
+pub(crate) fn sample_points(params: &SimParams) -> Vec<SamplePoint> {
     let k = params.normal_stiffness_n_per_m2;
     let h = params.point_spacing_m;
     let mut pts = Vec::new();

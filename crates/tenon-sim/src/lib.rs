@@ -6,6 +6,11 @@
 //! ([`scenario`]). Theory and the validation plan: `docs/research/simulator.md`;
 //! the tests in `tests/whitney.rs` check the solver against Whitney's quasi-static closed forms.
 //!
+//! The public surface is what a user of the simulator drives and reads: the solver and its
+//! reports, the configurations, the sensor, the camera, the probe runner, PNG output. The
+//! signed-distance fields of the peg and the plate (`shapes`) and the sampling of contact
+//! points are internals of the solver and the camera.
+//!
 //! Deterministic: no hidden randomness, no threads, no hash-map iteration; the sensor's noise
 //! comes from a seeded [`tenon_core::Rng`].
 
@@ -16,7 +21,7 @@ pub mod features;
 pub mod png;
 pub mod scenario;
 pub mod sensor;
-pub mod shapes;
+pub(crate) mod shapes;
 pub mod sim;
 
 pub use config::{SimConfig, SimParams};

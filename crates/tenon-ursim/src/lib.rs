@@ -6,13 +6,15 @@
 //! `actual_TCP_force`, and too much of it is a protective stop. The unmodified `ur_rtde`
 //! Python library and `tenon-ur`'s client both drive it.
 //!
-//! - [`config`]: settings; [`robot`]: the emulated controller (registers, program loop,
-//!   motion, contact); [`server`]: the servers and the control loop, on threads.
+//! - [`config`]: settings ([`UrSimConfig`]); [`error`]: [`UrSimError`].
+//! - `robot` (internal): the emulated controller (registers, program loop, motion, contact);
+//!   its [`Snapshot`] is public, for tests and the `tenon ursim` summary.
+//! - `server` (internal): the servers and the control loop, on threads, behind [`UrSim`].
 
 pub mod config;
 pub mod error;
-pub mod robot;
-pub mod server;
+mod robot;
+mod server;
 
 pub use config::UrSimConfig;
 pub use error::UrSimError;

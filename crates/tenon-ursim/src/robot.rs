@@ -250,11 +250,6 @@ impl Robot {
         Ok(r)
     }
 
-    /// The settings.
-    pub fn config(&self) -> &UrSimConfig {
-        &self.cfg
-    }
-
     /// A snapshot.
     pub fn snapshot(&self) -> Snapshot {
         Snapshot {
