@@ -4,8 +4,8 @@
 
 use std::time::Instant;
 
-use tenon_agent::learner::{BurnLearner, LearnerConfig, Loss, ObsBatch, QLearner, TrainBatch};
 use tenon_agent::NadamConfig;
+use tenon_agent::learner::{BurnLearner, LearnerConfig, Loss, ObsBatch, QLearner, TrainBatch};
 use tenon_agent::network::{IMAGE_PIXELS, NetworkConfig, VECTOR_LEN};
 use tenon_core::Rng;
 

@@ -215,8 +215,8 @@ fn targets() -> Vec<Target> {
     };
 
     let checkpoint = {
-        use tenon_agent::learner::LearnerState;
         use tenon_agent::NadamState;
+        use tenon_agent::learner::LearnerState;
         let state = LearnerState {
             online: vec![(vec![2, 3], vec![1.0, -2.0, 3.5, 0.0, 1e-9, 1.0])],
             target: vec![(vec![2, 3], vec![0.0; 6])],

@@ -1,0 +1,232 @@
+//! The camera against what a camera must show: the hole dark and the plate lit, the blind spot,
+//! seeds, the adaptive renderer against tracing every pixel, noise and blur.
+use super::trace::{Material, shade};
+use super::*;
+use crate::config::SimConfig;
+
+fn sim_with_tip_at(x_mm: f64, y_mm: f64, z_mm: f64) -> ContactSim {
+    let params = SimConfig::default().to_params().unwrap();
+    let down = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+    let tcp = Pose::new(Vector3::new(x_mm, y_mm, z_mm + 40.0) * 1e-3, down);
+    ContactSim::new(params, tcp).unwrap()
+}
+
+/// The default camera without noise, blur or exposure jitter.
+fn quiet() -> CameraConfig {
+    CameraConfig {
+        noise: 0.0,
+        blur_px: 0.0,
+        exposure_jitter: 0.0,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn the_hole_is_dark_and_the_plate_is_lit() {
+    let quiet = quiet();
+    // With the peg well aside: a ray down the hole's axis sees darkness, beside it metal,
+    // and a ray into the bore at an angle meets its wall.
+    let far = sim_with_tip_at(0.0, 35.0, 5.0);
+    let cam = Camera::new(&quiet, &far, 0).unwrap();
+    let scene = Scene::new(&cam, &far);
+    let down = Vector3::new(0.0, 0.0, -1.0);
+    assert!(scene.trace(&Vector3::new(0.0, 0.0, 0.05), &down).is_none());
+    let beside = scene.trace(&Vector3::new(-0.03, 0.0, 0.05), &down).unwrap();
+    assert_eq!(beside.material, Material::Plate);
+    assert!((beside.t - 0.05).abs() < 1e-12);
+    let slanted = Vector3::new(1.0, 0.0, -1.0).normalize();
+    let wall = scene
+        .trace(&Vector3::new(0.0, 0.0, 0.001), &slanted)
+        .unwrap();
+    assert_eq!(wall.material, Material::Bore);
+    assert!(shade(&slanted, &wall) < shade(&down, &beside));
+    let sim = sim_with_tip_at(3.0, 0.0, 1.0);
+    let mut cam = Camera::new(&quiet, &sim, 0).unwrap();
+    let img = cam.render_roi(&sim);
+    assert_eq!(img.pixels.len(), ROI_SIZE * ROI_SIZE);
+    let black = img.black_pixels();
+    // The hole beside the peg is dark; the rest of the crop is peg and plate.
+    assert!(black > 300 && black < 5000, "black pixels {black}");
+    let lit = img.pixels.iter().filter(|p| **p > 60).count();
+    assert!(lit > 4000, "lit pixels {lit}");
+}
+
+#[test]
+fn the_peg_hides_the_hole_when_offset_toward_the_camera() {
+    // The camera sits on the TCP's -y side, which is the hole frame's +y for a tool pointing
+    // down. Offsetting the peg toward the camera puts it between camera and hole.
+    let quiet = quiet();
+    let count = |x: f64, y: f64| {
+        let sim = sim_with_tip_at(x, y, 1.0);
+        Camera::new(&quiet, &sim, 0)
+            .unwrap()
+            .render_roi(&sim)
+            .black_pixels()
+    };
+    let toward = count(0.0, 4.0);
+    let away = count(0.0, -4.0);
+    assert!(
+        away > 2 * toward.max(1),
+        "toward the camera {toward}, away {away}"
+    );
+}
+
+#[test]
+fn same_seed_same_image_and_noise_changes_it() {
+    let sim = sim_with_tip_at(3.0, 0.0, 1.0);
+    let a = Camera::new(&CameraConfig::default(), &sim, 5)
+        .unwrap()
+        .render_roi(&sim);
+    let b = Camera::new(&CameraConfig::default(), &sim, 5)
+        .unwrap()
+        .render_roi(&sim);
+    let c = Camera::new(&CameraConfig::default(), &sim, 6)
+        .unwrap()
+        .render_roi(&sim);
+    assert_eq!(a, b);
+    assert_ne!(a, c);
+}
+
+#[test]
+fn roi_render_matches_the_full_frame_at_its_sample_points() {
+    let sim = sim_with_tip_at(2.0, -1.0, 1.0);
+    let quiet = quiet();
+    let mut cam = Camera::new(&quiet, &sim, 0).unwrap();
+    let full = cam.render_full(&sim);
+    let roi = cam.render_roi(&sim);
+    let mut close = 0;
+    for j in (0..ROI_SIZE).step_by(7) {
+        for i in (0..ROI_SIZE).step_by(7) {
+            let [x, y] = cam.roi_point(i, j);
+            let f = full.pixels[y.floor() as usize * full.width + x.floor() as usize];
+            if (i32::from(f) - i32::from(roi.pixels[j * ROI_SIZE + i])).abs() <= 12 {
+                close += 1;
+            }
+        }
+    }
+    // Edges between surfaces differ by up to a pixel's offset; the rest agrees.
+    assert!(close >= 190, "only {close} of 225 samples agree");
+}
+
+#[test]
+fn adaptive_interpolation_matches_tracing_every_pixel() {
+    let quiet = quiet();
+    // Every start the task uses (within 4 mm), on a 1 mm grid, at two heights; and the
+    // peg inside the chamfer.
+    let mut tips = vec![(0.3, 0.2, -0.5)];
+    for x in -4..=4 {
+        for y in -4..=4 {
+            for z in [1.0, 0.2] {
+                tips.push((f64::from(x), f64::from(y), z));
+            }
+        }
+    }
+    for (x, y, z) in tips {
+        let sim = sim_with_tip_at(x, y, z);
+        let fast = Camera::new(&quiet, &sim, 0).unwrap().render_roi(&sim);
+        let exact = Camera::new(&quiet, &sim, 0).unwrap().render_roi_exact(&sim);
+        let worst = fast
+            .pixels
+            .iter()
+            .zip(&exact.pixels)
+            .map(|(a, b)| (i32::from(*a) - i32::from(*b)).abs())
+            .max()
+            .unwrap();
+        assert!(
+            worst <= 3,
+            "({x}, {y}, {z}): a pixel differs by {worst} grey levels"
+        );
+        assert!(fast.black_pixels().abs_diff(exact.black_pixels()) <= 20);
+    }
+}
+
+#[test]
+fn a_blind_hole_shows_its_dark_floor() {
+    let mut cfg = SimConfig::default();
+    cfg.geometry.blind_depth_mm = Some(12.0);
+    let params = cfg.to_params().unwrap();
+    let down = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+    let sim = ContactSim::new(params, Pose::new(Vector3::new(0.0, 0.035, 0.045), down)).unwrap();
+    let cam = Camera::new(&CameraConfig::default(), &sim, 0).unwrap();
+    let scene = Scene::new(&cam, &sim);
+    let hit = scene
+        .trace(&Vector3::new(0.0, 0.0, 0.05), &Vector3::new(0.0, 0.0, -1.0))
+        .unwrap();
+    assert_eq!(hit.material, Material::Bore);
+    assert!((hit.t - 0.062).abs() < 1e-12 && (hit.depth_m - 0.012).abs() < 1e-12);
+    assert!(shade(&Vector3::new(0.0, 0.0, -1.0), &hit) < 0.01);
+}
+
+#[test]
+fn noise_has_the_configured_standard_deviation() {
+    let sim = sim_with_tip_at(0.0, 0.0, 5.0);
+    for noise in [0.01, 0.03] {
+        let cfg = CameraConfig {
+            noise,
+            blur_px: 0.0,
+            ..Default::default()
+        };
+        let mut cam = Camera::new(&cfg, &sim, 3).unwrap();
+        let level = 0.5 / cam.gain;
+        let out = cam.finish(vec![level; 101 * 99], 101, 99);
+        let values: Vec<f64> = out.pixels.iter().map(|&p| f64::from(p) / 255.0).collect();
+        let mean = values.iter().sum::<f64>() / values.len() as f64;
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64;
+        // Quantisation adds a variance of 1/12 grey level squared.
+        let expected = (noise * noise + (1.0 / 255.0f64).powi(2) / 12.0).sqrt();
+        assert!((mean - 0.5).abs() < 0.002, "mean {mean}");
+        assert!(
+            (var.sqrt() / expected - 1.0).abs() < 0.05,
+            "noise {noise}: std {} against {expected}",
+            var.sqrt()
+        );
+    }
+}
+
+#[test]
+fn blur_keeps_flat_images_and_total_light() {
+    let flat = vec![0.4f32; 12 * 9];
+    assert!(
+        blur(&flat, 12, 9, 0.6)
+            .iter()
+            .all(|v| (v - 0.4).abs() < 1e-6)
+    );
+    let mut dot = vec![0.0f32; 12 * 9];
+    dot[4 * 12 + 5] = 1.0;
+    let out = blur(&dot, 12, 9, 0.8);
+    assert!((out.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+    assert!(
+        out[4 * 12 + 5] < 0.5
+            && out[4 * 12 + 6] > 0.05
+            && (out[3 * 12 + 5] - out[4 * 12 + 6]).abs() < 1e-7
+    );
+}
+
+#[test]
+fn bad_settings_are_refused() {
+    let sim = sim_with_tip_at(0.0, 0.0, 5.0);
+    for cfg in [
+        CameraConfig {
+            focal_px: -1.0,
+            ..Default::default()
+        },
+        CameraConfig {
+            resolution_px: [4, 4],
+            ..Default::default()
+        },
+        CameraConfig {
+            exposure_jitter: 1.5,
+            ..Default::default()
+        },
+        CameraConfig {
+            look_at_in_tcp_mm: [0.0, -55.0, 5.0],
+            ..Default::default()
+        },
+        CameraConfig {
+            roi_px: Some([[f64::NAN, 0.0]; 4]),
+            ..Default::default()
+        },
+    ] {
+        assert!(Camera::new(&cfg, &sim, 0).is_err(), "{cfg:?}");
+    }
+}

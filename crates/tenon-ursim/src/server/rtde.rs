@@ -1,0 +1,329 @@
+//! The RTDE server: version and recipe negotiation, input registers claimed per connection
+//! (released however the connection ends), and the output stream at the client's frequency.
+
+#[allow(clippy::wildcard_imports)]
+use super::*;
+
+/// Gives a connection's input fields back when its thread ends, however it ends.
+struct ReleaseInputs<'a> {
+    shared: &'a Shared,
+    id: u64,
+}
+
+impl Drop for ReleaseInputs<'_> {
+    fn drop(&mut self) {
+        self.shared.robot().release(self.id);
+    }
+}
+
+#[derive(Debug, Clone)]
+struct OutputRecipe {
+    fields: Vec<(String, RtdeType)>,
+    period: Duration,
+}
+
+struct RtdeConn {
+    id: u64,
+    version: u16,
+    output: Option<OutputRecipe>,
+    inputs: Vec<(u8, Vec<(String, RtdeType)>)>,
+    streaming: Arc<AtomicBool>,
+    writer: Arc<Mutex<TcpStream>>,
+    streamer: Option<JoinHandle<()>>,
+}
+
+fn write_all(writer: &Mutex<TcpStream>, bytes: &[u8]) -> bool {
+    let mut w = writer.lock().unwrap_or_else(|p| p.into_inner());
+    w.write_all(bytes).is_ok()
+}
+
+pub(super) fn serve_rtde(mut stream: TcpStream, shared: &Arc<Shared>, id: u64, cfg: &UrSimConfig) {
+    let _ = stream.set_read_timeout(Some(Duration::from_millis(50)));
+    let Ok(w) = stream.try_clone() else { return };
+    let mut conn = RtdeConn {
+        id,
+        version: 1,
+        output: None,
+        inputs: Vec::new(),
+        streaming: Arc::new(AtomicBool::new(false)),
+        writer: Arc::new(Mutex::new(w)),
+        streamer: None,
+    };
+    let mut buf = Vec::new();
+    let alive = Arc::new(AtomicBool::new(true));
+    let _release = ReleaseInputs { shared, id };
+    let idle = Duration::from_secs_f64(cfg.idle_timeout_s);
+    let mut heard = Instant::now();
+    'outer: while !shared.stop.load(Ordering::Relaxed) {
+        match fill(&mut stream, &mut buf) {
+            Fill::Closed => break,
+            Fill::Data => heard = Instant::now(),
+            Fill::Quiet => {
+                // A receive-only client is silent once it streams; before that, silence
+                // holds a connection slot for nothing.
+                if !conn.streaming.load(Ordering::Relaxed) && heard.elapsed() > idle {
+                    tracing::warn!(conn = id, "RTDE connection idle before start: closing");
+                    break;
+                }
+            }
+        }
+        loop {
+            let n = match frame_len(&buf) {
+                Ok(Some(n)) => n,
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!(conn = id, "closing an RTDE connection: {e}");
+                    break 'outer;
+                }
+            };
+            let frame: Vec<u8> = buf.drain(..n).collect();
+            let pkg = match Package::decode(&frame, Sender::Client, conn.version) {
+                Ok(p) => p,
+                Err(e) => {
+                    tracing::warn!(conn = id, "closing an RTDE connection: {e}");
+                    break 'outer;
+                }
+            };
+            if !handle_rtde(&mut conn, pkg, shared, cfg, &alive) {
+                break 'outer;
+            }
+        }
+    }
+    alive.store(false, Ordering::Relaxed);
+    conn.streaming.store(false, Ordering::Relaxed);
+    if let Some(t) = conn.streamer.take() {
+        let _ = t.join();
+    }
+}
+
+fn reply(conn: &RtdeConn, p: Package) -> bool {
+    match p.encode(conn.version) {
+        Ok(b) => write_all(&conn.writer, &b),
+        Err(e) => {
+            tracing::warn!("cannot encode a reply: {e}");
+            false
+        }
+    }
+}
+
+fn handle_rtde(
+    conn: &mut RtdeConn,
+    pkg: Package,
+    shared: &Arc<Shared>,
+    cfg: &UrSimConfig,
+    alive: &Arc<AtomicBool>,
+) -> bool {
+    match pkg {
+        Package::RequestProtocolVersion { version } => {
+            let ok = version == 1 || version == 2;
+            if ok {
+                conn.version = version;
+            }
+            reply(conn, Package::ProtocolVersionReply { accepted: ok })
+        }
+        Package::GetUrControlVersion => {
+            let [major, minor, bugfix, build] = cfg.controller_version;
+            reply(
+                conn,
+                Package::UrControlVersion {
+                    major,
+                    minor,
+                    bugfix,
+                    build,
+                },
+            )
+        }
+        Package::SetupOutputs {
+            frequency_hz,
+            names,
+        } => {
+            let types: Vec<Option<RtdeType>> = names
+                .iter()
+                .map(|n| field_type(n, Direction::Output))
+                .collect();
+            let f = frequency_hz.unwrap_or(125.0);
+            // The controller streams at 1 Hz to its cycle rate; a slower stream cannot guard a
+            // motion, and a rate like 1e-300 would be a period of 1e300 s.
+            let rate_ok = (1.0..=cfg.tick_hz).contains(&f);
+            conn.output =
+                (types.iter().all(Option::is_some) && rate_ok && !names.is_empty()).then(|| {
+                    OutputRecipe {
+                        fields: names
+                            .iter()
+                            .cloned()
+                            .zip(types.iter().flatten().copied())
+                            .collect(),
+                        period: Duration::from_secs_f64(1.0 / f),
+                    }
+                });
+            let type_names = types
+                .iter()
+                .map(|t| t.map_or(NOT_FOUND, RtdeType::name).to_string())
+                .collect();
+            reply(
+                conn,
+                Package::SetupOutputsReply {
+                    recipe_id: Some(1),
+                    types: type_names,
+                },
+            )
+        }
+        Package::SetupInputs { names } => {
+            let types: Vec<Option<RtdeType>> = names
+                .iter()
+                .map(|n| field_type(n, Direction::Input))
+                .collect();
+            let mut type_names: Vec<String> = types
+                .iter()
+                .map(|t| t.map_or(NOT_FOUND, RtdeType::name).to_string())
+                .collect();
+            let mut valid = types.iter().all(Option::is_some) && !names.is_empty();
+            if valid {
+                let held = shared.robot().claim_inputs(conn.id, &names);
+                for (t, h) in type_names.iter_mut().zip(&held) {
+                    if h.is_some() {
+                        *t = IN_USE.to_string();
+                        valid = false;
+                    }
+                }
+            }
+            let recipe_id = if valid {
+                let id = u8::try_from(conn.inputs.len() + 1).unwrap_or(0);
+                if id != 0 {
+                    conn.inputs.push((
+                        id,
+                        names
+                            .iter()
+                            .cloned()
+                            .zip(types.iter().flatten().copied())
+                            .collect(),
+                    ));
+                }
+                id
+            } else {
+                0
+            };
+            reply(
+                conn,
+                Package::SetupInputsReply {
+                    recipe_id,
+                    types: type_names,
+                },
+            )
+        }
+        Package::Start => {
+            let ok = conn.output.is_some() || !conn.inputs.is_empty();
+            if ok
+                && let Some(out) = conn.output.clone()
+                && !conn.streaming.swap(true, Ordering::Relaxed)
+            {
+                let streaming = conn.streaming.clone();
+                let writer = conn.writer.clone();
+                let alive = alive.clone();
+                let version = conn.version;
+                let shared = shared.clone();
+                conn.streamer = Some(std::thread::spawn(move || {
+                    guarded(&shared, "RTDE output", || {
+                        stream_outputs(&shared, &out, version, &streaming, &alive, &writer)
+                    })
+                }));
+            }
+            reply(conn, Package::StartReply { accepted: ok })
+        }
+        Package::Pause => {
+            conn.streaming.store(false, Ordering::Relaxed);
+            if let Some(t) = conn.streamer.take() {
+                let _ = t.join();
+            }
+            reply(conn, Package::PauseReply { accepted: true })
+        }
+        Package::Data { recipe_id, payload } => {
+            let Some((_, fields)) = conn.inputs.iter().find(|(id, _)| Some(*id) == recipe_id)
+            else {
+                tracing::warn!(
+                    conn = conn.id,
+                    "data for unknown input recipe {recipe_id:?}"
+                );
+                return true;
+            };
+            let mut rest = payload.as_slice();
+            let mut values = Vec::with_capacity(fields.len());
+            for (name, ty) in fields {
+                match Value::decode(*ty, rest) {
+                    Ok((v, r)) => {
+                        values.push((name.clone(), v));
+                        rest = r;
+                    }
+                    Err(e) => {
+                        tracing::warn!(conn = conn.id, "bad input package: {e}");
+                        return false;
+                    }
+                }
+            }
+            if !rest.is_empty() {
+                tracing::warn!(
+                    conn = conn.id,
+                    "input package {} bytes too long",
+                    rest.len()
+                );
+                return false;
+            }
+            shared.robot().write_inputs(&values);
+            true
+        }
+        Package::TextMessage { message, .. } => {
+            tracing::info!(conn = conn.id, "client says: {message}");
+            true
+        }
+        other => {
+            tracing::warn!(
+                conn = conn.id,
+                "unexpected package from a client: {other:?}"
+            );
+            false
+        }
+    }
+}
+
+/// Streams output packages at the recipe's rate while the connection is streaming.
+fn stream_outputs(
+    shared: &Shared,
+    out: &OutputRecipe,
+    version: u16,
+    streaming: &AtomicBool,
+    alive: &AtomicBool,
+    writer: &Mutex<TcpStream>,
+) {
+    let mut next = Instant::now();
+    let mut payload = Vec::with_capacity(1024);
+    while streaming.load(Ordering::Relaxed)
+        && alive.load(Ordering::Relaxed)
+        && !shared.stop.load(Ordering::Relaxed)
+    {
+        payload.clear();
+        {
+            let robot = shared.robot();
+            for (name, ty) in &out.fields {
+                robot.output(name, *ty).encode(&mut payload);
+            }
+        }
+        let pkg = Package::Data {
+            recipe_id: (version >= 2).then_some(1),
+            payload: payload.clone(),
+        };
+        let Ok(bytes) = pkg.encode(version) else {
+            tracing::warn!("an output recipe too large for one package");
+            return;
+        };
+        if !write_all(writer, &bytes) {
+            return;
+        }
+        next += out.period;
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        } else if now - next > Duration::from_millis(100) {
+            next = now;
+        }
+    }
+}
