@@ -41,7 +41,11 @@ where
             ));
         };
         let mut records = Vec::with_capacity(self.cfg.eval_episodes as usize);
+        // Every step's reward, in order: the mean reward is their sum over the episodes, added
+        // step by step as the trainer always has (the same bits, so the same best.ckpt).
+        let mut steps_taken = Vec::new();
         let hooks = Hooks {
+            traces: Some(&mut steps_taken),
             stop: stop.as_deref(),
             max_steps: Some(self.cfg.eval_max_steps),
             ..Hooks::default()
@@ -60,7 +64,8 @@ where
             Err(TaskError::Interrupted) => return Ok(None),
             Err(e) => return Err(e.into()),
         }
-        let summary = summarize(steps, &records);
+        let total_reward = steps_taken.iter().fold(0.0, |sum, t| sum + t.reward);
+        let summary = summarize(steps, &records, total_reward);
         self.metrics
             .scalar(steps, "eval/success_rate", summary.success_rate)?;
         self.metrics
@@ -79,8 +84,9 @@ where
     }
 }
 
-/// The summary of an evaluation's episodes, at `at_step`.
-fn summarize(at_step: u64, records: &[EpisodeRecord]) -> EvalSummary {
+/// The summary of an evaluation's episodes, at `at_step`, whose rewards sum to
+/// `total_reward`.
+fn summarize(at_step: u64, records: &[EpisodeRecord], total_reward: f64) -> EvalSummary {
     let n = records.len().max(1) as f64;
     let wins: Vec<&EpisodeRecord> = records.iter().filter(|r| r.success).collect();
     let success_steps: u64 = wins.iter().map(|r| u64::from(r.steps)).sum();
@@ -88,7 +94,7 @@ fn summarize(at_step: u64, records: &[EpisodeRecord]) -> EvalSummary {
     EvalSummary {
         at_step,
         success_rate: wins.len() as f64 / n,
-        mean_reward: records.iter().map(|r| r.reward).sum::<f64>() / n,
+        mean_reward: total_reward / n,
         mean_success_steps: (!wins.is_empty()).then(|| success_steps as f64 / wins.len() as f64),
     }
 }
