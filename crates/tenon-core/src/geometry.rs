@@ -95,12 +95,15 @@ pub enum HoleShape {
         /// Mouth chamfer, if any.
         chamfer: Option<Chamfer>,
     },
-    /// A rectangular pocket with sharp edges; half-widths along the hole frame's x and y.
+    /// A rectangular pocket, half-widths along the hole frame's x and y, with sharp edges or a
+    /// lead-in chamfer on its four mouth edges.
     Rectangular {
         /// Half-width along x, metres.
         half_x_m: f64,
         /// Half-width along y, metres.
         half_y_m: f64,
+        /// Mouth chamfer on all four sides, if any (its width is measured across each side).
+        chamfer: Option<Chamfer>,
     },
 }
 
@@ -148,44 +151,49 @@ impl HoleSpec {
     ) -> Result<Self, CoreError> {
         positive("hole.plate_thickness_m", plate_thickness_m)?;
         positive("hole.plate_half_width_m", plate_half_width_m)?;
+        let bottom = match depth {
+            HoleDepth::Through => plate_thickness_m,
+            HoleDepth::Blind { depth_m } => depth_m,
+        };
+        let check_chamfer = |chamfer: Option<Chamfer>| -> Result<f64, CoreError> {
+            let Some(c) = chamfer else { return Ok(0.0) };
+            positive("hole.chamfer.width_m", c.width_m)?;
+            if !(c.angle_rad.is_finite()
+                && c.angle_rad > 0.0
+                && c.angle_rad < 0.5 * std::f64::consts::PI)
+            {
+                return Err(CoreError::OutOfRange {
+                    field: "hole.chamfer.angle_rad".into(),
+                    value: c.angle_rad,
+                    reason: "must be strictly between 0 and pi/2".into(),
+                });
+            }
+            if c.depth_m() >= bottom {
+                return Err(CoreError::OutOfRange {
+                    field: "hole.chamfer.width_m".into(),
+                    value: c.width_m,
+                    reason: format!(
+                        "the chamfer ({:.3} mm deep) must end above the hole's bottom",
+                        c.depth_m() * 1e3
+                    ),
+                });
+            }
+            Ok(c.width_m)
+        };
         let extent = match shape {
             HoleShape::Round { radius_m, chamfer } => {
                 positive("hole.radius_m", radius_m)?;
-                let mut extent = radius_m;
-                if let Some(c) = chamfer {
-                    positive("hole.chamfer.width_m", c.width_m)?;
-                    if !(c.angle_rad.is_finite()
-                        && c.angle_rad > 0.0
-                        && c.angle_rad < 0.5 * std::f64::consts::PI)
-                    {
-                        return Err(CoreError::OutOfRange {
-                            field: "hole.chamfer.angle_rad".into(),
-                            value: c.angle_rad,
-                            reason: "must be strictly between 0 and pi/2".into(),
-                        });
-                    }
-                    let bottom = match depth {
-                        HoleDepth::Through => plate_thickness_m,
-                        HoleDepth::Blind { depth_m } => depth_m,
-                    };
-                    if c.depth_m() >= bottom {
-                        return Err(CoreError::OutOfRange {
-                            field: "hole.chamfer.width_m".into(),
-                            value: c.width_m,
-                            reason: format!(
-                                "the chamfer ({:.3} mm deep) must end above the hole's bottom",
-                                c.depth_m() * 1e3
-                            ),
-                        });
-                    }
-                    extent += c.width_m;
-                }
-                extent
+                radius_m + check_chamfer(chamfer)?
             }
-            HoleShape::Rectangular { half_x_m, half_y_m } => {
+            HoleShape::Rectangular {
+                half_x_m,
+                half_y_m,
+                chamfer,
+            } => {
                 positive("hole.half_x_m", half_x_m)?;
                 positive("hole.half_y_m", half_y_m)?;
-                half_x_m.hypot(half_y_m)
+                let w = check_chamfer(chamfer)?;
+                (half_x_m + w).hypot(half_y_m + w)
             }
         };
         if let HoleDepth::Blind { depth_m } = depth {
@@ -251,6 +259,7 @@ impl PegHole {
                 HoleShape::Rectangular {
                     half_x_m: big_a,
                     half_y_m: big_b,
+                    ..
                 },
             ) => {
                 check_clearance(big_a - a, "x")?;
@@ -283,6 +292,7 @@ impl PegHole {
                 HoleShape::Rectangular {
                     half_x_m: big_a,
                     half_y_m: big_b,
+                    ..
                 },
             ) => (big_a - a).min(big_b - b),
             _ => 0.0,
@@ -321,10 +331,14 @@ pub struct PegHoleConfig {
     pub hole_half_size_mm: [f64; 2],
     /// Peg length from bottom face to top, mm. Default 40.
     pub peg_length_mm: f64,
-    /// Chamfer radial width at the mouth (round holes only), mm; 0 for a sharp edge. Default 1.0.
+    /// Chamfer radial width at the mouth of a round hole, mm; 0 for a sharp edge. Default 1.0.
     pub chamfer_width_mm: f64,
-    /// Chamfer angle from the hole axis, degrees. Default 45.
+    /// Chamfer angle from the hole axis, degrees (both shapes). Default 45.
     pub chamfer_angle_deg: f64,
+    /// Lead-in chamfer width across each mouth edge of a rectangular pocket, mm; 0 (the
+    /// default) for sharp edges.
+    #[serde(default)]
+    pub rect_chamfer_width_mm: f64,
     /// Plate thickness, mm. Default 20.
     pub plate_thickness_mm: f64,
     /// Half-width of the plate around the hole, mm. Default 60.
@@ -355,6 +369,7 @@ impl Default for PegHoleConfig {
             peg_length_mm: 40.0,
             chamfer_width_mm: 1.0,
             chamfer_angle_deg: 45.0,
+            rect_chamfer_width_mm: 0.0,
             plate_thickness_mm: 20.0,
             plate_half_width_mm: 60.0,
             blind_depth_mm: None,
@@ -366,16 +381,15 @@ impl PegHoleConfig {
     /// The SI descriptors, validated.
     pub fn to_spec(&self) -> Result<PegHole, CoreError> {
         let mm = 1e-3;
+        let chamfer = |width_mm: f64| {
+            (width_mm != 0.0).then(|| Chamfer {
+                width_m: width_mm * mm,
+                angle_rad: self.chamfer_angle_deg.to_radians(),
+            })
+        };
         let (peg_shape, hole_shape) = match self.shape {
             ShapeKind::Round => {
-                let chamfer = if self.chamfer_width_mm == 0.0 {
-                    None
-                } else {
-                    Some(Chamfer {
-                        width_m: self.chamfer_width_mm * mm,
-                        angle_rad: self.chamfer_angle_deg.to_radians(),
-                    })
-                };
+                let chamfer = chamfer(self.chamfer_width_mm);
                 (
                     PegShape::Round {
                         radius_m: self.peg_radius_mm * mm,
@@ -394,6 +408,7 @@ impl PegHoleConfig {
                 HoleShape::Rectangular {
                     half_x_m: self.hole_half_size_mm[0] * mm,
                     half_y_m: self.hole_half_size_mm[1] * mm,
+                    chamfer: chamfer(self.rect_chamfer_width_mm),
                 },
             ),
         };

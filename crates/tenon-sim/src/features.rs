@@ -23,7 +23,7 @@ pub enum Feature {
     PegVerticalEdges,
     /// The hole's edge on the top surface (top of the chamfer, if any).
     HoleMouthEdge,
-    /// The edge between a round hole's chamfer and its bore.
+    /// The edge between a hole's chamfer and its bore (or a pocket's walls).
     HoleBoreEdge,
     /// The edge where a through hole leaves the plate's underside.
     HoleExitEdge,
@@ -175,16 +175,43 @@ pub(crate) fn sample_points(params: &SimParams) -> Vec<SamplePoint> {
                 circle(&mut pts, Feature::HoleExitEdge, radius_m, -t, h, k);
             }
         }
-        HoleShape::Rectangular { half_x_m, half_y_m } => {
-            rectangle(
-                &mut pts,
-                Feature::HoleMouthEdge,
-                half_x_m,
-                half_y_m,
-                0.0,
-                h,
-                k,
-            );
+        HoleShape::Rectangular {
+            half_x_m,
+            half_y_m,
+            chamfer,
+        } => {
+            match chamfer {
+                Some(c) => {
+                    let w = c.width_m;
+                    rectangle(
+                        &mut pts,
+                        Feature::HoleMouthEdge,
+                        half_x_m + w,
+                        half_y_m + w,
+                        0.0,
+                        h,
+                        k,
+                    );
+                    rectangle(
+                        &mut pts,
+                        Feature::HoleBoreEdge,
+                        half_x_m,
+                        half_y_m,
+                        -c.depth_m(),
+                        h,
+                        k,
+                    );
+                }
+                None => rectangle(
+                    &mut pts,
+                    Feature::HoleMouthEdge,
+                    half_x_m,
+                    half_y_m,
+                    0.0,
+                    h,
+                    k,
+                ),
+            }
             if through {
                 rectangle(
                     &mut pts,

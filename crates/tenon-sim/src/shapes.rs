@@ -69,11 +69,13 @@ enum PlateKind {
         thickness_m: f64,
         outer_radius_m: f64,
     },
-    /// A sharp-edged rectangular pocket.
+    /// A rectangular pocket, sharp-edged or with a lead-in chamfer on its mouth edges.
     Rectangular {
         /// Hole half-widths.
         half_x_m: f64,
         half_y_m: f64,
+        /// The chamfer's width across an edge and its depth, metres; `None` for sharp edges.
+        chamfer: Option<(f64, f64)>,
         /// Depth of a blind hole's bottom, `None` for through.
         blind_depth_m: Option<f64>,
         thickness_m: f64,
@@ -137,9 +139,14 @@ impl PlateKind {
                     outer_radius_m: w_out,
                 }
             }
-            HoleShape::Rectangular { half_x_m, half_y_m } => PlateKind::Rectangular {
+            HoleShape::Rectangular {
                 half_x_m,
                 half_y_m,
+                chamfer,
+            } => PlateKind::Rectangular {
+                half_x_m,
+                half_y_m,
+                chamfer: chamfer.map(|c| (c.width_m, c.depth_m())),
                 blind_depth_m: blind.then_some(bottom),
                 thickness_m: t,
                 half_width_m: w_out,
@@ -234,6 +241,7 @@ impl PlateKind {
             PlateKind::Rectangular {
                 half_x_m,
                 half_y_m,
+                chamfer,
                 blind_depth_m,
                 thickness_m,
                 half_width_m,
@@ -249,7 +257,7 @@ impl PlateKind {
                     let qy = p.y.abs() - half_y_m;
                     let sx = sign(p.x);
                     let sy = sign(p.y);
-                    match blind_depth_m {
+                    let pocket = match blind_depth_m {
                         None => region_sdf(&[
                             (qx, Vector3::new(sx, 0.0, 0.0)),
                             (qy, Vector3::new(0.0, sy, 0.0)),
@@ -259,6 +267,32 @@ impl PlateKind {
                             (qy, Vector3::new(0.0, sy, 0.0)),
                             (-d - p.z, Vector3::new(0.0, 0.0, -1.0)),
                         ]),
+                    };
+                    match chamfer {
+                        None => pocket,
+                        Some((w, h)) => {
+                            // The lead-in: a frustum whose four faces run from the pocket's
+                            // walls at depth h out to w wider at the top, |q| = w (1 + z / h)
+                            // for z in [-h, 0]; the void is the pocket and the frustum.
+                            let k = w / h;
+                            let norm = (1.0 + k * k).sqrt();
+                            let lead_in = convex_sdf(&[
+                                (
+                                    (qx - w - k * p.z) / norm,
+                                    Vector3::new(sx / norm, 0.0, -k / norm),
+                                ),
+                                (
+                                    (qy - w - k * p.z) / norm,
+                                    Vector3::new(0.0, sy / norm, -k / norm),
+                                ),
+                                (-h - p.z, Vector3::new(0.0, 0.0, -1.0)),
+                            ]);
+                            if lead_in.distance_m < pocket.distance_m {
+                                lead_in
+                            } else {
+                                pocket
+                            }
+                        }
                     }
                 };
                 if slab.distance_m >= -void.distance_m {
@@ -361,6 +395,24 @@ fn region_sdf(terms: &[(f64, Vector3<f64>)]) -> SdfSample {
             normal: max_dir,
         }
     }
+}
+
+/// SDF of a convex region `{q_i <= 0}` of unit-normal planes: exact inside, and outside a lower
+/// bound (the farthest plane), which exact where one plane is nearest.
+fn convex_sdf(terms: &[(f64, Vector3<f64>)]) -> SdfSample {
+    let mut best = SdfSample {
+        distance_m: f64::NEG_INFINITY,
+        normal: Vector3::z(),
+    };
+    for (q, dir) in terms {
+        if *q > best.distance_m {
+            best = SdfSample {
+                distance_m: *q,
+                normal: *dir,
+            };
+        }
+    }
+    best
 }
 
 /// Exact SDF of a box centred at the origin with half-extents `h`.

@@ -6,7 +6,7 @@ mod common;
 
 use common::*;
 use tenon_core::geometry::ShapeKind;
-use tenon_sim::SimConfig;
+use tenon_sim::{Feature, SimConfig};
 
 fn rect() -> SimConfig {
     let mut cfg = SimConfig::default();
@@ -73,4 +73,62 @@ fn mirrored_yaw_gives_a_mirrored_wrench() {
             "{i}: {m:?} vs {mirrored:?}"
         );
     }
+}
+
+fn chamfered(width_mm: f64, angle_deg: f64) -> SimConfig {
+    let mut cfg = rect();
+    cfg.geometry.rect_chamfer_width_mm = width_mm;
+    cfg.geometry.chamfer_angle_deg = angle_deg;
+    cfg
+}
+
+/// The rectangular pocket's lead-in chamfer against the same closed form as the round one: a
+/// peg edge sliding down a face at `alpha` from the hole axis, with Coulomb friction `mu`, is
+/// held by `fx / fz = (1 - mu tan(alpha)) / (tan(alpha) + mu)`.
+#[test]
+fn rectangular_chamfer_sliding_force_ratio() {
+    for (angle, mu) in [(45.0, 0.3), (45.0, 0.1), (30.0, 0.3)] {
+        let mut cfg = chamfered(1.0, angle);
+        cfg.contact.friction = mu;
+        let mut rig = Rig::new(&cfg, [0.7, 0.0, 0.2], [0.0; 3]);
+        let mut ratios = Vec::new();
+        rig.descend(0.02, 80, |r| {
+            let cs = r.sim.contact_state();
+            let rim = cs.feature(Feature::PegTipRim);
+            if rim.points_in_contact > 0
+                && rim.points_slipping == rim.points_in_contact
+                && cs.points_in_contact() == rim.points_in_contact
+            {
+                let s = r.support();
+                ratios.push(s.fx / s.fz);
+            }
+        });
+        assert_eq!(rig.sim.stats().unconverged_substeps, 0);
+        assert!(ratios.len() >= 5, "too few sliding samples: {ratios:?}");
+        let sim = *ratios.last().unwrap();
+        let a = f64::to_radians(angle);
+        let theory = (1.0 - mu * a.tan()) / (a.tan() + mu);
+        assert!(
+            rel(sim, theory) < 0.01,
+            "angle {angle} mu {mu}: {sim} vs {theory}"
+        );
+    }
+}
+
+/// A peg 0.4 mm off the centre lands on the sharp pocket's edge and stays there; the
+/// chamfered pocket's lead-in slides it over the pocket, and it goes in.
+#[test]
+fn the_lead_in_chamfer_guides_an_offset_peg_that_a_sharp_edge_blocks() {
+    let mut sharp = Rig::new(&rect(), [0.4, 0.0, 0.5], [0.0; 3]);
+    sharp.descend(0.1, 15, |_| {});
+    assert!(sharp.tip_m().z > -1e-4, "entered at {} m", sharp.tip_m().z);
+    let mut lead_in = Rig::new(&chamfered(1.0, 45.0), [0.4, 0.0, 0.5], [0.0; 3]);
+    lead_in.descend(0.1, 40, |_| {});
+    assert!(
+        lead_in.tip_m().z < -2e-3,
+        "stuck at {} m",
+        lead_in.tip_m().z
+    );
+    assert_eq!(sharp.sim.stats().unconverged_substeps, 0);
+    assert_eq!(lead_in.sim.stats().unconverged_substeps, 0);
 }

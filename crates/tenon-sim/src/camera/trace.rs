@@ -1,5 +1,5 @@
 //! Ray casting the camera's scene in the hole frame: the plate with its hole (through or
-//! blind, round or rectangular, with the round chamfer), the peg and the three fingers, each hit
+//! blind, round or rectangular, with its chamfer), the peg and the three fingers, each hit
 //! shaded as smooth gray metal under the ring light. [`Scene`] is one frame's scene; the parent
 //! module turns its radiance into an image.
 
@@ -165,7 +165,7 @@ pub(super) struct Scene<'a> {
     bottom: Option<f64>,
     thickness: f64,
     half_width: f64,
-    /// Round hole's chamfer width and depth (zero without one), metres.
+    /// The hole's chamfer width and depth (zero without one), metres.
     chamfer: (f64, f64),
 }
 
@@ -211,6 +211,9 @@ impl<'a> Scene<'a> {
             half_width: g.hole.plate_half_width_m,
             chamfer: match g.hole.shape {
                 HoleShape::Round {
+                    chamfer: Some(c), ..
+                }
+                | HoleShape::Rectangular {
                     chamfer: Some(c), ..
                 } => (c.width_m, c.depth_m()),
                 _ => (0.0, 0.0),
@@ -286,8 +289,11 @@ impl<'a> Scene<'a> {
                     let mouth = radius_m + self.chamfer.0;
                     p.x * p.x + p.y * p.y < mouth * mouth
                 }
-                HoleShape::Rectangular { half_x_m, half_y_m } => {
-                    p.x.abs() < half_x_m && p.y.abs() < half_y_m
+                HoleShape::Rectangular {
+                    half_x_m, half_y_m, ..
+                } => {
+                    let w = self.chamfer.0;
+                    p.x.abs() < half_x_m + w && p.y.abs() < half_y_m + w
                 }
             };
             if in_plate && !in_mouth {
@@ -337,8 +343,38 @@ impl<'a> Scene<'a> {
                 }
                 self.floor_hit(o, d, |p| p.x * p.x + p.y * p.y <= radius_m * radius_m, best);
             }
-            HoleShape::Rectangular { half_x_m, half_y_m } => {
+            HoleShape::Rectangular {
+                half_x_m, half_y_m, ..
+            } => {
                 let depth = self.thickness.min(floor);
+                let (w, h) = self.chamfer;
+                if h > 0.0 {
+                    // The lead-in's four faces, |q| = w + k z above the walls (z in [-h, 0]),
+                    // seen from inside.
+                    let k = w / h;
+                    for (axis, half, other_half) in
+                        [(0usize, half_x_m, half_y_m), (1, half_y_m, half_x_m)]
+                    {
+                        for s in [-1.0, 1.0] {
+                            // s p[axis] - k p.z = half + w along the ray.
+                            let den = s * d[axis] - k * d.z;
+                            if den.abs() < 1e-15 {
+                                continue;
+                            }
+                            let t = (half + w - s * o[axis] + k * o.z) / den;
+                            let p = o + d * t;
+                            if t > 1e-9
+                                && p.z <= 0.0
+                                && p.z >= -h
+                                && p[1 - axis].abs() <= other_half + w + k * p.z
+                            {
+                                let mut n = Vector3::new(0.0, 0.0, k);
+                                n[axis] = -s;
+                                keep_bore(best, t, n.normalize(), -p.z);
+                            }
+                        }
+                    }
+                }
                 // The four walls, seen from inside, and the floor of a blind hole.
                 for (axis, half, other_half) in
                     [(0usize, half_x_m, half_y_m), (1, half_y_m, half_x_m)]
@@ -349,10 +385,7 @@ impl<'a> Scene<'a> {
                     for s in [-1.0, 1.0] {
                         let t = (s * half - o[axis]) / d[axis];
                         let p = o + d * t;
-                        if t > 1e-9
-                            && p[1 - axis].abs() <= other_half
-                            && p.z <= 0.0
-                            && p.z >= -depth
+                        if t > 1e-9 && p[1 - axis].abs() <= other_half && p.z <= -h && p.z >= -depth
                         {
                             let mut n = Vector3::zeros();
                             n[axis] = -s;
