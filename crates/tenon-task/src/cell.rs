@@ -7,8 +7,9 @@
 
 use serde::{Deserialize, Serialize};
 use tenon_core::check::Limit;
+use tenon_core::geometry::{PegHoleConfig, ShapeKind};
 use tenon_core::image::GrayImage;
-use tenon_core::{Pose, Rng, Wrench};
+use tenon_core::{Pose, Rng, Vector3, Wrench};
 use tenon_sim::camera::{Camera, CameraConfig};
 use tenon_sim::{ContactSim, FtSensor, FtSensorConfig, SimConfig, SimError};
 
@@ -66,11 +67,23 @@ pub trait Cell {
     ) -> Result<(), Self::Error> {
         Ok(())
     }
+
+    /// The peg of the episode begun last, if the cell knows it (a simulated cell may draw one
+    /// per episode, [`Randomization::pegs`]); `None` keeps the task geometry's.
+    fn peg_shape(&self) -> Option<ShapeKind> {
+        None
+    }
+
+    /// Where the camera sits in the TCP frame, metres, if the cell knows (the task keeps a
+    /// rectangular peg's random starts out of the camera's blind spot with it).
+    fn camera_in_tcp_m(&self) -> Option<Vector3<f64>> {
+        None
+    }
 }
 
 /// Domain randomisation of a simulated cell, drawn anew for every episode. Every range is
 /// `[low, high]` of a uniform draw; `None` keeps the configured value.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Randomization {
     /// Coulomb friction coefficient. Default none.
@@ -85,6 +98,72 @@ pub struct Randomization {
     /// Grasp error: tilt of the peg in the gripper, uniform in magnitude up to this, about a
     /// random horizontal axis, degrees. Default 0.
     pub grasp_tilt_deg: f64,
+    /// Pegs (and their holes) drawn one per episode, with equal chances; empty (the default)
+    /// keeps the configured peg. For example
+    /// `pegs = [{ shape = "round", diameter_mm = 16 }, { shape = "rectangular", sides_mm = [20, 12] }]`.
+    pub pegs: Vec<PegVariant>,
+    /// The holes of `pegs` are this much larger than their peg on every side (radial
+    /// clearance), mm. Default 0.05.
+    pub peg_clearance_mm: f64,
+}
+
+/// A peg of [`Randomization::pegs`]; its hole is larger by the clearance, and keeps the
+/// configured plate, chamfers and depth.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "shape", rename_all = "snake_case", deny_unknown_fields)]
+pub enum PegVariant {
+    /// A round peg.
+    Round {
+        /// Its diameter, mm.
+        diameter_mm: f64,
+    },
+    /// A rectangular peg.
+    Rectangular {
+        /// Its sides along the hole frame's x and y, mm.
+        sides_mm: [f64; 2],
+    },
+}
+
+impl PegVariant {
+    /// `geometry` with this peg and its hole, `clearance_mm` larger on every side.
+    pub fn apply(&self, geometry: &mut PegHoleConfig, clearance_mm: f64) {
+        match *self {
+            PegVariant::Round { diameter_mm } => {
+                geometry.shape = ShapeKind::Round;
+                geometry.peg_radius_mm = 0.5 * diameter_mm;
+                geometry.hole_radius_mm = 0.5 * diameter_mm + clearance_mm;
+            }
+            PegVariant::Rectangular { sides_mm } => {
+                geometry.shape = ShapeKind::Rectangular;
+                geometry.peg_half_size_mm = sides_mm.map(|s| 0.5 * s);
+                geometry.hole_half_size_mm = sides_mm.map(|s| 0.5 * s + clearance_mm);
+            }
+        }
+    }
+
+    /// A short name for tables: `round 16`, `rectangular 20x12`.
+    pub fn label(&self) -> String {
+        match self {
+            PegVariant::Round { diameter_mm } => format!("round {diameter_mm}"),
+            PegVariant::Rectangular { sides_mm } => {
+                format!("rectangular {}x{}", sides_mm[0], sides_mm[1])
+            }
+        }
+    }
+}
+
+impl Default for Randomization {
+    fn default() -> Self {
+        Self {
+            friction: None,
+            stiffness_scale: None,
+            sensor_noise_scale: None,
+            grasp_offset_mm: 0.0,
+            grasp_tilt_deg: 0.0,
+            pegs: Vec::new(),
+            peg_clearance_mm: 0.05,
+        }
+    }
 }
 
 fn draw(rng: &mut Rng, range: Option<[f64; 2]>, base: f64) -> f64 {
@@ -132,6 +211,33 @@ impl Randomization {
             self.grasp_tilt_deg,
             Limit::closed(0.0, 15.0, "deg", "a peg tilted that far is not held"),
         ));
+        rows.push((
+            "peg_clearance_mm",
+            self.peg_clearance_mm,
+            Limit::closed(
+                0.005,
+                1.0,
+                "mm",
+                "a tight fit: a hole larger by this on every side",
+            ),
+        ));
+        let size = Limit::closed(
+            2.0,
+            100.0,
+            "mm",
+            "a peg the gripper and the camera can take",
+        );
+        for p in &self.pegs {
+            match p {
+                PegVariant::Round { diameter_mm } => {
+                    rows.push(("pegs.diameter_mm", *diameter_mm, size))
+                }
+                PegVariant::Rectangular { sides_mm } => {
+                    rows.push(("pegs.sides_mm[0]", sides_mm[0], size));
+                    rows.push(("pegs.sides_mm[1]", sides_mm[1], size));
+                }
+            }
+        }
         let rows: Vec<(String, f64, Limit)> = rows
             .into_iter()
             .map(|(n, v, l)| (format!("randomization.{n}"), v, l))
@@ -175,6 +281,11 @@ impl Randomization {
         let axis = rng.uniform_range(0.0, std::f64::consts::TAU);
         cfg.sim.grasp.tilt_rpy_deg[0] += tilt * axis.cos();
         cfg.sim.grasp.tilt_rpy_deg[1] += tilt * axis.sin();
+        if !self.pegs.is_empty() {
+            // Drawn last, so that configurations without pegs draw as they always did.
+            let k = rng.below(self.pegs.len() as u64) as usize;
+            self.pegs[k].apply(&mut cfg.sim.geometry, self.peg_clearance_mm);
+        }
         cfg
     }
 }
@@ -214,6 +325,9 @@ pub struct SimCell {
     poll_angular_rad: f64,
     /// Where the cell was made, clear of contact; each episode's cell is made there again.
     parked: Pose,
+    /// The peg of the episode (the configured one, or the one drawn from
+    /// [`Randomization::pegs`]).
+    episode_shape: ShapeKind,
 }
 
 impl SimCell {
@@ -241,6 +355,7 @@ impl SimCell {
             poll_linear_m,
             poll_angular_rad,
             parked: base_from_tcp,
+            episode_shape: cfg.sim.geometry.shape,
         })
     }
 
@@ -309,6 +424,16 @@ impl Cell for SimCell {
     fn replays_episodes(&self) -> bool {
         // A fresh cell every episode, seeded from the episode (begin_episode).
         true
+    }
+
+    fn peg_shape(&self) -> Option<ShapeKind> {
+        Some(self.episode_shape)
+    }
+
+    fn camera_in_tcp_m(&self) -> Option<Vector3<f64>> {
+        self.camera
+            .as_ref()
+            .map(|c| c.tcp_from_camera().translation_m)
     }
 
     fn begin_episode(

@@ -25,6 +25,7 @@
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use tenon_core::check::{Limit, check_all, check_each};
+use tenon_core::geometry::ShapeKind;
 use tenon_core::pose::{Pose, rotvec_from_rotation};
 use tenon_core::{Action, Rng, UnitQuaternion, Wrench};
 
@@ -93,6 +94,17 @@ pub struct EnvConfig {
     pub aasm: bool,
     /// The wrist angles AASM tries, degrees. Default `[-90, -45, 0, 45, 90]`.
     pub aasm_angles_deg: Vec<f64>,
+    /// A rectangular peg's yaw error: the hole's estimated orientation is off by a yaw drawn
+    /// uniformly in `+- this` each episode (degrees), so the peg starts turned by it against
+    /// the pocket and the pose the agent sees (relative to the estimate) does not show it; the
+    /// +-z rotations correct it (section 4 of the paper). A round peg has none. Default 2.
+    pub yaw_error_deg: f64,
+    /// A rectangular peg's random starts avoid the camera's blind spot (section 4: starts
+    /// "somewhat constrained"): a start whose offset from the hole points within this angle of
+    /// the camera's side is drawn again, since the peg then hides the pocket from the camera.
+    /// 0 turns the constraint off; a cell that does not know where its camera is has none.
+    /// Degrees, half the excluded sector. Default 45 (a quarter of the disc).
+    pub blind_spot_half_angle_deg: f64,
 }
 
 impl Default for EnvConfig {
@@ -113,6 +125,8 @@ impl Default for EnvConfig {
             randomization: Randomization::default(),
             aasm: true,
             aasm_angles_deg: vec![-90.0, -45.0, 0.0, 45.0, 90.0],
+            yaw_error_deg: 2.0,
+            blind_spot_half_angle_deg: 45.0,
         }
     }
 }
@@ -177,6 +191,21 @@ impl EnvConfig {
                 "env.descent_reward_per_m",
                 self.descent_reward_per_m,
                 Limit::closed(0.0, 1e4, "1/m", "r_ext's scale (the paper: 75)"),
+            ),
+            (
+                "env.yaw_error_deg",
+                self.yaw_error_deg,
+                Limit::closed(
+                    0.0,
+                    10.0,
+                    "deg",
+                    "a yaw error the +-z rotations can take out",
+                ),
+            ),
+            (
+                "env.blind_spot_half_angle_deg",
+                self.blind_spot_half_angle_deg,
+                Limit::closed(0.0, 90.0, "deg", "at most half the starts excluded"),
             ),
         ])?;
         check_each(
@@ -293,6 +322,15 @@ pub struct PegInHoleEnv<C: Cell> {
     start: Pose,
     /// The tool pointing straight down into the hole, base frame.
     tool_down: UnitQuaternion<f64>,
+    /// The tool pointing down into the estimated hole of the open episode (turned by its yaw
+    /// error about the tool axis), base frame: the agent's pose is relative to it.
+    estimate_down: UnitQuaternion<f64>,
+    /// The open episode's yaw error of the hole estimate about the tool axis, radians.
+    yaw_error_rad: f64,
+    /// Whether the open episode's peg is round (a cell may change its peg per episode).
+    round_peg: bool,
+    /// Random starts drawn again for the blind spot, over all episodes (for the record).
+    blind_spot_redraws: u64,
     start_height_m: f64,
     hole_estimate_in_base: Vector3<f64>,
     f_start: Option<Wrench>,
@@ -351,6 +389,10 @@ impl<C: Cell> PegInHoleEnv<C> {
             steps: 0,
             start,
             tool_down: start_pose(&geometry, [0.0, 0.0], 0.0).rotation,
+            estimate_down: start_pose(&geometry, [0.0, 0.0], 0.0).rotation,
+            yaw_error_rad: 0.0,
+            round_peg: geometry.round_peg,
+            blind_spot_redraws: 0,
             start_height_m: 0.0,
             hole_estimate_in_base: geometry.base_from_hole.translation_m,
             f_start: None,
@@ -386,7 +428,70 @@ impl<C: Cell> PegInHoleEnv<C> {
         let e = hole
             .inverse()
             .transform_vector(&(self.hole_estimate_in_base - hole.translation_m));
-        [e.x, e.y]
+        let [x, y] = self.in_estimate_axes(e.x, e.y);
+        [x, y]
+    }
+
+    /// The open episode's yaw error of the hole estimate, radians: the estimated hole frame
+    /// turned about the tool axis against the true one, so the peg starts turned by it (zero
+    /// for a round peg). With the pose's `rz` (relative to the estimate), the peg's yaw
+    /// against the true pocket is `rz + this`. Only a privileged teacher is told it.
+    pub fn hole_estimate_yaw_error_rad(&self) -> f64 {
+        self.yaw_error_rad
+    }
+
+    /// Whether the open episode's peg is round.
+    pub fn round_peg(&self) -> bool {
+        self.round_peg
+    }
+
+    /// How many random starts were drawn again because they fell in the camera's blind spot,
+    /// over every episode so far.
+    pub fn blind_spot_redraws(&self) -> u64 {
+        self.blind_spot_redraws
+    }
+
+    /// A hole-frame vector of the plate's plane in the estimated hole frame's axes (turned by
+    /// the yaw error).
+    fn in_estimate_axes(&self, x: f64, y: f64) -> [f64; 2] {
+        // The tool turned by `yaw` about its own axis (pointing down) turns by `-yaw` about
+        // the hole's z; the estimate's axes are the true ones turned so.
+        if self.yaw_error_rad == 0.0 {
+            return [x, y];
+        }
+        let (c, s) = (self.yaw_error_rad.cos(), self.yaw_error_rad.sin());
+        [c * x - s * y, s * x + c * y]
+    }
+
+    /// A random start offset in the disc; for a rectangular peg, outside the camera's blind
+    /// spot (drawn again while in it).
+    fn random_offset(&mut self, rng: &mut Rng, round: bool) -> [f64; 2] {
+        let radius = self.cfg.random_radius_mm * 1e-3;
+        let half = self.cfg.blind_spot_half_angle_deg.to_radians();
+        let camera = if round || half == 0.0 {
+            None
+        } else {
+            self.cell.camera_in_tcp_m()
+        };
+        let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let camera_azimuth = camera.map(|c| {
+            let c = down * c;
+            c.y.atan2(c.x)
+        });
+        loop {
+            // Uniform over the disc.
+            let r = radius * rng.uniform().sqrt();
+            let a = rng.uniform_range(0.0, std::f64::consts::TAU);
+            let blind = camera_azimuth.is_some_and(|az| {
+                let d = (a - az).rem_euclid(std::f64::consts::TAU);
+                d.min(std::f64::consts::TAU - d) < half
+            });
+            // At most half the disc is excluded, so this ends: 1 in 2^60 it has not by 60.
+            if !blind || self.blind_spot_redraws == u64::MAX {
+                return [r * a.cos(), r * a.sin()];
+            }
+            self.blind_spot_redraws += 1;
+        }
     }
 
     /// Starts an episode; everything random in it comes from `seed`.
@@ -394,15 +499,19 @@ impl<C: Cell> PegInHoleEnv<C> {
     where
         TaskError: From<C::Error>,
     {
+        // The cell first (its own random stream): it may change the peg for this episode.
+        let mut physics = Rng::derive(seed, "randomization");
+        self.cell
+            .begin_episode(&mut physics, &self.cfg.randomization)?;
+        let round = self
+            .cell
+            .peg_shape()
+            .map_or(self.geometry.round_peg, |s| s == ShapeKind::Round);
+        self.round_peg = round;
         let mut rng = Rng::derive(seed, "episode-start");
         let offset = match self.cfg.start_mode {
             StartMode::Fixed => self.cfg.fixed_offset_mm.map(|v| v * 1e-3),
-            StartMode::Random => {
-                // Uniform over the disc.
-                let r = self.cfg.random_radius_mm * 1e-3 * rng.uniform().sqrt();
-                let a = rng.uniform_range(0.0, std::f64::consts::TAU);
-                [r * a.cos(), r * a.sin()]
-            }
+            StartMode::Random => self.random_offset(&mut rng, round),
         };
         let [lo, hi] = self.cfg.hole_estimate_error_mm;
         let e = rng.uniform_range(lo, hi.max(lo + f64::EPSILON)) * 1e-3;
@@ -410,12 +519,22 @@ impl<C: Cell> PegInHoleEnv<C> {
         let error_in_hole = Vector3::new(e * a.cos(), e * a.sin(), 0.0);
         let hole = self.geometry.base_from_hole;
         self.hole_estimate_in_base = hole.translation_m + hole.transform_vector(&error_in_hole);
+        // A round peg has no yaw to get wrong (and draws nothing for it).
+        self.yaw_error_rad = if round {
+            0.0
+        } else {
+            let y = self.cfg.yaw_error_deg.to_radians();
+            rng.uniform_range(-y, y)
+        };
         self.start = start_pose(&self.geometry, offset, self.cfg.start_height_mm * 1e-3);
-        let mut physics = Rng::derive(seed, "randomization");
-        self.cell
-            .begin_episode(&mut physics, &self.cfg.randomization)?;
+        self.estimate_down = self.tool_down;
+        if self.yaw_error_rad != 0.0 {
+            let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.yaw_error_rad);
+            self.estimate_down = self.tool_down * turn;
+            self.start = Pose::new(self.start.translation_m, self.start.rotation * turn);
+        }
         self.cell.go_to_start(&self.start)?;
-        if self.cfg.aasm && self.geometry.round_peg {
+        if self.cfg.aasm && round {
             self.start = self.aasm()?;
         }
         self.start_height_m = self.height_m();
@@ -470,11 +589,12 @@ impl<C: Cell> PegInHoleEnv<C> {
             .base_from_hole
             .inverse()
             .transform_vector(&(tcp.translation_m - self.hole_estimate_in_base));
-        let rot = rotvec_from_rotation(&(self.tool_down.inverse() * tcp.rotation));
+        let [rx, ry] = self.in_estimate_axes(rel.x, rel.y);
+        let rot = rotvec_from_rotation(&(self.estimate_down.inverse() * tcp.rotation));
         let f = self.tared(wrench).to_array();
         Ok(Observation {
             image,
-            pose: [rel.x, rel.y, rel.z, rot.x, rot.y, rot.z],
+            pose: [rx, ry, rel.z, rot.x, rot.y, rot.z],
             wrench: [f[0], f[1], f[2], f[3], f[4]],
         })
     }

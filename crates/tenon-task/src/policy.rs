@@ -20,6 +20,10 @@ pub trait Policy {
     /// `PegInHoleEnv::hole_estimate_error_m` gives). Only a teacher that is told where the
     /// hole is uses it; the default ignores it.
     fn set_hole_estimate_error(&mut self, _error_m: [f64; 2]) {}
+    /// Called after [`Policy::reset`] with the episode's yaw error of the hole estimate
+    /// (`PegInHoleEnv::hole_estimate_yaw_error_rad`: zero for a round peg). Only a teacher
+    /// that is told where the hole is uses it; the default ignores it.
+    fn set_hole_estimate_yaw_error(&mut self, _error_rad: f64) {}
 }
 
 /// Uniform over the 33 actions.
@@ -84,6 +88,9 @@ pub struct SpiralPolicy {
 struct SpiralState {
     angle_rad: f64,
     origin: Option<[f64; 2]>,
+    /// The guided search's yaw error of the estimate (the peg's yaw against the pocket is
+    /// `rz + this`).
+    yaw_error_rad: f64,
     surface_z: Option<f64>,
     inserting: bool,
 }
@@ -91,6 +98,7 @@ struct SpiralState {
 const FRESH: SpiralState = SpiralState {
     angle_rad: 0.0,
     origin: None,
+    yaw_error_rad: 0.0,
     surface_z: None,
     inserting: false,
 };
@@ -120,6 +128,31 @@ const MINUS_X: usize = 1;
 const PLUS_Y: usize = 2;
 const MINUS_Y: usize = 3;
 const DOWN: usize = 4;
+const PLUS_RZ: usize = 9;
+const MINUS_RZ: usize = 10;
+
+/// How close to the pocket's yaw the guided search turns the peg before it goes on, radians
+/// (0.03 deg: within the smallest turn's half, and a tenth of what a 20 x 12 mm peg's
+/// 0.05 mm clearance allows).
+const YAW_TOLERANCE_RAD: f64 = 0.03 * std::f64::consts::PI / 180.0;
+
+/// The turn about the tool axis that best takes out a yaw misalignment `m` (radians; `+Rz`
+/// lowers it), or `None` within the tolerance.
+fn turn_toward_zero(m: f64) -> Option<Action> {
+    if m.abs() <= YAW_TOLERANCE_RAD {
+        return None;
+    }
+    let size = (0..3)
+        .min_by(|&a, &b| {
+            let left =
+                |k: usize| (m.abs() - tenon_core::action::ROTATION_STEPS_DEG[k].to_radians()).abs();
+            left(a).total_cmp(&left(b))
+        })
+        .unwrap_or(0);
+    Some(Action::wrapping(
+        3 * if m > 0.0 { PLUS_RZ } else { MINUS_RZ } + size,
+    ))
+}
 
 /// The smallest step toward `(dx, dy)` (action frame) along its larger component.
 fn toward(dx: f64, dy: f64, size: usize) -> Action {
@@ -197,6 +230,12 @@ impl Policy for SpiralPolicy {
         }
     }
 
+    fn set_hole_estimate_yaw_error(&mut self, error_rad: f64) {
+        if self.guided {
+            self.state.yaw_error_rad = error_rad;
+        }
+    }
+
     fn act(&mut self, obs: &Observation) -> Result<Action, crate::TaskError> {
         let [x, y, z] = [obs.pose[0], obs.pose[1], obs.pose[2]];
         let origin = *self.state.origin.get_or_insert([x, y]);
@@ -220,7 +259,10 @@ impl Policy for SpiralPolicy {
             return Ok(translate(DOWN, if touching { 0 } else { 2 }));
         }
         if self.guided && !touching && !self.state.inserting {
-            // Over the hole first, clear of the plate.
+            // Clear of the plate: the peg turned to the pocket's yaw first, then over the hole.
+            if let Some(turn) = turn_toward_zero(obs.pose[5] + self.state.yaw_error_rad) {
+                return Ok(turn);
+            }
             let (dx, dy) = to_action_frame(origin[0] - x, origin[1] - y, obs.pose[5]);
             let error = dx.abs().max(dy.abs());
             if error >= 0.15e-3 {

@@ -333,6 +333,7 @@ fn randomisation_is_seeded_and_changes_the_physics() {
         sensor_noise_scale: Some([0.5, 2.0]),
         grasp_offset_mm: 0.2,
         grasp_tilt_deg: 0.3,
+        ..Randomization::default()
     };
     let cfg = EnvConfig {
         randomization,
