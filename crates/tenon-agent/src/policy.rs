@@ -86,6 +86,28 @@ impl GreedyAgent<BurnLearner> {
     }
 }
 
+impl GreedyAgent<BurnLearner> {
+    /// The agent without training (the paper's FNT row): a freshly initialised network of
+    /// `cfg`'s architecture, seeded by `seed`, acting greedily. `architecture` names it in
+    /// tables (the preset it comes from).
+    pub fn untrained(
+        cfg: &crate::learner::LearnerConfig,
+        seed: u64,
+        architecture: &str,
+    ) -> Result<Self, AgentError> {
+        Ok(Self {
+            learner: BurnLearner::new(cfg.clone(), seed)?,
+            name: format!("untrained agent ({architecture} network, seed {seed})"),
+        })
+    }
+
+    /// [`GreedyAgent::untrained`] of the architecture of the checkpoint in `bytes`.
+    pub fn untrained_like(bytes: &[u8], seed: u64) -> Result<Self, AgentError> {
+        let (meta, _): (CheckpointMeta, _) = checkpoint::decode(bytes)?;
+        Self::untrained(&meta.config.learner, seed, &meta.config.preset)
+    }
+}
+
 impl<L: QLearner> GreedyAgent<L> {
     /// The agent around a learner.
     pub fn new(learner: L, name: impl Into<String>) -> Self {

@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use tenon_task::cell::PegVariant;
 use tenon_task::env::{EnvConfig, PegInHoleEnv, TaskGeometry};
 use tenon_task::eval::{
     EpisodeRecord, EvalRow, Hooks, ProtocolReport, ROWS, RowSummary, StepTrace, Table,
@@ -55,6 +56,40 @@ pub struct EvalArgs {
     /// its seeds. Default all five; FT on a cell.
     #[arg(long, value_delimiter = ',')]
     rows: Option<Vec<String>>,
+    /// The simulator's peg (and its hole, 0.05 mm larger a side) instead of the default 20 mm
+    /// round and 20 x 12 mm rectangular ones: `round:16` or `rectangular:16x10` (a size
+    /// breakdown); the shape rows keep their shape and take this size for it.
+    #[arg(long, value_parser = parse_peg, conflicts_with = "cell")]
+    peg: Option<PegVariant>,
+    /// The rectangular pocket's lead-in chamfer width on the simulator, mm (0: sharp edges;
+    /// default 1, as the round hole's).
+    #[arg(long, conflicts_with = "cell")]
+    rect_chamfer_mm: Option<f64>,
+}
+
+/// `round:D` or `rectangular:XxY` (mm) as a peg.
+fn parse_peg(text: &str) -> Result<PegVariant, String> {
+    let bad = || format!("{text:?}: give round:DIAMETER or rectangular:XxY, in mm");
+    let (shape, size) = text.split_once(':').ok_or_else(bad)?;
+    let num = |t: &str| t.trim().parse::<f64>().map_err(|_| bad());
+    let peg = match shape {
+        "round" => PegVariant::Round {
+            diameter_mm: num(size)?,
+        },
+        "rectangular" | "rect" => {
+            let (x, y) = size.split_once('x').ok_or_else(bad)?;
+            PegVariant::Rectangular {
+                sides_mm: [num(x)?, num(y)?],
+            }
+        }
+        _ => return Err(bad()),
+    };
+    let check = tenon_task::Randomization {
+        pegs: vec![peg],
+        ..Default::default()
+    };
+    check.validate().map_err(|e| e.to_string())?;
+    Ok(peg)
 }
 
 /// The baselines: every policy that is not a trained agent.
@@ -116,8 +151,8 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     };
     if !report.table3.is_empty() {
         println!(
-            "Table 3 (FNT: untrained, i.e. random, fixed start; RT: random starts within the \
-             start radius; FT: fixed start)\n"
+            "Table 3 (FNT: the agent without training, fixed start; RT: random starts within \
+             the start radius; FT: fixed start)\n"
         );
         println!("{}", format_table3(&report.table3));
     }
@@ -155,6 +190,25 @@ fn agent(bytes: &[u8]) -> Box<dyn Policy> {
     }
 }
 
+/// The agent without training of the FNT row: a freshly initialised network of the evaluated
+/// checkpoint's architecture (the `fast` preset's when a baseline is evaluated), seeded by the
+/// evaluation's base seed, acting greedily.
+fn untrained(checkpoint: Option<&[u8]>, seed: u64) -> Box<dyn Policy> {
+    use tenon_agent::policy::GreedyAgent;
+    let agent = match checkpoint {
+        Some(bytes) => GreedyAgent::untrained_like(bytes, seed),
+        None => GreedyAgent::untrained(
+            &tenon_agent::trainer::TrainConfig::fast().learner,
+            seed,
+            "fast",
+        ),
+    };
+    match agent {
+        Ok(agent) => Box::new(agent),
+        Err(e) => Box::new(Broken(e.to_string())),
+    }
+}
+
 /// The paper's protocol on the simulator.
 fn on_sim(
     args: &EvalArgs,
@@ -163,11 +217,33 @@ fn on_sim(
     rect_checkpoint: Option<Vec<u8>>,
 ) -> Result<ProtocolReport> {
     use tenon_task::cell::SimCellConfig;
+    let mut cell = SimCellConfig::default();
+    if let Some(peg) = &args.peg {
+        peg.apply(
+            &mut cell.sim.geometry,
+            tenon_task::Randomization::default().peg_clearance_mm,
+        );
+    }
+    if let Some(w) = args.rect_chamfer_mm {
+        cell.sim.geometry.rect_chamfer_width_mm = w;
+    }
+    // A bad geometry (a chamfer wider than the plate allows) is refused before any episode.
+    for shape in [
+        tenon_core::geometry::ShapeKind::Round,
+        tenon_core::geometry::ShapeKind::Rectangular,
+    ] {
+        let mut c = cell.sim.clone();
+        c.geometry.shape = shape;
+        c.to_params().context("--peg / --rect-chamfer-mm")?;
+    }
     let env = EnvConfig {
         max_steps: args.max_steps.unwrap_or(EnvConfig::default().max_steps),
         ..EnvConfig::default()
     };
     let policy = args.policy;
+    let seed = args.seed;
+    let fresh = checkpoint.clone();
+    let make_untrained = move |_: &TaskGeometry| untrained(fresh.as_deref(), seed);
     let make = move |g: &TaskGeometry| -> Box<dyn Policy> {
         // The rectangular row runs the rectangular-peg agent when one is given.
         let bytes = match &rect_checkpoint {
@@ -188,8 +264,8 @@ fn on_sim(
     let (mut done, mut ok) = (0_u64, 0_u64);
     let report = paper_protocol_with_progress(
         &env,
-        &SimCellConfig::default(),
-        &make,
+        &cell,
+        (&make, &make_untrained),
         (episodes, args.seed),
         args.traces,
         &rows,
@@ -252,7 +328,7 @@ fn on_cell(
         };
         let mut env = PegInHoleEnv::new(c, row_cfg, geometry)?;
         let mut policy: Box<dyn Policy> = match checkpoint {
-            _ if row.untrained => Box::new(RandomPolicy::default()),
+            _ if row.untrained => untrained(checkpoint, args.seed),
             Some(bytes) => agent(bytes),
             None => args.policy.policy(env.geometry()),
         };

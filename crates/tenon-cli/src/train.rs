@@ -20,8 +20,9 @@ pub struct TrainArgs {
     /// training; evaluate the checkpoint with `tenon eval --cell`).
     #[arg(long)]
     cell: Option<PathBuf>,
-    /// Hyper-parameter preset: `paper` (table 1 exactly) or `fast` (the quickest to the goal
-    /// on a CPU; see the README for each departure).
+    /// Hyper-parameter preset: `paper` (table 1 exactly), `fast` (the quickest to the round
+    /// peg's goal on a CPU; see the README for each departure) or `versatile` (`fast` on a mix
+    /// of five pegs, round and rectangular: one network for table 4).
     #[arg(long, default_value = "fast", conflicts_with = "resume")]
     preset: String,
     /// TOML file of fields to change from the preset (tables merge key by key).

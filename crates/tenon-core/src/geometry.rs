@@ -335,9 +335,8 @@ pub struct PegHoleConfig {
     pub chamfer_width_mm: f64,
     /// Chamfer angle from the hole axis, degrees (both shapes). Default 45.
     pub chamfer_angle_deg: f64,
-    /// Lead-in chamfer width across each mouth edge of a rectangular pocket, mm; 0 (the
-    /// default) for sharp edges.
-    #[serde(default)]
+    /// Lead-in chamfer width across each mouth edge of a rectangular pocket, mm; 0 for sharp
+    /// edges. Default 1.0, as the round hole's.
     pub rect_chamfer_width_mm: f64,
     /// Plate thickness, mm. Default 20.
     pub plate_thickness_mm: f64,
@@ -369,7 +368,7 @@ impl Default for PegHoleConfig {
             peg_length_mm: 40.0,
             chamfer_width_mm: 1.0,
             chamfer_angle_deg: 45.0,
-            rect_chamfer_width_mm: 0.0,
+            rect_chamfer_width_mm: 1.0,
             plate_thickness_mm: 20.0,
             plate_half_width_mm: 60.0,
             blind_depth_mm: None,

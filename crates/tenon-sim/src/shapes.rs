@@ -530,6 +530,37 @@ mod tests {
     }
 
     #[test]
+    fn rectangular_lead_in_chamfer_faces() {
+        let cfg = PegHoleConfig {
+            shape: ShapeKind::Rectangular,
+            rect_chamfer_width_mm: 1.0,
+            ..Default::default()
+        };
+        let plate = PlateSdf::new(&cfg.to_spec().unwrap().hole);
+        // Half-way down the 45 deg face the mouth is 10.05 + 0.5 mm wide; 10 um into the
+        // plate along x is 10 um cos 45 deg from the face.
+        let s = plate.sample(&Vector3::new(10.56e-3, 0.0, -0.5e-3));
+        let c = std::f64::consts::FRAC_1_SQRT_2;
+        assert!(
+            (s.distance_m + 0.01e-3 * c).abs() < 1e-12,
+            "{}",
+            s.distance_m
+        );
+        assert!((s.normal - Vector3::new(-c, 0.0, c)).norm() < 1e-12);
+        let s = plate.sample(&Vector3::new(0.0, -6.56e-3, -0.5e-3));
+        assert!((s.normal - Vector3::new(0.0, c, c)).norm() < 1e-12);
+        // Over the chamfer, in the void; below it, the straight wall as without one.
+        assert!(
+            plate
+                .sample(&Vector3::new(10.5e-3, 0.0, -0.2e-3))
+                .distance_m
+                > 0.0
+        );
+        let s = plate.sample(&Vector3::new(10.06e-3, 0.0, -5e-3));
+        assert!((s.distance_m + 0.01e-3).abs() < 1e-12);
+    }
+
+    #[test]
     fn peg_sdf_side_bottom_and_corner() {
         let spec = PegHoleConfig::default().to_spec().unwrap();
         let peg = PegSdf::new(&spec.peg);

@@ -1,5 +1,5 @@
 //! Rectangular peg in a rectangular hole: free when aligned, blocked when the yaw error exceeds
-//! what the clearance allows, symmetric under a mirrored yaw.
+//! what the clearance allows, symmetric under a mirrored yaw; the lead-in chamfer against theory.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 mod common;
@@ -8,9 +8,11 @@ use common::*;
 use tenon_core::geometry::ShapeKind;
 use tenon_sim::{Feature, SimConfig};
 
+/// The sharp-edged pocket (the default has a 1 mm lead-in chamfer).
 fn rect() -> SimConfig {
     let mut cfg = SimConfig::default();
     cfg.geometry.shape = ShapeKind::Rectangular;
+    cfg.geometry.rect_chamfer_width_mm = 0.0;
     cfg
 }
 

@@ -1,6 +1,6 @@
 //! The paper's evaluation protocol and its tables (tables 3 and 4).
 //!
-//! Table 3 has a row per condition: FNT, an untrained agent (the random policy) from the fixed
+//! Table 3 has a row per condition: FNT, the agent without training (a freshly initialised network) from the fixed
 //! start; RT, the policy under test from random starts within 4 mm; FT, the policy from the
 //! fixed start. Table 4 compares a round and a rectangular peg (random starts). Each row
 //! reports the average episode reward (ER), successes out of attempts with a 95% Wilson
@@ -482,8 +482,9 @@ pub struct ProtocolReport {
     pub traces: Vec<StepTrace>,
 }
 
-/// Runs the paper's protocol on the simulator: table 3 (FNT with the random policy, which is
-/// what an untrained agent does, and RT and FT with `make_policy`'s policy) on the configured
+/// Runs the paper's protocol on the simulator: table 3 (FNT, here with the random policy as the
+/// library's stand-in for an untrained agent, see [`paper_protocol_with_progress`]; RT and FT
+/// with `make_policy`'s policy) on the configured
 /// peg, and table 4 (random starts) on a round and a rectangular peg. `episodes` per row; row
 /// `k` uses seeds from `seed + 1000 k`.
 pub fn paper_protocol(
@@ -611,7 +612,9 @@ pub fn paper_protocol_rows(
     paper_protocol_with_progress(
         env_cfg,
         cell_cfg,
-        make_policy,
+        (make_policy, &|_| {
+            Box::new(crate::policy::RandomPolicy::default())
+        }),
         (episodes, seed),
         with_traces,
         rows,
@@ -619,12 +622,21 @@ pub fn paper_protocol_rows(
     )
 }
 
-/// [`paper_protocol_rows`], calling `on_episode` with each finished episode (for a progress
-/// display); `(episodes, seed)` per row and the base seed.
+/// The policies of a protocol run: the policy under test (RT, FT and table 4), and the agent
+/// without training (FNT), each built for a row's task geometry.
+pub type RowPolicies<'a> = (
+    &'a dyn Fn(&crate::env::TaskGeometry) -> Box<dyn Policy>,
+    &'a dyn Fn(&crate::env::TaskGeometry) -> Box<dyn Policy>,
+);
+
+/// [`paper_protocol_rows`] with the untrained row's policy given (`tenon eval` gives a freshly
+/// initialised network of the evaluated agent's architecture; [`paper_protocol`] the random
+/// policy), calling `on_episode` with each finished episode (for a progress display);
+/// `(episodes, seed)` per row and the base seed.
 pub fn paper_protocol_with_progress(
     env_cfg: &crate::env::EnvConfig,
     cell_cfg: &crate::cell::SimCellConfig,
-    make_policy: &dyn Fn(&crate::env::TaskGeometry) -> Box<dyn Policy>,
+    (make_policy, make_untrained): RowPolicies<'_>,
     (episodes, seed): (u32, u64),
     with_traces: bool,
     rows: &[&str],
@@ -647,7 +659,7 @@ pub fn paper_protocol_with_progress(
         let row_seed = row.seed(seed);
         let mut env = PegInHoleEnv::simulated(cfg, &cell, row_seed)?;
         let mut policy: Box<dyn Policy> = if row.untrained {
-            Box::new(crate::policy::RandomPolicy::default())
+            make_untrained(env.geometry())
         } else {
             make_policy(env.geometry())
         };

@@ -205,13 +205,43 @@ impl TrainConfig {
         c
     }
 
+    /// One network for several shapes and sizes (section 4 of the paper, "to ensure the
+    /// versatility of the model"): `fast` trained on a per-episode mix of round pegs of 16, 20
+    /// and 24 mm and rectangular pegs of 20 x 12 and 16 x 10 mm, all with 0.05 mm of clearance
+    /// a side, the rectangular ones with their yaw error; a longer budget and more
+    /// demonstrations for the five tasks, and a replay that keeps them. The README's main job.
+    pub fn versatile() -> Self {
+        use tenon_task::cell::PegVariant;
+        let mut c = Self::fast();
+        c.preset = "versatile".into();
+        c.total_steps = 80_000;
+        c.demo_episodes = 150;
+        c.replay.capacity = 80_000;
+        c.checkpoint_every_steps = 4_000;
+        c.eval_every_steps = 4_000;
+        c.eval_episodes = 25;
+        c.env.randomization.pegs = vec![
+            PegVariant::Round { diameter_mm: 16.0 },
+            PegVariant::Round { diameter_mm: 20.0 },
+            PegVariant::Round { diameter_mm: 24.0 },
+            PegVariant::Rectangular {
+                sides_mm: [20.0, 12.0],
+            },
+            PegVariant::Rectangular {
+                sides_mm: [16.0, 10.0],
+            },
+        ];
+        c
+    }
+
     /// The named preset.
     pub fn preset(name: &str) -> Result<Self, AgentError> {
         match name {
             "paper" => Ok(Self::paper()),
             "fast" => Ok(Self::fast()),
+            "versatile" => Ok(Self::versatile()),
             other => Err(AgentError::Config(format!(
-                "unknown preset {other:?}; the presets are paper and fast"
+                "unknown preset {other:?}; the presets are paper, fast and versatile"
             ))),
         }
     }
