@@ -25,7 +25,8 @@ fn eval_prints_both_tables_and_writes_the_episodes() {
     );
     let out = String::from_utf8_lossy(&run.stdout);
     for row in [
-        "| FNT | random |",
+        // Issue 13 item 3: the agent without training, not the random policy.
+        "| FNT | untrained agent (fast network, seed 0) |",
         "| RT | spiral |",
         "| FT | spiral |",
         "| circular | spiral |",
@@ -143,4 +144,23 @@ fn eval_refuses_bad_outputs_and_counts_before_running() {
         .unwrap();
     assert!(!run.status.success());
     assert!(String::from_utf8_lossy(&run.stderr).contains("must be in [1, 1000000]"));
+}
+
+/// Issue 13: a peg size for the breakdown is parsed and checked before anything runs.
+#[test]
+fn eval_checks_its_peg_and_chamfer() {
+    for (flag, value, says) in [
+        ("--peg", "oval:3", "round:DIAMETER"),
+        ("--peg", "round:1", "pegs.diameter_mm"),
+        ("--peg", "rectangular:20", "rectangular:XxY"),
+        ("--rect-chamfer-mm", "-1", "chamfer"),
+    ] {
+        let out = tenon()
+            .args(["eval", "--episodes", "1", flag, value])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{flag} {value}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{flag} {value}: {err}");
+    }
 }

@@ -276,7 +276,7 @@ impl PlateKind {
                             // for z in [-h, 0]; the void is the pocket and the frustum.
                             let k = w / h;
                             let norm = (1.0 + k * k).sqrt();
-                            let lead_in = convex_sdf(&[
+                            let lead_in = lead_in_sdf(
                                 (
                                     (qx - w - k * p.z) / norm,
                                     Vector3::new(sx / norm, 0.0, -k / norm),
@@ -285,8 +285,8 @@ impl PlateKind {
                                     (qy - w - k * p.z) / norm,
                                     Vector3::new(0.0, sy / norm, -k / norm),
                                 ),
-                                (-h - p.z, Vector3::new(0.0, 0.0, -1.0)),
-                            ]);
+                                -h - p.z,
+                            );
                             if lead_in.distance_m < pocket.distance_m {
                                 lead_in
                             } else {
@@ -397,22 +397,34 @@ fn region_sdf(terms: &[(f64, Vector3<f64>)]) -> SdfSample {
     }
 }
 
-/// SDF of a convex region `{q_i <= 0}` of unit-normal planes: exact inside, and outside a lower
-/// bound (the farthest plane), which exact where one plane is nearest.
-fn convex_sdf(terms: &[(f64, Vector3<f64>)]) -> SdfSample {
-    let mut best = SdfSample {
-        distance_m: f64::NEG_INFINITY,
-        normal: Vector3::z(),
+/// SDF of the rectangular pocket's lead-in, the frustum `{q_x <= 0, q_y <= 0, q_b <= 0}` of its
+/// two slanted faces on the point's side (signed plane distances with their unit outward
+/// normals) and its bottom plane `q_b` (normal -z). Exact inside; outside, exact near a face
+/// and near the edge where the two faces meet (the pocket's corners: the distance to that
+/// line, continuous with the faces' on both sides, which a farthest-plane bound is not, and
+/// the solver needs a continuous normal there); a lower bound near the bottom plane.
+fn lead_in_sdf((qx, nx): (f64, Vector3<f64>), (qy, ny): (f64, Vector3<f64>), qb: f64) -> SdfSample {
+    let c = nx.dot(&ny);
+    let s2 = 1.0 - c * c;
+    // The offset from the edge is a n_x + b n_y; the edge is nearest when both are positive.
+    let (a, b) = ((qx - c * qy) / s2, (qy - c * qx) / s2);
+    let (distance_m, normal) = if qx > 0.0 && qy > 0.0 && a > 0.0 && b > 0.0 {
+        let v = nx * a + ny * b;
+        let d = v.norm();
+        (d, v / d)
+    } else if qx >= qy {
+        (qx, nx)
+    } else {
+        (qy, ny)
     };
-    for (q, dir) in terms {
-        if *q > best.distance_m {
-            best = SdfSample {
-                distance_m: *q,
-                normal: *dir,
-            };
+    if qb > distance_m {
+        SdfSample {
+            distance_m: qb,
+            normal: Vector3::new(0.0, 0.0, -1.0),
         }
+    } else {
+        SdfSample { distance_m, normal }
     }
-    best
 }
 
 /// Exact SDF of a box centred at the origin with half-extents `h`.

@@ -134,3 +134,31 @@ fn the_lead_in_chamfer_guides_an_offset_peg_that_a_sharp_edge_blocks() {
     assert_eq!(sharp.sim.stats().unconverged_substeps, 0);
     assert_eq!(lead_in.sim.stats().unconverged_substeps, 0);
 }
+
+/// A yawed peg landing on the lead-in near a corner of the pocket, then turned while it
+/// presses there: the contact at the chamfer's corners, where two slanted faces meet, solves
+/// like any other (no sub-step above the tolerance, and quickly).
+#[test]
+fn a_yawed_peg_on_the_lead_in_corner_solves_cleanly() {
+    for (x, y, yaw) in [(0.3, 0.2, 1.5), (0.6, 0.5, -2.0), (-0.4, 0.45, 1.0)] {
+        let mut rig = Rig::new(&chamfered(1.0, 45.0), [x, y, 0.3], [0.0, 0.0, yaw]);
+        let t = std::time::Instant::now();
+        rig.descend(0.1, 20, |_| {});
+        for _ in 0..20 {
+            let mut tip = rig.tip;
+            tip.rotation *= tenon_core::UnitQuaternion::from_axis_angle(
+                &tenon_core::Vector3::z_axis(),
+                -yaw.signum() * 0.1f64.to_radians(),
+            );
+            rig.move_tip_to(tip);
+            rig.move_by([0.0, 0.0, -0.05]);
+        }
+        let s = rig.sim.stats();
+        assert_eq!(s.unconverged_substeps, 0, "{x} {y} {yaw}: {s:?}");
+        assert!(
+            s.newton_iterations < 40 * s.substeps.max(1),
+            "{x} {y} {yaw}: {s:?} in {:?}",
+            t.elapsed()
+        );
+    }
+}

@@ -79,6 +79,14 @@ pub trait Cell {
     fn camera_in_tcp_m(&self) -> Option<Vector3<f64>> {
         None
     }
+
+    /// Whether the cell stopped itself during the episode (a protective stop: a contact more
+    /// than it can take, which the TCS's thresholds did not see coming, such as a twist of a
+    /// rectangular peg against its pocket's walls). It moves no more until the next episode;
+    /// the task ends the episode, aborted. The default never stops.
+    fn protective_stop(&self) -> bool {
+        false
+    }
 }
 
 /// Domain randomisation of a simulated cell, drawn anew for every episode. Every range is
@@ -101,10 +109,21 @@ pub struct Randomization {
     /// Pegs (and their holes) drawn one per episode, with equal chances; empty (the default)
     /// keeps the configured peg. For example
     /// `pegs = [{ shape = "round", diameter_mm = 16 }, { shape = "rectangular", sides_mm = [20, 12] }]`.
+    /// (Written out only when not empty, as `peg_clearance_mm` only when not its default: a
+    /// configuration from before they existed serialises, and so identifies its run, as it
+    /// always did.)
+    #[serde(skip_serializing_if = "Vec::is_empty")]
     pub pegs: Vec<PegVariant>,
     /// The holes of `pegs` are this much larger than their peg on every side (radial
     /// clearance), mm. Default 0.05.
+    #[serde(skip_serializing_if = "is_default_clearance")]
     pub peg_clearance_mm: f64,
+}
+
+const DEFAULT_PEG_CLEARANCE_MM: f64 = 0.05;
+
+fn is_default_clearance(v: &f64) -> bool {
+    *v == DEFAULT_PEG_CLEARANCE_MM
 }
 
 /// A peg of [`Randomization::pegs`]; its hole is larger by the clearance, and keeps the
@@ -161,7 +180,7 @@ impl Default for Randomization {
             grasp_offset_mm: 0.0,
             grasp_tilt_deg: 0.0,
             pegs: Vec::new(),
-            peg_clearance_mm: 0.05,
+            peg_clearance_mm: DEFAULT_PEG_CLEARANCE_MM,
         }
     }
 }
@@ -328,6 +347,9 @@ pub struct SimCell {
     /// The peg of the episode (the configured one, or the one drawn from
     /// [`Randomization::pegs`]).
     episode_shape: ShapeKind,
+    /// The contact simulator refused a sub-step as an overload (beyond what its penalty
+    /// model is trusted for): a protective stop, until the next episode's fresh cell.
+    stopped: bool,
 }
 
 impl SimCell {
@@ -356,6 +378,7 @@ impl SimCell {
             poll_angular_rad,
             parked: base_from_tcp,
             episode_shape: cfg.sim.geometry.shape,
+            stopped: false,
         })
     }
 
@@ -394,7 +417,22 @@ impl Cell for SimCell {
             } else {
                 start.interpolate(target, k as f64 / polls as f64)
             };
-            let report = self.sim.move_tcp(&pose)?;
+            if self.stopped {
+                break;
+            }
+            let report = match self.sim.move_tcp(&pose) {
+                Ok(r) => r,
+                Err(SimError::Overload {
+                    penetration_um,
+                    force_n,
+                }) => {
+                    // A robot stops itself at such a contact: so does this cell.
+                    tracing::debug!(penetration_um, force_n, "protective stop");
+                    self.stopped = true;
+                    break;
+                }
+                Err(e) => return Err(e),
+            };
             let wrench = self.reading(report.duration_s);
             if on_poll(&pose, &wrench) == PollAction::Stop {
                 break;
@@ -434,6 +472,10 @@ impl Cell for SimCell {
         self.camera
             .as_ref()
             .map(|c| c.tcp_from_camera().translation_m)
+    }
+
+    fn protective_stop(&self) -> bool {
+        self.stopped
     }
 
     fn begin_episode(

@@ -98,13 +98,29 @@ pub struct EnvConfig {
     /// uniformly in `+- this` each episode (degrees), so the peg starts turned by it against
     /// the pocket and the pose the agent sees (relative to the estimate) does not show it; the
     /// +-z rotations correct it (section 4 of the paper). A round peg has none. Default 2.
+    #[serde(skip_serializing_if = "is_default_yaw_error")]
     pub yaw_error_deg: f64,
     /// A rectangular peg's random starts avoid the camera's blind spot (section 4: starts
     /// "somewhat constrained"): a start whose offset from the hole points within this angle of
     /// the camera's side is drawn again, since the peg then hides the pocket from the camera.
     /// 0 turns the constraint off; a cell that does not know where its camera is has none.
     /// Degrees, half the excluded sector. Default 45 (a quarter of the disc).
+    #[serde(skip_serializing_if = "is_default_blind_spot")]
     pub blind_spot_half_angle_deg: f64,
+}
+
+// The settings added after runs existed are written only when they differ from their
+// defaults: a configuration that does not use them serialises as before, so a run's id (a
+// digest of its configuration) and its resume stay as they were.
+const DEFAULT_YAW_ERROR_DEG: f64 = 2.0;
+const DEFAULT_BLIND_SPOT_HALF_ANGLE_DEG: f64 = 45.0;
+
+fn is_default_yaw_error(v: &f64) -> bool {
+    *v == DEFAULT_YAW_ERROR_DEG
+}
+
+fn is_default_blind_spot(v: &f64) -> bool {
+    *v == DEFAULT_BLIND_SPOT_HALF_ANGLE_DEG
 }
 
 impl Default for EnvConfig {
@@ -125,8 +141,8 @@ impl Default for EnvConfig {
             randomization: Randomization::default(),
             aasm: true,
             aasm_angles_deg: vec![-90.0, -45.0, 0.0, 45.0, 90.0],
-            yaw_error_deg: 2.0,
-            blind_spot_half_angle_deg: 45.0,
+            yaw_error_deg: DEFAULT_YAW_ERROR_DEG,
+            blind_spot_half_angle_deg: DEFAULT_BLIND_SPOT_HALF_ANGLE_DEG,
         }
     }
 }
@@ -231,6 +247,10 @@ impl EnvConfig {
         self.tcs.validate()
     }
 }
+
+/// The punishing reward of a protective stop ([`Cell::protective_stop`]), which ends the
+/// episode aborted: what ten Dangerous readings in a row cost before the TCS aborts.
+pub const PROTECTIVE_STOP_PENALTY: f64 = 10.0 * crate::tcs::PENALTY_STILL_DANGEROUS;
 
 /// How far below the plate's top a successful episode puts the peg's bottom at least, mm:
 /// `success_depth_mm` counts from the start height, so a depth that does not reach below the
@@ -668,6 +688,10 @@ impl<C: Cell> PegInHoleEnv<C> {
                 }
             })?;
         }
+        if self.cell.protective_stop() {
+            info.aborted = true;
+            info.penalty += PROTECTIVE_STOP_PENALTY;
+        }
         // Back to the Latest Safe Pose, judged all the way; only an abort interrupts it.
         while retreat && !info.aborted {
             retreat = false;
@@ -687,6 +711,11 @@ impl<C: Cell> PegInHoleEnv<C> {
                     PollAction::Continue
                 }
             })?;
+        }
+        if self.cell.protective_stop() && !info.aborted {
+            // It stopped during the retreat.
+            info.aborted = true;
+            info.penalty += PROTECTIVE_STOP_PENALTY;
         }
         self.steps += 1;
         info.steps = self.steps;

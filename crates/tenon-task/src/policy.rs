@@ -259,8 +259,12 @@ impl Policy for SpiralPolicy {
             return Ok(translate(DOWN, if touching { 0 } else { 2 }));
         }
         if self.guided && !touching && !self.state.inserting {
-            // Clear of the plate: the peg turned to the pocket's yaw first, then over the hole.
-            if let Some(turn) = turn_toward_zero(obs.pose[5] + self.state.yaw_error_rad) {
+            // Clear of the plate: a peg told of a yaw error (a rectangular one) turned to the
+            // pocket's yaw first, then over the hole. A round peg's wrist turn is AASM's
+            // choice of view, and stays.
+            if self.state.yaw_error_rad != 0.0
+                && let Some(turn) = turn_toward_zero(obs.pose[5] + self.state.yaw_error_rad)
+            {
                 return Ok(turn);
             }
             let (dx, dy) = to_action_frame(origin[0] - x, origin[1] - y, obs.pose[5]);
@@ -334,6 +338,36 @@ mod tests {
             translate(MINUS_Y, 2)
         );
         assert_eq!(p.name(), "guided");
+    }
+
+    #[test]
+    fn the_guided_teacher_turns_a_yawed_peg_but_keeps_aasms_turn() {
+        let mut p = SpiralPolicy::guided(0.05);
+        p.reset(0);
+        p.set_hole_estimate_error([0.0, 0.0]);
+        // A round peg (no yaw error) that AASM turned a quarter turn: no turning back.
+        assert_eq!(
+            p.act(&obs_at(0.0, 0.0, std::f64::consts::FRAC_PI_2))
+                .unwrap(),
+            translate(DOWN, 0)
+        );
+        // A rectangular peg 0.25 deg off the pocket: +Rz in the largest step that helps.
+        p.reset(1);
+        p.set_hole_estimate_yaw_error(0.25f64.to_radians());
+        assert_eq!(
+            p.act(&obs_at(0.0, 0.0, 0.0)).unwrap(),
+            Action::wrapping(3 * PLUS_RZ + 2)
+        );
+        // 0.06 deg left the other way: the 0.05 deg step.
+        assert_eq!(
+            p.act(&obs_at(0.0, 0.0, -0.31f64.to_radians())).unwrap(),
+            Action::wrapping(3 * MINUS_RZ)
+        );
+        // Within the tolerance: on to the hole.
+        assert_eq!(
+            p.act(&obs_at(0.0, 0.0, -0.26f64.to_radians())).unwrap(),
+            translate(DOWN, 0)
+        );
     }
 
     #[test]

@@ -201,3 +201,39 @@ fn bad_peg_lists_are_refused() {
     ok.validate().unwrap();
     assert_eq!(ok.pegs[0].label(), "rectangular 20x12");
 }
+
+/// A contact beyond what the simulator's penalty model is trusted for (here: a plate a
+/// forty thousand times softer, pressed harder than the TCS's first poll can see) is the cell's
+/// protective stop: the episode ends aborted and punished, and the next one starts afresh.
+#[test]
+fn an_overload_is_a_protective_stop_that_ends_the_episode() {
+    use tenon_task::Cell;
+    let mut cell = SimCellConfig::default();
+    cell.sim.contact.normal_stiffness_n_per_mm2 = 0.5;
+    let cfg = EnvConfig {
+        start_height_mm: 0.2,
+        ..EnvConfig::default()
+    };
+    let mut env = PegInHoleEnv::simulated(cfg, &cell, 3).unwrap();
+    env.reset(1).unwrap();
+    // Off the hole (the fixed start is 3 mm off), 1 mm steps down onto the plate.
+    let mut last = None;
+    for _ in 0..5 {
+        let r = env.step(Action::new(3 * 4 + 2).unwrap()).unwrap();
+        let done = r.terminated;
+        last = Some(r);
+        if done {
+            break;
+        }
+    }
+    let r = last.unwrap();
+    assert!(env.cell().protective_stop());
+    assert!(
+        r.terminated && r.info.aborted && !r.info.success,
+        "{:?}",
+        r.info
+    );
+    assert!(r.info.penalty <= tenon_task::env::PROTECTIVE_STOP_PENALTY);
+    env.reset(2).unwrap();
+    assert!(!env.cell().protective_stop());
+}

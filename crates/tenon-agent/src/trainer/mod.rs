@@ -474,6 +474,10 @@ mod tests {
         TrainConfig::fast()
             .validate()
             .unwrap_or_else(|e| panic!("{e}"));
+        let v = TrainConfig::versatile();
+        v.validate().unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(v.env.randomization.pegs.len(), 5);
+        assert_eq!(TrainConfig::preset("versatile").ok(), Some(v));
     }
 
     #[test]
