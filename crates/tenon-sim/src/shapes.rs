@@ -572,6 +572,42 @@ mod tests {
         assert!((s.distance_m + 0.01e-3).abs() < 1e-12);
     }
 
+    /// Around the edge where two lead-in faces meet (a pocket corner), the plate's distance
+    /// and normal change continuously: the solver's Newton steps need that.
+    #[test]
+    fn the_lead_in_corner_is_continuous() {
+        let cfg = PegHoleConfig {
+            shape: ShapeKind::Rectangular,
+            rect_chamfer_width_mm: 1.0,
+            ..Default::default()
+        };
+        let plate = PlateSdf::new(&cfg.to_spec().unwrap().hole);
+        // The edge at depth 0.4 mm (45 deg faces: 0.6 mm out from the pocket's corner).
+        let z = -0.4e-3;
+        let edge = Vector3::new(10.65e-3, 6.65e-3, z);
+        let at = |deg: f64| {
+            let t = deg.to_radians();
+            plate.sample(&(edge + Vector3::new(t.cos(), t.sin(), 0.0) * 20e-6))
+        };
+        let mut last = at(0.0);
+        for k in 1..=90 {
+            let s = at(f64::from(k));
+            assert!(s.distance_m < 0.0, "{k}: inside the plate");
+            assert!(
+                (s.normal - last.normal).norm() < 0.05,
+                "{k} deg: {:?} after {:?}",
+                s.normal,
+                last.normal
+            );
+            assert!((s.distance_m - last.distance_m).abs() < 1e-6);
+            last = s;
+        }
+        // On the diagonal, the distance is to the edge line itself, which runs along
+        // (1, 1, 1) / sqrt(3): 20 um along (1, 1, 0) / sqrt(2) is 20 um / sqrt(3) from it.
+        let d = at(45.0).distance_m;
+        assert!((d + 20e-6 / 3f64.sqrt()).abs() < 1e-12, "{d}");
+    }
+
     #[test]
     fn peg_sdf_side_bottom_and_corner() {
         let spec = PegHoleConfig::default().to_spec().unwrap();
