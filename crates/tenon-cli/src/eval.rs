@@ -63,7 +63,7 @@ pub struct EvalArgs {
     peg: Option<PegVariant>,
     /// The rectangular pocket's lead-in chamfer width on the simulator, mm (0: sharp edges;
     /// default 1, as the round hole's).
-    #[arg(long, conflicts_with = "cell")]
+    #[arg(long, conflicts_with = "cell", allow_hyphen_values = true)]
     rect_chamfer_mm: Option<f64>,
 }
 

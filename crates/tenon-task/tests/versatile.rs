@@ -111,6 +111,7 @@ fn rectangular_random_starts_keep_out_of_the_cameras_blind_spot() {
     // A quarter of the disc is excluded: about a quarter of all draws are drawn again.
     let redraws = env.blind_spot_redraws() as f64;
     let fraction = redraws / (redraws + n as f64);
+    println!("blind-spot redraws: {fraction:.4} of the draws of {n} episodes");
     assert!((fraction - 0.25).abs() < 0.04, "{fraction}");
     // A round peg's starts are not constrained.
     let mut round = PegInHoleEnv::simulated(random_starts(), &SimCellConfig::default(), 3).unwrap();
