@@ -364,6 +364,26 @@ impl PegInHoleEnv<SimCell> {
         seed: u64,
     ) -> Result<Self, TaskError> {
         let params = cell_cfg.sim.to_params()?;
+        // Every peg the episodes may draw must fit this plate: refused now, not at the
+        // episode that draws it.
+        cfg.randomization.validate()?;
+        for peg in &cfg.randomization.pegs {
+            let mut sim = cell_cfg.sim.clone();
+            peg.apply(&mut sim.geometry, cfg.randomization.peg_clearance_mm);
+            sim.to_params().map_err(|e| TaskError::Config {
+                field: format!(
+                    "env.randomization.pegs ({}), largest size in mm",
+                    peg.label()
+                ),
+                value: match peg {
+                    crate::cell::PegVariant::Round { diameter_mm } => *diameter_mm,
+                    crate::cell::PegVariant::Rectangular { sides_mm } => {
+                        sides_mm[0].max(sides_mm[1])
+                    }
+                },
+                reason: format!("its hole does not fit the simulated cell: {e}"),
+            })?;
+        }
         let geometry = TaskGeometry {
             base_from_hole: params.base_from_hole,
             action: ActionGeometry {

@@ -197,6 +197,20 @@ fn bad_peg_lists_are_refused() {
         };
         assert!(refused, "{bad}");
     }
+    // A peg whose pocket does not fit the plate is refused when the task is made, not at
+    // the episode that would draw it.
+    let too_big = EnvConfig {
+        randomization: toml::from_str(
+            r#"pegs = [{ shape = "rectangular", sides_mm = [100, 100] }]"#,
+        )
+        .unwrap(),
+        ..EnvConfig::default()
+    };
+    let err = PegInHoleEnv::simulated(too_big, &SimCellConfig::default(), 1)
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("rectangular 100x100"), "{err}");
     let ok: Randomization =
         toml::from_str(r#"pegs = [{ shape = "rectangular", sides_mm = [20, 12] }]"#).unwrap();
     ok.validate().unwrap();
