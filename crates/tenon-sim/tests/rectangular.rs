@@ -6,7 +6,7 @@ mod common;
 
 use common::*;
 use tenon_core::geometry::ShapeKind;
-use tenon_sim::{Feature, SimConfig};
+use tenon_sim::SimConfig;
 
 /// The sharp-edged pocket (the default has a 1 mm lead-in chamfer).
 fn rect() -> SimConfig {
@@ -93,23 +93,11 @@ fn rectangular_chamfer_sliding_force_ratio() {
         let mut cfg = chamfered(1.0, angle);
         cfg.contact.friction = mu;
         let mut rig = Rig::new(&cfg, [0.7, 0.0, 0.2], [0.0; 3]);
-        let mut ratios = Vec::new();
-        rig.descend(0.02, 80, |r| {
-            let cs = r.sim.contact_state();
-            let rim = cs.feature(Feature::PegTipRim);
-            if rim.points_in_contact > 0
-                && rim.points_slipping == rim.points_in_contact
-                && cs.points_in_contact() == rim.points_in_contact
-            {
-                let s = r.support();
-                ratios.push(s.fx / s.fz);
-            }
-        });
+        let ratios = rim_sliding_ratios(&mut rig, 0.02, 80);
         assert_eq!(rig.sim.stats().unconverged_substeps, 0);
         assert!(ratios.len() >= 5, "too few sliding samples: {ratios:?}");
         let sim = *ratios.last().unwrap();
-        let a = f64::to_radians(angle);
-        let theory = (1.0 - mu * a.tan()) / (a.tan() + mu);
+        let theory = chamfer_sliding_theory(angle, mu);
         assert!(
             rel(sim, theory) < 0.01,
             "angle {angle} mu {mu}: {sim} vs {theory}"

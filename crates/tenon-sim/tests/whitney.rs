@@ -162,23 +162,11 @@ fn chamfer_ratio(angle_deg: f64, mu: f64) -> (f64, f64) {
     cfg.geometry.chamfer_angle_deg = angle_deg;
     cfg.contact.friction = mu;
     let mut rig = Rig::new(&cfg, [0.7, 0.0, 0.2], [0.0; 3]);
-    let mut ratios = Vec::new();
-    rig.descend(0.02, 80, |r| {
-        let cs = r.sim.contact_state();
-        let rim = cs.feature(Feature::PegTipRim);
-        if rim.points_in_contact > 0
-            && rim.points_slipping == rim.points_in_contact
-            && cs.points_in_contact() == rim.points_in_contact
-        {
-            let s = r.support();
-            ratios.push(s.fx / s.fz);
-        }
-    });
+    let ratios = rim_sliding_ratios(&mut rig, 0.02, 80);
     assert_converged(&rig);
     assert!(ratios.len() >= 5, "too few sliding samples: {ratios:?}");
     let last = *ratios.last().unwrap();
-    let a = angle_deg.to_radians();
-    (last, (1.0 - mu * a.tan()) / (a.tan() + mu))
+    (last, chamfer_sliding_theory(angle_deg, mu))
 }
 
 #[test]

@@ -82,6 +82,20 @@ pub struct FeatureContact {
     pub centroid_in_hole_m: Vector3<f64>,
 }
 
+impl FeatureContact {
+    /// No contact on `feature`.
+    pub fn none(feature: Feature) -> Self {
+        Self {
+            feature,
+            points_in_contact: 0,
+            points_slipping: 0,
+            normal_force_n: 0.0,
+            max_penetration_m: 0.0,
+            centroid_in_hole_m: Vector3::zeros(),
+        }
+    }
+}
+
 /// The contact state after a sub-step: one entry per feature that the geometry has.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ContactState {
@@ -101,14 +115,7 @@ impl ContactState {
             .iter()
             .copied()
             .find(|f| f.feature == feature)
-            .unwrap_or(FeatureContact {
-                feature,
-                points_in_contact: 0,
-                points_slipping: 0,
-                normal_force_n: 0.0,
-                max_penetration_m: 0.0,
-                centroid_in_hole_m: Vector3::zeros(),
-            })
+            .unwrap_or_else(|| FeatureContact::none(feature))
     }
 
     /// Deepest penetration over all features, metres.
@@ -360,14 +367,7 @@ impl ContactSim {
         let mut features: Vec<FeatureContact> = self
             .features_present
             .iter()
-            .map(|&feature| FeatureContact {
-                feature,
-                points_in_contact: 0,
-                points_slipping: 0,
-                normal_force_n: 0.0,
-                max_penetration_m: 0.0,
-                centroid_in_hole_m: Vector3::zeros(),
-            })
+            .map(|&feature| FeatureContact::none(feature))
             .collect();
         let pl = self.placement(&self.hole_from_nominal(&self.base_from_tcp), &self.delta);
         for (i, st) in &self.committed {

@@ -104,3 +104,28 @@ impl Rig {
 pub fn rel(a: f64, b: f64) -> f64 {
     (a - b).abs() / b.abs().max(1e-300)
 }
+
+/// Descends `n` steps of `step_mm` and returns `fx / fz` of the support at every step where the
+/// peg's tip rim alone touches, every one of its points sliding (a rim sliding down a chamfer).
+pub fn rim_sliding_ratios(rig: &mut Rig, step_mm: f64, n: usize) -> Vec<f64> {
+    let mut ratios = Vec::new();
+    rig.descend(step_mm, n, |r| {
+        let cs = r.sim.contact_state();
+        let rim = cs.feature(tenon_sim::Feature::PegTipRim);
+        if rim.points_in_contact > 0
+            && rim.points_slipping == rim.points_in_contact
+            && cs.points_in_contact() == rim.points_in_contact
+        {
+            let s = r.support();
+            ratios.push(s.fx / s.fz);
+        }
+    });
+    ratios
+}
+
+/// The closed form of a peg edge sliding down a chamfer at `angle_deg` from the hole axis with
+/// Coulomb friction `mu`: `fx / fz = (1 - mu tan(alpha)) / (tan(alpha) + mu)`.
+pub fn chamfer_sliding_theory(angle_deg: f64, mu: f64) -> f64 {
+    let a = angle_deg.to_radians();
+    (1.0 - mu * a.tan()) / (a.tan() + mu)
+}
