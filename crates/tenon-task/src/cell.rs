@@ -160,6 +160,14 @@ impl PegVariant {
         }
     }
 
+    /// Its largest size, mm: the diameter, or the longer side.
+    pub fn largest_mm(&self) -> f64 {
+        match self {
+            PegVariant::Round { diameter_mm } => *diameter_mm,
+            PegVariant::Rectangular { sides_mm } => sides_mm[0].max(sides_mm[1]),
+        }
+    }
+
     /// A short name for tables: `round 16`, `rectangular 20x12`.
     pub fn label(&self) -> String {
         match self {
@@ -263,6 +271,21 @@ impl Randomization {
             .collect();
         for (field, v, limit) in &rows {
             limit.check(field, *v)?;
+        }
+        Ok(())
+    }
+
+    /// Checks that the hole of every peg of [`Randomization::pegs`] fits the simulated plate
+    /// of `sim` (each is made as an episode would make it).
+    pub fn check_pegs_fit(&self, sim: &SimConfig) -> Result<(), SimError> {
+        for peg in &self.pegs {
+            let mut c = sim.clone();
+            peg.apply(&mut c.geometry, self.peg_clearance_mm);
+            c.to_params().map_err(|e| SimError::Config {
+                field: format!("randomization.pegs ({}), largest size in mm", peg.label()),
+                value: peg.largest_mm(),
+                reason: format!("its hole does not fit the simulated cell: {e}"),
+            })?;
         }
         Ok(())
     }

@@ -364,26 +364,6 @@ impl PegInHoleEnv<SimCell> {
         seed: u64,
     ) -> Result<Self, TaskError> {
         let params = cell_cfg.sim.to_params()?;
-        // Every peg the episodes may draw must fit this plate: refused now, not at the
-        // episode that draws it.
-        cfg.randomization.validate()?;
-        for peg in &cfg.randomization.pegs {
-            let mut sim = cell_cfg.sim.clone();
-            peg.apply(&mut sim.geometry, cfg.randomization.peg_clearance_mm);
-            sim.to_params().map_err(|e| TaskError::Config {
-                field: format!(
-                    "env.randomization.pegs ({}), largest size in mm",
-                    peg.label()
-                ),
-                value: match peg {
-                    crate::cell::PegVariant::Round { diameter_mm } => *diameter_mm,
-                    crate::cell::PegVariant::Rectangular { sides_mm } => {
-                        sides_mm[0].max(sides_mm[1])
-                    }
-                },
-                reason: format!("its hole does not fit the simulated cell: {e}"),
-            })?;
-        }
         let geometry = TaskGeometry {
             base_from_hole: params.base_from_hole,
             action: ActionGeometry {
@@ -397,7 +377,11 @@ impl PegInHoleEnv<SimCell> {
         // Created clear above the hole; reset places it at each episode's start.
         let parked = start_pose(&geometry, [0.0, 0.0], 50e-3);
         let cell = SimCell::new(cell_cfg, parked, seed)?;
-        Self::new(cell, cfg, geometry)
+        let env = Self::new(cell, cfg, geometry)?;
+        // Every peg the episodes may draw must fit this plate: refused now, not at the
+        // episode that draws it.
+        env.cfg.randomization.check_pegs_fit(&cell_cfg.sim)?;
+        Ok(env)
     }
 }
 
@@ -518,20 +502,24 @@ impl<C: Cell> PegInHoleEnv<C> {
             let c = down * c;
             c.y.atan2(c.x)
         });
-        loop {
+        // At most half the disc is excluded, so 64 draws all in the blind spot happen less
+        // than once in 2^64 episodes; the last draw is kept then.
+        let mut offset = [0.0; 2];
+        for _ in 0..64 {
             // Uniform over the disc.
             let r = radius * rng.uniform().sqrt();
             let a = rng.uniform_range(0.0, std::f64::consts::TAU);
+            offset = [r * a.cos(), r * a.sin()];
             let blind = camera_azimuth.is_some_and(|az| {
                 let d = (a - az).rem_euclid(std::f64::consts::TAU);
                 d.min(std::f64::consts::TAU - d) < half
             });
-            // At most half the disc is excluded, so this ends: 1 in 2^60 it has not by 60.
-            if !blind || self.blind_spot_redraws == u64::MAX {
-                return [r * a.cos(), r * a.sin()];
+            if !blind {
+                break;
             }
             self.blind_spot_redraws += 1;
         }
+        offset
     }
 
     /// Starts an episode; everything random in it comes from `seed`.
