@@ -8,9 +8,8 @@ use anyhow::{Context, Result, bail};
 use tenon_task::cell::PegVariant;
 use tenon_task::env::{EnvConfig, PegInHoleEnv, TaskGeometry};
 use tenon_task::eval::{
-    EpisodeRecord, EvalRow, Hooks, ProtocolReport, ROWS, RowSummary, StepTrace, Table,
-    format_table3, format_table4, paper_protocol_with_progress, records_csv, run_episodes_into,
-    summarize,
+    EpisodeRecord, EvalRow, Hooks, ProtocolReport, ROWS, RowSummary, StepTrace, format_table3,
+    format_table4, paper_protocol_with_progress, records_csv, run_episodes_into, summarize,
 };
 use tenon_task::{Policy, RandomPolicy, SpiralPolicy};
 use tenon_ur::UrCellConfig;
@@ -320,6 +319,7 @@ fn on_cell(
     let mut traces: Vec<StepTrace> = Vec::new();
     let mut table3: Vec<RowSummary> = Vec::new();
     let mut interrupted = None;
+    let mut fault = None;
     for row in rows {
         let Some(c) = cell.take() else { break };
         let row_cfg = EnvConfig {
@@ -359,7 +359,8 @@ fn on_cell(
             &mut out,
         );
         cell = Some(env.into_cell());
-        if !out.is_empty() && row.table == Table::Three {
+        // A cell runs table 3's rows only (checked above).
+        if !out.is_empty() {
             table3.push(summarize(&out));
         }
         records.extend(out);
@@ -370,18 +371,8 @@ fn on_cell(
                 break;
             }
             Err(e) => {
-                bar.finish();
-                // Keep what was measured before the fault.
-                if let Some(dir) = &args.out {
-                    let report = ProtocolReport {
-                        table3,
-                        table4: Vec::new(),
-                        records,
-                        traces,
-                    };
-                    write_report(dir, &report, args.traces)?;
-                }
-                return Err(e).context("running episodes on the cell");
+                fault = Some(e);
+                break;
             }
         }
     }
@@ -392,6 +383,13 @@ fn on_cell(
         records,
         traces,
     };
+    if let Some(e) = fault {
+        // Keep what was measured before the fault.
+        if let Some(dir) = &args.out {
+            write_report(dir, &report, args.traces)?;
+        }
+        return Err(e).context("running episodes on the cell");
+    }
     Ok((report, interrupted))
 }
 
