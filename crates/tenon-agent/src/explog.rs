@@ -7,13 +7,20 @@
 //! (Power loss needs `fsync`: [`ExperienceLog::sync`] runs at every checkpoint.)
 //!
 //! ```text
-//! file   = magic "TENONXP1" | version u32 LE (2) | run id u64 LE | record*
-//!          (version 1, still read: no run id)
+//! file   = magic "TENONXP1" | version u32 LE (3) | run id u64 LE | record*
+//!          (version 2, still read and appended to: obs of 11 floats, no Mz;
+//!           version 1, still read: no run id either)
 //! record = payload length u32 LE | CRC-32 of payload u32 LE | payload
 //! payload (reset) = 0u8 | obs
 //! payload (step)  = 1u8 | action u8 | flags u8 (1 terminated, 2 truncated, 4 demo) | reward f32 LE | obs
-//! obs    = 11 x f32 LE (pose, wrench; SI) | 10 000 pixels u8
+//! obs    = 12 x f32 LE (pose, wrench with Mz; SI) | 10 000 pixels u8
+//!          (11 x f32 in a record of an older tenon: no Mz, read as 0; the length says which)
 //! ```
+//!
+//! Appending to a version-2 log writes version 3 into its header first (the header's length
+//! is the same), so that an older tenon refuses the file instead of calling its new records
+//! corrupt. A run that old never takes `Mz` (its network configuration has no `mz_scale`), so
+//! the 0 it reads back is never used.
 //!
 //! The run id ties the log to its run's checkpoints (a checkpoint of another run is refused),
 //! and a checkpoint also holds the digest of the records it covers ([`LogContents::digest`]),
@@ -32,10 +39,12 @@ use crate::network::{IMAGE_PIXELS, VECTOR_LEN};
 use crate::replay::{Experience, StoredObs};
 
 const MAGIC: &[u8; 8] = b"TENONXP1";
-const VERSION: u32 = 2;
+const VERSION: u32 = 3;
 const HEADER_LEN_V1: usize = 12;
 const HEADER_LEN_V2: usize = 20;
 const OBS_LEN: usize = VECTOR_LEN * 4 + IMAGE_PIXELS;
+/// An observation of a record before `Mz` was stored.
+const OBS_LEN_NO_MZ: usize = OBS_LEN - 4;
 const RESET_LEN: usize = 1 + OBS_LEN;
 const STEP_LEN: usize = 1 + 1 + 1 + 4 + OBS_LEN;
 
@@ -75,24 +84,29 @@ fn f32_at(bytes: &[u8], at: usize) -> Option<f32> {
 }
 
 fn decode_obs(bytes: &[u8]) -> Option<StoredObs> {
-    if bytes.len() != OBS_LEN {
-        return None;
-    }
+    let floats = match bytes.len() {
+        OBS_LEN => VECTOR_LEN,
+        OBS_LEN_NO_MZ => VECTOR_LEN - 1,
+        _ => return None,
+    };
     let mut vector = [0.0; VECTOR_LEN];
-    for (i, v) in vector.iter_mut().enumerate() {
+    for (i, v) in vector.iter_mut().take(floats).enumerate() {
         *v = f32_at(bytes, 4 * i)?;
     }
     Some(StoredObs {
-        image: bytes.get(VECTOR_LEN * 4..)?.to_vec(),
+        image: bytes.get(floats * 4..)?.to_vec(),
         vector,
     })
 }
 
 /// Decodes one record's payload; `None` when it is not a well-formed record.
 pub fn decode(payload: &[u8]) -> Option<Experience> {
+    let old = OBS_LEN - OBS_LEN_NO_MZ;
     match (payload.first()?, payload.len()) {
-        (0, RESET_LEN) => Some(Experience::Reset(decode_obs(payload.get(1..)?)?)),
-        (1, STEP_LEN) => {
+        (0, n) if n == RESET_LEN || n == RESET_LEN - old => {
+            Some(Experience::Reset(decode_obs(payload.get(1..)?)?))
+        }
+        (1, n) if n == STEP_LEN || n == STEP_LEN - old => {
             let flags = *payload.get(2)?;
             if flags > 7 {
                 return None;
@@ -121,6 +135,8 @@ pub struct LogContents {
     pub good_len: u64,
     /// The run id of the header (`None` in a version-1 log).
     pub run_id: Option<u64>,
+    /// The header's format version.
+    pub version: u32,
     /// Each whole record's CRC-32, in order (for [`LogContents::digest`]).
     pub record_crcs: Vec<u32>,
 }
@@ -192,7 +208,7 @@ impl ExperienceLog {
         let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
         let (mut at, run_id) = match version {
             1 => (HEADER_LEN_V1, None),
-            2 => match bytes.get(12..HEADER_LEN_V2) {
+            2 | 3 => match bytes.get(12..HEADER_LEN_V2) {
                 Some(b) => (
                     HEADER_LEN_V2,
                     Some(u64::from_le_bytes(b.try_into().unwrap_or([0; 8]))),
@@ -205,7 +221,7 @@ impl ExperienceLog {
             },
             _ => {
                 return Err(AgentError::ExperienceLog(format!(
-                    "{name} has format version {version}; this tenon reads versions 1 and 2"
+                    "{name} has format version {version}; this tenon reads versions 1 to 3"
                 )));
             }
         };
@@ -244,6 +260,7 @@ impl ExperienceLog {
             torn_tail_bytes: (bytes.len() - at) as u64,
             good_len: at as u64,
             run_id,
+            version,
             record_crcs,
         })
     }
@@ -271,6 +288,12 @@ impl ExperienceLog {
             file.set_len(contents.good_len)
                 .and_then(|()| file.sync_all())
                 .map_err(|e| AgentError::io(format!("truncating {}", path.display()), e))?;
+        }
+        if contents.version == 2 {
+            file.seek(SeekFrom::Start(8))
+                .and_then(|_| file.write_all(&VERSION.to_le_bytes()))
+                .and_then(|()| file.sync_all())
+                .map_err(|e| AgentError::io(format!("upgrading {}", path.display()), e))?;
         }
         file.seek(SeekFrom::Start(contents.good_len))
             .map_err(|e| AgentError::io(format!("seeking {}", path.display()), e))?;
@@ -452,5 +475,50 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("version 9"), "{err}");
+    }
+
+    /// A record as a tenon before `Mz` wrote it: the observation's 11 floats.
+    fn encode_without_mz(record: &Experience) -> Vec<u8> {
+        let mut bytes = encode(record);
+        let obs_at = bytes.len() - OBS_LEN;
+        bytes.drain(obs_at + 4 * (VECTOR_LEN - 1)..obs_at + 4 * VECTOR_LEN);
+        bytes
+    }
+
+    #[test]
+    fn a_version_2_log_reads_with_mz_zero_and_is_upgraded_when_appended_to() {
+        let path = temp("v2");
+        let mut bytes = Vec::from(&MAGIC[..]);
+        bytes.extend_from_slice(&2_u32.to_le_bytes());
+        bytes.extend_from_slice(&7_u64.to_le_bytes());
+        let no_mz = |mut r: Experience| {
+            match &mut r {
+                Experience::Reset(o) | Experience::Step { next: o, .. } => {
+                    o.vector[VECTOR_LEN - 1] = 0.0;
+                }
+            }
+            r
+        };
+        for r in &records()[..2] {
+            let payload = encode_without_mz(r);
+            assert_eq!(decode(&payload), Some(no_mz(r.clone())));
+            bytes.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+            bytes.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+            bytes.extend_from_slice(&payload);
+        }
+        std::fs::write(&path, &bytes).unwrap_or_else(|e| panic!("{e}"));
+        let (mut log, got) = ExperienceLog::open(&path).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(got.version, 2);
+        assert_eq!(got.run_id, Some(7));
+        let want: Vec<Experience> = records()[..2].iter().cloned().map(no_mz).collect();
+        assert_eq!(got.records, want);
+        log.append(&records()[2]).unwrap_or_else(|e| panic!("{e}"));
+        drop(log);
+        let all = ExperienceLog::read(&path).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(all.version, VERSION);
+        assert_eq!(all.records[..2], want[..]);
+        assert_eq!(all.records[2], records()[2]);
+        // The old records' digests are untouched: a checkpoint of the old run still matches.
+        assert_eq!(all.digest(2), got.digest(2));
     }
 }

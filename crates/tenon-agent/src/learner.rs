@@ -19,7 +19,7 @@ use crate::network::{HostParams, IMAGE_PIXELS, NetworkConfig, QNet, VECTOR_LEN, 
 pub struct ObsBatch {
     /// `len * 10_000` pixels, row-major per image.
     pub images: Vec<u8>,
-    /// `len * 11` values: `[x, y, z, rx, ry, rz, Fx, Fy, Fz, Mx, My]` (m, rad, N, N m).
+    /// `len * 12` values: `[x, y, z, rx, ry, rz, Fx, Fy, Fz, Mx, My, Mz]` (m, rad, N, N m).
     pub vectors: Vec<f32>,
 }
 
@@ -208,24 +208,24 @@ impl BurnLearner {
     ) -> Result<(Tensor<4>, Tensor<2>), AgentError> {
         let n = obs.check()?;
         let net = &self.cfg.network;
-        let scales: Vec<f32> = net
-            .pose_scale
+        // The stored values the network takes, with their factors.
+        let taken: Vec<(usize, f32)> = net
+            .input_scales()
             .iter()
-            .chain(&net.wrench_scale)
-            .map(|s| {
+            .enumerate()
+            .filter_map(|(i, s)| {
                 #[allow(clippy::cast_possible_truncation)]
-                let s = *s as f32;
-                s
+                s.map(|s| (i, s as f32))
             })
             .collect();
         let vectors: Vec<f32> = obs
             .vectors
             .chunks_exact(VECTOR_LEN)
-            .flat_map(|row| row.iter().zip(&scales).map(|(v, s)| v * s))
+            .flat_map(|row| taken.iter().map(|&(i, s)| row[i] * s))
             .collect();
         Ok((
             image_tensor(&obs.images, n, net.input_block(), device),
-            Tensor::from_data(TensorData::new(vectors, [n, VECTOR_LEN]), device),
+            Tensor::from_data(TensorData::new(vectors, [n, taken.len()]), device),
         ))
     }
 }
@@ -539,5 +539,29 @@ mod tests {
         let mut l = BurnLearner::new(cfg, 5).unwrap_or_else(|e| panic!("{e}"));
         let s = l.update(&batch(4)).unwrap_or_else(|e| panic!("{e}"));
         assert!(s.loss.is_finite() && s.loss > 0.0);
+    }
+
+    #[test]
+    fn the_network_takes_mz_only_when_configured_to() {
+        let mut with_mz = config();
+        with_mz.network.mz_scale = Some(10.0);
+        let mut twisted = obs(2, 3);
+        for row in twisted.vectors.chunks_exact_mut(VECTOR_LEN) {
+            row[VECTOR_LEN - 1] += 0.05;
+        }
+        let paper = BurnLearner::new(config(), 5).unwrap_or_else(|e| panic!("{e}"));
+        let mz = BurnLearner::new(with_mz, 5).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(
+            mz.num_params(),
+            paper.num_params() + 128,
+            "one more input to the MLP"
+        );
+        let q = |l: &BurnLearner, o: &ObsBatch| l.q_values(o).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(
+            q(&paper, &obs(2, 3)),
+            q(&paper, &twisted),
+            "the paper's F has no Mz"
+        );
+        assert_ne!(q(&mz, &obs(2, 3)), q(&mz, &twisted));
     }
 }

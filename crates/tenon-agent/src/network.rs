@@ -3,7 +3,7 @@
 //! ```text
 //! image 1x100x100 -> conv -> conv -> conv -> flatten -> FC ─┐
 //!                                          pose (6) ─────────┼─ concat -> MLP -> value (1)
-//!                                        wrench (5) ─────────┘                -> advantage (33)
+//!                                 wrench (5 or 6) ─────────┘                -> advantage (33)
 //! Q = V + A - mean(A)                                                           (eq. 8)
 //! ```
 //!
@@ -28,8 +28,10 @@ use tenon_core::check::{Limit, check_all, check_each};
 pub const IMAGE_SIDE: usize = 100;
 /// Pixels of one image.
 pub const IMAGE_PIXELS: usize = IMAGE_SIDE * IMAGE_SIDE;
-/// Length of the vector input: pose (6) then wrench (5).
-pub const VECTOR_LEN: usize = 11;
+/// Length of the stored vector of an observation: pose (6) then wrench (6, with `Mz`).
+pub const VECTOR_LEN: usize = 12;
+/// Length of the network's vector input without `Mz`: the paper's P and F (eq. 1).
+pub const PAPER_VECTOR_INPUTS: usize = 11;
 
 /// One convolution layer, without padding.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -58,6 +60,12 @@ pub struct NetworkConfig {
     pub pose_scale: [f64; 6],
     /// Multiplies `[Fx, Fy, Fz, Mx, My]` (N, N m) before the network.
     pub wrench_scale: [f64; 5],
+    /// `Some(s)`: the network also takes the moment about the tool axis, `Mz` (N m), times
+    /// `s`. The paper's F leaves `Mz` out (eq. 1); a rectangular peg's yaw error shows only
+    /// there, as the twist its pocket's chamfer gives it. `None` (the default): the paper's
+    /// five values.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mz_scale: Option<f64>,
 }
 
 impl NetworkConfig {
@@ -86,6 +94,7 @@ impl NetworkConfig {
             hidden: vec![256],
             pose_scale: [1.0; 6],
             wrench_scale: [1.0; 5],
+            mz_scale: None,
         }
     }
 
@@ -115,7 +124,27 @@ impl NetworkConfig {
             hidden: vec![128],
             pose_scale: [1e3, 1e3, 1e3, 57.3, 57.3, 57.3],
             wrench_scale: [0.1, 0.1, 0.1, 1.0, 1.0],
+            mz_scale: None,
         }
+    }
+
+    /// Length of the network's vector input: the paper's 11, or 12 with `Mz`.
+    pub fn vector_inputs(&self) -> usize {
+        PAPER_VECTOR_INPUTS + usize::from(self.mz_scale.is_some())
+    }
+
+    /// The factor for each value of a stored vector ([`VECTOR_LEN`]), `None` for a value
+    /// the network does not take.
+    pub fn input_scales(&self) -> [Option<f64>; VECTOR_LEN] {
+        let mut out = [None; VECTOR_LEN];
+        for (o, s) in out
+            .iter_mut()
+            .zip(self.pose_scale.iter().chain(&self.wrench_scale))
+        {
+            *o = Some(*s);
+        }
+        out[VECTOR_LEN - 1] = self.mz_scale;
+        out
     }
 
     /// Block side of the space-to-depth input: the first convolution's stride when it divides
@@ -200,7 +229,7 @@ impl NetworkConfig {
         // Weights of the image FC and the MLP alone, the big ones: at most 1e8 (400 MB of f32,
         // times four with the target network and Nadam's moments).
         let mut weights = conv_out as f64 * self.image_features as f64;
-        let mut prev = (self.image_features + 11) as f64;
+        let mut prev = (self.image_features + self.vector_inputs()) as f64;
         for &h in &self.hidden {
             weights += prev * h as f64;
             prev = h as f64;
@@ -216,6 +245,10 @@ impl NetworkConfig {
         let scale = Limit::above(0.0, 1e9, "", "an input's scale factor");
         check_each("network.pose_scale", &self.pose_scale, scale)
             .and_then(|()| check_each("network.wrench_scale", &self.wrench_scale, scale))
+            .and_then(|()| match self.mz_scale {
+                Some(s) => scale.check("network.mz_scale", s).map(|_| ()),
+                None => Ok(()),
+            })
             .map_err(|e| AgentError::Config(e.to_string()))
     }
 }
@@ -256,7 +289,7 @@ impl QNet {
         }
         let flat = channels * side * side;
         let image_fc = LinearConfig::new(flat, cfg.image_features).init(device);
-        let mut width = cfg.image_features + VECTOR_LEN;
+        let mut width = cfg.image_features + cfg.vector_inputs();
         let mut hidden = Vec::with_capacity(cfg.hidden.len());
         for h in &cfg.hidden {
             hidden.push(LinearConfig::new(width, *h).init(device));
@@ -277,7 +310,7 @@ impl QNet {
     }
 
     /// Q values `[batch, 33]` of images as [`image_tensor`] makes them and vectors
-    /// `[batch, 11]` (already scaled).
+    /// `[batch, cfg.vector_inputs()]` (already scaled).
     pub fn forward(&self, image: Tensor<4>, vector: Tensor<2>) -> Tensor<2> {
         let mut x = image;
         for c in &self.conv {
@@ -449,10 +482,11 @@ mod tests {
         let img: Vec<u8> = (0..n * IMAGE_PIXELS)
             .map(|i| ((i * 7919) % 256) as u8)
             .collect();
-        let vec: Vec<f32> = (0..n * VECTOR_LEN).map(|i| (i as f32) * 0.01).collect();
+        let len = PAPER_VECTOR_INPUTS;
+        let vec: Vec<f32> = (0..n * len).map(|i| (i as f32) * 0.01).collect();
         (
             image_tensor(&img, n, NetworkConfig::fast().input_block(), device),
-            Tensor::from_data(TensorData::new(vec, [n, VECTOR_LEN]), device),
+            Tensor::from_data(TensorData::new(vec, [n, len]), device),
         )
     }
 

@@ -5,7 +5,7 @@
 //! discount per sample (`g^m` for an `m`-step window, `0` after a terminal). A truncated
 //! window bootstraps from the state the episode was cut in: a time limit is not a terminal.
 //!
-//! Every observation is stored once, as `u8` pixels plus 11 floats, in a ring of states; a
+//! Every observation is stored once, as `u8` pixels plus 12 floats, in a ring of states; a
 //! transition refers to its state and next state by id. An episode of `T` steps takes `T + 1`
 //! states, so the state ring holds `capacity + capacity / 8` (enough for episodes of 8 steps
 //! or more on average; shorter ones make the state ring, not the transition count, the limit).
@@ -27,7 +27,7 @@ use tenon_core::check::Limit;
 pub struct StoredObs {
     /// 100x100 pixels, row-major.
     pub image: Vec<u8>,
-    /// `[x, y, z, rx, ry, rz, Fx, Fy, Fz, Mx, My]`.
+    /// `[x, y, z, rx, ry, rz, Fx, Fy, Fz, Mx, My, Mz]`.
     pub vector: [f32; VECTOR_LEN],
 }
 

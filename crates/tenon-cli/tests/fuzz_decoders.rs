@@ -199,7 +199,7 @@ fn targets() -> Vec<Target> {
         use tenon_agent::replay::{Experience, StoredObs};
         let obs = StoredObs {
             image: vec![128; 10_000],
-            vector: [0.001; 11],
+            vector: [0.001; tenon_agent::network::VECTOR_LEN],
         };
         vec![
             tenon_agent::explog::encode(&Experience::Reset(obs.clone())),

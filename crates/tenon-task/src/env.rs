@@ -278,8 +278,11 @@ pub struct Observation {
     /// then the rotation vector of the TCP relative to the tool pointing straight down into the
     /// hole (radians, in that frame; its z part is the wrist turn AASM chose).
     pub pose: [f64; 6],
-    /// `[Fx, Fy, Fz, Mx, My]` of the F/T reading less its value at the start (N, N m).
-    pub wrench: [f64; 5],
+    /// `[Fx, Fy, Fz, Mx, My, Mz]` of the F/T reading less its value at the start (N, N m),
+    /// in the sensor frame. The paper's F is the first five; `Mz` is what a yaw error of a
+    /// rectangular peg leaves its trace in (the chamfer turns the peg), and a network takes
+    /// it only when its configuration says so (`network.mz_scale`).
+    pub wrench: [f64; 6],
 }
 
 impl Observation {
@@ -623,7 +626,7 @@ impl<C: Cell> PegInHoleEnv<C> {
         Ok(Observation {
             image,
             pose: [rx, ry, rel.z, rot.x, rot.y, rot.z],
-            wrench: [f[0], f[1], f[2], f[3], f[4]],
+            wrench: f,
         })
     }
 

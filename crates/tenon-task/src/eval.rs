@@ -60,8 +60,8 @@ pub struct StepTrace {
     pub retreats: u32,
     /// Observation after the step: pose (m, rad) and wrench (N, N m), as the agent sees them.
     pub pose: [f64; 6],
-    /// `[Fx, Fy, Fz, Mx, My]`, start value subtracted.
-    pub wrench: [f64; 5],
+    /// `[Fx, Fy, Fz, Mx, My, Mz]`, start value subtracted.
+    pub wrench: [f64; 6],
 }
 
 /// Runs `episodes` episodes of `policy`; episode `i` uses seed `seed + i`.
@@ -125,7 +125,6 @@ where
         let mut obs = env.reset(s)?;
         policy.reset(s);
         policy.set_hole_estimate_error(env.hole_estimate_error_m());
-        policy.set_hole_estimate_yaw_error(env.hole_estimate_yaw_error_rad());
         let mut rec = EpisodeRecord {
             row: row.to_owned(),
             policy: policy.name(),
@@ -298,7 +297,7 @@ fn csv_text(header: &[&str], rows: impl Iterator<Item = Vec<String>>) -> Result<
 }
 
 /// The header of `traces.csv`.
-pub const TRACES_HEADER: [&str; 18] = [
+pub const TRACES_HEADER: [&str; 19] = [
     "row",
     "episode",
     "step",
@@ -317,6 +316,7 @@ pub const TRACES_HEADER: [&str; 18] = [
     "fz_n",
     "mx_nm",
     "my_nm",
+    "mz_nm",
 ];
 
 /// The header of `episodes.csv`.

@@ -20,10 +20,6 @@ pub trait Policy {
     /// `PegInHoleEnv::hole_estimate_error_m` gives). Only a teacher that is told where the
     /// hole is uses it; the default ignores it.
     fn set_hole_estimate_error(&mut self, _error_m: [f64; 2]) {}
-    /// Called after [`Policy::reset`] with the episode's yaw error of the hole estimate
-    /// (`PegInHoleEnv::hole_estimate_yaw_error_rad`: zero for a round peg). Only a teacher
-    /// that is told where the hole is uses it; the default ignores it.
-    fn set_hole_estimate_yaw_error(&mut self, _error_rad: f64) {}
 }
 
 /// Uniform over the 33 actions.
@@ -57,7 +53,8 @@ impl Policy for RandomPolicy {
 /// Spiral search: find the plate in small steps, then sweep an Archimedean spiral around the
 /// start while pressing lightly; where the plate gives way under the peg (it has slipped over
 /// the chamfer) or the contact pushes it sideways (an edge of the hole), follow the push and go
-/// down. Moves only by the 33 actions, under the TCS like the agent.
+/// down; where the pocket twists the peg about its axis (a rectangular peg off its yaw, on the
+/// chamfer), follow the twist. Moves only by the 33 actions, under the TCS like the agent.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SpiralPolicy {
     /// Distance between the spiral's turns, metres. Default 0.8 mm: below the 1 mm chamfer's
@@ -70,6 +67,10 @@ pub struct SpiralPolicy {
     pub touch_force_n: f64,
     /// Lateral force that says an edge of the hole is pushing the peg, N. Default 1.5.
     pub edge_force_n: f64,
+    /// Moment about the tool axis that says the pocket's edges are turning the peg, N m.
+    /// Default 0.015: a rectangular peg pressed onto its pocket's chamfer with a 0.5-2 deg
+    /// yaw error reads 0.03-0.06 N m; the sensor's noise is a tenth of that.
+    pub twist_moment_nm: f64,
     /// Descent below the plate's height that says the peg has dropped into the chamfer or the
     /// bore, metres. Default 0.3 mm.
     pub drop_depth_m: f64,
@@ -88,9 +89,6 @@ pub struct SpiralPolicy {
 struct SpiralState {
     angle_rad: f64,
     origin: Option<[f64; 2]>,
-    /// The guided search's yaw error of the estimate (the peg's yaw against the pocket is
-    /// `rz + this`).
-    yaw_error_rad: f64,
     surface_z: Option<f64>,
     inserting: bool,
 }
@@ -98,7 +96,6 @@ struct SpiralState {
 const FRESH: SpiralState = SpiralState {
     angle_rad: 0.0,
     origin: None,
-    yaw_error_rad: 0.0,
     surface_z: None,
     inserting: false,
 };
@@ -110,6 +107,7 @@ impl Default for SpiralPolicy {
             step_m: 0.5e-3,
             touch_force_n: 1.0,
             edge_force_n: 1.5,
+            twist_moment_nm: 0.015,
             drop_depth_m: 0.3e-3,
             plate_tcp_height_m: None,
             guided: false,
@@ -131,27 +129,12 @@ const DOWN: usize = 4;
 const PLUS_RZ: usize = 9;
 const MINUS_RZ: usize = 10;
 
-/// How close to the pocket's yaw the guided search turns the peg before it goes on, radians
-/// (0.03 deg: within the smallest turn's half, and a tenth of what a 20 x 12 mm peg's
-/// 0.05 mm clearance allows).
-const YAW_TOLERANCE_RAD: f64 = 0.03 * std::f64::consts::PI / 180.0;
-
-/// The turn about the tool axis that best takes out a yaw misalignment `m` (radians; `+Rz`
-/// lowers it), or `None` within the tolerance.
-fn turn_toward_zero(m: f64) -> Option<Action> {
-    if m.abs() <= YAW_TOLERANCE_RAD {
-        return None;
-    }
-    let size = (0..3)
-        .min_by(|&a, &b| {
-            let left =
-                |k: usize| (m.abs() - tenon_core::action::ROTATION_STEPS_DEG[k].to_radians()).abs();
-            left(a).total_cmp(&left(b))
-        })
-        .unwrap_or(0);
-    Some(Action::wrapping(
-        3 * if m > 0.0 { PLUS_RZ } else { MINUS_RZ } + size,
-    ))
+/// The turn that follows a moment `mz` about the tool axis (sensor frame, N m), as a wrist
+/// held loosely would: the edges of a rectangular pocket's chamfer turn a peg that is off its
+/// yaw toward it. The sensor's z axis points down the tool, against the action frame's, so a
+/// negative reading is a `+Rz` push.
+fn follow_twist(mz: f64) -> Action {
+    Action::wrapping(3 * if mz < 0.0 { PLUS_RZ } else { MINUS_RZ } + 2)
 }
 
 /// The smallest step toward `(dx, dy)` (action frame) along its larger component.
@@ -230,12 +213,6 @@ impl Policy for SpiralPolicy {
         }
     }
 
-    fn set_hole_estimate_yaw_error(&mut self, error_rad: f64) {
-        if self.guided {
-            self.state.yaw_error_rad = error_rad;
-        }
-    }
-
     fn act(&mut self, obs: &Observation) -> Result<Action, crate::TaskError> {
         let [x, y, z] = [obs.pose[0], obs.pose[1], obs.pose[2]];
         let origin = *self.state.origin.get_or_insert([x, y]);
@@ -251,6 +228,13 @@ impl Policy for SpiralPolicy {
         if plate.is_some_and(|surface| z < surface - self.drop_depth_m) {
             self.state.inserting = true;
         }
+        // The pocket's chamfer turns a peg that is off its yaw: follow the twist first (a
+        // rectangular peg cannot go in until its yaw is within the clearance's 0.25 deg; a
+        // round peg reads no such moment). Only a measured moment drives this, so the turn
+        // is one an agent can learn from what it senses.
+        if touching && obs.wrench[5].abs() >= self.twist_moment_nm {
+            return Ok(follow_twist(obs.wrench[5]));
+        }
         // An edge pushes the peg sideways: follow the push, toward the hole's axis.
         if touching && fx.hypot(fy) >= self.edge_force_n {
             return Ok(toward(fx, fy, 0));
@@ -259,14 +243,8 @@ impl Policy for SpiralPolicy {
             return Ok(translate(DOWN, if touching { 0 } else { 2 }));
         }
         if self.guided && !touching && !self.state.inserting {
-            // Clear of the plate: a peg told of a yaw error (a rectangular one) turned to the
-            // pocket's yaw first, then over the hole. A round peg's wrist turn is AASM's
-            // choice of view, and stays.
-            if self.state.yaw_error_rad != 0.0
-                && let Some(turn) = turn_toward_zero(obs.pose[5] + self.state.yaw_error_rad)
-            {
-                return Ok(turn);
-            }
+            // Clear of the plate: over the hole. The wrist's turn (AASM's choice of view, or
+            // a rectangular peg's yaw) is left to the twist the pocket gives, above.
             let (dx, dy) = to_action_frame(origin[0] - x, origin[1] - y, obs.pose[5]);
             let error = dx.abs().max(dy.abs());
             if error >= 0.15e-3 {
@@ -302,7 +280,7 @@ mod tests {
         Observation {
             image: None,
             pose: [x, y, 0.05, 0.0, 0.0, yaw],
-            wrench: [0.0; 5],
+            wrench: [0.0; 6],
         }
     }
 
@@ -340,34 +318,45 @@ mod tests {
         assert_eq!(p.name(), "guided");
     }
 
+    fn pressed_with_twist(mz: f64) -> Observation {
+        Observation {
+            wrench: [0.0, 0.0, -3.0, 0.0, 0.0, mz],
+            ..obs_at(0.0, 0.0, 0.0)
+        }
+    }
+
     #[test]
-    fn the_guided_teacher_turns_a_yawed_peg_but_keeps_aasms_turn() {
-        let mut p = SpiralPolicy::guided(0.05);
-        p.reset(0);
-        p.set_hole_estimate_error([0.0, 0.0]);
-        // A round peg (no yaw error) that AASM turned a quarter turn: no turning back.
-        assert_eq!(
-            p.act(&obs_at(0.0, 0.0, std::f64::consts::FRAC_PI_2))
-                .unwrap(),
-            translate(DOWN, 0)
-        );
-        // A rectangular peg 0.25 deg off the pocket: +Rz in the largest step that helps.
-        p.reset(1);
-        p.set_hole_estimate_yaw_error(0.25f64.to_radians());
-        assert_eq!(
-            p.act(&obs_at(0.0, 0.0, 0.0)).unwrap(),
-            Action::wrapping(3 * PLUS_RZ + 2)
-        );
-        // 0.06 deg left the other way: the 0.05 deg step.
-        assert_eq!(
-            p.act(&obs_at(0.0, 0.0, -0.31f64.to_radians())).unwrap(),
-            Action::wrapping(3 * MINUS_RZ)
-        );
-        // Within the tolerance: on to the hole.
-        assert_eq!(
-            p.act(&obs_at(0.0, 0.0, -0.26f64.to_radians())).unwrap(),
-            translate(DOWN, 0)
-        );
+    fn the_searches_follow_a_measured_twist_but_keep_aasms_turn() {
+        for mut p in [SpiralPolicy::guided(0.05), SpiralPolicy::default()] {
+            p.reset(0);
+            p.set_hole_estimate_error([0.0, 0.0]);
+            // A peg that AASM turned a quarter turn, in the air: no turning back.
+            assert_eq!(
+                p.act(&obs_at(0.0, 0.0, std::f64::consts::FRAC_PI_2))
+                    .unwrap(),
+                translate(DOWN, 0)
+            );
+            // Pressed on the pocket's chamfer and twisted: the largest turn with the twist.
+            assert_eq!(
+                p.act(&pressed_with_twist(-0.03)).unwrap(),
+                Action::wrapping(3 * PLUS_RZ + 2)
+            );
+            assert_eq!(
+                p.act(&pressed_with_twist(0.03)).unwrap(),
+                Action::wrapping(3 * MINUS_RZ + 2)
+            );
+            // A moment at the noise's level, or one in the air, turns nothing.
+            for o in [
+                pressed_with_twist(0.005),
+                Observation {
+                    wrench: [0.0, 0.0, 0.0, 0.0, 0.0, 0.03],
+                    ..obs_at(0.0, 0.0, 0.0)
+                },
+            ] {
+                let a = p.act(&o).unwrap();
+                assert!(a.index() / 3 < PLUS_RZ, "{a:?}");
+            }
+        }
     }
 
     #[test]

@@ -76,21 +76,35 @@ fn the_pose_is_expressed_in_the_estimated_frame() {
 }
 
 #[test]
-fn the_guided_teacher_turns_the_peg_to_the_pocket_and_inserts() {
-    let mut env = PegInHoleEnv::simulated(random_starts(), &rect_cell(), 3).unwrap();
-    let mut teacher = SpiralPolicy::guided(env.geometry().action.z_peg_m);
-    let records = run_episodes(&mut env, &mut teacher, "rectangular", 6, 100).unwrap();
-    let ok = records.iter().filter(|r| r.success).count();
-    assert!(ok >= 5, "{records:?}");
-    // The blind spiral cannot know the yaw error.
-    let mut blind = SpiralPolicy::with_plate_height(env.geometry().action.z_peg_m);
+fn the_searches_turn_a_yawed_peg_by_the_twist_its_pocket_gives() {
     let cfg = EnvConfig {
         max_steps: 600,
         ..random_starts()
     };
     let mut env = PegInHoleEnv::simulated(cfg, &rect_cell(), 3).unwrap();
+    let z = env.geometry().action.z_peg_m;
+    let mut teacher = SpiralPolicy::guided(z);
+    let records = run_episodes(&mut env, &mut teacher, "rectangular", 6, 100).unwrap();
+    let ok = records.iter().filter(|r| r.success).count();
+    assert!(ok >= 5, "{records:?}");
+    // The turn comes from the measured moment alone: the blind spiral, which knows nothing of
+    // the hole, turns the peg the same way.
+    let mut blind = SpiralPolicy::with_plate_height(z);
     let records = run_episodes(&mut env, &mut blind, "rectangular", 6, 100).unwrap();
-    assert!(records.iter().filter(|r| r.success).count() < ok);
+    assert!(
+        records.iter().filter(|r| r.success).count() >= 4,
+        "{records:?}"
+    );
+    // A search that does not follow the twist stays stuck on the chamfer whenever the yaw
+    // error is more than the clearance allows.
+    let mut stiff = SpiralPolicy::guided(z);
+    stiff.twist_moment_nm = f64::INFINITY;
+    let records = run_episodes(&mut env, &mut stiff, "rectangular", 6, 100).unwrap();
+    let stiff_ok = records.iter().filter(|r| r.success).count();
+    assert!(
+        stiff_ok + 3 <= ok,
+        "{stiff_ok} of 6 without turning, {ok} with"
+    );
 }
 
 #[test]

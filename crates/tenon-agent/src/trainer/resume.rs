@@ -257,7 +257,6 @@ where
     if teacher_sees {
         demo_policy.reset(ep.seed);
         demo_policy.set_hole_estimate_error(env.hole_estimate_error_m());
-        demo_policy.set_hole_estimate_yaw_error(env.hole_estimate_yaw_error_rad());
     }
     for (k, r) in records.iter().skip(start + 1).enumerate() {
         let Experience::Step {

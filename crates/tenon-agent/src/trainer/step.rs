@@ -66,8 +66,6 @@ where
             self.demo_policy.reset(seed);
             self.demo_policy
                 .set_hole_estimate_error(self.env.hole_estimate_error_m());
-            self.demo_policy
-                .set_hole_estimate_yaw_error(self.env.hole_estimate_yaw_error_rad());
         }
         self.episode = Some(EpisodeProgress {
             seed,
