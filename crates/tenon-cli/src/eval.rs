@@ -64,6 +64,10 @@ pub struct EvalArgs {
     /// default 1, as the round hole's).
     #[arg(long, conflicts_with = "cell", allow_hyphen_values = true)]
     rect_chamfer_mm: Option<f64>,
+    /// Threads a row's episodes run on, on the simulator (default: one per core). The results
+    /// are the same, bit for bit, for any number.
+    #[arg(long, conflicts_with = "cell", value_parser = clap::value_parser!(u16).range(1..=256))]
+    jobs: Option<u16>,
 }
 
 /// `round:D` or `rectangular:XxY` (mm) as a peg.
@@ -265,8 +269,15 @@ fn on_sim(
         &env,
         &cell,
         (&make, &make_untrained),
-        (episodes, args.seed),
-        args.traces,
+        tenon_task::eval::ProtocolRun {
+            episodes,
+            seed: args.seed,
+            with_traces: args.traces,
+            jobs: args.jobs.map_or_else(
+                || std::thread::available_parallelism().map_or(1, usize::from),
+                usize::from,
+            ),
+        },
         &rows,
         &mut |r| {
             done += 1;

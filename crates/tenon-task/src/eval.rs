@@ -178,6 +178,138 @@ where
     Ok(())
 }
 
+/// [`run_episodes`] on `jobs` threads, each with its own environment from `make_env` and its
+/// own policy from `make_policy`, taking the next episode as it finishes one. Every episode is
+/// a function of its seed alone (the simulated cell is built anew from it), so the records, and
+/// the traces when `traces` is given, are those of a serial run, in episode order, to the bit:
+/// only `on_episode` sees them in the order they finish. One thing an environment keeps across
+/// episodes is the F/T tare of its first reset (`TareMode::Once`, as the paper's F_start); a
+/// worker that does not start with the first episode resets on that episode's seed first, so
+/// that it tares as the serial run did. `jobs` of 1 (or 0) is [`run_episodes_into`] itself. The
+/// first error, by episode, is returned once every worker has stopped.
+#[allow(clippy::too_many_arguments)]
+pub fn run_episodes_parallel<C: Cell>(
+    make_env: &(dyn Fn() -> Result<PegInHoleEnv<C>, TaskError> + Sync),
+    make_policy: &(dyn Fn(&crate::env::TaskGeometry) -> Box<dyn Policy> + Sync),
+    row: &str,
+    episodes: u32,
+    seed: u64,
+    jobs: usize,
+    traces: Option<&mut Vec<StepTrace>>,
+    on_episode: &mut dyn FnMut(&EpisodeRecord),
+) -> Result<Vec<EpisodeRecord>, TaskError>
+where
+    TaskError: From<C::Error>,
+{
+    use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+    let jobs = jobs.clamp(1, episodes.max(1) as usize);
+    let mut out = Vec::with_capacity(episodes.min(1 << 16) as usize);
+    if jobs == 1 {
+        let mut env = make_env()?;
+        let mut policy = make_policy(env.geometry());
+        let hooks = Hooks {
+            traces,
+            stop: None,
+            on_episode: Some(on_episode),
+            max_steps: None,
+        };
+        run_episodes_into(
+            &mut env,
+            policy.as_mut(),
+            row,
+            episodes,
+            seed,
+            hooks,
+            &mut out,
+        )?;
+        return Ok(out);
+    }
+    let with_traces = traces.is_some();
+    let next = AtomicU32::new(0);
+    let failed = AtomicBool::new(false);
+    type Done = (u32, Result<(EpisodeRecord, Vec<StepTrace>), TaskError>);
+    let (tx, rx) = std::sync::mpsc::channel::<Done>();
+    let mut slots: Vec<Option<(EpisodeRecord, Vec<StepTrace>)>> = vec![None; episodes as usize];
+    let mut first_error: Option<(u32, TaskError)> = None;
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            let tx = tx.clone();
+            let (next, failed) = (&next, &failed);
+            scope.spawn(move || {
+                let mut worker = None;
+                loop {
+                    if failed.load(Ordering::Relaxed) {
+                        return;
+                    }
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    if i >= episodes {
+                        return;
+                    }
+                    let result = (|| {
+                        if worker.is_none() {
+                            let mut env = make_env()?;
+                            if i != 0 {
+                                // Tare as the serial run did, on the row's first episode.
+                                env.reset(seed)?;
+                            }
+                            let policy = make_policy(env.geometry());
+                            worker = Some((env, policy));
+                        }
+                        let Some((env, policy)) = worker.as_mut() else {
+                            return Err(TaskError::NotRunning);
+                        };
+                        let mut rec = Vec::with_capacity(1);
+                        let mut tr = Vec::new();
+                        let hooks = Hooks {
+                            traces: with_traces.then_some(&mut tr),
+                            ..Hooks::default()
+                        };
+                        let s = seed.wrapping_add(u64::from(i));
+                        run_episodes_into(env, policy.as_mut(), row, 1, s, hooks, &mut rec)?;
+                        let mut rec = rec.pop().ok_or(TaskError::NotRunning)?;
+                        rec.episode = i;
+                        for t in &mut tr {
+                            t.episode = i;
+                        }
+                        Ok((rec, tr))
+                    })();
+                    if result.is_err() {
+                        failed.store(true, Ordering::Relaxed);
+                    }
+                    if tx.send((i, result)).is_err() {
+                        return;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        for (i, result) in rx {
+            match result {
+                Ok((rec, tr)) => {
+                    on_episode(&rec);
+                    slots[i as usize] = Some((rec, tr));
+                }
+                Err(e) => {
+                    if first_error.as_ref().is_none_or(|(j, _)| i < *j) {
+                        first_error = Some((i, e));
+                    }
+                }
+            }
+        }
+    });
+    if let Some((_, e)) = first_error {
+        return Err(e);
+    }
+    let mut traces = traces;
+    for (rec, tr) in slots.into_iter().flatten() {
+        if let Some(t) = traces.as_deref_mut() {
+            t.extend(tr);
+        }
+        out.push(rec);
+    }
+    Ok(out)
+}
+
 /// A row of a table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RowSummary {
@@ -490,7 +622,7 @@ pub struct ProtocolReport {
 pub fn paper_protocol(
     env_cfg: &crate::env::EnvConfig,
     cell_cfg: &crate::cell::SimCellConfig,
-    make_policy: &dyn Fn(&crate::env::TaskGeometry) -> Box<dyn Policy>,
+    make_policy: MakePolicy<'_>,
     episodes: u32,
     seed: u64,
     with_traces: bool,
@@ -603,7 +735,7 @@ pub const PAPER_ROWS: [EvalRow; 5] = {
 pub fn paper_protocol_rows(
     env_cfg: &crate::env::EnvConfig,
     cell_cfg: &crate::cell::SimCellConfig,
-    make_policy: &dyn Fn(&crate::env::TaskGeometry) -> Box<dyn Policy>,
+    make_policy: MakePolicy<'_>,
     episodes: u32,
     seed: u64,
     with_traces: bool,
@@ -615,36 +747,61 @@ pub fn paper_protocol_rows(
         (make_policy, &|_| {
             Box::new(crate::policy::RandomPolicy::default())
         }),
-        (episodes, seed),
-        with_traces,
+        ProtocolRun {
+            episodes,
+            seed,
+            with_traces,
+            jobs: 1,
+        },
         rows,
         &mut |_| {},
     )
 }
 
+/// Builds a policy for a row's task geometry, on any thread (a parallel run builds one per
+/// worker).
+pub type MakePolicy<'a> = &'a (dyn Fn(&crate::env::TaskGeometry) -> Box<dyn Policy> + Sync);
+
 /// The policies of a protocol run: the policy under test (RT, FT and table 4), and the agent
 /// without training (FNT), each built for a row's task geometry.
-pub type RowPolicies<'a> = (
-    &'a dyn Fn(&crate::env::TaskGeometry) -> Box<dyn Policy>,
-    &'a dyn Fn(&crate::env::TaskGeometry) -> Box<dyn Policy>,
-);
+pub type RowPolicies<'a> = (MakePolicy<'a>, MakePolicy<'a>);
+
+/// How a protocol run goes: `episodes` per row from the base `seed`, every step traced or not,
+/// and the episodes of a row spread over `jobs` threads ([`run_episodes_parallel`]: the
+/// results do not depend on it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ProtocolRun {
+    /// Episodes per row.
+    pub episodes: u32,
+    /// The base seed: row `k` uses seeds from `seed + 1000 k`.
+    pub seed: u64,
+    /// Keep every step ([`ProtocolReport::traces`]).
+    pub with_traces: bool,
+    /// Threads a row's episodes run on.
+    pub jobs: usize,
+}
 
 /// [`paper_protocol_rows`] with the untrained row's policy given (`tenon eval` gives a freshly
 /// initialised network of the evaluated agent's architecture; [`paper_protocol`] the random
-/// policy), calling `on_episode` with each finished episode (for a progress display);
-/// `(episodes, seed)` per row and the base seed.
+/// policy), calling `on_episode` with each finished episode (for a progress display), its
+/// rows' episodes on `run.jobs` threads.
 pub fn paper_protocol_with_progress(
     env_cfg: &crate::env::EnvConfig,
     cell_cfg: &crate::cell::SimCellConfig,
     (make_policy, make_untrained): RowPolicies<'_>,
-    (episodes, seed): (u32, u64),
-    with_traces: bool,
+    run: ProtocolRun,
     rows: &[&str],
     on_episode: &mut dyn FnMut(&EpisodeRecord),
 ) -> Result<ProtocolReport, TaskError> {
     for r in rows {
         EvalRow::by_name(r)?;
     }
+    let ProtocolRun {
+        episodes,
+        seed,
+        with_traces,
+        jobs,
+    } = run;
     let mut records = Vec::new();
     let mut traces = Vec::new();
     let mut run = |row: &EvalRow| -> Result<RowSummary, TaskError> {
@@ -657,27 +814,20 @@ pub fn paper_protocol_with_progress(
             cell.sim.geometry.shape = shape;
         }
         let row_seed = row.seed(seed);
-        let mut env = PegInHoleEnv::simulated(cfg, &cell, row_seed)?;
-        let mut policy: Box<dyn Policy> = if row.untrained {
-            make_untrained(env.geometry())
-        } else {
-            make_policy(env.geometry())
-        };
-        let hooks = Hooks {
-            traces: with_traces.then_some(&mut traces),
-            stop: None,
-            on_episode: Some(&mut *on_episode),
-            max_steps: None,
-        };
-        let mut out = Vec::with_capacity(episodes.min(1 << 16) as usize);
-        run_episodes_into(
-            &mut env,
-            policy.as_mut(),
+        let make_env = || PegInHoleEnv::simulated(cfg.clone(), &cell, row_seed);
+        let out = run_episodes_parallel(
+            &make_env,
+            if row.untrained {
+                make_untrained
+            } else {
+                make_policy
+            },
             row.name,
             episodes,
             row_seed,
-            hooks,
-            &mut out,
+            jobs,
+            with_traces.then_some(&mut traces),
+            &mut *on_episode,
         )?;
         let summary = summarize(&out);
         records.extend(out);

@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use tenon_task::cell::SimCellConfig;
-use tenon_task::env::{EnvConfig, StartMode};
+use tenon_task::env::{EnvConfig, StartMode, TareMode};
 use tenon_task::eval::{run_episodes, summarize};
 use tenon_task::{PegInHoleEnv, RandomPolicy, SpiralPolicy};
 
@@ -98,4 +98,68 @@ fn the_paper_protocol_fills_both_tables() {
     assert_eq!(report.table3[2].successes, 2, "{:?}", report.table3[2]);
     assert!(format_table3(&report.table3).contains("| FT | spiral |"));
     assert!(format_table4(&report.table4).contains("| rectangular | spiral |"));
+}
+
+#[test]
+fn a_protocol_run_on_several_threads_writes_what_a_serial_run_writes() {
+    // A short step limit makes the random FNT row end in truncations and the others mostly in
+    // successes: both kinds of episode, different lengths, so workers finish out of order.
+    // With the paper's tare (once, at the first reset) a worker must tare as the serial run.
+    for tare in [TareMode::EachEpisode, TareMode::Once] {
+        let cfg = EnvConfig {
+            max_steps: 150,
+            tare,
+            ..Default::default()
+        };
+        protocol_runs_agree(&cfg);
+    }
+}
+
+fn protocol_runs_agree(cfg: &EnvConfig) {
+    use tenon_task::eval::{
+        ProtocolRun, ROWS, paper_protocol_with_progress, records_csv, traces_csv,
+    };
+    let make = |g: &tenon_task::env::TaskGeometry| -> Box<dyn tenon_task::Policy> {
+        Box::new(SpiralPolicy::with_plate_height(g.action.z_peg_m))
+    };
+    let random = |_: &tenon_task::env::TaskGeometry| -> Box<dyn tenon_task::Policy> {
+        Box::new(RandomPolicy::default())
+    };
+    let run = |jobs: usize| {
+        let mut seen = Vec::new();
+        let report = paper_protocol_with_progress(
+            cfg,
+            &SimCellConfig::default(),
+            (&make, &random),
+            ProtocolRun {
+                episodes: 5,
+                seed: 40,
+                with_traces: true,
+                jobs,
+            },
+            &ROWS,
+            &mut |r| seen.push((r.row.clone(), r.episode)),
+        )
+        .unwrap();
+        seen.sort();
+        (
+            records_csv(&report.records).unwrap(),
+            traces_csv(&report.traces).unwrap(),
+            seen,
+        )
+    };
+    let serial = run(1);
+    assert_eq!(serial.0.lines().count(), 1 + 25);
+    for jobs in [2, 3, 8] {
+        let parallel = run(jobs);
+        assert!(
+            parallel.0 == serial.0,
+            "episodes.csv differs with {jobs} jobs"
+        );
+        assert!(
+            parallel.1 == serial.1,
+            "traces.csv differs with {jobs} jobs"
+        );
+        assert_eq!(parallel.2, serial.2, "every episode reported once");
+    }
 }
