@@ -209,7 +209,9 @@ impl TrainConfig {
     /// versatility of the model"): `fast` trained on a per-episode mix of round pegs of 16, 20
     /// and 24 mm and rectangular pegs of 20 x 12 and 16 x 10 mm, all with 0.05 mm of clearance
     /// a side, the rectangular ones with their yaw error; a longer budget and more
-    /// demonstrations for the five tasks, and a replay that keeps them. The README's main job.
+    /// demonstrations for the five tasks, and a replay that keeps them. The network also
+    /// takes the moment about the tool axis (`Mz`, times 10), the one reading in which a
+    /// rectangular peg's yaw error shows. The README's main job.
     pub fn versatile() -> Self {
         use tenon_task::cell::PegVariant;
         let mut c = Self::fast();
@@ -220,6 +222,7 @@ impl TrainConfig {
         c.checkpoint_every_steps = 4_000;
         c.eval_every_steps = 4_000;
         c.eval_episodes = 25;
+        c.learner.network.mz_scale = Some(10.0);
         c.env.randomization.pegs = vec![
             PegVariant::Round { diameter_mm: 16.0 },
             PegVariant::Round { diameter_mm: 20.0 },
