@@ -104,7 +104,11 @@ pub struct EnvConfig {
     /// "somewhat constrained"): a start whose offset from the hole points within this angle of
     /// the camera's side is drawn again, since the peg then hides the pocket from the camera.
     /// 0 turns the constraint off; a cell that does not know where its camera is has none.
-    /// Degrees, half the excluded sector. Default 45 (a quarter of the disc).
+    /// Degrees, half the excluded sector. Default 90: the camera's half of the disc. A peg of
+    /// 12-20 mm hides the pocket behind it from the camera whenever the start lies toward
+    /// the camera from the hole, at a bearing anywhere in that half for offsets of 1-4 mm:
+    /// with 45 deg (a quarter excluded), the `versatile` agent failed 45 of 69 starts in
+    /// the rest of that half and none of 131 in the other (README).
     #[serde(skip_serializing_if = "is_default_blind_spot")]
     pub blind_spot_half_angle_deg: f64,
 }
@@ -113,7 +117,7 @@ pub struct EnvConfig {
 // defaults: a configuration that does not use them serialises as before, so a run's id (a
 // digest of its configuration) and its resume stay as they were.
 const DEFAULT_YAW_ERROR_DEG: f64 = 2.0;
-const DEFAULT_BLIND_SPOT_HALF_ANGLE_DEG: f64 = 45.0;
+const DEFAULT_BLIND_SPOT_HALF_ANGLE_DEG: f64 = 90.0;
 
 fn is_default_yaw_error(v: &f64) -> bool {
     *v == DEFAULT_YAW_ERROR_DEG
@@ -505,8 +509,8 @@ impl<C: Cell> PegInHoleEnv<C> {
             let c = down * c;
             c.y.atan2(c.x)
         });
-        // At most half the disc is excluded, so 64 draws all in the blind spot happen less
-        // than once in 2^64 episodes; the last draw is kept then.
+        // At most half the disc is excluded, so 64 draws all in the blind spot happen about
+        // once in 2^64 episodes; the last draw is kept then.
         let mut offset = [0.0; 2];
         for _ in 0..64 {
             // Uniform over the disc.

@@ -109,24 +109,32 @@ fn the_searches_turn_a_yawed_peg_by_the_twist_its_pocket_gives() {
 
 #[test]
 fn rectangular_random_starts_keep_out_of_the_cameras_blind_spot() {
-    let mut env = PegInHoleEnv::simulated(random_starts(), &rect_cell(), 3).unwrap();
-    let n = 400;
-    for seed in 0..n {
-        env.reset(seed).unwrap();
-        // The camera sits on the hole frame's +y side for a tool pointing down: the start's
-        // offset from the hole never points within 45 deg of it.
-        let tip = env.cell().sim().hole_from_peg().translation_m;
-        let bearing = tip.y.atan2(tip.x).to_degrees();
-        assert!(
-            (bearing - 90.0).abs() >= 45.0 - 1e-6,
-            "seed {seed}: {bearing} deg"
-        );
+    // The default excludes the camera's half of the disc; a narrower sector is a setting.
+    for (half, excluded) in [(None, 0.5), (Some(45.0), 0.25)] {
+        let mut cfg = random_starts();
+        if let Some(h) = half {
+            cfg.blind_spot_half_angle_deg = h;
+        }
+        let half_deg = cfg.blind_spot_half_angle_deg;
+        let mut env = PegInHoleEnv::simulated(cfg, &rect_cell(), 3).unwrap();
+        let n = 400;
+        for seed in 0..n {
+            env.reset(seed).unwrap();
+            // The camera sits on the hole frame's +y side for a tool pointing down: the
+            // start's offset from the hole never points within the half angle of it.
+            let tip = env.cell().sim().hole_from_peg().translation_m;
+            let bearing = tip.y.atan2(tip.x).to_degrees();
+            assert!(
+                (bearing - 90.0).abs() >= half_deg - 1e-6,
+                "seed {seed}: {bearing} deg"
+            );
+        }
+        // Each draw lands in the excluded sector with its share of the disc.
+        let redraws = env.blind_spot_redraws() as f64;
+        let fraction = redraws / (redraws + n as f64);
+        println!("half angle {half_deg}: {fraction:.4} of the draws of {n} episodes redrawn");
+        assert!((fraction - excluded).abs() < 0.04, "{fraction}");
     }
-    // A quarter of the disc is excluded: about a quarter of all draws are drawn again.
-    let redraws = env.blind_spot_redraws() as f64;
-    let fraction = redraws / (redraws + n as f64);
-    println!("blind-spot redraws: {fraction:.4} of the draws of {n} episodes");
-    assert!((fraction - 0.25).abs() < 0.04, "{fraction}");
     // A round peg's starts are not constrained.
     let mut round = PegInHoleEnv::simulated(random_starts(), &SimCellConfig::default(), 3).unwrap();
     for seed in 0..50 {
