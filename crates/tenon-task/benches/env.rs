@@ -1,13 +1,16 @@
 //! `cargo bench -p tenon-task`: environment steps per second through the TCS-guarded moves,
 //! single thread, with the eye-in-hand camera rendering every observation (and AASM's five
-//! views at each reset). Prints a table.
+//! views at each reset). Prints a table; then a second one, of a [`VecEnv`] of 1, 2 and 4
+//! environments on 1 and 2 threads (random actions, whole vector steps per second times the
+//! environments).
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::Instant;
 
+use tenon_core::{Action, Rng};
 use tenon_task::cell::SimCellConfig;
 use tenon_task::env::{EnvConfig, StartMode};
-use tenon_task::{PegInHoleEnv, Policy, RandomPolicy, SpiralPolicy};
+use tenon_task::{PegInHoleEnv, Policy, RandomPolicy, SpiralPolicy, VecEnv};
 
 fn run(name: &str, policy: &mut dyn Policy, cfg: EnvConfig) {
     let mut env = PegInHoleEnv::simulated(cfg, &SimCellConfig::default(), 1).unwrap();
@@ -45,4 +48,34 @@ fn main() {
     };
     run("random", &mut RandomPolicy::default(), cfg.clone());
     run("spiral", &mut SpiralPolicy::with_plate_height(0.04), cfg);
+    println!();
+    println!("| environments | threads | env steps/s |");
+    println!("|---:|---:|---:|");
+    for (num_envs, threads) in [(1, 1), (2, 1), (2, 2), (4, 2)] {
+        vec_run(num_envs, threads);
+    }
+}
+
+fn vec_run(num_envs: usize, threads: usize) {
+    let cfg = EnvConfig {
+        start_mode: StartMode::Random,
+        max_steps: 2000,
+        ..Default::default()
+    };
+    let mut v = VecEnv::simulated(num_envs, &cfg, &SimCellConfig::default(), 1, threads).unwrap();
+    v.reset(None).unwrap();
+    let mut rng = Rng::seed_from_u64(3);
+    let rounds = 20_000 / num_envs;
+    let start = Instant::now();
+    for _ in 0..rounds {
+        let actions: Vec<Action> = (0..num_envs)
+            .map(|_| Action::wrapping(rng.below(33) as usize))
+            .collect();
+        v.step(&actions).unwrap();
+    }
+    let secs = start.elapsed().as_secs_f64();
+    println!(
+        "| {num_envs} | {threads} | {:.0} |",
+        (rounds * num_envs) as f64 / secs
+    );
 }

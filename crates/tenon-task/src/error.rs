@@ -21,6 +21,9 @@ pub enum TaskError {
     /// A setting is outside its allowed range.
     #[error("task config: {0}")]
     Range(#[from] tenon_core::check::RangeError),
+    /// A vector environment was built or stepped with the wrong sizes.
+    #[error("vector environment: {0}")]
+    VecEnv(String),
     /// `step` was called before `reset`, or after the episode ended.
     #[error("the episode is not running: call reset first")]
     NotRunning,

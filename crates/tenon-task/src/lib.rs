@@ -5,7 +5,8 @@
 //! interface a robot or the simulator implements ([`cell`]) with the simulator's cell, and the
 //! episode logic: reward, termination and observation preprocessing ([`mod@env`]); the
 //! non-learned policies ([`policy`]: random, spiral search) and the paper's evaluation protocol
-//! ([`eval`]: tables 3 and 4).
+//! ([`eval`]: tables 3 and 4); several environments stepped together on threads
+//! ([`vec_env`]).
 //!
 //! Must not do: learning (that is `tenon-agent`), or talk to hardware directly (cells do).
 
@@ -16,9 +17,11 @@ pub mod eval;
 pub mod motion;
 pub mod policy;
 pub mod tcs;
+pub mod vec_env;
 
 pub use cell::{Cell, PollAction, Randomization, SimCell};
 pub use env::{EnvConfig, Observation, PegInHoleEnv, StartMode, StepResult};
 pub use error::TaskError;
 pub use policy::{Policy, RandomPolicy, SpiralPolicy};
 pub use tcs::{Decision, Level, Tcs, TcsThresholds};
+pub use vec_env::{VecEnv, VecStep};
