@@ -57,7 +57,11 @@ pub struct CameraConfig {
     /// Height of the peg's tip above the plate that the default ROI is framed for, mm.
     /// Default 1 (the task's start height).
     pub roi_plane_below_tip_mm: f64,
-    /// Half-range of the per-episode exposure gain: the gain is drawn in `1 +- this`. Default 0.15.
+    /// The exposure gain around which each episode's is drawn: a cell brighter (above 1) or
+    /// darker than the one trained on. Default 1.
+    pub exposure_gain: f64,
+    /// Half-range of the per-episode exposure gain: the gain is drawn in
+    /// `exposure_gain (1 +- this)`. Default 0.15.
     pub exposure_jitter: f64,
     /// Standard deviation of per-pixel noise, in full-scale units. Default 0.01.
     pub noise: f64,
@@ -75,6 +79,7 @@ impl Default for CameraConfig {
             roi_px: None,
             roi_side_mm: 30.0,
             roi_plane_below_tip_mm: 1.0,
+            exposure_gain: 1.0,
             exposure_jitter: 0.15,
             noise: 0.01,
             blur_px: 0.6,
@@ -133,6 +138,11 @@ impl Camera {
                 "camera.focal_px",
                 cfg.focal_px,
                 Limit::above(1.0, 1e6, "px", "a pinhole focal length in pixels"),
+            ),
+            (
+                "camera.exposure_gain",
+                cfg.exposure_gain,
+                Limit::above(0.0, 10.0, "", "a gain on the nominal exposure"),
             ),
             (
                 "camera.exposure_jitter",
@@ -237,7 +247,8 @@ impl Camera {
     /// Draws this episode's exposure gain.
     pub fn begin_episode(&mut self) {
         let j = self.cfg.exposure_jitter;
-        self.gain = self.rng.uniform_range(1.0 - j, 1.0 + j);
+        // `exposure_gain` 1 (the default) leaves the draw's bits as they were.
+        self.gain = self.cfg.exposure_gain * self.rng.uniform_range(1.0 - j, 1.0 + j);
     }
 
     /// Projects a point given in the TCP frame to pixels, if in front of the camera.

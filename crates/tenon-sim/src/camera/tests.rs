@@ -219,6 +219,14 @@ fn bad_settings_are_refused() {
             ..Default::default()
         },
         CameraConfig {
+            exposure_gain: 0.0,
+            ..Default::default()
+        },
+        CameraConfig {
+            exposure_gain: f64::NAN,
+            ..Default::default()
+        },
+        CameraConfig {
             look_at_in_tcp_mm: [0.0, -55.0, 5.0],
             ..Default::default()
         },
@@ -229,4 +237,22 @@ fn bad_settings_are_refused() {
     ] {
         assert!(Camera::new(&cfg, &sim, 0).is_err(), "{cfg:?}");
     }
+}
+
+#[test]
+fn the_exposure_gain_brightens_and_darkens_the_crop() {
+    let sim = sim_with_tip_at(3.0, 0.0, 1.0);
+    let mean = |gain: f64| {
+        let cfg = CameraConfig {
+            exposure_gain: gain,
+            ..quiet()
+        };
+        let mut cam = Camera::new(&cfg, &sim, 0).unwrap();
+        cam.begin_episode();
+        let img = cam.render_roi(&sim);
+        img.pixels.iter().map(|p| f64::from(*p)).sum::<f64>() / img.pixels.len() as f64
+    };
+    let (dark, nominal, bright) = (mean(0.6), mean(1.0), mean(1.4));
+    assert!(dark < 0.7 * nominal, "{dark} {nominal}");
+    assert!(bright > 1.2 * nominal, "{bright} {nominal}");
 }
