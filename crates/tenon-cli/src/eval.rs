@@ -11,6 +11,7 @@ use tenon_task::eval::{
     EpisodeRecord, EvalRow, Hooks, ProtocolReport, ROWS, RowSummary, StepTrace, format_table3,
     format_table4, paper_protocol_with_progress, records_csv, run_episodes_into, summarize,
 };
+use tenon_task::shift::Shift;
 use tenon_task::{Policy, RandomPolicy, SpiralPolicy};
 use tenon_ur::UrCellConfig;
 
@@ -68,6 +69,11 @@ pub struct EvalArgs {
     /// are the same, bit for bit, for any number.
     #[arg(long, conflicts_with = "cell", value_parser = clap::value_parser!(u16).range(1..=256))]
     jobs: Option<u16>,
+    /// Evaluate under changed conditions on the simulator: a TOML file of `[env]`,
+    /// `[sim.geometry]`, `[sim.compliance]`, `[sim.contact]`, `[sim.grasp]`, `[sensor]` and
+    /// `[camera]` keys that replace the defaults (see the README's "Under changed conditions").
+    #[arg(long, conflicts_with = "cell")]
+    shift: Option<PathBuf>,
 }
 
 /// `round:D` or `rectangular:XxY` (mm) as a peg.
@@ -148,9 +154,14 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     // agent from these bytes.
     let checkpoint = read_checkpoint(args.checkpoint.as_deref())?;
     let rect_checkpoint = read_checkpoint(args.rect_checkpoint.as_deref())?;
+    let mut changes = Vec::new();
     let (report, interrupted) = match &args.cell {
         Some(path) => on_cell(args, path, episodes, checkpoint.as_deref())?,
-        None => (on_sim(args, episodes, checkpoint, rect_checkpoint)?, None),
+        None => {
+            let (report, shifted) = on_sim(args, episodes, checkpoint, rect_checkpoint)?;
+            changes = shifted;
+            (report, None)
+        }
     };
     if !report.table3.is_empty() {
         println!(
@@ -164,7 +175,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         println!("{}", format_table4(&report.table4));
     }
     if let Some(dir) = &args.out {
-        write_report(dir, &report, args.traces)?;
+        write_report(dir, &report, args.traces, &changes)?;
     }
     if let Some(planned) = interrupted {
         bail!(
@@ -213,12 +224,13 @@ fn untrained(checkpoint: Option<&[u8]>, seed: u64) -> Box<dyn Policy> {
 }
 
 /// The paper's protocol on the simulator.
+/// Returns the report and the values `--shift` changed.
 fn on_sim(
     args: &EvalArgs,
     episodes: u32,
     checkpoint: Option<Vec<u8>>,
     rect_checkpoint: Option<Vec<u8>>,
-) -> Result<ProtocolReport> {
+) -> Result<(ProtocolReport, Vec<(String, String)>)> {
     use tenon_task::cell::SimCellConfig;
     let mut cell = SimCellConfig::default();
     if let Some(peg) = &args.peg {
@@ -239,10 +251,23 @@ fn on_sim(
         c.geometry.shape = shape;
         c.to_params().context("--peg / --rect-chamfer-mm")?;
     }
-    let env = EnvConfig {
+    let mut env = EnvConfig {
         max_steps: args.max_steps.unwrap_or(EnvConfig::default().max_steps),
         ..EnvConfig::default()
     };
+    let mut changes = Vec::new();
+    if let Some(path) = &args.shift {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let shift = Shift::apply(&text, &env, &cell)
+            .with_context(|| format!("--shift {}", path.display()))?;
+        println!("Under the shift of {}:", path.display());
+        for (key, value) in &shift.changes {
+            println!("  {key} = {value}");
+        }
+        println!();
+        (env, cell, changes) = (shift.env, shift.cell, shift.changes);
+    }
     let policy = args.policy;
     let seed = args.seed;
     let fresh = checkpoint.clone();
@@ -287,7 +312,7 @@ fn on_sim(
     )
     .context("running the evaluation")?;
     bar.finish();
-    Ok(report)
+    Ok((report, changes))
 }
 
 /// The table-3 rows on a UR cell, with the simulator's seeds. Ctrl-C stops the robot (stopL);
@@ -397,15 +422,21 @@ fn on_cell(
     if let Some(e) = fault {
         // Keep what was measured before the fault.
         if let Some(dir) = &args.out {
-            write_report(dir, &report, args.traces)?;
+            write_report(dir, &report, args.traces, &[])?;
         }
         return Err(e).context("running episodes on the cell");
     }
     Ok((report, interrupted))
 }
 
-/// Writes `episodes.csv`, `report.json` and, with `traces`, `traces.csv` into `dir`.
-fn write_report(dir: &Path, report: &ProtocolReport, traces: bool) -> Result<()> {
+/// Writes `episodes.csv`, `report.json` (with `shift`, the values `--shift` changed, when
+/// there are any) and, with `traces`, `traces.csv` into `dir`.
+fn write_report(
+    dir: &Path,
+    report: &ProtocolReport,
+    traces: bool,
+    shift: &[(String, String)],
+) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let csv = dir.join("episodes.csv");
     crate::write_output(&csv, records_csv(&report.records)?.as_bytes())?;
@@ -418,7 +449,15 @@ fn write_report(dir: &Path, report: &ProtocolReport, traces: bool) -> Result<()>
         println!("wrote {}", path.display());
     }
     let json = dir.join("report.json");
-    let text = serde_json::to_string_pretty(report).context("encoding the report")?;
+    let mut value = serde_json::to_value(report).context("encoding the report")?;
+    if let (false, Some(map)) = (shift.is_empty(), value.as_object_mut()) {
+        let changed: serde_json::Map<String, serde_json::Value> = shift
+            .iter()
+            .map(|(k, v)| (k.clone(), serde_json::Value::String(v.clone())))
+            .collect();
+        map.insert("shift".into(), serde_json::Value::Object(changed));
+    }
+    let text = serde_json::to_string_pretty(&value).context("encoding the report")?;
     crate::write_output(&json, text.as_bytes())?;
     println!(
         "wrote {} ({} episodes) and {}",

@@ -40,6 +40,9 @@ pub enum TaskError {
     /// Ctrl-C (or SIGTERM) stopped the work.
     #[error("interrupted")]
     Interrupted,
+    /// A shift file (`tenon eval --shift`) is unreadable or names what cannot be shifted.
+    #[error("shift file: {0}")]
+    Shift(String),
     /// A result could not be formatted for output.
     #[error("output: {0}")]
     Output(String),

@@ -5,8 +5,8 @@
 //! interface a robot or the simulator implements ([`cell`]) with the simulator's cell, and the
 //! episode logic: reward, termination and observation preprocessing ([`mod@env`]); the
 //! non-learned policies ([`policy`]: random, spiral search) and the paper's evaluation protocol
-//! ([`eval`]: tables 3 and 4); several environments stepped together on threads
-//! ([`vec_env`]).
+//! ([`eval`]: tables 3 and 4), and its changed conditions ([`shift`]); several environments
+//! stepped together on threads ([`vec_env`]).
 //!
 //! Must not do: learning (that is `tenon-agent`), or talk to hardware directly (cells do).
 
@@ -16,6 +16,7 @@ pub mod error;
 pub mod eval;
 pub mod motion;
 pub mod policy;
+pub mod shift;
 pub mod tcs;
 pub mod vec_env;
 
