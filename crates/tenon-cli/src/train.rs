@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, Result};
-use tenon_agent::trainer::{Counters, SavedRun, Stop, TrainConfig, Trainer};
+use tenon_agent::trainer::{Counters, SavedRun, Stop, TrainConfig, Trainer, WarmStart};
 use tenon_task::env::PegInHoleEnv;
 use tenon_ur::UrCellConfig;
 
@@ -41,6 +41,12 @@ pub struct TrainArgs {
     /// Seed of a new run.
     #[arg(long, conflicts_with = "resume")]
     seed: Option<u64>,
+    /// Start a new run from this checkpoint's trained weights (a run's best.ckpt or
+    /// checkpoint.ckpt; from the simulator, to fine-tune on a cell): its network and input
+    /// scaling, with fresh counters, a fresh optimizer and an empty replay. Epsilon starts
+    /// over: set `[epsilon]` for fine-tuning (examples/finetune.toml).
+    #[arg(long, conflicts_with = "resume")]
+    init: Option<PathBuf>,
     /// Tensor device: `flex` (pure-Rust CPU) or `cuda` (a build with `--features cuda`).
     #[arg(long, default_value = "flex")]
     device: String,
@@ -65,10 +71,14 @@ fn train_on_sim(args: &TrainArgs) -> Result<()> {
             (t, dir.clone())
         }
         None => {
-            let cfg = resolve_config(args)?;
+            let mut cfg = resolve_config(args)?;
+            let warm = warm_start(args, &mut cfg)?;
             let dir = args.out.clone().unwrap_or_else(|| "train-run".into());
-            let t = Trainer::create_on(&dir, cfg, device)
-                .with_context(|| format!("starting a run in {}", dir.display()))?;
+            let t = match &warm {
+                Some(w) => Trainer::create_warm_on(&dir, cfg, device, w),
+                None => Trainer::create_on(&dir, cfg, device),
+            }
+            .with_context(|| format!("starting a run in {}", dir.display()))?;
             (t, dir)
         }
     };
@@ -102,12 +112,16 @@ fn train_on_cell(args: &TrainArgs, cell_path: &Path) -> Result<()> {
         None => {
             let mut tcfg = resolve_config(args)?;
             tcfg.env = cfg.env.clone();
+            let warm = warm_start(args, &mut tcfg)?;
             let dir = args.out.clone().unwrap_or_else(|| "train-run-cell".into());
             let mut cell = crate::ur::connect(&cfg)?;
             cell.set_interrupt(stop.clone());
             let env = PegInHoleEnv::new(cell, tcfg.env.clone(), geometry)?;
-            let t = Trainer::create_with(&dir, tcfg, device, env, None)
-                .with_context(|| format!("starting a run in {}", dir.display()))?;
+            let t = match &warm {
+                Some(w) => Trainer::create_warm_with(&dir, tcfg, device, env, None, w),
+                None => Trainer::create_with(&dir, tcfg, device, env, None),
+            }
+            .with_context(|| format!("starting a run in {}", dir.display()))?;
             // Keep the cell file with the run, for the record.
             let cell_text = std::fs::read(cell_path)
                 .with_context(|| format!("reading {}", cell_path.display()))?;
@@ -150,6 +164,30 @@ fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
         cfg.seed = s;
     }
     Ok(cfg)
+}
+
+/// `--init`'s checkpoint, read and checked before anything runs; the run takes its network
+/// (architecture and input scaling), which its weights belong to.
+fn warm_start(args: &TrainArgs, cfg: &mut TrainConfig) -> Result<Option<WarmStart>> {
+    let Some(path) = &args.init else {
+        return Ok(None);
+    };
+    let warm = WarmStart::load(path).with_context(|| format!("--init {}", path.display()))?;
+    if cfg.learner.network != *warm.network() {
+        eprintln!(
+            "the run takes the network of {} (its weights' architecture and input scaling), \
+             not the {} preset's",
+            path.display(),
+            cfg.preset
+        );
+        cfg.learner.network = warm.network().clone();
+    }
+    let s = warm.source();
+    eprintln!(
+        "starting from the weights of {} ({} preset, {} steps, run {})",
+        s.checkpoint, s.preset, s.env_steps, s.run_id
+    );
+    Ok(Some(warm))
 }
 
 /// Runs a trainer to its budget or to Ctrl-C, with the progress line, and says how it ended.

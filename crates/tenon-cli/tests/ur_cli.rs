@@ -289,3 +289,107 @@ fn a_cell_refuses_the_simulators_shape_rows_before_connecting() {
     assert!(err.contains("FT, RT or FNT"), "{err}");
     assert!(!err.contains("connecting"), "{err}");
 }
+
+/// FT successes of `tenon eval --cell CELL --checkpoint CKPT` (3 episodes).
+fn ft_successes_on_cell(cell: &std::path::Path, ckpt: &std::path::Path, name: &str) -> usize {
+    let out_dir = std::env::temp_dir().join(format!("tenon-ur-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out_dir);
+    let out = tenon()
+        .args(["eval", "--rows", "FT", "--episodes", "3", "--checkpoint"])
+        .arg(ckpt)
+        .arg("--cell")
+        .arg(cell)
+        .arg("--out")
+        .arg(&out_dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let csv = std::fs::read_to_string(out_dir.join("episodes.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = header.iter().position(|h| *h == "success").unwrap();
+    // The policy column is quoted and holds commas: count from the end of each line.
+    let from_end = header.len() - col;
+    let successes = csv
+        .lines()
+        .skip(1)
+        .filter(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            f[f.len() - from_end] == "1"
+        })
+        .count();
+    let _ = std::fs::remove_dir_all(&out_dir);
+    successes
+}
+
+/// Issue 15 item 4: a simulator-trained agent (the main job's, `tests/fixtures/`), fine-tuned
+/// on the UR emulator with `tenon train --cell --init`, starts from its weights with fresh
+/// counters and an empty log, learns there, and keeps its success.
+#[test]
+fn a_simulator_trained_agent_fine_tuned_on_the_emulator_keeps_its_success() {
+    let sim = tenon_ursim::UrSim::start(&tenon_ursim::UrSimConfig {
+        time_scale: 10.0,
+        ..tenon_ursim::UrSimConfig::on_free_ports()
+    })
+    .unwrap();
+    let mut cell_cfg = sim.cell_config();
+    // The agent sees the emulator's scene through the simulator's renderer.
+    cell_cfg.camera.kind = tenon_ur::CameraKind::Sim;
+    let cell = write("finetune-cell.toml", &toml::to_string(&cell_cfg).unwrap());
+    let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let agent = manifest.join("tests/fixtures/main-job-agent.ckpt");
+    let before = ft_successes_on_cell(&cell, &agent, "before");
+    assert_eq!(before, 3, "the simulator-trained agent on the emulator");
+
+    // The example's fine-tuning settings, with a warm-up short enough to learn in 60 steps.
+    let example = std::fs::read_to_string(manifest.join("../../examples/finetune.toml")).unwrap();
+    assert!(example.contains("learning_starts = 200"), "{example}");
+    let settings = write(
+        "finetune.toml",
+        &example.replace("learning_starts = 200", "learning_starts = 20"),
+    );
+    let run = std::env::temp_dir().join(format!("tenon-ur-cli-{}-finetune", std::process::id()));
+    let _ = std::fs::remove_dir_all(&run);
+    let out = tenon()
+        .args(["train", "--steps", "60", "--init"])
+        .arg(&agent)
+        .arg("--config")
+        .arg(&settings)
+        .arg("--cell")
+        .arg(&cell)
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("starting from the weights of"), "{err}");
+    let cfg = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(
+        cfg.contains("[init]") && cfg.contains("main-job-agent.ckpt"),
+        "{cfg}"
+    );
+
+    let (meta, state): (tenon_agent::trainer::CheckpointMeta, _) =
+        tenon_agent::checkpoint::load(&run.join("checkpoint.ckpt")).unwrap();
+    assert_eq!(meta.counters.env_steps, 60, "fresh counters");
+    assert!(meta.counters.updates > 0, "it learned on the cell");
+    let (_, source): (tenon_agent::trainer::CheckpointMeta, _) =
+        tenon_agent::checkpoint::load(&agent).unwrap();
+    assert_ne!(state.online, source.online, "the weights moved");
+    let (_, log) = tenon_agent::explog::ExperienceLog::open(&run.join("experience.log")).unwrap();
+    let steps = log
+        .records
+        .iter()
+        .filter(|r| matches!(r, tenon_agent::replay::Experience::Step { .. }))
+        .count();
+    assert_eq!(steps, 60, "only the cell's own experience");
+
+    let after = ft_successes_on_cell(&cell, &run.join("checkpoint.ckpt"), "after");
+    assert_eq!(after, before, "the fine-tuned agent keeps its success");
+    assert_eq!(sim.snapshot().protective_stops, 0);
+    let _ = std::fs::remove_dir_all(&run);
+}

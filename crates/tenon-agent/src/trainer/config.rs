@@ -61,8 +61,13 @@ impl DemoPolicy {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
-    /// The preset this started from (`paper` or `fast`), for the record.
+    /// The preset this started from (`paper`, `fast` or `versatile`), for the record.
     pub preset: String,
+    /// Where the networks' first weights came from, for a run started with `tenon train
+    /// --init` (written by it; a configuration may not set it). `None`: fresh weights drawn
+    /// from `seed`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init: Option<super::InitSource>,
     /// Seed of everything random: network init, exploration, sampling, episodes.
     pub seed: u64,
     /// Environment steps to train for.
@@ -132,6 +137,7 @@ impl TrainConfig {
     pub fn paper() -> Self {
         Self {
             preset: "paper".into(),
+            init: None,
             seed: 0,
             total_steps: 60_000,
             learning_starts: 1_000,

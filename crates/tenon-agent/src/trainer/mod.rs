@@ -23,7 +23,8 @@
 //!   and log, close the episode; then learn, copy the target, evaluate, checkpoint);
 //! - `evaluate`: the periodic greedy evaluation, through [`tenon_task::eval`] like
 //!   `tenon eval`;
-//! - `resume`: [`SavedRun`] and the checks and repairs of a resume.
+//! - `resume`: [`SavedRun`] and the checks and repairs of a resume;
+//! - `warm`: [`WarmStart`], a new run from another run's weights (`tenon train --init`).
 //!
 //! The trainer is generic over the cell (the simulator by default, or a robot) and over the
 //! learner ([`QLearner`]; burn's by default).
@@ -33,6 +34,7 @@ mod evaluate;
 mod resume;
 mod state;
 mod step;
+mod warm;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -56,6 +58,7 @@ pub use config::{DemoPolicy, EpsilonConfig, TrainConfig};
 pub use resume::SavedRun;
 pub use state::{CheckpointMeta, Counters, EpisodeProgress, EvalSummary, run_id};
 pub use step::greedy;
+pub use warm::{InitSource, WarmStart};
 
 /// Why [`Trainer::run`] returned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -150,6 +153,19 @@ pub(crate) const BEST: &str = "best.ckpt";
 pub(crate) const LOG: &str = "experience.log";
 pub(crate) const CONFIG: &str = "config.toml";
 
+/// `init` records a warm start ([`Trainer::create_warm_with`]); a configuration that sets it
+/// by hand would claim weights the run does not have.
+fn refuse_hand_set_init(cfg: &TrainConfig) -> Result<(), AgentError> {
+    match &cfg.init {
+        None => Ok(()),
+        Some(_) => Err(AgentError::Config(
+            "`init` records where a warm start's weights came from; it is written by \
+             `tenon train --init CKPT`, not set in a configuration"
+                .into(),
+        )),
+    }
+}
+
 pub(crate) fn make_envs(
     cfg: &TrainConfig,
 ) -> Result<(PegInHoleEnv<SimCell>, PegInHoleEnv<SimCell>), AgentError> {
@@ -176,6 +192,19 @@ impl Trainer<SimCell> {
         cfg.validate()?;
         let (env, eval_env) = make_envs(&cfg)?;
         Self::create_with(dir, cfg, device, env, Some(eval_env))
+    }
+
+    /// [`Trainer::create_on`] with the networks starting from `warm`'s weights (see
+    /// [`Trainer::create_warm_with`]).
+    pub fn create_warm_on(
+        dir: &Path,
+        cfg: TrainConfig,
+        device: Device,
+        warm: &WarmStart,
+    ) -> Result<Self, AgentError> {
+        cfg.validate()?;
+        let (env, eval_env) = make_envs(&cfg)?;
+        Self::create_warm_with(dir, cfg, device, env, Some(eval_env), warm)
     }
 
     /// Resumes the run in `dir` from its checkpoint and experience log. `total_steps`, when
@@ -214,6 +243,27 @@ where
         Self::create_with_learner(dir, cfg, learner, env, eval_env)
     }
 
+    /// [`Trainer::create_with`] with the online and target networks starting from `warm`'s
+    /// weights: fresh counters, a fresh optimizer, an empty replay and log. `cfg`'s network
+    /// must be the weights' ([`WarmStart::network`]); `cfg.init` is set to where they came
+    /// from.
+    pub fn create_warm_with(
+        dir: &Path,
+        mut cfg: TrainConfig,
+        device: Device,
+        env: PegInHoleEnv<C>,
+        eval_env: Option<PegInHoleEnv<C>>,
+        warm: &WarmStart,
+    ) -> Result<Self, AgentError> {
+        cfg.validate()?;
+        refuse_hand_set_init(&cfg)?;
+        warm.check_network(&cfg.learner.network)?;
+        cfg.init = Some(warm.source().clone());
+        let mut learner = BurnLearner::on_device(cfg.learner.clone(), cfg.seed, device)?;
+        warm.apply(&mut learner)?;
+        Self::create_unchecked(dir, cfg, learner, env, eval_env)
+    }
+
     /// Resumes a run opened with [`SavedRun::open`] on the given environments (built from
     /// [`SavedRun::config`], as the run's were), with burn's learner on `device`.
     pub fn resume_with(
@@ -236,6 +286,18 @@ where
     /// `cfg.seed`) on the given environments (`eval_env`: where the periodic greedy evaluation
     /// runs; `None` skips it).
     pub fn create_with_learner(
+        dir: &Path,
+        cfg: TrainConfig,
+        learner: L,
+        env: PegInHoleEnv<C>,
+        eval_env: Option<PegInHoleEnv<C>>,
+    ) -> Result<Self, AgentError> {
+        refuse_hand_set_init(&cfg)?;
+        Self::create_unchecked(dir, cfg, learner, env, eval_env)
+    }
+
+    /// [`Trainer::create_with_learner`], `cfg.init` as it is.
+    fn create_unchecked(
         dir: &Path,
         cfg: TrainConfig,
         learner: L,
