@@ -164,3 +164,81 @@ fn eval_checks_its_peg_and_chamfer() {
         assert!(err.contains(says), "{flag} {value}: {err}");
     }
 }
+
+/// Issue 15 item 3: `tenon eval --shift FILE` runs under the file's conditions, says what it
+/// shifted, records it in report.json, and refuses a bad file before writing anything.
+#[test]
+fn eval_runs_under_a_shift_and_refuses_a_bad_one() {
+    let tmp = std::env::temp_dir();
+    let pid = std::process::id();
+    let shift = tmp.join(format!("tenon-eval-shift-{pid}.toml"));
+    std::fs::write(
+        &shift,
+        "[sim.contact]\nfriction = 0.6\n[camera]\nexposure_gain = 1.4\n",
+    )
+    .unwrap();
+    let eval = |shift: Option<&std::path::Path>, out: &std::path::Path| {
+        let mut cmd = tenon();
+        cmd.args([
+            "eval",
+            "--policy",
+            "spiral",
+            "--rows",
+            "FT",
+            "--episodes",
+            "2",
+            "--out",
+        ])
+        .arg(out);
+        if let Some(s) = shift {
+            cmd.arg("--shift").arg(s);
+        }
+        cmd.output().unwrap()
+    };
+    let (plain, shifted) = (
+        tmp.join(format!("tenon-eval-unshifted-{pid}")),
+        tmp.join(format!("tenon-eval-shifted-{pid}")),
+    );
+    let _ = std::fs::remove_dir_all(&plain);
+    let _ = std::fs::remove_dir_all(&shifted);
+    assert!(eval(None, &plain).status.success());
+    let out = eval(Some(&shift), &shifted);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("sim.contact.friction = 0.6")
+            && stdout.contains("camera.exposure_gain = 1.4"),
+        "{stdout}"
+    );
+    let report = std::fs::read_to_string(shifted.join("report.json")).unwrap();
+    assert!(
+        report.contains("\"shift\"") && report.contains("\"sim.contact.friction\": \"0.6\""),
+        "{report}"
+    );
+    // The same seeds under other conditions: other episodes.
+    assert_ne!(
+        std::fs::read_to_string(plain.join("episodes.csv")).unwrap(),
+        std::fs::read_to_string(shifted.join("episodes.csv")).unwrap()
+    );
+    assert!(
+        !std::fs::read_to_string(plain.join("report.json"))
+            .unwrap()
+            .contains("\"shift\"")
+    );
+
+    std::fs::write(&shift, "[sim.contact]\nfriciton = 0.6\n").unwrap();
+    let refused = tmp.join(format!("tenon-eval-refused-{pid}"));
+    let _ = std::fs::remove_dir_all(&refused);
+    let out = eval(Some(&shift), &refused);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("friciton"), "{err}");
+    assert!(!refused.join("episodes.csv").exists(), "nothing written");
+    for d in [plain, shifted, refused] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+    let _ = std::fs::remove_file(&shift);
+}
