@@ -3,7 +3,9 @@
 //! buffer faster than one environment can.
 //!
 //! Each environment is its own [`PegInHoleEnv`]; a step takes one action per environment and
-//! runs them on a [`rayon`] pool of its own. An episode is a function of its seed alone, and
+//! runs them on a [`rayon`] pool of its own (on one thread, in the caller's thread: handing
+//! each step to a pool thread and waiting for it cost more than a quarter of a step's time).
+//! An episode is a function of its seed alone, and
 //! an environment's episode seeds come from the vector's seed, its index and its episode
 //! count, never from the order in which the threads ran: the results are the same, bit for
 //! bit, for any number of threads (a test checks 1, 2 and 3 against each other).
@@ -36,7 +38,8 @@ pub struct VecEnv<C: Cell + Send> {
     /// Episodes begun so far, per environment.
     episodes: Vec<u64>,
     seed: u64,
-    pool: rayon::ThreadPool,
+    /// `None` for one thread: the environments step in the caller's thread.
+    pool: Option<rayon::ThreadPool>,
     threads: usize,
 }
 
@@ -87,11 +90,16 @@ where
                 "{threads} threads for a vector environment; give 1 to 256"
             )));
         }
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .thread_name(|i| format!("tenon-vec-env-{i}"))
-            .build()
-            .map_err(|e| TaskError::VecEnv(format!("starting the thread pool: {e}")))?;
+        let pool = if threads == 1 {
+            None
+        } else {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .thread_name(|i| format!("tenon-vec-env-{i}"))
+                .build()
+                .map_err(|e| TaskError::VecEnv(format!("starting the thread pool: {e}")))?;
+            Some(pool)
+        };
         let n = envs.len();
         Ok(Self {
             envs,
@@ -127,17 +135,10 @@ where
             self.episodes.iter_mut().for_each(|e| *e = 0);
         }
         let base = self.seed;
-        let results: Vec<Result<Observation, TaskError>> = self.pool.install(|| {
-            self.envs
-                .par_iter_mut()
-                .zip(self.episodes.par_iter_mut())
-                .enumerate()
-                .map(|(i, (env, count))| {
-                    let obs = env.reset(episode_seed(base, i as u64, *count))?;
-                    *count += 1;
-                    Ok(obs)
-                })
-                .collect()
+        let results = self.map_envs(|i, env, count| {
+            let obs = env.reset(episode_seed(base, i as u64, *count))?;
+            *count += 1;
+            Ok(obs)
         });
         results.into_iter().collect()
     }
@@ -153,25 +154,16 @@ where
             )));
         }
         let base = self.seed;
-        type One = Result<(StepResult, Option<Observation>), TaskError>;
-        let results: Vec<One> = self.pool.install(|| {
-            self.envs
-                .par_iter_mut()
-                .zip(self.episodes.par_iter_mut())
-                .zip(actions.par_iter())
-                .enumerate()
-                .map(|(i, ((env, count), action))| {
-                    let r = env.step(*action)?;
-                    let next = if r.terminated || r.truncated {
-                        let obs = env.reset(episode_seed(base, i as u64, *count))?;
-                        *count += 1;
-                        Some(obs)
-                    } else {
-                        None
-                    };
-                    Ok((r, next))
-                })
-                .collect()
+        let results = self.map_envs(|i, env, count| {
+            let r = env.step(actions[i])?;
+            let next = if r.terminated || r.truncated {
+                let obs = env.reset(episode_seed(base, i as u64, *count))?;
+                *count += 1;
+                Some(obs)
+            } else {
+                None
+            };
+            Ok::<_, TaskError>((r, next))
         });
         let mut out = VecStep {
             results: Vec::with_capacity(self.envs.len()),
@@ -183,6 +175,33 @@ where
             out.reset.push(reset);
         }
         Ok(out)
+    }
+}
+
+impl<C: Cell + Send> VecEnv<C> {
+    /// `f(index, environment, its episode count)` for every environment, on the pool (or in
+    /// this thread for one thread), the results in environment order.
+    fn map_envs<T, F>(&mut self, f: F) -> Vec<T>
+    where
+        T: Send,
+        F: Fn(usize, &mut PegInHoleEnv<C>, &mut u64) -> T + Sync + Send,
+    {
+        let (envs, episodes) = (&mut self.envs, &mut self.episodes);
+        match &self.pool {
+            None => envs
+                .iter_mut()
+                .zip(episodes.iter_mut())
+                .enumerate()
+                .map(|(i, (env, count))| f(i, env, count))
+                .collect(),
+            Some(pool) => pool.install(|| {
+                envs.par_iter_mut()
+                    .zip(episodes.par_iter_mut())
+                    .enumerate()
+                    .map(|(i, (env, count))| f(i, env, count))
+                    .collect()
+            }),
+        }
     }
 }
 
