@@ -21,8 +21,10 @@ pub struct TrainArgs {
     #[arg(long)]
     cell: Option<PathBuf>,
     /// Hyper-parameter preset: `paper` (table 1 exactly), `fast` (the quickest to the round
-    /// peg's goal on a CPU; see the README for each departure) or `versatile` (`fast` on a mix
-    /// of five pegs, round and rectangular: one network for table 4).
+    /// peg's goal on a CPU; see the README for each departure), `versatile` (`fast` on a mix
+    /// of five pegs, round and rectangular: one network for table 4) or `blind` (`fast`
+    /// without a privileged teacher: the blind spiral's demonstrations only). `fast` and
+    /// `versatile` learn from the guided search, which is told where the hole is.
     #[arg(long, default_value = "fast", conflicts_with = "resume")]
     preset: String,
     /// TOML file of fields to change from the preset (tables merge key by key).
@@ -162,6 +164,12 @@ fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     }
     if let Some(s) = args.seed {
         cfg.seed = s;
+    }
+    if cfg.uses_privileged_teacher() {
+        eprintln!(
+            "the teacher is the guided search, told where the hole is: privileged state (on a \
+             cell, the taught hole pose); --preset blind trains without it"
+        );
     }
     Ok(cfg)
 }

@@ -243,14 +243,40 @@ impl TrainConfig {
         c
     }
 
+    /// `fast` without a privileged teacher: nothing in training knows where the hole is.
+    /// The demonstrations are the blind spiral's (centred where it starts; it reads only the
+    /// pose and the wrench), 200 of them, and no teacher acts in the agent's own episodes
+    /// (the spiral's moves depend on where it started, which the agent cannot see, so its
+    /// steps in the agent's episodes contradicted each other); a replay of 100 000 keeps the
+    /// demonstrations until step 100 000 or so, when the agent's own steps replace them;
+    /// 150 000 steps. The round peg's table-3 rows.
+    pub fn blind() -> Self {
+        let mut c = Self::fast();
+        c.preset = "blind".into();
+        c.total_steps = 150_000;
+        c.demo_policy = DemoPolicy::Spiral;
+        c.demo_episodes = 200;
+        c.teacher_step_fraction = 0.0;
+        c.replay.capacity = 100_000;
+        c
+    }
+
+    /// Whether a run of this configuration uses privileged state anywhere: a teacher told
+    /// where the hole is (the guided search) that demonstrates or acts.
+    pub fn uses_privileged_teacher(&self) -> bool {
+        self.demo_policy == DemoPolicy::Guided
+            && (self.demo_episodes > 0 || self.teacher_step_fraction > 0.0)
+    }
+
     /// The named preset.
     pub fn preset(name: &str) -> Result<Self, AgentError> {
         match name {
             "paper" => Ok(Self::paper()),
             "fast" => Ok(Self::fast()),
             "versatile" => Ok(Self::versatile()),
+            "blind" => Ok(Self::blind()),
             other => Err(AgentError::Config(format!(
-                "unknown preset {other:?}; the presets are paper, fast and versatile"
+                "unknown preset {other:?}; the presets are paper, fast, versatile and blind"
             ))),
         }
     }

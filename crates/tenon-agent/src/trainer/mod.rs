@@ -543,6 +543,25 @@ mod tests {
     }
 
     #[test]
+    fn the_blind_preset_uses_no_privileged_state() {
+        let b = TrainConfig::blind();
+        b.validate().unwrap_or_else(|e| panic!("{e}"));
+        assert!(!b.uses_privileged_teacher());
+        assert_eq!(b.demo_policy, DemoPolicy::Spiral);
+        assert!(b.teacher_step_fraction == 0.0 && b.demo_episodes > 0);
+        // Its only departures from `fast` are the teacher's.
+        let f = TrainConfig::fast();
+        assert_eq!(
+            (b.learner.clone(), b.env.clone()),
+            (f.learner.clone(), f.env.clone())
+        );
+        assert_eq!(TrainConfig::preset("blind").ok(), Some(b));
+        // `fast` and `versatile` learn from the guided search, and say so.
+        assert!(f.uses_privileged_teacher());
+        assert!(TrainConfig::versatile().uses_privileged_teacher());
+    }
+
+    #[test]
     fn a_config_file_overrides_only_what_it_names() {
         let c = TrainConfig::paper()
             .with_overrides("total_steps = 123\n[replay]\ncapacity = 500\n")
