@@ -119,27 +119,13 @@ impl Shift {
     }
 }
 
-/// `base` with the keys of `over` replaced (tables merge key by key); unknown keys and bad
-/// values are errors naming `section`.
+/// `base` with the keys of `over` merged in; unknown keys and bad values are errors naming
+/// `section`.
 fn merged<T>(base: &T, over: &toml::Table, section: &str) -> Result<T, TaskError>
 where
     T: serde::Serialize + serde::de::DeserializeOwned,
 {
-    fn merge(base: &mut toml::Table, over: &toml::Table) {
-        for (k, v) in over {
-            match (base.get_mut(k), v) {
-                (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
-                (_, v) => {
-                    base.insert(k.clone(), v.clone());
-                }
-            }
-        }
-    }
-    let mut table = toml::Table::try_from(base)
-        .map_err(|e| TaskError::Shift(format!("encoding the settings of {section}: {e}")))?;
-    merge(&mut table, over);
-    table
-        .try_into()
+    tenon_core::overrides::merged(base, over)
         .map_err(|e| TaskError::Shift(format!("in {section}: {e}")))
 }
 

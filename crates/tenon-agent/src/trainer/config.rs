@@ -61,7 +61,8 @@ impl DemoPolicy {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
-    /// The preset this started from (`paper`, `fast` or `versatile`), for the record.
+    /// The preset this started from (`paper`, `fast`, `versatile` or `blind`), for the
+    /// record.
     pub preset: String,
     /// Where the networks' first weights came from, for a run started with `tenon train
     /// --init` (written by it; a configuration may not set it). `None`: fresh weights drawn
@@ -284,23 +285,9 @@ impl TrainConfig {
     /// This configuration with the fields of the TOML text `overrides` replaced (tables merge
     /// key by key, so a file names only what it changes). Unknown keys are errors.
     pub fn with_overrides(&self, overrides: &str) -> Result<Self, AgentError> {
-        fn merge(base: &mut toml::Table, over: toml::Table) {
-            for (k, v) in over {
-                match (base.get_mut(&k), v) {
-                    (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
-                    (_, v) => {
-                        base.insert(k, v);
-                    }
-                }
-            }
-        }
         let over: toml::Table = toml::from_str(overrides)
             .map_err(|e| AgentError::Config(format!("reading the configuration: {e}")))?;
-        let mut base = toml::Table::try_from(self)
-            .map_err(|e| AgentError::Config(format!("encoding the preset: {e}")))?;
-        merge(&mut base, over);
-        let cfg: Self = base
-            .try_into()
+        let cfg = tenon_core::overrides::merged(self, &over)
             .map_err(|e| AgentError::Config(format!("in the configuration: {e}")))?;
         cfg.validate()?;
         Ok(cfg)
