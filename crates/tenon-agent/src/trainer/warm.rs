@@ -79,11 +79,6 @@ impl WarmStart {
         &self.network
     }
 
-    /// The checkpoint's online weights.
-    pub fn online(&self) -> &HostParams {
-        &self.online
-    }
-
     /// An error unless `network` is the weights' architecture.
     pub(crate) fn check_network(&self, network: &NetworkConfig) -> Result<(), AgentError> {
         if *network == self.network {
@@ -102,17 +97,11 @@ impl WarmStart {
         )))
     }
 
-    /// Puts the weights into `learner`'s online and target networks; its optimizer stays as
-    /// it is (fresh).
+    /// Puts the weights into `learner`'s online and target networks (of the weights' network,
+    /// [`WarmStart::check_network`]; the import checks every tensor's shape); its optimizer
+    /// stays as it is (fresh).
     pub(crate) fn apply<L: QLearner>(&self, learner: &mut L) -> Result<(), AgentError> {
         let mut state = learner.export()?;
-        let shapes = |p: &HostParams| p.iter().map(|(s, _)| s.clone()).collect::<Vec<_>>();
-        if shapes(&state.online) != shapes(&self.online) {
-            return Err(AgentError::Checkpoint(format!(
-                "--init {}: its tensors do not fit the run's network",
-                self.source.checkpoint
-            )));
-        }
         state.online.clone_from(&self.online);
         state.target.clone_from(&self.online);
         learner.import(&state)
