@@ -313,17 +313,16 @@ fn ft_successes_on_cell(
         String::from_utf8_lossy(&out.stderr)
     );
     let csv = std::fs::read_to_string(out_dir.join("episodes.csv")).unwrap();
-    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
-    let col = header.iter().position(|h| *h == "success").unwrap();
-    // The policy column is quoted and holds commas: count from the end of each line.
-    let from_end = header.len() - col;
-    let successes = csv
-        .lines()
-        .skip(1)
-        .filter(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            f[f.len() - from_end] == "1"
-        })
+    let mut reader = csv::Reader::from_reader(csv.as_bytes());
+    let col = reader
+        .headers()
+        .unwrap()
+        .iter()
+        .position(|h| h == "success")
+        .unwrap();
+    let successes = reader
+        .records()
+        .filter(|r| &r.as_ref().unwrap()[col] == "1")
         .count();
     let _ = std::fs::remove_dir_all(&out_dir);
     (successes, csv)
