@@ -68,8 +68,8 @@ pub struct SpiralPolicy {
     /// Lateral force that says an edge of the hole is pushing the peg, N. Default 1.5.
     pub edge_force_n: f64,
     /// Moment about the tool axis that says the pocket's edges are turning the peg, N m.
-    /// Default 0.015: a rectangular peg pressed onto its pocket's chamfer with a 0.5-2 deg
-    /// yaw error reads 0.03-0.06 N m; the sensor's noise is a tenth of that.
+    /// Default 0.015: a yawed rectangular peg pressed onto its pocket's chamfer read
+    /// 0.04-0.06 N m (README); the sensor's noise is a tenth of that.
     pub twist_moment_nm: f64,
     /// Descent below the plate's height that says the peg has dropped into the chamfer or the
     /// bore, metres. Default 0.3 mm.
