@@ -34,7 +34,7 @@ impl ObsBatch {
         self.vectors.is_empty()
     }
 
-    fn check(&self) -> Result<usize, AgentError> {
+    pub(crate) fn check(&self) -> Result<usize, AgentError> {
         let n = self.len();
         if self.vectors.len() != n * VECTOR_LEN || self.images.len() != n * IMAGE_PIXELS {
             return Err(AgentError::Observation(format!(
@@ -136,23 +136,6 @@ pub trait QLearner {
     fn export(&self) -> Result<LearnerState, AgentError>;
     /// Restores a state taken by [`QLearner::export`] of a learner of the same configuration.
     fn import(&mut self, state: &LearnerState) -> Result<(), AgentError>;
-}
-
-/// The tensor device called `name`: `flex` (burn's pure-Rust CPU backend, the default) or
-/// `cuda` (GPU 0; needs the crate's `cuda` feature).
-pub fn device_by_name(name: &str) -> Result<Device, AgentError> {
-    match name {
-        "flex" => Ok(Device::flex()),
-        #[cfg(feature = "cuda")]
-        "cuda" => Ok(Device::cuda(0)),
-        #[cfg(not(feature = "cuda"))]
-        "cuda" => Err(AgentError::Config(
-            "this tenon was built without CUDA; rebuild with `--features cuda`".into(),
-        )),
-        other => Err(AgentError::Config(format!(
-            "unknown device {other:?}; the devices are flex and cuda"
-        ))),
-    }
 }
 
 /// [`QLearner`] on burn (the `flex` CPU backend by default).
@@ -515,20 +498,6 @@ mod tests {
                 .unwrap_or(0);
             assert_eq!(best, b.actions[i] as usize, "sample {i}: {row:?}");
         }
-    }
-
-    #[test]
-    fn devices_by_name() {
-        assert!(device_by_name("flex").is_ok());
-        assert!(device_by_name("tpu").is_err());
-        #[cfg(not(feature = "cuda"))]
-        assert!(
-            device_by_name("cuda")
-                .map(|_| ())
-                .unwrap_err()
-                .to_string()
-                .contains("--features cuda")
-        );
     }
 
     #[test]

@@ -6,7 +6,10 @@
 //!   on any cell and any [`learner::QLearner`];
 //! - [`policy`]: a trained network as a task policy (`tenon eval --checkpoint`);
 //! - [`learner`]: [`learner::QLearner`], the seam between the algorithm and the tensor library,
-//!   and its burn implementation; [`network`]: the network in burn, its sizes as configuration;
+//!   and the burn implementation; [`backend`]: which learner runs ([`backend::Backend`],
+//!   `--device`); [`native`]: tenon's
+//!   own CPU learner, the default; [`network`]: the network in burn, its sizes as
+//!   configuration;
 //! - [`replay`]: the n-step replay buffer and the experience records;
 //! - [`explog`], [`checkpoint`], [`metrics`]: the run folder's files (the append-only experience
 //!   log, the checkpoints, metrics.csv and TensorBoard events), readable by other tools;
@@ -16,12 +19,14 @@
 //! The agent trains against the task's environment only; it does no I/O of its own beyond the
 //! run folder it is given.
 
+pub mod backend;
 pub mod checkpoint;
 pub mod error;
 pub mod explog;
 pub mod learner;
 pub mod metrics;
 mod nadam;
+pub mod native;
 pub mod network;
 pub mod policy;
 pub mod replay;

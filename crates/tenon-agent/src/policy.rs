@@ -8,9 +8,10 @@ use std::path::Path;
 use tenon_core::Action;
 use tenon_task::{Observation, Policy, TaskError};
 
+use crate::backend::{Backend, Learner};
 use crate::checkpoint;
 use crate::error::AgentError;
-use crate::learner::{BurnLearner, QLearner};
+use crate::learner::QLearner;
 use crate::replay::StoredObs;
 use crate::trainer::{CheckpointMeta, greedy};
 
@@ -52,12 +53,12 @@ impl<L: QLearner> Policy for Greedy<'_, L> {
 
 /// Greedy action of a trained network.
 #[derive(Debug)]
-pub struct GreedyAgent<L: QLearner = BurnLearner> {
+pub struct GreedyAgent<L: QLearner = Learner> {
     learner: L,
     name: String,
 }
 
-impl GreedyAgent<BurnLearner> {
+impl GreedyAgent<Learner> {
     /// The agent of the checkpoint at `path` (a run's `checkpoint.ckpt` or `best.ckpt`).
     pub fn load(path: &Path) -> Result<Self, AgentError> {
         let (meta, state): (CheckpointMeta, _) = checkpoint::load(path)?;
@@ -74,7 +75,7 @@ impl GreedyAgent<BurnLearner> {
         meta: &CheckpointMeta,
         state: &crate::learner::LearnerState,
     ) -> Result<Self, AgentError> {
-        let mut learner = BurnLearner::new(meta.config.learner.clone(), meta.config.seed)?;
+        let mut learner = Backend::Cpu.learner(meta.config.learner.clone(), meta.config.seed)?;
         learner.import(state)?;
         Ok(Self {
             learner,
@@ -86,7 +87,7 @@ impl GreedyAgent<BurnLearner> {
     }
 }
 
-impl GreedyAgent<BurnLearner> {
+impl GreedyAgent<Learner> {
     /// The agent without training (the paper's FNT row): a freshly initialised network of
     /// `cfg`'s architecture, seeded by `seed`, acting greedily. `architecture` names it in
     /// tables (the preset it comes from).
@@ -96,7 +97,7 @@ impl GreedyAgent<BurnLearner> {
         architecture: &str,
     ) -> Result<Self, AgentError> {
         Ok(Self {
-            learner: BurnLearner::new(cfg.clone(), seed)?,
+            learner: Backend::Cpu.learner(cfg.clone(), seed)?,
             name: format!("untrained agent ({architecture} network, seed {seed})"),
         })
     }

@@ -65,7 +65,7 @@ fn a_warm_start_takes_the_weights_and_nothing_else() {
 
     let d = dir("warm");
     let cfg = tiny(30, 2);
-    let t = Trainer::create_warm_on(&d, cfg.clone(), burn::tensor::Device::flex(), &warm)
+    let t = Trainer::create_warm_on(&d, cfg.clone(), tenon_agent::backend::Backend::Cpu, &warm)
         .unwrap_or_else(|e| panic!("{e}"));
     let state = t.learner().export().unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(bits(&state.online), bits(&src_state.online));
@@ -114,7 +114,7 @@ fn a_warm_start_refuses_another_network_a_damaged_file_and_a_hand_set_init() {
     let d = dir("other-net");
     let mut other = tiny(30, 2);
     other.learner.network.hidden = vec![32];
-    let err = Trainer::create_warm_on(&d, other, burn::tensor::Device::flex(), &warm)
+    let err = Trainer::create_warm_on(&d, other, tenon_agent::backend::Backend::Cpu, &warm)
         .err()
         .map(|e| e.to_string())
         .unwrap_or_default();

@@ -49,8 +49,9 @@ pub struct TrainArgs {
     /// over: set `[epsilon]` for fine-tuning (examples/finetune.toml).
     #[arg(long, conflicts_with = "resume")]
     init: Option<PathBuf>,
-    /// Tensor device: `flex` (pure-Rust CPU) or `cuda` (a build with `--features cuda`).
-    #[arg(long, default_value = "flex")]
+    /// Learner backend: `cpu` (tenon's own kernels), `flex` (burn's pure-Rust CPU backend) or
+    /// `cuda` (burn on a GPU; a build with `--features cuda`).
+    #[arg(long, default_value = "cpu")]
     device: String,
 }
 
@@ -64,7 +65,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
 
 fn train_on_sim(args: &TrainArgs) -> Result<()> {
     let stop = crate::interrupt_flag()?;
-    let device = tenon_agent::learner::device_by_name(&args.device)?;
+    let device = tenon_agent::backend::device_by_name(&args.device)?;
     let (mut trainer, dir) = match &args.resume {
         Some(dir) => {
             let t = Trainer::resume_on(dir, args.steps, device)
@@ -93,7 +94,7 @@ fn train_on_cell(args: &TrainArgs, cell_path: &Path) -> Result<()> {
     let cfg = UrCellConfig::load(cell_path)?;
     let stop = crate::interrupt_flag()?;
     let geometry = cfg.geometry()?;
-    let device = tenon_agent::learner::device_by_name(&args.device)?;
+    let device = tenon_agent::backend::device_by_name(&args.device)?;
     let (mut trainer, dir) = match &args.resume {
         Some(dir) => {
             let saved = SavedRun::open(dir, args.steps)

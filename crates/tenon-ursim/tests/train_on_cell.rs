@@ -82,7 +82,7 @@ fn training_on_the_emulator_stops_and_resumes_without_losing_experience() {
     let mut t = Trainer::create_with(
         &d,
         cfg.clone(),
-        tenon_agent::learner::device_by_name("flex").unwrap(),
+        tenon_agent::backend::device_by_name("cpu").unwrap(),
         env(&cell_cfg, &cfg),
         None,
     )
@@ -104,7 +104,7 @@ fn training_on_the_emulator_stops_and_resumes_without_losing_experience() {
     let resumed_env = env(&cell_cfg, saved.config());
     let mut t = Trainer::resume_with(
         saved,
-        tenon_agent::learner::device_by_name("flex").unwrap(),
+        tenon_agent::backend::device_by_name("cpu").unwrap(),
         resumed_env,
         None,
     )

@@ -41,16 +41,16 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
-use burn::tensor::Device;
 use tenon_core::Rng;
 use tenon_task::cell::{Cell, SimCellConfig};
 use tenon_task::env::{EnvConfig, StartMode};
 use tenon_task::{Observation, PegInHoleEnv, SimCell, SpiralPolicy, TaskError};
 
+use crate::backend::{Backend, Learner};
 use crate::checkpoint;
 use crate::error::AgentError;
 use crate::explog::ExperienceLog;
-use crate::learner::{BurnLearner, QLearner};
+use crate::learner::QLearner;
 use crate::metrics::MetricsSink;
 use crate::replay::{Experience, ReplayBuffer};
 
@@ -94,7 +94,7 @@ pub struct Progress {
 /// resume cuts the episode that was in progress, as after a crash, instead of rebuilding it;
 /// and without an evaluation environment the periodic greedy evaluation is skipped (robot time
 /// is better spent training; evaluate the checkpoint afterwards).
-pub struct Trainer<C: Cell = SimCell, L: QLearner = BurnLearner> {
+pub struct Trainer<C: Cell = SimCell, L: QLearner = Learner> {
     cfg: TrainConfig,
     dir: PathBuf,
     env: PegInHoleEnv<C>,
@@ -181,14 +181,15 @@ pub(crate) fn make_envs(
 }
 
 impl Trainer<SimCell> {
-    /// Starts a new run in `dir` (created; an error if it already holds a run), on burn-flex.
+    /// Starts a new run in `dir` (created; an error if it already holds a run), on tenon's own
+    /// CPU kernels.
     pub fn create(dir: &Path, cfg: TrainConfig) -> Result<Self, AgentError> {
-        Self::create_on(dir, cfg, Device::flex())
+        Self::create_on(dir, cfg, Backend::Cpu)
     }
 
-    /// [`Trainer::create`] with the networks on `device` (see [`crate::learner::device_by_name`]). Results
-    /// are bit-exact per device, not across devices.
-    pub fn create_on(dir: &Path, cfg: TrainConfig, device: Device) -> Result<Self, AgentError> {
+    /// [`Trainer::create`] with the networks on `device` (see [`crate::backend::device_by_name`]).
+    /// Results are bit-exact per backend, not across backends.
+    pub fn create_on(dir: &Path, cfg: TrainConfig, device: Backend) -> Result<Self, AgentError> {
         cfg.validate()?;
         let (env, eval_env) = make_envs(&cfg)?;
         Self::create_with(dir, cfg, device, env, Some(eval_env))
@@ -199,7 +200,7 @@ impl Trainer<SimCell> {
     pub fn create_warm_on(
         dir: &Path,
         cfg: TrainConfig,
-        device: Device,
+        device: Backend,
         warm: &WarmStart,
     ) -> Result<Self, AgentError> {
         cfg.validate()?;
@@ -210,14 +211,14 @@ impl Trainer<SimCell> {
     /// Resumes the run in `dir` from its checkpoint and experience log. `total_steps`, when
     /// given, replaces the budget (to train on).
     pub fn resume(dir: &Path, total_steps: Option<u64>) -> Result<Self, AgentError> {
-        Self::resume_on(dir, total_steps, Device::flex())
+        Self::resume_on(dir, total_steps, Backend::Cpu)
     }
 
     /// [`Trainer::resume`] with the networks on `device`.
     pub fn resume_on(
         dir: &Path,
         total_steps: Option<u64>,
-        device: Device,
+        device: Backend,
     ) -> Result<Self, AgentError> {
         let saved = SavedRun::open(dir, total_steps)?;
         let (env, eval_env) = make_envs(saved.config())?;
@@ -225,21 +226,21 @@ impl Trainer<SimCell> {
     }
 }
 
-impl<C: Cell> Trainer<C, BurnLearner>
+impl<C: Cell> Trainer<C, Learner>
 where
     TaskError: From<C::Error>,
 {
     /// Starts a new run in `dir` on the given environments (`eval_env`: where the periodic
-    /// greedy evaluation runs; `None` skips it), with burn's learner on `device`.
+    /// greedy evaluation runs; `None` skips it), with the learner of `device`.
     pub fn create_with(
         dir: &Path,
         cfg: TrainConfig,
-        device: Device,
+        device: Backend,
         env: PegInHoleEnv<C>,
         eval_env: Option<PegInHoleEnv<C>>,
     ) -> Result<Self, AgentError> {
         cfg.validate()?;
-        let learner = BurnLearner::on_device(cfg.learner.clone(), cfg.seed, device)?;
+        let learner = device.learner(cfg.learner.clone(), cfg.seed)?;
         Self::create_with_learner(dir, cfg, learner, env, eval_env)
     }
 
@@ -250,7 +251,7 @@ where
     pub fn create_warm_with(
         dir: &Path,
         mut cfg: TrainConfig,
-        device: Device,
+        device: Backend,
         env: PegInHoleEnv<C>,
         eval_env: Option<PegInHoleEnv<C>>,
         warm: &WarmStart,
@@ -259,21 +260,21 @@ where
         refuse_hand_set_init(&cfg)?;
         warm.check_network(&cfg.learner.network)?;
         cfg.init = Some(warm.source().clone());
-        let mut learner = BurnLearner::on_device(cfg.learner.clone(), cfg.seed, device)?;
+        let mut learner = device.learner(cfg.learner.clone(), cfg.seed)?;
         warm.apply(&mut learner)?;
         Self::create_unchecked(dir, cfg, learner, env, eval_env)
     }
 
     /// Resumes a run opened with [`SavedRun::open`] on the given environments (built from
-    /// [`SavedRun::config`], as the run's were), with burn's learner on `device`.
+    /// [`SavedRun::config`], as the run's were), with the learner of `device`.
     pub fn resume_with(
         saved: SavedRun,
-        device: Device,
+        device: Backend,
         env: PegInHoleEnv<C>,
         eval_env: Option<PegInHoleEnv<C>>,
     ) -> Result<Self, AgentError> {
         let cfg = saved.config();
-        let learner = BurnLearner::on_device(cfg.learner.clone(), cfg.seed, device)?;
+        let learner = device.learner(cfg.learner.clone(), cfg.seed)?;
         Self::resume_with_learner(saved, learner, env, eval_env)
     }
 }
