@@ -70,6 +70,43 @@ pub struct TrainBatch {
     pub demo: Vec<bool>,
 }
 
+impl TrainBatch {
+    /// Number of samples, or an error when the parts do not agree, an action is out of range
+    /// or a value is not finite.
+    pub fn check(&self) -> Result<usize, AgentError> {
+        let n = self.obs.check()?;
+        if self.next.check()? != n
+            || self.actions.len() != n
+            || self.returns.len() != n
+            || self.bootstrap_discount.len() != n
+            || (!self.demo.is_empty() && self.demo.len() != n)
+        {
+            return Err(AgentError::Observation(format!(
+                "training batch of {n} states has {} next states, {} actions, {} returns, \
+                 {} discounts",
+                self.next.len(),
+                self.actions.len(),
+                self.returns.len(),
+                self.bootstrap_discount.len()
+            )));
+        }
+        if let Some(a) = self.actions.iter().find(|a| **a as usize >= NUM_ACTIONS) {
+            return Err(AgentError::Observation(format!("action {a} out of range")));
+        }
+        if let Some(bad) = self
+            .returns
+            .iter()
+            .chain(&self.bootstrap_discount)
+            .position(|v| !v.is_finite())
+        {
+            return Err(AgentError::Observation(format!(
+                "return or discount {bad} of the batch is not finite"
+            )));
+        }
+        Ok(n)
+    }
+}
+
 /// What one update reports.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct UpdateStats {
@@ -224,25 +261,7 @@ impl QLearner for BurnLearner {
     }
 
     fn update(&mut self, batch: &TrainBatch) -> Result<UpdateStats, AgentError> {
-        let n = batch.obs.check()?;
-        if batch.next.check()? != n
-            || batch.actions.len() != n
-            || batch.returns.len() != n
-            || batch.bootstrap_discount.len() != n
-            || (!batch.demo.is_empty() && batch.demo.len() != n)
-        {
-            return Err(AgentError::Observation(format!(
-                "training batch of {n} states has {} next states, {} actions, {} returns, \
-                 {} discounts",
-                batch.next.len(),
-                batch.actions.len(),
-                batch.returns.len(),
-                batch.bootstrap_discount.len()
-            )));
-        }
-        if let Some(a) = batch.actions.iter().find(|a| **a as usize >= NUM_ACTIONS) {
-            return Err(AgentError::Observation(format!("action {a} out of range")));
-        }
+        let n = batch.check()?;
         // The bootstrap value, without gradients.
         let (next_img, next_vec) = self.tensors(&batch.next, &self.base)?;
         let q_next_target = self.target.forward(next_img.clone(), next_vec.clone());

@@ -80,11 +80,7 @@ impl Geometry {
         let mut in_ch = block * block;
         let mut conv = Vec::with_capacity(net.conv.len());
         for (i, c) in net.conv.iter().enumerate() {
-            let (kernel, stride) = if i == 0 {
-                (c.kernel / block, c.stride / block)
-            } else {
-                (c.kernel, c.stride)
-            };
+            let (kernel, stride) = net.run_shape(i);
             let out = (side - kernel) / stride + 1;
             conv.push(ConvShape {
                 in_ch,
@@ -970,39 +966,6 @@ fn loss_gradient(
     (dq, loss, mean_q)
 }
 
-fn check_batch(batch: &TrainBatch) -> Result<usize, AgentError> {
-    let n = batch.obs.check()?;
-    if batch.next.check()? != n
-        || batch.actions.len() != n
-        || batch.returns.len() != n
-        || batch.bootstrap_discount.len() != n
-        || (!batch.demo.is_empty() && batch.demo.len() != n)
-    {
-        return Err(AgentError::Observation(format!(
-            "training batch of {n} states has {} next states, {} actions, {} returns, \
-             {} discounts",
-            batch.next.len(),
-            batch.actions.len(),
-            batch.returns.len(),
-            batch.bootstrap_discount.len()
-        )));
-    }
-    if let Some(a) = batch.actions.iter().find(|a| **a as usize >= NUM_ACTIONS) {
-        return Err(AgentError::Observation(format!("action {a} out of range")));
-    }
-    if let Some(bad) = batch
-        .returns
-        .iter()
-        .chain(&batch.bootstrap_discount)
-        .position(|v| !v.is_finite())
-    {
-        return Err(AgentError::Observation(format!(
-            "return or discount {bad} of the batch is not finite"
-        )));
-    }
-    Ok(n)
-}
-
 fn argmax(row: &[f32]) -> usize {
     let mut best = 0;
     for (k, v) in row.iter().enumerate() {
@@ -1032,7 +995,7 @@ impl QLearner for NativeLearner {
     }
 
     fn update(&mut self, batch: &TrainBatch) -> Result<UpdateStats, AgentError> {
-        let n = check_batch(batch)?;
+        let n = batch.check()?;
         if n == 0 {
             return Err(AgentError::Observation("an empty training batch".into()));
         }

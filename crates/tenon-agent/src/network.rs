@@ -166,6 +166,18 @@ impl NetworkConfig {
         }
     }
 
+    /// Kernel side and stride of convolution `i` as it runs: the first on the blocked input
+    /// ([`NetworkConfig::input_block`]), the others as configured.
+    pub fn run_shape(&self, i: usize) -> (usize, usize) {
+        let c = self.conv[i];
+        let block = self.input_block();
+        if i == 0 {
+            (c.kernel / block, c.stride / block)
+        } else {
+            (c.kernel, c.stride)
+        }
+    }
+
     /// Side of the last feature map, or an error when a layer does not fit.
     pub fn feature_side(&self) -> Result<usize, AgentError> {
         let mut side = IMAGE_SIDE;
@@ -275,11 +287,7 @@ impl QNet {
         let mut channels = block * block;
         let mut conv = Vec::with_capacity(cfg.conv.len());
         for (i, c) in cfg.conv.iter().enumerate() {
-            let (kernel, stride) = if i == 0 {
-                (c.kernel / block, c.stride / block)
-            } else {
-                (c.kernel, c.stride)
-            };
+            let (kernel, stride) = cfg.run_shape(i);
             conv.push(
                 Conv2dConfig::new([channels, c.channels], [kernel, kernel])
                     .with_stride([stride, stride])
