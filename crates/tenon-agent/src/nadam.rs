@@ -88,6 +88,39 @@ impl NadamConfig {
     }
 }
 
+/// The scalars of step `t` (the module doc's formula), shared by this optimizer and the native
+/// learner's.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct StepCoefficients {
+    /// `1 / (1 - b2^t)`.
+    pub inv_bias2: f64,
+    /// `lr (1 - mu_t) / (1 - P_t)`.
+    pub grad_coeff: f64,
+    /// `lr mu_{t+1} / (1 - P_t mu_{t+1})`.
+    pub moment_coeff: f64,
+}
+
+impl StepCoefficients {
+    /// The coefficients of step `t`, multiplying `mu_t` into the running product `P`.
+    pub(crate) fn advance(config: &NadamConfig, t: u64, mu_product: &mut f64) -> Self {
+        let mu = |t: u64| {
+            // The exponent is t * psi; t stays far below 2^53.
+            #[allow(clippy::cast_precision_loss)]
+            let t = t as f64;
+            config.beta1 * (1.0 - 0.5 * 0.96_f64.powf(t * config.momentum_decay))
+        };
+        let (mu_t, mu_next) = (mu(t), mu(t + 1));
+        *mu_product *= mu_t;
+        let lr = config.learning_rate;
+        let bias2 = 1.0 - config.beta2.powi(i32::try_from(t).unwrap_or(i32::MAX));
+        Self {
+            inv_bias2: 1.0 / bias2,
+            grad_coeff: lr * (1.0 - mu_t) / (1.0 - *mu_product),
+            moment_coeff: lr * mu_next / (1.0 - *mu_product * mu_next),
+        }
+    }
+}
+
 /// One parameter's moments, flattened.
 #[derive(Debug, Clone)]
 struct Moments {
@@ -133,22 +166,10 @@ impl Nadam {
         self.step
     }
 
-    fn mu(&self, t: u64) -> f64 {
-        // The exponent is t * psi; t stays far below 2^53.
-        #[allow(clippy::cast_precision_loss)]
-        let t = t as f64;
-        self.config.beta1 * (1.0 - 0.5 * 0.96_f64.powf(t * self.config.momentum_decay))
-    }
-
     /// Applies one step to every parameter of `module` that has a gradient in `grads`.
     pub fn step<M: Module>(&mut self, module: M, grads: GradientsParams) -> M {
         self.step += 1;
-        let t = self.step;
-        let mu = self.mu(t);
-        let mu_next = self.mu(t + 1);
-        self.mu_product *= mu;
-        let lr = self.config.learning_rate;
-        let bias2 = 1.0 - self.config.beta2.powi(i32::try_from(t).unwrap_or(i32::MAX));
+        let c = StepCoefficients::advance(&self.config, self.step, &mut self.mu_product);
         let mut mapper = StepMapper {
             grads,
             moments: &mut self.moments,
@@ -156,9 +177,9 @@ impl Nadam {
             beta1: self.config.beta1,
             beta2: self.config.beta2,
             epsilon: self.config.epsilon,
-            inv_bias2: 1.0 / bias2,
-            grad_coeff: lr * (1.0 - mu) / (1.0 - self.mu_product),
-            moment_coeff: lr * mu_next / (1.0 - self.mu_product * mu_next),
+            inv_bias2: c.inv_bias2,
+            grad_coeff: c.grad_coeff,
+            moment_coeff: c.moment_coeff,
         };
         module.map(&mut mapper)
     }

@@ -30,7 +30,7 @@ use crate::error::AgentError;
 use crate::learner::{
     LearnerConfig, LearnerState, Loss, ObsBatch, QLearner, TrainBatch, UpdateStats,
 };
-use crate::nadam::{NadamConfig, NadamState};
+use crate::nadam::{NadamConfig, NadamState, StepCoefficients};
 use crate::network::{HostParams, IMAGE_PIXELS, IMAGE_SIDE, QNet, VECTOR_LEN};
 
 /// One convolution as it runs: on `[in_ch, n, side, side]`, giving `[out_ch, n, out, out]`.
@@ -738,20 +738,10 @@ struct HostNadam {
 }
 
 impl HostNadam {
-    fn mu(&self, t: u64) -> f64 {
-        #[allow(clippy::cast_precision_loss)]
-        let t = t as f64;
-        self.config.beta1 * (1.0 - 0.5 * 0.96_f64.powf(t * self.config.momentum_decay))
-    }
-
     #[allow(clippy::cast_possible_truncation)]
     fn step(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>]) {
         self.step += 1;
-        let t = self.step;
-        let (mu, mu_next) = (self.mu(t), self.mu(t + 1));
-        self.mu_product *= mu;
-        let lr = self.config.learning_rate;
-        let bias2 = 1.0 - self.config.beta2.powi(i32::try_from(t).unwrap_or(i32::MAX));
+        let c = StepCoefficients::advance(&self.config, self.step, &mut self.mu_product);
         let first = self.moments.is_empty();
         if first {
             self.moments = params
@@ -766,9 +756,9 @@ impl HostNadam {
             (1.0 - self.config.beta2) as f32,
         );
         let eps = self.config.epsilon as f32;
-        let inv_bias2 = (1.0 / bias2) as f32;
-        let grad_coeff = (lr * (1.0 - mu) / (1.0 - self.mu_product)) as f32;
-        let moment_coeff = (lr * mu_next / (1.0 - self.mu_product * mu_next)) as f32;
+        let inv_bias2 = c.inv_bias2 as f32;
+        let grad_coeff = c.grad_coeff as f32;
+        let moment_coeff = c.moment_coeff as f32;
         params
             .par_iter_mut()
             .zip(grads.par_iter())
