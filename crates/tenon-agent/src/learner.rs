@@ -229,15 +229,7 @@ impl BurnLearner {
         let n = obs.check()?;
         let net = &self.cfg.network;
         // The stored values the network takes, with their factors.
-        let taken: Vec<(usize, f32)> = net
-            .input_scales()
-            .iter()
-            .enumerate()
-            .filter_map(|(i, s)| {
-                #[allow(clippy::cast_possible_truncation)]
-                s.map(|s| (i, s as f32))
-            })
-            .collect();
+        let taken = net.taken_inputs();
         let vectors: Vec<f32> = obs
             .vectors
             .chunks_exact(VECTOR_LEN)

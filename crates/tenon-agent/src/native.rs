@@ -100,13 +100,7 @@ impl Geometry {
             )));
         }
         let flat = in_ch * side * side;
-        #[allow(clippy::cast_possible_truncation)]
-        let taken: Vec<(usize, f32)> = net
-            .input_scales()
-            .iter()
-            .enumerate()
-            .filter_map(|(i, s)| s.map(|s| (i, s as f32)))
-            .collect();
+        let taken = net.taken_inputs();
         let mut width = net.image_features + taken.len();
         let mut hidden = Vec::with_capacity(net.hidden.len());
         for &h in &net.hidden {

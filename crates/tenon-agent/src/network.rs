@@ -147,6 +147,16 @@ impl NetworkConfig {
         out
     }
 
+    /// The stored values the network takes, `(index into the stored vector, factor)`, in order.
+    pub fn taken_inputs(&self) -> Vec<(usize, f32)> {
+        #[allow(clippy::cast_possible_truncation)]
+        self.input_scales()
+            .iter()
+            .enumerate()
+            .filter_map(|(i, s)| s.map(|s| (i, s as f32)))
+            .collect()
+    }
+
     /// Block side of the space-to-depth input: the first convolution's stride when it divides
     /// both its kernel and the image side, else 1. A k x k convolution of stride s on the image
     /// is then run as a (k/s) x (k/s) convolution of stride 1 on the image cut into s x s
