@@ -12,8 +12,8 @@
 //!   the next layer's input, and its weight gradient is one product with the same `cols`, kept
 //!   from the forward pass;
 //! - the products are faer's ([`faer::linalg::matmul::matmul`]), a safe API over runtime-
-//!   dispatched SIMD kernels, on both cores. faer splits a product over output blocks only, so
-//!   its result does not depend on the thread count (tested below): same seed, same bits;
+//!   dispatched SIMD kernels, on both cores. Its results do not depend on the thread count
+//!   (a test below compares 1, 2 and 3 threads bit for bit): same seed, same bits;
 //! - the parameters, their shapes and their order are burn's ([`QNet::export`]: conv weights
 //!   `[out, in, k, k]`, linear weights `[in, out]`), so checkpoints are shared with
 //!   [`crate::learner::BurnLearner`] and a seed gives the same initial network on both.
