@@ -45,6 +45,7 @@ use crate::features::{Feature, SamplePoint, sample_points};
 use crate::shapes::{PegSdf, PlateSdf};
 use law::PointState;
 use solver::Workspace;
+pub use substep::MAX_EVALUATIONS_PER_SUBSTEP;
 
 /// Cumulative solver counters of a simulator instance.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
@@ -58,6 +59,11 @@ pub struct SolverStats {
     pub evaluations: u64,
     /// Sub-steps that ended above the residual tolerance.
     pub unconverged_substeps: u64,
+    /// Of those, pieces of a sub-step that ended unconverged once the sub-step had used its
+    /// evaluations ([`MAX_EVALUATIONS_PER_SUBSTEP`]) rather than its halvings.
+    pub exhausted_substeps: u64,
+    /// The most evaluations one sub-step used, its halvings included.
+    pub max_substep_evaluations: u64,
     /// Largest force residual at the end of any sub-step, N.
     pub worst_residual_force_n: f64,
     /// Largest moment residual at the end of any sub-step, N m.

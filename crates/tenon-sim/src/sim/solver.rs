@@ -46,10 +46,15 @@ pub(super) struct Workspace {
     pub(super) start_placement: Placement,
     /// Multiplier of the guarded Newton's iteration budget (1, or more for a last resort).
     pub(super) effort: u32,
+    /// Evaluation count at which the sub-step being solved has spent its budget
+    /// ([`MAX_EVALUATIONS_PER_SUBSTEP`](super::MAX_EVALUATIONS_PER_SUBSTEP)).
+    pub(super) budget_end: u64,
     pub(super) candidates: Vec<usize>,
     pub(super) trial_anchors: Vec<Vector3<f64>>,
     pub(super) states: Vec<PointState>,
     pub(super) scratch_states: Vec<PointState>,
+    /// The point states of the best iterate before the guarded Newton's forced steps.
+    pub(super) best_states: Vec<PointState>,
 }
 
 impl Workspace {
@@ -67,10 +72,12 @@ impl Workspace {
                 left_jacobian: Matrix3::identity(),
             },
             effort: 1,
+            budget_end: u64::MAX,
             candidates: Vec::new(),
             trial_anchors: Vec::new(),
             states: Vec::new(),
             scratch_states: Vec::new(),
+            best_states: Vec::new(),
         }
     }
 }
@@ -87,6 +94,18 @@ pub(super) struct Attempt {
 }
 
 impl ContactSim {
+    /// Whether the sub-step being solved has used its evaluations: it is not halved again and
+    /// gets no last resort.
+    pub(super) fn budget_spent(&self) -> bool {
+        self.evaluations.get() >= self.ws.budget_end
+    }
+
+    /// Whether a last-resort solve must stop now and keep its best iterate: it has spent the
+    /// sub-step's evaluations. (An ordinary solve is bounded by its own iteration caps.)
+    fn cut_short(&self) -> bool {
+        self.ws.effort > 1 && self.budget_spent()
+    }
+
     /// The deflection that keeps the peg where it is in the world when the TCP moves to
     /// `base_from_tcp`: the predictor for a peg held back by contact.
     pub(super) fn world_fixed_deflection(&self, base_from_tcp: &Pose) -> Vector6<f64> {
@@ -132,6 +151,7 @@ impl ContactSim {
         let mut moved;
         let mut cur = std::mem::take(&mut self.ws.states);
         let mut trial = std::mem::take(&mut self.ws.scratch_states);
+        let mut best = std::mem::take(&mut self.ws.best_states);
         cur.resize(self.ws.candidates.len(), PointState::default());
         trial.resize(self.ws.candidates.len(), PointState::default());
         // Predictors: the peg carried along by the TCP (free or sliding); the deflection
@@ -177,7 +197,12 @@ impl ContactSim {
         let mut iterations = 0;
         let mut rounds = 0;
         loop {
-            iterations += self.newton(&nominal, &mut delta, &mut eval, &mut cur, &mut trial);
+            iterations += self.newton(
+                &nominal,
+                &mut delta,
+                &mut eval,
+                [&mut cur, &mut trial, &mut best],
+            );
             // Points that were culled must not have crossed into contact. Their committed
             // distances, less how far any point of the peg can have moved, bound them from
             // below; only those whose bound reaches the margin are measured again.
@@ -220,7 +245,7 @@ impl ContactSim {
             trial.resize(self.ws.candidates.len(), PointState::default());
             eval = self.evaluate(&nominal, &delta, &mut cur);
             rounds += 1;
-            if rounds >= MAX_CONTACT_ROUNDS {
+            if rounds >= MAX_CONTACT_ROUNDS || self.cut_short() {
                 break;
             }
         }
@@ -229,6 +254,7 @@ impl ContactSim {
         }
         self.ws.states = cur;
         self.ws.scratch_states = trial;
+        self.ws.best_states = best;
         let (rf, rm) = eval.residual_norms();
         let converged = rf <= self.params.residual_force_n && rm <= self.params.residual_torque_nm;
         Attempt {
@@ -241,8 +267,8 @@ impl ContactSim {
     }
 
     /// Newton on the current candidates, from `delta` whose evaluation is `eval` and point
-    /// states `cur`; updates all three in place and returns the iterations used. `trial` is
-    /// scratch space.
+    /// states `cur`; updates all three in place and returns the iterations used. `trial` and
+    /// `best` are scratch space.
     ///
     /// First plain Newton with full (trust-limited) steps: with a consistent tangent the
     /// semismooth Newton usually crosses the kinks of the contact law (stick/slip, in and out of
@@ -254,8 +280,7 @@ impl ContactSim {
         nominal: &Pose,
         delta: &mut Vector6<f64>,
         eval: &mut Evaluation,
-        cur: &mut Vec<PointState>,
-        trial: &mut Vec<PointState>,
+        [cur, trial, best]: [&mut Vec<PointState>; 3],
     ) -> u32 {
         let tol_f = self.params.residual_force_n;
         let tol_m = self.params.residual_torque_nm;
@@ -270,7 +295,7 @@ impl ContactSim {
                 return iterations;
             }
             // Diverging: the residual has grown far beyond both the predictor's and a newton.
-            if e.merit() > FULL_STEP_DIVERGENCE * start_merit.max(1.0) {
+            if e.merit() > FULL_STEP_DIVERGENCE * start_merit.max(1.0) || self.cut_short() {
                 break;
             }
             iterations += 1;
@@ -285,11 +310,11 @@ impl ContactSim {
             }
         }
         let (rf, rm) = eval.residual_norms();
-        if rf <= tol_f && rm <= tol_m {
+        if rf <= tol_f && rm <= tol_m || self.cut_short() {
             return iterations;
         }
         // Continue from the best iterate with the guarded variant.
-        iterations + self.newton_guarded(nominal, delta, eval, cur, trial)
+        iterations + self.newton_guarded(nominal, delta, eval, [cur, trial, best])
     }
 
     /// The Newton step at an evaluation, scaled into the trust region; `None` if singular.
@@ -307,22 +332,26 @@ impl ContactSim {
 
     /// Damped Newton on the current candidates, from `delta` whose evaluation is `eval` and
     /// point states `cur`; updates all three in place and returns the iterations used. `trial`
-    /// is scratch space for line-search trials.
+    /// is scratch space for line-search trials, `best` keeps the best iterate while forced
+    /// steps look beyond it: a forced step that leads nowhere better is undone, so the solve
+    /// never ends worse than where its descent stopped.
     pub(super) fn newton_guarded(
         &self,
         nominal: &Pose,
         delta: &mut Vector6<f64>,
         eval: &mut Evaluation,
-        cur: &mut Vec<PointState>,
-        trial: &mut Vec<PointState>,
+        [cur, trial, best]: [&mut Vec<PointState>; 3],
     ) -> u32 {
         let tol_f = self.params.residual_force_n;
         let tol_m = self.params.residual_torque_nm;
         let mut iterations = 0;
         let mut forced = 0;
+        // The iterate kept in `best` before the first forced step (and any better one before a
+        // later forced step): its deflection and evaluation.
+        let mut kept: Option<(Vector6<f64>, Evaluation)> = None;
         while iterations < self.params.max_iterations * self.ws.effort {
             let (rf, rm) = eval.residual_norms();
-            if rf <= tol_f && rm <= tol_m {
+            if rf <= tol_f && rm <= tol_m || self.cut_short() {
                 break;
             }
             iterations += 1;
@@ -356,10 +385,21 @@ impl ContactSim {
                 if forced >= MAX_FORCED_STEPS * self.ws.effort {
                     break;
                 }
+                if kept.is_none_or(|(_, k)| eval.merit() < k.merit()) {
+                    kept = Some((*delta, *eval));
+                    best.clear();
+                    best.extend_from_slice(cur);
+                }
                 forced += 1;
                 *delta += step;
                 *eval = self.evaluate(nominal, delta, cur);
             }
+        }
+        let (rf, rm) = eval.residual_norms();
+        let converged = rf <= tol_f && rm <= tol_m;
+        if let Some((d, e)) = kept.filter(|(_, k)| !converged && k.merit() < eval.merit()) {
+            (*delta, *eval) = (d, e);
+            std::mem::swap(cur, best);
         }
         iterations
     }

@@ -1,6 +1,16 @@
 //! Sub-stepping: a TCP motion (a UR `moveL`) cut into sub-steps of at most `max_substep` near
 //! contact, advanced in strides through free space that the culled distances prove clear,
 //! with a sub-step that does not converge halved (down to 1/64) before a residual is accepted.
+//!
+//! The work of one sub-step's halvings is bounded by [`MAX_EVALUATIONS_PER_SUBSTEP`]
+//! evaluations of the contact equations. Without that bound, a contact state in which every
+//! halving fails (a round peg sliding along the bore edge on a dozen points at once, reached by
+//! blind seed 2's agent) gave each of its 64 pieces a last resort of thousands of iterations,
+//! and one evaluation episode did not finish: a hang to its caller. Once the budget is spent a
+//! sub-step is not halved again and gets no last resort (a last resort under way stops); each
+//! piece left gets one ordinary solve, bounded by its own iteration caps, and keeps its best
+//! iterate, counted as unconverged and in
+//! [`SolverStats::exhausted_substeps`](super::SolverStats::exhausted_substeps).
 
 use nalgebra::Vector6;
 use tenon_core::pose::Pose;
@@ -16,6 +26,12 @@ const LAST_RESORT_EFFORT: u32 = 50;
 
 /// How many times a sub-step that does not converge may be halved.
 const MAX_BISECTIONS: u32 = 6;
+
+/// Evaluations of the contact equations after which a sub-step is no longer halved and gets no
+/// last resort. Sub-steps use 14 on average over the first 79 steps of the stalled episode
+/// above; hard ones that still converge used up to about 12 000 in it; a stalled sub-step costs
+/// about 0.1 s at this bound.
+pub const MAX_EVALUATIONS_PER_SUBSTEP: u64 = 20_000;
 
 /// What [`ContactSim::advance`] needs of the motion in progress.
 pub(super) struct MoveCtx<'a> {
@@ -78,7 +94,11 @@ impl ContactSim {
             if s + ds > 1.0 - 1e-9 {
                 ds = 1.0 - s;
             }
+            let first = self.evaluations.get();
+            self.ws.budget_end = first + MAX_EVALUATIONS_PER_SUBSTEP;
             self.advance(&mut ctx, s, s + ds, 0)?;
+            let used = self.evaluations.get() - first;
+            self.stats.max_substep_evaluations = self.stats.max_substep_evaluations.max(used);
             s += ds;
         }
         Ok(report)
@@ -104,7 +124,8 @@ impl ContactSim {
             .map(|(change, last_ds)| self.delta + change * (ds / last_ds));
         let before = self.delta;
         let mut attempt = self.solve(&tcp, extrapolated);
-        if !attempt.converged && depth == MAX_BISECTIONS {
+        let spent = self.budget_spent();
+        if !attempt.converged && depth == MAX_BISECTIONS && !spent {
             // Last resort for a sub-step already halved to 1/64: the guarded Newton crawls
             // across a cluster of kinks slowly but surely, so give it a much larger budget.
             ctx.report.iterations += attempt.iterations;
@@ -112,7 +133,7 @@ impl ContactSim {
             attempt = self.solve(&tcp, extrapolated);
             self.ws.effort = 1;
         }
-        if !attempt.converged && depth < MAX_BISECTIONS {
+        if !attempt.converged && depth < MAX_BISECTIONS && !spent {
             ctx.report.iterations += attempt.iterations;
             let mid = 0.5 * (s_from + s_to);
             self.advance(ctx, s_from, mid, depth + 1)?;
@@ -121,6 +142,9 @@ impl ContactSim {
         ctx.last = Some((attempt.delta - before, ds));
         let dt = (ctx.lin * ds / self.params.linear_speed_m_s)
             .max(ctx.ang * ds / self.params.angular_speed_rad_s);
+        if !attempt.converged && self.budget_spent() {
+            self.stats.exhausted_substeps += 1;
+        }
         let rec = self.commit(tcp, attempt, dt)?;
         ctx.report.substeps += 1;
         ctx.report.iterations += rec.iterations;
