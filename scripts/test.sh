@@ -2,7 +2,8 @@
 # The project's test command: formatting, lints and the whole test suite.
 # Installs what it needs: the Rust toolchain (rustup, rustfmt, clippy) if missing, and a Python
 # venv with the peer tools the tests check against (TensorBoard reads our event files; the
-# unmodified ur_rtde library drives the UR emulator; minimalmodbus reads the FT 300 emulator, netft the Net F/T one).
+# unmodified ur_rtde library drives the UR emulator; minimalmodbus reads the FT 300 emulator, netft the Net F/T one),
+# and a second venv for the Python package's tests (pytest, Gymnasium, numpy).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! command -v cargo >/dev/null 2>&1 && [ -x "$HOME/.cargo/bin/cargo" ]; then
@@ -37,3 +38,11 @@ cargo clippy -p tenon-cli -p tenon-camera --features tenon-cli/v4l,tenon-camera/
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
 cargo test --workspace
 cargo test -p tenon-camera --features v4l
+# The Python package (python/): built by pip (maturin, from PyPI) into a venv of its own, as a
+# user installs it, and its tests run on the installed package from outside the source tree.
+if [ ! -x .venv-py/bin/python ]; then
+  python3 -m venv .venv-py
+fi
+.venv-py/bin/pip install --quiet --disable-pip-version-check pytest==9.2.0 gymnasium==1.4.0 numpy==2.4.6
+.venv-py/bin/pip install --quiet --disable-pip-version-check ./python
+(cd "$(mktemp -d)" && "$OLDPWD/.venv-py/bin/pytest" -q -p no:cacheprovider "$OLDPWD/python/tests")

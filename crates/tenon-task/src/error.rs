@@ -43,6 +43,10 @@ pub enum TaskError {
     /// A shift file (`tenon eval --shift`) is unreadable or names what cannot be shifted.
     #[error("shift file: {0}")]
     Shift(String),
+    /// Task settings given as one table ([`crate::settings`]) that name an unknown key or a bad
+    /// value.
+    #[error("settings: {0}")]
+    Settings(String),
     /// A result could not be formatted for output.
     #[error("output: {0}")]
     Output(String),

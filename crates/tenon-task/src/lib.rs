@@ -16,6 +16,7 @@ pub mod error;
 pub mod eval;
 pub mod motion;
 pub mod policy;
+pub mod settings;
 pub mod shift;
 pub mod tcs;
 pub mod vec_env;

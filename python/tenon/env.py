@@ -1,0 +1,146 @@
+"""The Gymnasium environment: one simulated peg-in-hole cell."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from tenon import _tenon
+
+#: Settings keys that are not the task's (EnvConfig's): the peg, and the cell's sections.
+_SHORTHANDS = ("shape", "size_mm")
+
+
+def settings_json(settings: dict[str, Any]) -> str:
+    """The settings of a simulated task as the extension reads them.
+
+    ``settings`` holds the training configuration's task keys (``start_mode``,
+    ``max_steps``, ``hole_estimate_error_mm``, ``randomization`` ...) and ``peg`` (a
+    name, ``"round"`` or ``"rectangular"``, or a dict such as ``{"shape": "round",
+    "diameter_mm": 16}``), ``sim`` (``geometry``, ``compliance``, ``contact``,
+    ``grasp``), ``sensor`` and ``camera`` (a dict, or ``False`` for no camera). ``shape``
+    with an optional ``size_mm`` (a diameter, or two sides) is a shorthand for ``peg``.
+    ``None`` values are left out (the default stays).
+    """
+    s = {k: v for k, v in settings.items() if v is not None}
+    shape = s.pop("shape", None)
+    size = s.pop("size_mm", None)
+    if shape is not None or size is not None:
+        if "peg" in s:
+            raise ValueError("give either peg or shape/size_mm, not both")
+        shape = shape or "round"
+        if size is None:
+            s["peg"] = shape
+        elif shape == "round":
+            s["peg"] = {"shape": "round", "diameter_mm": float(size)}
+        elif shape == "rectangular":
+            sides = [float(v) for v in np.atleast_1d(size)]
+            if len(sides) != 2:
+                raise ValueError(f"a rectangular peg's size_mm is two sides, not {size!r}")
+            s["peg"] = {"shape": "rectangular", "sides_mm": sides}
+        else:
+            raise ValueError(f"shape {shape!r}: give 'round' or 'rectangular'")
+    try:
+        return json.dumps(s, default=_plain)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"tenon settings: {e}") from e
+
+
+def _plain(value: Any) -> Any:
+    """numpy scalars and arrays as plain numbers and lists."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"{value!r} is not a setting value")
+
+
+def observation_space(with_mz: bool = False) -> spaces.Dict:
+    """``image`` (the camera's 1x100x100 crop), ``pose`` (the TCP relative to the estimated
+    hole centre, metres, and its rotation vector from straight down, radians) and ``wrench``
+    (the F/T reading less its value at the start: Fx Fy Fz in N, Mx My in N m, and Mz with
+    ``wrench_mz``)."""
+    side = _tenon.IMAGE_SIDE
+    return spaces.Dict(
+        {
+            "image": spaces.Box(0, 255, (1, side, side), np.uint8),
+            "pose": spaces.Box(-np.inf, np.inf, (6,), np.float32),
+            "wrench": spaces.Box(-np.inf, np.inf, (6 if with_mz else 5,), np.float32),
+        }
+    )
+
+
+def unpack(image: bytes, pose: bytes, wrench: bytes, n: int | None = None) -> dict[str, np.ndarray]:
+    """Packed bytes from the extension as arrays (a batch of ``n`` when given)."""
+    side = _tenon.IMAGE_SIDE
+    lead = () if n is None else (n,)
+    img = np.frombuffer(image, dtype=np.uint8).reshape(*lead, 1, side, side)
+    p = np.frombuffer(pose, dtype="<f4").reshape(*lead, 6)
+    w = np.frombuffer(wrench, dtype="<f4").reshape(*lead, -1)
+    return {"image": img.copy(), "pose": p.astype(np.float32), "wrench": w.astype(np.float32)}
+
+
+class PegInHoleEnv(gym.Env):
+    """The paper's peg-in-hole task on tenon's contact simulator.
+
+    Actions are ``Discrete(33)`` with tenon's indices (11 directions x 3 sizes in the tool
+    frame). Every step is a move guarded by the three-layer cushioning structure; ``info``
+    has the TCS level of its last reading (``tcs_level``: safe, warning, dangerous),
+    ``success``, ``aborted``, ``offset_mm`` (the peg's bottom centre from the estimated hole
+    centre, in the plate's plane), ``retreats``, ``stopped``, ``penalty``, ``steps`` and
+    ``polls``. ``reset(seed=s)`` starts the episode of seed ``s``, the same bits every time;
+    ``reset()`` draws the next seed from the environment's generator.
+
+    Keyword arguments are the task's settings (see :func:`settings_json`), plus
+    ``wrench_mz`` (observe Mz too), ``cell_seed`` and ``render_mode`` (``"rgb_array"``: the
+    camera crop as an RGB image).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        wrench_mz: bool = False,
+        cell_seed: int = 0,
+        **settings: Any,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode {render_mode!r}: give None or 'rgb_array'")
+        self.render_mode = render_mode
+        self._env = _tenon.Env(settings_json(settings), int(cell_seed), bool(wrench_mz))
+        self.observation_space = observation_space(wrench_mz)
+        self.action_space = spaces.Discrete(_tenon.NUM_ACTIONS)
+        self._last: dict[str, np.ndarray] | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ValueError(f"seed {seed!r}: give a non-negative integer")
+        super().reset(seed=seed)
+        if seed is not None:
+            episode = int(seed)
+        else:
+            episode = int(self.np_random.integers(0, 2**63))
+        obs = unpack(*self._env.reset(episode))
+        self._last = obs
+        return obs, {"episode_seed": episode}
+
+    def step(self, action):
+        if self._last is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = int(action)
+        if not self.action_space.contains(a):
+            raise ValueError(f"action {action!r}: give an index 0..{_tenon.NUM_ACTIONS - 1}")
+        image, pose, wrench, reward, terminated, truncated, info = self._env.step(a)
+        obs = unpack(image, pose, wrench)
+        self._last = obs
+        return obs, float(reward), bool(terminated), bool(truncated), info
+
+    def render(self):
+        if self.render_mode != "rgb_array" or self._last is None:
+            return None
+        return np.repeat(self._last["image"][0][:, :, None], 3, axis=2)
