@@ -3,7 +3,8 @@
 # Installs what it needs: the Rust toolchain (rustup, rustfmt, clippy) if missing, and a Python
 # venv with the peer tools the tests check against (TensorBoard reads our event files; the
 # unmodified ur_rtde library drives the UR emulator; minimalmodbus reads the FT 300 emulator, netft the Net F/T one),
-# and a second venv for the Python package's tests (pytest, Gymnasium, numpy).
+# and a second venv for the Python package's tests (pytest, Gymnasium, numpy, PyTorch with
+# safetensors, Stable-Baselines3, Minari).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! command -v cargo >/dev/null 2>&1 && [ -x "$HOME/.cargo/bin/cargo" ]; then
@@ -43,6 +44,9 @@ cargo test -p tenon-camera --features v4l
 if [ ! -x .venv-py/bin/python ]; then
   python3 -m venv .venv-py
 fi
-.venv-py/bin/pip install --quiet --disable-pip-version-check pytest==9.2.0 gymnasium==1.4.0 numpy==2.4.6
+# torch is the large one (a CUDA build from PyPI, about 4.7 GB installed; 82 s here from
+# nothing): it is installed once, with the rest, into this one venv.
+.venv-py/bin/pip install --quiet --disable-pip-version-check pytest==9.2.0 gymnasium==1.4.0 numpy==2.4.6 \
+  torch==2.13.0 safetensors==0.8.0 stable-baselines3==2.9.2 minari==0.5.4 h5py==3.16.0 pillow==13.0.0
 .venv-py/bin/pip install --quiet --disable-pip-version-check ./python
-(cd "$(mktemp -d)" && "$OLDPWD/.venv-py/bin/pytest" -q -p no:cacheprovider "$OLDPWD/python/tests")
+(cd "$(mktemp -d)" && TENON_PY_TESTS_NEED_ALL=1 "$OLDPWD/.venv-py/bin/pytest" -q -p no:cacheprovider "$OLDPWD/python/tests")

@@ -13,6 +13,7 @@
 //! - [`replay`]: the n-step replay buffer and the experience records;
 //! - [`explog`], [`checkpoint`], [`metrics`]: the run folder's files (the append-only experience
 //!   log, the checkpoints, metrics.csv and TensorBoard events), readable by other tools;
+//!   [`export`]: a checkpoint's network as safetensors, for PyTorch (`tenon export`);
 //! - `nadam` (internal): the optimizer, written here (burn ships none); its [`NadamConfig`]
 //!   and [`NadamState`] are public, as parts of the learner's configuration and state.
 //!
@@ -23,6 +24,7 @@ pub mod backend;
 pub mod checkpoint;
 pub mod error;
 pub mod explog;
+pub mod export;
 pub mod learner;
 pub mod metrics;
 mod nadam;

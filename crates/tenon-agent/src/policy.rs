@@ -117,6 +117,12 @@ impl<L: QLearner> GreedyAgent<L> {
             name: name.into(),
         }
     }
+
+    /// The Q values of the 33 actions at `observation`, in action-index order.
+    pub fn q_values(&self, observation: &Observation) -> Result<Vec<f32>, AgentError> {
+        let obs = StoredObs::from_observation(observation)?;
+        self.learner.q_values(&obs.to_batch())
+    }
 }
 
 impl<L: QLearner> Policy for GreedyAgent<L> {

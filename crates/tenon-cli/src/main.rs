@@ -79,6 +79,17 @@ enum Command {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Write a checkpoint's online network as safetensors: named tensors in PyTorch's layouts
+    /// and the architecture and input scaling in the metadata (`tenon.qnet.QNet` in the
+    /// Python package loads it).
+    Export {
+        /// The checkpoint (a run's best.ckpt or checkpoint.ckpt).
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Output file (.safetensors).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Read the cell's external F/T sensor live, with the measured rate and the dropped and
     /// damaged samples: the first check after wiring a sensor.
     FtCheck(ur::FtCheckArgs),
@@ -103,6 +114,23 @@ struct RenderArgs {
     /// Seed of exposure and noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+}
+
+/// `tenon export`: the checkpoint read and checked whole before anything is written.
+fn export(checkpoint: &std::path::Path, out: &std::path::Path) -> Result<()> {
+    let warm = tenon_agent::trainer::WarmStart::load(checkpoint)
+        .with_context(|| format!("--checkpoint {}", checkpoint.display()))?;
+    let bytes = tenon_agent::export::safetensors_bytes(&warm)?;
+    write_output(out, &bytes)?;
+    println!(
+        "wrote {} ({} bytes: the online network of run {}, {} preset, {} steps)",
+        out.display(),
+        bytes.len(),
+        warm.source().run_id,
+        warm.source().preset,
+        warm.source().env_steps
+    );
+    Ok(())
 }
 
 /// Writes a result file without clobbering: a symlink is followed, a device, FIFO or folder
@@ -271,6 +299,7 @@ fn main() -> ExitCode {
              is now `--rows R`) and train on one with `tenon train --cell FILE` (was `tenon run \
              --train`)"
         )),
+        Command::Export { checkpoint, out } => export(checkpoint, out),
         Command::FtCheck(args) => ur::ft_check(args),
         Command::CameraCheck(args) => ur::camera_check(args),
     };

@@ -73,6 +73,11 @@ impl WarmStart {
         &self.source
     }
 
+    /// The online network's parameters, in the learner's order and shapes.
+    pub fn online(&self) -> &HostParams {
+        &self.online
+    }
+
     /// The architecture (and input scaling) the weights belong to; a run that starts from
     /// them must have it.
     pub fn network(&self) -> &NetworkConfig {

@@ -1,0 +1,96 @@
+"""The experience-log reader against tenon's own (the fixture's JSON, written by
+``crates/tenon-cli/tests/python_fixtures.rs``), torn and damaged logs, and the Minari export."""
+
+import json
+import pathlib
+import shutil
+
+import numpy as np
+import pytest
+
+from tenon.explog import ExperienceLogError, read
+
+FIXTURES = pathlib.Path(__file__).parent / "fixtures"
+LOG = FIXTURES / "tiny-run-experience.log"
+
+
+def test_every_record_is_what_tenon_reads():
+    log = read(str(LOG))
+    want = json.loads((FIXTURES / "tiny-run-experience.json").read_text())
+    assert log.version == want["version"]
+    assert f"{log.run_id:016x}" == want["run_id"]
+    assert len(log) == len(want["records"]) and log.torn_tail_bytes == 0
+    for i, r in enumerate(want["records"]):
+        assert log.kind[i] == r["kind"]
+        if r["kind"] == 1:
+            assert log.action[i] == r["action"]
+            assert log.reward[i] == np.float32(r["reward"])
+            assert log.terminated[i] == r["terminated"]
+            assert log.truncated[i] == r["truncated"]
+            assert log.demo[i] == r["demo"]
+        else:
+            assert log.action[i] == -1
+        vector = np.concatenate([log.pose[i], log.wrench[i]])
+        assert np.array_equal(vector, np.array(r["obs"]["vector"], dtype=np.float32))
+        assert int(log.image[i].sum(dtype=np.int64)) == r["obs"]["image_sum"]
+        assert log.image[i, 0].reshape(-1)[5050] == r["obs"]["pixel_5050"]
+
+
+def test_episodes_split_at_resets_and_say_which_ended():
+    eps = list(read(str(LOG)).episodes())
+    assert [len(e["actions"]) for e in eps] == [5, 5, 2]
+    assert [e["ended"] for e in eps] == [True, True, False]
+    for e in eps:
+        n = len(e["actions"])
+        assert e["observations"]["image"].shape == (n + 1, 1, 100, 100)
+        assert e["observations"]["pose"].shape == (n + 1, 6)
+        assert e["rewards"].shape == e["terminations"].shape == (n,)
+    assert eps[0]["truncations"][-1]
+
+
+def test_a_torn_last_record_is_left_out_and_reported(tmp_path):
+    path = tmp_path / "experience.log"
+    data = LOG.read_bytes()
+    path.write_bytes(data[:-3000])
+    log = read(str(path))
+    assert len(log) == 14 and log.torn_tail_bytes > 0
+    # Reading never changes the file.
+    assert path.stat().st_size == len(data) - 3000
+
+
+def test_damage_with_data_after_it_is_an_error(tmp_path):
+    path = tmp_path / "experience.log"
+    data = bytearray(LOG.read_bytes())
+    data[20 + 8 + 100] ^= 0xFF  # inside the first record's payload
+    path.write_bytes(bytes(data))
+    with pytest.raises(ExperienceLogError, match="corrupt"):
+        read(str(path))
+    path.write_bytes(b"not a log at all")
+    with pytest.raises(ExperienceLogError, match="not a tenon experience log"):
+        read(str(path))
+    path.write_bytes(b"TENONXP1" + (9).to_bytes(4, "little") + bytes(8))
+    with pytest.raises(ExperienceLogError, match="version 9"):
+        read(str(path))
+
+
+def test_the_log_exports_to_minari_and_reads_back(tmp_path, monkeypatch):
+    from conftest import need
+
+    minari = need("minari")
+    from tenon.explog import to_minari
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    log = read(str(LOG))
+    ds = to_minari(log, "tenon/tiny-run-v0", algorithm_name="tenon n-step dueling DQN")
+    assert ds.total_episodes == 3 and ds.total_steps == 12
+    back = minari.load_dataset("tenon/tiny-run-v0")
+    eps = list(log.episodes())
+    for got, want in zip(back.iterate_episodes(), eps):
+        assert np.array_equal(got.actions, want["actions"])
+        assert np.allclose(got.rewards, want["rewards"])
+        assert np.array_equal(got.observations["image"], want["observations"]["image"])
+        assert np.array_equal(got.observations["pose"], want["observations"]["pose"])
+    # The open episode ends truncated there.
+    last = list(back.iterate_episodes())[-1]
+    assert last.truncations[-1] and not eps[-1]["ended"]
+    shutil.rmtree(tmp_path / "tenon", ignore_errors=True)
