@@ -74,6 +74,13 @@ fn pack(obs: &Observation, with_mz: bool, out: &mut Packed) {
     }
 }
 
+/// An observation (or a vector's) as packed bytes: image, pose, wrench.
+type PyObs<'py> = (
+    Bound<'py, PyBytes>,
+    Bound<'py, PyBytes>,
+    Bound<'py, PyBytes>,
+);
+
 /// Observations packed for numpy: `images` (`n * 100 * 100` bytes), `poses` (`n * 6` f32) and
 /// `wrenches` (`n * 5` or `n * 6` f32).
 #[derive(Default)]
@@ -84,14 +91,7 @@ struct Packed {
 }
 
 impl Packed {
-    fn into_py<'py>(
-        self,
-        py: Python<'py>,
-    ) -> (
-        Bound<'py, PyBytes>,
-        Bound<'py, PyBytes>,
-        Bound<'py, PyBytes>,
-    ) {
+    fn into_py<'py>(self, py: Python<'py>) -> PyObs<'py> {
         (
             PyBytes::new(py, &self.images),
             PyBytes::new(py, &self.poses),
@@ -166,15 +166,7 @@ impl Env {
     }
 
     /// Starts the episode of `seed`: `(image, pose, wrench)` as packed bytes.
-    fn reset<'py>(
-        &mut self,
-        py: Python<'py>,
-        seed: u64,
-    ) -> PyResult<(
-        Bound<'py, PyBytes>,
-        Bound<'py, PyBytes>,
-        Bound<'py, PyBytes>,
-    )> {
+    fn reset<'py>(&mut self, py: Python<'py>, seed: u64) -> PyResult<PyObs<'py>> {
         let env = exclusive(&mut self.inner);
         let obs = py.detach(|| env.reset(seed)).map_err(runtime_error)?;
         let mut p = Packed::default();
@@ -182,38 +174,21 @@ impl Env {
         Ok(p.into_py(py))
     }
 
-    /// One step of action index `action` (0..33): `(image, pose, wrench, reward, terminated,
-    /// truncated, info)`.
+    /// One step of action index `action` (0..33): `((image, pose, wrench), reward,
+    /// terminated, truncated, info)`.
     #[allow(clippy::type_complexity)]
     fn step<'py>(
         &mut self,
         py: Python<'py>,
         action: usize,
-    ) -> PyResult<(
-        Bound<'py, PyBytes>,
-        Bound<'py, PyBytes>,
-        Bound<'py, PyBytes>,
-        f64,
-        bool,
-        bool,
-        Bound<'py, PyDict>,
-    )> {
+    ) -> PyResult<(PyObs<'py>, f64, bool, bool, Bound<'py, PyDict>)> {
         let a = self::action(action)?;
         let env = exclusive(&mut self.inner);
         let r = py.detach(|| env.step(a)).map_err(runtime_error)?;
         let mut p = Packed::default();
         pack(&r.observation, self.with_mz, &mut p);
         let info = info_dict(py, &r)?;
-        let (image, pose, wrench) = p.into_py(py);
-        Ok((
-            image,
-            pose,
-            wrench,
-            r.reward,
-            r.terminated,
-            r.truncated,
-            info,
-        ))
+        Ok((p.into_py(py), r.reward, r.terminated, r.truncated, info))
     }
 }
 
@@ -251,15 +226,7 @@ impl VecEnv {
     /// Starts the next episode of every environment (with `seed`, the vector starts over
     /// from it): `(images, poses, wrenches)` packed, environment after environment.
     #[pyo3(signature = (seed = None))]
-    fn reset<'py>(
-        &mut self,
-        py: Python<'py>,
-        seed: Option<u64>,
-    ) -> PyResult<(
-        Bound<'py, PyBytes>,
-        Bound<'py, PyBytes>,
-        Bound<'py, PyBytes>,
-    )> {
+    fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> PyResult<PyObs<'py>> {
         let env = exclusive(&mut self.inner);
         let obs = py.detach(|| env.reset(seed)).map_err(runtime_error)?;
         let mut p = Packed::default();
@@ -269,7 +236,7 @@ impl VecEnv {
         Ok(p.into_py(py))
     }
 
-    /// One step of every environment: `(images, poses, wrenches, rewards, terminated,
+    /// One step of every environment: `((images, poses, wrenches), rewards, terminated,
     /// truncated, infos, finals)`. For an environment whose episode ended, the observation is
     /// the first of its next episode and `finals[i]` is `(image, pose, wrench)` of the last
     /// one (`None` for the others).
@@ -279,20 +246,12 @@ impl VecEnv {
         py: Python<'py>,
         actions: Vec<usize>,
     ) -> PyResult<(
-        Bound<'py, PyBytes>,
-        Bound<'py, PyBytes>,
-        Bound<'py, PyBytes>,
+        PyObs<'py>,
         Vec<f64>,
         Vec<bool>,
         Vec<bool>,
         Vec<Bound<'py, PyDict>>,
-        Vec<
-            Option<(
-                Bound<'py, PyBytes>,
-                Bound<'py, PyBytes>,
-                Bound<'py, PyBytes>,
-            )>,
-        >,
+        Vec<Option<PyObs<'py>>>,
     )> {
         let actions = actions
             .into_iter()
@@ -322,10 +281,7 @@ impl VecEnv {
             truncated.push(r.truncated);
             infos.push(info_dict(py, r)?);
         }
-        let (images, poses, wrenches) = p.into_py(py);
-        Ok((
-            images, poses, wrenches, rewards, terminated, truncated, infos, finals,
-        ))
+        Ok((p.into_py(py), rewards, terminated, truncated, infos, finals))
     }
 
     /// Number of environments.

@@ -135,8 +135,8 @@ class PegInHoleEnv(gym.Env):
         a = int(action)
         if not self.action_space.contains(a):
             raise ValueError(f"action {action!r}: give an index 0..{_tenon.NUM_ACTIONS - 1}")
-        image, pose, wrench, reward, terminated, truncated, info = self._env.step(a)
-        obs = unpack(image, pose, wrench)
+        packed, reward, terminated, truncated, info = self._env.step(a)
+        obs = unpack(*packed)
         self._last = obs
         return obs, float(reward), bool(terminated), bool(truncated), info
 

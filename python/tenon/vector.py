@@ -67,10 +67,10 @@ class VectorEnv(_GymVectorEnv):
             acts = acts.astype(np.int64)
         if np.any(acts < 0) or np.any(acts >= _tenon.NUM_ACTIONS):
             raise ValueError(f"actions {actions!r}: each an index 0..{_tenon.NUM_ACTIONS - 1}")
-        images, poses, wrenches, rewards, terminated, truncated, infos, finals = self._env.step(
+        packed, rewards, terminated, truncated, infos, finals = self._env.step(
             [int(a) for a in acts]
         )
-        obs = unpack(images, poses, wrenches, n=self.num_envs)
+        obs = unpack(*packed, n=self.num_envs)
         vinfo: dict[str, Any] = {}
         for i, (info, final) in enumerate(zip(infos, finals)):
             if final is not None:
