@@ -120,6 +120,11 @@ class PegInHoleEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
             raise ValueError(f"seed {seed!r}: give a non-negative integer")
+        if options:
+            raise ValueError(
+                f"reset options {options!r}: this environment takes none (its settings are "
+                "the keyword arguments of gymnasium.make)"
+            )
         super().reset(seed=seed)
         if seed is not None:
             episode = int(seed)
@@ -132,6 +137,10 @@ class PegInHoleEnv(gym.Env):
     def step(self, action):
         if self._last is None:
             raise gym.error.ResetNeeded("call reset() before step()")
+        if isinstance(action, np.ndarray) and action.shape == ():
+            action = action.item()
+        if not isinstance(action, (int, np.integer)) or isinstance(action, bool):
+            raise ValueError(f"action {action!r}: give an integer index 0..{_tenon.NUM_ACTIONS - 1}")
         a = int(action)
         if not self.action_space.contains(a):
             raise ValueError(f"action {action!r}: give an index 0..{_tenon.NUM_ACTIONS - 1}")

@@ -49,8 +49,10 @@ class VectorEnv(_GymVectorEnv):
         self._started = False
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        if seed is not None and (isinstance(seed, (list, tuple)) or seed < 0):
+        if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
             raise ValueError(f"seed {seed!r}: give one non-negative integer for the vector")
+        if options:
+            raise ValueError(f"reset options {options!r}: this vector takes none")
         self._started = True
         obs = unpack(*self._env.reset(None if seed is None else int(seed)), n=self.num_envs)
         return obs, {}
@@ -61,10 +63,8 @@ class VectorEnv(_GymVectorEnv):
         acts = np.asarray(actions).reshape(-1)
         if acts.shape[0] != self.num_envs:
             raise ValueError(f"{acts.shape[0]} actions for {self.num_envs} environments")
-        if not np.issubdtype(acts.dtype, np.integer):
-            if not np.all(np.equal(np.mod(acts, 1), 0)):
-                raise ValueError(f"actions {actions!r}: give integer indices")
-            acts = acts.astype(np.int64)
+        if not np.issubdtype(acts.dtype, np.integer) or acts.dtype == np.bool_:
+            raise ValueError(f"actions {actions!r}: give integer indices")
         if np.any(acts < 0) or np.any(acts >= _tenon.NUM_ACTIONS):
             raise ValueError(f"actions {actions!r}: each an index 0..{_tenon.NUM_ACTIONS - 1}")
         packed, rewards, terminated, truncated, infos, finals = self._env.step(

@@ -120,11 +120,17 @@ def test_bad_actions_and_steps_before_reset_are_refused():
     with pytest.raises(gym.error.ResetNeeded):
         env.step(0)
     env.reset(seed=0)
-    for bad in (33, -1):
+    for bad in (33, -1, 3.7, 3.0, "3", True, None):
         with pytest.raises(ValueError):
             env.step(bad)
-    with pytest.raises(ValueError):
-        env.reset(seed=-5)
+    env.step(np.int64(3))
+    env.step(np.array(4))
+    for bad_seed in (-5, 1.5, "7"):
+        with pytest.raises(ValueError):
+            env.reset(seed=bad_seed)
+    with pytest.raises(ValueError, match="options"):
+        env.reset(seed=0, options={"start": 3})
+    env.reset(seed=0, options={})
 
 
 def test_render_gives_the_camera_crop_as_rgb():
@@ -182,6 +188,12 @@ def test_the_vector_refuses_bad_input():
         v.step([0])
     with pytest.raises(ValueError):
         v.step([0, 40])
+    with pytest.raises(ValueError):
+        v.step([0.0, 1.5])
+    with pytest.raises(ValueError):
+        v.reset(seed=[1, 2])
+    with pytest.raises(ValueError, match="options"):
+        v.reset(options={"x": 1})
 
 
 def test_stepping_releases_the_gil():
