@@ -31,6 +31,44 @@ pub struct TaskSettings {
     pub cell: SimCellConfig,
 }
 
+/// Merges the cell section `section` (`sim`, with its `geometry`, `compliance`, `contact` and
+/// `grasp` tables; `sensor`; `camera`) of a settings table onto `cell`, key by key: what
+/// [`TaskSettings`] and a shift file (`crate::shift`) share. The error names the key.
+pub(crate) fn merge_cell_section(
+    cell: &mut SimCellConfig,
+    section: &str,
+    value: &toml::Value,
+) -> Result<(), String> {
+    let toml::Value::Table(table) = value else {
+        return Err(format!("[{section}] must be a table, not {value}"));
+    };
+    let merged = |e: String| format!("in [{section}]: {e}");
+    match section {
+        "sim" => {
+            if let Some((sub, _)) = table.iter().find(|(k, v)| {
+                !matches!(k.as_str(), "geometry" | "compliance" | "contact" | "grasp")
+                    || !v.is_table()
+            }) {
+                return Err(format!(
+                    "unknown section [sim.{sub}]; sim has geometry, compliance, contact and grasp"
+                ));
+            }
+            cell.sim = tenon_core::overrides::merged(&cell.sim, table).map_err(merged)?;
+        }
+        "sensor" => {
+            cell.sensor = tenon_core::overrides::merged(&cell.sensor, table).map_err(merged)?;
+        }
+        "camera" => {
+            let Some(camera) = &cell.camera else {
+                return Err("[camera]: this cell has no camera".into());
+            };
+            cell.camera = Some(tenon_core::overrides::merged(camera, table).map_err(merged)?);
+        }
+        other => return Err(format!("[{other}] is not a section of the cell")),
+    }
+    Ok(())
+}
+
 impl TaskSettings {
     /// The defaults with `table` merged onto them, checked as a whole.
     pub fn from_table(table: &toml::Table) -> Result<Self, TaskError> {
@@ -47,42 +85,11 @@ impl TaskSettings {
                 ))
             })?;
         let mut cell = SimCellConfig::default();
-        if let Some(sim) = table.get("sim") {
-            let toml::Value::Table(sim) = sim else {
-                return Err(bad("`sim` must be a table".into()));
-            };
-            if let Some(k) = sim
-                .keys()
-                .find(|k| !matches!(k.as_str(), "geometry" | "compliance" | "contact" | "grasp"))
-            {
-                return Err(bad(format!(
-                    "unknown section sim.{k}; sim has geometry, compliance, contact, grasp"
-                )));
-            }
-            cell.sim = tenon_core::overrides::merged(&cell.sim, sim)
-                .map_err(|e| bad(format!("in sim: {e}")))?;
-        }
-        if let Some(sensor) = table.get("sensor") {
-            let toml::Value::Table(sensor) = sensor else {
-                return Err(bad("`sensor` must be a table".into()));
-            };
-            cell.sensor = tenon_core::overrides::merged(&cell.sensor, sensor)
-                .map_err(|e| bad(format!("in sensor: {e}")))?;
-        }
-        match table.get("camera") {
-            None => {}
-            Some(toml::Value::Boolean(false)) => cell.camera = None,
-            Some(toml::Value::Table(camera)) => {
-                let base = cell.camera.clone().unwrap_or_default();
-                cell.camera = Some(
-                    tenon_core::overrides::merged(&base, camera)
-                        .map_err(|e| bad(format!("in camera: {e}")))?,
-                );
-            }
-            Some(other) => {
-                return Err(bad(format!(
-                    "`camera` must be a table or false, not {other}"
-                )));
+        for section in ["sim", "sensor", "camera"] {
+            match table.get(section) {
+                None => {}
+                Some(toml::Value::Boolean(false)) if section == "camera" => cell.camera = None,
+                Some(value) => merge_cell_section(&mut cell, section, value).map_err(bad)?,
             }
         }
         match table.get("peg") {

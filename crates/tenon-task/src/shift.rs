@@ -74,26 +74,9 @@ impl Shift {
             };
             match section.as_str() {
                 "env" => out_env = merged(&out_env, table, "[env]")?,
-                "sensor" => out_cell.sensor = merged(&out_cell.sensor, table, "[sensor]")?,
-                "camera" => {
-                    let Some(camera) = &out_cell.camera else {
-                        return Err(bad("[camera]: this cell has no camera".into()));
-                    };
-                    out_cell.camera = Some(merged(camera, table, "[camera]")?);
-                }
-                "sim" => {
-                    for (sub, v) in table {
-                        if !matches!(
-                            sub.as_str(),
-                            "geometry" | "compliance" | "contact" | "grasp"
-                        ) || !v.is_table()
-                        {
-                            return Err(bad(format!(
-                                "unknown section [sim.{sub}]; a shift file has {SECTIONS}"
-                            )));
-                        }
-                    }
-                    out_cell.sim = merged(&out_cell.sim, table, "[sim]")?;
+                "sim" | "sensor" | "camera" => {
+                    crate::settings::merge_cell_section(&mut out_cell, section, value)
+                        .map_err(|e| bad(format!("{e}; a shift file has {SECTIONS}")))?;
                 }
                 other => {
                     return Err(bad(format!(
