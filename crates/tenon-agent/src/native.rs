@@ -366,6 +366,25 @@ fn relu_mask(d: &mut [f32], y: &[f32]) {
 }
 
 /// Sums the rows of `[rows, cols]` into `out` (`cols` values).
+/// The parameter gradients of a dense layer `y = x W + b` from `dy`: `dW = x^T dy`
+/// (`[inputs, outputs]`, the learner's layout) and `db`, the column sums of `dy`.
+fn dense_param_grads(
+    (dw, db): (&mut [f32], &mut [f32]),
+    x: &[f32],
+    dy: &[f32],
+    (inputs, n, outputs): (usize, usize, usize),
+    par: Par,
+) {
+    gemm(dw, x, true, dy, false, (inputs, n, outputs), false, par);
+    column_sums(dy, outputs, db);
+}
+
+/// The gradients of parameter `w` (a weight) and `w + 1` (its bias), both at once.
+fn grads_pair(grads: &mut [Vec<f32>], w: usize) -> (&mut [f32], &mut [f32]) {
+    let (weight, rest) = grads[w..].split_at_mut(1);
+    (&mut weight[0], &mut rest[0])
+}
+
 fn column_sums(x: &[f32], cols: usize, out: &mut [f32]) {
     out.fill(0.0);
     for row in x.chunks_exact(cols) {
@@ -511,28 +530,14 @@ fn backward(
         row.iter_mut().for_each(|a| *a -= mean);
     }
     let z = &cache.head_in;
-    gemm(
-        &mut grads[ai],
+    dense_param_grads(
+        grads_pair(&mut grads, ai),
         z,
-        true,
         &da,
-        false,
         (g.width, n, NUM_ACTIONS),
-        false,
         par,
     );
-    column_sums(&da, NUM_ACTIONS, &mut grads[ai + 1]);
-    gemm(
-        &mut grads[vi],
-        z,
-        true,
-        &dv,
-        false,
-        (g.width, n, 1),
-        false,
-        par,
-    );
-    grads[vi + 1][0] = dv.iter().sum();
+    dense_param_grads(grads_pair(&mut grads, vi), z, &dv, (g.width, n, 1), par);
     let mut dz = vec![0.0_f32; n * g.width];
     gemm(
         &mut dz,
@@ -564,17 +569,7 @@ fn backward(
         };
         relu_mask(&mut dz, output);
         let input = &cache.mlp_in[j];
-        gemm(
-            &mut grads[w],
-            input,
-            true,
-            &dz,
-            false,
-            (i, n, o),
-            false,
-            par,
-        );
-        column_sums(&dz, o, &mut grads[w + 1]);
+        dense_param_grads(grads_pair(&mut grads, w), input, &dz, (i, n, o), par);
         let mut dx = vec![0.0_f32; n * i];
         gemm(&mut dx, &dz, false, &p[w], true, (n, o, i), false, par);
         dz = dx;
@@ -594,17 +589,13 @@ fn backward(
     let Some(last) = cache.conv_out.last() else {
         return grads;
     };
-    gemm(
-        &mut grads[fc],
+    dense_param_grads(
+        grads_pair(&mut grads, fc),
         last,
-        true,
         &dh,
-        false,
         (g.flat, n, feats),
-        false,
         par,
     );
-    column_sums(&dh, feats, &mut grads[fc + 1]);
     // The gradient of the flattened map is that of the last convolution's output, `[n, P, O]`.
     let mut dy = pool.take(n * g.flat);
     gemm(
