@@ -129,8 +129,6 @@ fn exclusive<T>(m: &mut Mutex<T>) -> &mut T {
 struct Env {
     inner: Mutex<PegInHoleEnv<SimCell>>,
     with_mz: bool,
-    has_camera: bool,
-    max_steps: u32,
 }
 
 #[pymethods]
@@ -141,28 +139,11 @@ impl Env {
     #[pyo3(signature = (settings_json, seed, with_mz = false))]
     fn new(settings_json: &str, seed: u64, with_mz: bool) -> PyResult<Self> {
         let s = settings_from_json(settings_json)?;
-        let has_camera = s.cell.camera.is_some();
-        let max_steps = s.env.max_steps;
         let inner = PegInHoleEnv::simulated(s.env, &s.cell, seed).map_err(value_error)?;
         Ok(Self {
             inner: Mutex::new(inner),
             with_mz,
-            has_camera,
-            max_steps,
         })
-    }
-
-    /// Whether observations carry a camera image (a cell configured without a camera gives
-    /// zeros).
-    #[getter]
-    fn has_camera(&self) -> bool {
-        self.has_camera
-    }
-
-    /// The step limit (truncation).
-    #[getter]
-    fn max_steps(&self) -> u32 {
-        self.max_steps
     }
 
     /// Starts the episode of `seed`: `(image, pose, wrench)` as packed bytes.
@@ -198,7 +179,6 @@ impl Env {
 struct VecEnv {
     inner: Mutex<tenon_task::VecEnv<SimCell>>,
     with_mz: bool,
-    num_envs: usize,
 }
 
 #[pymethods]
@@ -219,7 +199,6 @@ impl VecEnv {
         Ok(Self {
             inner: Mutex::new(inner),
             with_mz,
-            num_envs,
         })
     }
 
@@ -282,12 +261,6 @@ impl VecEnv {
             infos.push(info_dict(py, r)?);
         }
         Ok((p.into_py(py), rewards, terminated, truncated, infos, finals))
-    }
-
-    /// Number of environments.
-    #[getter]
-    fn num_envs(&self) -> usize {
-        self.num_envs
     }
 }
 

@@ -11,9 +11,6 @@ from gymnasium import spaces
 
 from tenon import _tenon
 
-#: Settings keys that are not the task's (EnvConfig's): the peg, and the cell's sections.
-_SHORTHANDS = ("shape", "size_mm")
-
 
 def settings_json(settings: dict[str, Any]) -> str:
     """The settings of a simulated task as the extension reads them.
