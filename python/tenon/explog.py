@@ -195,7 +195,7 @@ def to_minari(log: ExperienceLog, dataset_id: str, *, include_open: bool = True,
     from tenon.env import observation_space
 
     buffers = []
-    for i, ep in enumerate(log.episodes()):
+    for ep in log.episodes():
         if len(ep["actions"]) == 0 or (not ep["ended"] and not include_open):
             continue
         truncations = ep["truncations"].copy()

@@ -29,7 +29,8 @@ const MAX_BISECTIONS: u32 = 6;
 
 /// Evaluations of the contact equations after which a sub-step is no longer halved and gets no
 /// last resort. Sub-steps use 14 on average over the first 79 steps of the stalled episode
-/// above; hard ones that still converge used up to about 12 000 in it; a stalled sub-step costs
+/// above (the hardest of them, which converged, 6 951); in the whole episode, measured before
+/// forced steps were undone, converging ones used up to about 12 000; a stalled sub-step costs
 /// about 0.1 s at this bound.
 pub const MAX_EVALUATIONS_PER_SUBSTEP: u64 = 20_000;
 
