@@ -21,6 +21,47 @@ pub(super) struct PointState {
     pub(super) slipping: bool,
     /// Anchor to commit if this evaluation is accepted (other body's frame).
     pub(super) anchor_after: Vector3<f64>,
+    /// The point was proved clear by the solve's [`DistanceCache`] without an SDF query:
+    /// `penetration_m` is then minus a lower bound of its distance, not the distance.
+    pub(super) cached: bool,
+}
+
+/// Margin by which a cached distance less the motion since it was measured must stay positive
+/// for a point to count as clear without a query, metres: far above the rounding of the
+/// bound (about 1e-20 m), far below any distance that matters.
+const CACHE_SLACK_M: f64 = 1e-12;
+
+/// Distances of one solve's candidate points measured at the placement of its first
+/// evaluation (the predictor), so that later evaluations of the same solve, whose iterates
+/// move by micrometres, skip the SDF queries of points that provably stay clear.
+///
+/// Exactness: a point skipped this way is one the query would have found clear, so it adds
+/// nothing to the residual or the Jacobian, as a queried clear point adds nothing. Only the
+/// distance stored in its state differs (a lower bound instead of the exact value); the
+/// solve measures again, at its final placement, every cached point whose distance the
+/// uncached code would have measured there ([`ContactSim::exact_cached_distances`]), so the
+/// committed distances and with them every later culling decision are the same bits.
+#[derive(Debug, Clone, Default)]
+pub(super) struct DistanceCache {
+    pub(super) phase: CachePhase,
+    /// Signed distance of candidate `j` at the reference placement (minus infinity when not
+    /// measured).
+    pub(super) dist: Vec<f64>,
+}
+
+/// Where a [`DistanceCache`] stands.
+// One value lives in the workspace and is set in place, never moved around: boxing the
+// placement would allocate on every solve.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) enum CachePhase {
+    /// Outside a solve (or switched off): [`ContactSim::evaluate`] neither reads nor fills it.
+    #[default]
+    Off,
+    /// The next evaluation is the solve's first: it fills the cache.
+    Filling,
+    /// Filled at this placement.
+    Ready(Placement),
 }
 
 /// The peg's placement for a deflection, in the hole frame.
@@ -139,12 +180,41 @@ impl ContactSim {
         // since, bounds its distance now: a point whose bound is positive cannot touch, and
         // needs no SDF query.
         let moved = self.motion_bound(&self.ws.start_placement, &pl);
+        let mut cache = self.ws.cache.borrow_mut();
+        let filling = matches!(cache.phase, CachePhase::Filling);
+        let moved_since_reference = match &cache.phase {
+            CachePhase::Ready(r) => self.motion_bound(r, &pl),
+            _ => f64::INFINITY,
+        };
+        if filling {
+            cache.phase = CachePhase::Ready(pl);
+            cache.dist.clear();
+            cache
+                .dist
+                .resize(self.ws.candidates.len(), f64::NEG_INFINITY);
+        }
         for (j, &i) in self.ws.candidates.iter().enumerate() {
             let anchor = self.ws.trial_anchors[j];
             let bound = self.dist[i] - moved;
             if bound > 0.0 {
                 // Readers look at the other fields only when the point presses.
                 states[j].penetration_m = -bound;
+                states[j].cached = false;
+                continue;
+            }
+            // Points that joined in a contact round have no cached distance.
+            let cached_bound = cache
+                .dist
+                .get(j)
+                .map_or(f64::NEG_INFINITY, |d| d - moved_since_reference);
+            if cached_bound > CACHE_SLACK_M {
+                states[j] = PointState {
+                    penetration_m: -cached_bound,
+                    normal_force_n: 0.0,
+                    slipping: false,
+                    anchor_after: anchor,
+                    cached: true,
+                };
                 continue;
             }
             let sp = &self.points[i];
@@ -162,6 +232,9 @@ impl ContactSim {
                 let xa = pl.r_peg * anchor + pl.t_peg;
                 (e, s.distance_m, -(pl.r_peg * s.normal), xa - e)
             };
+            if filling {
+                cache.dist[j] = sample_d;
+            }
             let pen = -sample_d;
             if pen <= 0.0 {
                 states[j] = PointState {
@@ -169,6 +242,7 @@ impl ContactSim {
                     normal_force_n: 0.0,
                     slipping: false,
                     anchor_after: anchor,
+                    cached: false,
                 };
                 continue;
             }
@@ -220,6 +294,7 @@ impl ContactSim {
                 normal_force_n: fnm,
                 slipping,
                 anchor_after,
+                cached: false,
             };
         }
         let rn = pl.r_nominal;

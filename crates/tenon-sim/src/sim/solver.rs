@@ -5,11 +5,13 @@
 //! from the best iterate; points found to have crossed into contact join and the solve goes
 //! on. Nothing is committed here.
 
+use std::cell::RefCell;
+
 use nalgebra::{Matrix3, Vector3, Vector6};
 use tenon_core::pose::Pose;
 
 use super::ContactSim;
-use super::law::{Evaluation, MERIT_LENGTH_M, Placement, PointState};
+use super::law::{CachePhase, DistanceCache, Evaluation, MERIT_LENGTH_M, Placement, PointState};
 
 /// Trust region of one Newton step: the largest displacement of any point of the peg, metres.
 const TRUST_DISPLACEMENT_M: f64 = 25e-6;
@@ -55,6 +57,12 @@ pub(super) struct Workspace {
     pub(super) scratch_states: Vec<PointState>,
     /// The point states of the best iterate before the guarded Newton's forced steps.
     pub(super) best_states: Vec<PointState>,
+    /// The solve's distances at its first evaluation (see [`DistanceCache`]); a cell, since
+    /// the evaluations that fill and read it take the simulator by shared reference.
+    pub(super) cache: RefCell<DistanceCache>,
+    /// Whether solves use the cache (always, but for the test that holds it to the bits of
+    /// solves without it).
+    pub(super) use_cache: bool,
 }
 
 impl Workspace {
@@ -78,6 +86,8 @@ impl Workspace {
             states: Vec::new(),
             scratch_states: Vec::new(),
             best_states: Vec::new(),
+            cache: RefCell::new(DistanceCache::default()),
+            use_cache: true,
         }
     }
 }
@@ -147,6 +157,13 @@ impl ContactSim {
                     self.ws.trial_anchors.push(a);
                 }
             }
+        }
+        {
+            self.ws.cache.borrow_mut().phase = if self.ws.use_cache {
+                CachePhase::Filling
+            } else {
+                CachePhase::Off
+            };
         }
         let mut moved;
         let mut cur = std::mem::take(&mut self.ws.states);
@@ -249,6 +266,7 @@ impl ContactSim {
                 break;
             }
         }
+        self.exact_cached_distances(&nominal, &delta, &mut cur);
         for (j, &i) in self.ws.candidates.iter().enumerate() {
             self.ws.dist_scratch[i] = -cur[j].penetration_m;
         }
@@ -263,6 +281,22 @@ impl ContactSim {
             iterations,
             converged,
             moved_m: moved,
+        }
+    }
+
+    /// Ends a solve's [`DistanceCache`]: every point of `cur` (the states at `delta`) that the
+    /// cache proved clear but whose committed distance less the motion does not, gets the
+    /// exact distance that an evaluation without the cache would have measured; the cache is
+    /// then switched off until the next solve.
+    fn exact_cached_distances(&self, nominal: &Pose, delta: &Vector6<f64>, cur: &mut [PointState]) {
+        self.ws.cache.borrow_mut().phase = CachePhase::Off;
+        let pl = self.placement(nominal, delta);
+        let moved = self.motion_bound(&self.ws.start_placement, &pl);
+        for (j, &i) in self.ws.candidates.iter().enumerate() {
+            if cur[j].cached && self.dist[i] - moved <= 0.0 {
+                cur[j].penetration_m = -self.point_distance(&pl, i);
+                cur[j].cached = false;
+            }
         }
     }
 

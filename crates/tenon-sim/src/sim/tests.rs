@@ -1,4 +1,5 @@
-//! The analytic Jacobian of the contact law against finite differences.
+//! The analytic Jacobian of the contact law against finite differences; the solve's distance
+//! cache against solves without it.
 use super::law::PointState;
 use super::*;
 use crate::config::SimConfig;
@@ -64,4 +65,69 @@ fn jacobian_matches_finite_differences() {
         let err = (fd - an).norm() / an.norm().max(1.0);
         assert!(err < 1e-3, "column {c}: fd {fd:?} analytic {an:?}");
     }
+}
+
+/// Random moves in and out of contact (pressing on the plate, sliding into the chamfer and the
+/// bore, tilting) give the same bits with the solve's distance cache as without it: every
+/// committed deflection, wrench, distance and solver counter.
+#[test]
+fn the_distance_cache_changes_no_bits() {
+    let run = |use_cache: bool| {
+        let params = SimConfig::default().to_params().unwrap();
+        let peg_from_tcp = params.tcp_from_peg.inverse();
+        let tip = Pose::new(
+            Vector3::new(1.2e-3, -0.4e-3, 0.2e-3),
+            tenon_core::pose::rotation_from_rpy(0.0, 0.5f64.to_radians(), 0.0),
+        );
+        let mut sim = ContactSim::new(params, tip * peg_from_tcp).unwrap();
+        sim.ws.use_cache = use_cache;
+        let mut rng = tenon_core::Rng::seed_from_u64(11);
+        let mut trace = Vec::new();
+        let mut deepest: f64 = 0.0;
+        for _ in 0..400 {
+            let mut t = sim.base_from_tcp();
+            let step = Vector3::new(
+                rng.uniform_range(-0.15e-3, 0.15e-3),
+                rng.uniform_range(-0.15e-3, 0.15e-3),
+                rng.uniform_range(-0.25e-3, 0.1e-3),
+            );
+            t.translation_m += step;
+            t.rotation *= tenon_core::pose::rotation_from_rpy(
+                rng.uniform_range(-0.02, 0.02f64).to_radians(),
+                rng.uniform_range(-0.02, 0.02f64).to_radians(),
+                0.0,
+            );
+            if sim.move_tcp(&t).is_err() || sim.wrench_on_peg_in_hole().force_n.norm() > 30.0 {
+                // Too hard a press: back off, as the TCS would.
+                let mut up = sim.base_from_tcp();
+                up.translation_m.z += 0.5e-3;
+                sim.move_tcp(&up).unwrap();
+            }
+            trace.extend(sim.delta.iter().map(|v| v.to_bits()));
+            trace.extend(sim.dist.iter().map(|v| v.to_bits()));
+            let w = sim.wrench_on_peg_in_hole();
+            trace.extend(
+                w.force_n
+                    .iter()
+                    .chain(w.torque_nm.iter())
+                    .map(|v| v.to_bits()),
+            );
+            deepest = deepest.max(sim.contact_state().max_penetration_m());
+        }
+        let st = sim.stats();
+        (
+            trace,
+            st.evaluations,
+            st.newton_iterations,
+            st.substeps,
+            deepest,
+        )
+    };
+    let (with, without) = (run(true), run(false));
+    assert!(
+        with.4 > 1e-6 && with.1 > 1000,
+        "the moves pressed: {:?}",
+        (with.1, with.4)
+    );
+    assert_eq!(with, without);
 }
