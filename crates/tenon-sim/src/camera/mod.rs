@@ -108,6 +108,8 @@ pub struct Camera {
     /// Unit ray directions (camera frame) through the ROI's output pixels: fixed, since the
     /// ROI is fixed in the image.
     roi_rays: Vec<Vector3<f64>>,
+    /// The adaptive renderer's fill passes over the ROI.
+    fill_plan: Vec<FillPass>,
 }
 
 fn mm(v: [f64; 3]) -> Vector3<f64> {
@@ -213,6 +215,7 @@ impl Camera {
             gain: 1.0,
             rng: Rng::derive(seed, "camera"),
             roi_rays: Vec::new(),
+            fill_plan: fill_plan(ROI_SIZE),
         };
         cam.roi_px = match cfg.roi_px {
             Some(q) => {
@@ -309,15 +312,12 @@ impl Camera {
     pub fn render_roi(&mut self, sim: &ContactSim) -> GrayImage {
         let scene = Scene::new(self, sim);
         let n = ROI_SIZE;
-        // Adaptive subsampling, coarse to fine: trace the pixels on a grid of stride
-        // COARSE_STRIDE; then, at each level `s` (half the last stride, down to 1), fill the
-        // pixels at odd multiples of `s` in both coordinates from their four diagonal
-        // neighbours `s` away, then those at an odd multiple in one coordinate from their four
-        // axis neighbours. A pixel whose neighbours all saw the same surface with nearly the
-        // same radiance (within INTERPOLATE_SPREAD) takes their mean; where surfaces meet or
-        // shading changes fast (an edge, a glint, the hole's shadow), it is traced. The pixels
-        // of one pass depend only on earlier passes: each pass first interpolates what it can,
-        // then traces the rest.
+        // Adaptive subsampling, coarse to fine (see [`FillPass`]): trace the grid of stride
+        // COARSE_STRIDE, then fill the passes of the plan in order. A pixel whose neighbours
+        // all saw the same surface with nearly the same radiance (within INTERPOLATE_SPREAD)
+        // takes their mean; where surfaces meet or shading changes fast (an edge, a glint, the
+        // hole's shadow), it is traced. The pixels of one pass depend only on earlier passes:
+        // each pass first interpolates what it can, then traces the rest.
         let mut img = vec![0.0f64; n * n];
         let mut surface = vec![0u8; n * n];
         for j in (0..n).step_by(COARSE_STRIDE) {
@@ -327,41 +327,27 @@ impl Camera {
             }
         }
         let mut to_trace = Vec::with_capacity(n * n / 2);
-        let mut s = COARSE_STRIDE / 2;
-        while s >= 1 {
-            let o = s as isize;
-            for (offsets, first_column) in [
-                ([(-o, -o), (o, -o), (-o, o), (o, o)], [None, Some(s)]),
-                ([(-o, 0), (o, 0), (0, -o), (0, o)], [Some(s), Some(0)]),
-            ] {
-                to_trace.clear();
-                for j in (0..n).step_by(s) {
-                    // Which columns of row j this pass fills, if any.
-                    let Some(start) = first_column[(j / s) % 2] else {
-                        continue;
-                    };
-                    for i in (start..n).step_by(2 * s) {
-                        let k = j * n + i;
-                        let found = if i >= s && j >= s && i + s < n && j + s < n {
-                            interpolate4(
-                                &img,
-                                &surface,
-                                offsets.map(|(di, dj)| k.wrapping_add_signed(di + dj * n as isize)),
-                            )
-                        } else {
-                            interpolate_edge(&img, &surface, n, i, j, &offsets)
-                        };
-                        match found {
-                            Some(v) => (img[k], surface[k]) = v,
-                            None => to_trace.push(k),
-                        }
-                    }
-                }
-                for &k in &to_trace {
-                    (img[k], surface[k]) = scene.radiance_and_surface(&self.roi_rays[k]);
+        for pass in &self.fill_plan {
+            to_trace.clear();
+            for &k in &pass.interior {
+                let k = k as usize;
+                let nb = pass.offsets.map(|o| k.wrapping_add_signed(o));
+                match interpolate4(&img, &surface, nb) {
+                    Some(v) => (img[k], surface[k]) = v,
+                    None => to_trace.push(k),
                 }
             }
-            s /= 2;
+            for (k, nb) in &pass.border {
+                let k = *k as usize;
+                match interpolate_border(&img, &surface, nb) {
+                    Some(v) => (img[k], surface[k]) = v,
+                    None => to_trace.push(k),
+                }
+            }
+            to_trace.extend(pass.always_traced.iter().map(|&k| k as usize));
+            for &k in &to_trace {
+                (img[k], surface[k]) = scene.radiance_and_surface(&self.roi_rays[k]);
+            }
         }
         self.finish(img, ROI_SIZE, ROI_SIZE)
     }
@@ -446,36 +432,84 @@ fn interpolate4(img: &[f64], surface: &[u8], nb: [usize; 4]) -> Option<(f64, u8)
     (hi - lo <= INTERPOLATE_SPREAD).then_some((((a + b) + (c + d)) * 0.25, s))
 }
 
-/// [`interpolate4`] for pixel `(i, j)` on the border of the `n`x`n` grid: from the neighbours
-/// at `offsets` inside it, at least three.
-fn interpolate_edge(
-    img: &[f64],
-    surface: &[u8],
-    n: usize,
-    i: usize,
-    j: usize,
-    offsets: &[(isize, isize); 4],
-) -> Option<(f64, u8)> {
-    let mut nb = [0usize; 4];
-    let mut len = 0;
-    for &(di, dj) in offsets {
-        if let (Some(x), Some(y)) = (i.checked_add_signed(di), j.checked_add_signed(dj))
-            && x < n
-            && y < n
-        {
-            nb[len] = y * n + x;
-            len += 1;
-        }
-    }
-    let inside = &nb[..len];
-    let s = surface[*inside.first()?];
-    if inside.len() < 3 || inside.iter().any(|&m| surface[m] != s) {
+/// [`interpolate4`] for a pixel on the border of the grid, from its three neighbours inside
+/// it (`nb`, in the pass's offset order).
+fn interpolate_border(img: &[f64], surface: &[u8], nb: &[u32; 3]) -> Option<(f64, u8)> {
+    let s = surface[nb[0] as usize];
+    if nb.iter().any(|&m| surface[m as usize] != s) {
         return None;
     }
-    let values = inside.iter().map(|&m| img[m]);
+    let values = nb.iter().map(|&m| img[m as usize]);
     let lo = values.clone().fold(f64::INFINITY, f64::min);
     let hi = values.clone().fold(f64::NEG_INFINITY, f64::max);
-    (hi - lo <= INTERPOLATE_SPREAD).then(|| (values.sum::<f64>() / inside.len() as f64, s))
+    (hi - lo <= INTERPOLATE_SPREAD).then(|| (values.sum::<f64>() / 3.0, s))
+}
+
+/// One pass of the adaptive renderer's fill, fixed by the ROI's size alone and so made once
+/// per camera: at level `s` (half the last stride, down to 1), first the pixels at odd
+/// multiples of `s` in both coordinates from their four diagonal neighbours `s` away, then
+/// those at an odd multiple in one coordinate from their four axis neighbours. The plan
+/// replaces a walk over the grid that worked out, pixel by pixel, which pixels a pass fills
+/// and which of their neighbours lie inside the grid; the pixels of a pass do not depend on
+/// each other, so the order within a pass changes nothing.
+#[derive(Debug, Clone)]
+struct FillPass {
+    /// The four neighbour offsets (flat indices) of this pass's pixels.
+    offsets: [isize; 4],
+    /// Pixels with all four neighbours inside the grid.
+    interior: Vec<u32>,
+    /// Pixels on the border with three neighbours inside, and those neighbours.
+    border: Vec<(u32, [u32; 3])>,
+    /// Pixels with fewer than three neighbours inside (corners): always traced.
+    always_traced: Vec<u32>,
+}
+
+/// The fill passes of an `n`x`n` grid traced first at stride [`COARSE_STRIDE`].
+fn fill_plan(n: usize) -> Vec<FillPass> {
+    let mut plan = Vec::new();
+    let mut s = COARSE_STRIDE / 2;
+    while s >= 1 {
+        let o = s as isize;
+        for (offsets, first_column) in [
+            ([(-o, -o), (o, -o), (-o, o), (o, o)], [None, Some(s)]),
+            ([(-o, 0), (o, 0), (0, -o), (0, o)], [Some(s), Some(0)]),
+        ] {
+            let mut pass = FillPass {
+                offsets: offsets.map(|(di, dj)| di + dj * n as isize),
+                interior: Vec::new(),
+                border: Vec::new(),
+                always_traced: Vec::new(),
+            };
+            for j in (0..n).step_by(s) {
+                // Which columns of row j this pass fills, if any.
+                let Some(start) = first_column[(j / s) % 2] else {
+                    continue;
+                };
+                for i in (start..n).step_by(2 * s) {
+                    let k = (j * n + i) as u32;
+                    if i >= s && j >= s && i + s < n && j + s < n {
+                        pass.interior.push(k);
+                        continue;
+                    }
+                    let inside: Vec<u32> = offsets
+                        .iter()
+                        .filter_map(|&(di, dj)| {
+                            let x = i.checked_add_signed(di).filter(|&x| x < n)?;
+                            let y = j.checked_add_signed(dj).filter(|&y| y < n)?;
+                            Some((y * n + x) as u32)
+                        })
+                        .collect();
+                    match <[u32; 3]>::try_from(inside) {
+                        Ok(nb) => pass.border.push((k, nb)),
+                        Err(_) => pass.always_traced.push(k),
+                    }
+                }
+            }
+            plan.push(pass);
+        }
+        s /= 2;
+    }
+    plan
 }
 
 /// Separable Gaussian blur with clamped edges.
