@@ -162,7 +162,7 @@ pub struct LearnerState {
 }
 
 /// What the trainer needs of a Q-network.
-pub trait QLearner {
+pub trait QLearner: Send {
     /// Q values of the online network, `len * 33`, row per observation.
     fn q_values(&self, obs: &ObsBatch) -> Result<Vec<f32>, AgentError>;
     /// One gradient step on the TD loss of `batch`.

@@ -353,3 +353,66 @@ fn ctrl_c_inside_a_long_gradient_phase_stops_between_updates_and_resumes_exactly
         "the stop never landed inside a gradient phase"
     );
 }
+
+/// `metrics.csv` without its wall-clock column: every scalar, its step and its order.
+fn metrics_rows(d: &Path) -> Vec<String> {
+    std::fs::read_to_string(d.join("metrics.csv"))
+        .unwrap_or_default()
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            format!("{},{}", f[0], f[2..].join(","))
+        })
+        .collect()
+}
+
+/// Moves run beside the gradient updates (the default) give the same bits as steps that wait
+/// for their updates: weights, optimizer, counters, experience log and metrics, with random
+/// and greedy steps, ez-greedy repeats, demonstrations, the teacher in the agent's episodes,
+/// two updates a step, and an evaluation; and some moves did overlap.
+#[test]
+fn moves_beside_the_updates_change_no_bits() {
+    let configs = [
+        ("plain", tiny(160)),
+        (
+            "teacher",
+            TrainConfig {
+                demo_episodes: 1,
+                teacher_step_fraction: 0.3,
+                explore_repeat_exponent: Some(2.0),
+                gradient_steps: 2,
+                eval_every_steps: 100,
+                eval_episodes: 1,
+                eval_max_steps: 20,
+                ..tiny(160)
+            },
+        ),
+    ];
+    for (name, cfg) in configs {
+        let mut dirs = Vec::new();
+        let mut runs = Vec::new();
+        for overlap in [true, false] {
+            let d = dir(&format!("overlap-{name}-{overlap}"));
+            let mut t = Trainer::create(&d, cfg.clone()).unwrap_or_else(|e| panic!("{e}"));
+            t.set_overlap(overlap);
+            assert_eq!(run(&mut t), Stop::Finished);
+            if overlap {
+                assert!(
+                    t.overlapped_steps() > 20,
+                    "{name}: {}",
+                    t.overlapped_steps()
+                );
+            } else {
+                assert_eq!(t.overlapped_steps(), 0);
+            }
+            dirs.push(d);
+            runs.push(t);
+        }
+        assert_eq!(runs[0].counters(), runs[1].counters(), "{name}");
+        assert!(runs[0].counters().updates > 100, "{name}");
+        assert_eq!(weights_bits(&runs[0]), weights_bits(&runs[1]), "{name}");
+        assert_eq!(log_bytes(&dirs[0]), log_bytes(&dirs[1]), "{name}");
+        assert_eq!(metrics_rows(&dirs[0]), metrics_rows(&dirs[1]), "{name}");
+        assert_eq!(runs[0].best(), runs[1].best(), "{name}");
+    }
+}

@@ -227,8 +227,10 @@ where
     bar.finish();
     match outcome.context("training")? {
         Stop::Finished => println!(
-            "finished {} steps; checkpoint in {}",
+            "finished {} steps ({} of this process's moves ran beside gradient updates); \
+             checkpoint in {}",
             trainer.counters().env_steps,
+            trainer.overlapped_steps(),
             dir.join("checkpoint.ckpt").display()
         ),
         Stop::Interrupted => println!(

@@ -23,7 +23,7 @@ pub enum PollAction {
 }
 
 /// A robot cell: a TCP that moves, an F/T sensor that reads.
-pub trait Cell {
+pub trait Cell: Send {
     /// The cell's error type: a lost connection, a protective stop, a stale sensor.
     type Error: std::error::Error + Send + Sync + 'static;
 

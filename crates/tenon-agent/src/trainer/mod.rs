@@ -121,6 +121,10 @@ pub struct Trainer<C: Cell = SimCell, L: QLearner = Learner> {
     stop: Option<Arc<AtomicBool>>,
     /// When the last checkpoint was written (for the cell's time-based cadence).
     last_save: Instant,
+    /// Whether a step's updates may run beside the next step's move (`step`'s module doc).
+    overlap: bool,
+    /// Moves that ran beside gradient updates in this process.
+    overlapped_steps: u64,
 }
 
 /// The parts of a trainer that a new run and a resumed one build differently.
@@ -388,6 +392,8 @@ where
             run_id: meta.run_id,
             stop: None,
             last_save: Instant::now(),
+            overlap: true,
+            overlapped_steps: 0,
         })
     }
 
@@ -464,6 +470,18 @@ where
         }
     }
 
+    /// Whether a step's gradient updates may run beside the next step's move, on the other
+    /// core (on by default). Either way the run is the same bits; off, every step waits for
+    /// its updates (for profiling, or to compare).
+    pub fn set_overlap(&mut self, on: bool) {
+        self.overlap = on;
+    }
+
+    /// How many moves ran beside gradient updates in this process (not kept by checkpoints).
+    pub fn overlapped_steps(&self) -> u64 {
+        self.overlapped_steps
+    }
+
     /// Trains until the budget is spent or `stop` is raised; either way a checkpoint is saved.
     /// `on_progress` is called about every 200 steps.
     pub fn run(
@@ -485,6 +503,8 @@ where
             if self.counters.env_steps >= self.cfg.total_steps {
                 break;
             }
+            // A step may make two (an overlapped one): report on crossing every 200th.
+            let before = self.counters.env_steps;
             match self.step() {
                 Ok(()) => {}
                 // A robot cell stops its move on the same flag (stopL) and fails the step;
@@ -496,7 +516,7 @@ where
                 }
                 Err(e) => return Err(e),
             }
-            if self.counters.env_steps.is_multiple_of(200) {
+            if self.counters.env_steps / 200 != before / 200 {
                 on_progress(&self.progress());
             }
         }

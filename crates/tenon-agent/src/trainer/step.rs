@@ -11,6 +11,18 @@
 //!
 //! The random draws happen in the order they always did, so that a run is bit for bit the
 //! run a resume rebuilds.
+//!
+//! **Overlap.** When a step's gradient updates are due and the next step's action needs no
+//! network (the teacher's, an ez-greedy repeat or a random draw), the next move runs on one
+//! core while the updates run on the other ([`Trainer::step`]): the move does not depend on
+//! the updates, nor the updates on the move, so the run is the same bits as one step after the
+//! other (a test compares both). The next action is chosen first on copies of what choosing
+//! changes (the exploration stream, the repeat, the teacher), kept only when it needs no
+//! network; a greedy step waits for the updates as before. Not overlapped: a step that ends
+//! an episode (the next one begins with a reset), a step with an evaluation or a checkpoint
+//! due, a phase of more than [`MAX_OVERLAPPED_UPDATES`] updates (overlapped updates are not
+//! interrupted by the stop flag, so Ctrl-C waits for at most that many), and the last step of
+//! the budget.
 
 use std::sync::atomic::Ordering;
 
@@ -20,8 +32,17 @@ use tenon_task::{Policy, StepResult, TaskError};
 
 use super::{CELL_CHECKPOINT_S, CELL_CHECKPOINT_STEPS, EpisodeProgress, Trainer};
 use crate::error::AgentError;
-use crate::learner::QLearner;
+use crate::learner::{QLearner, UpdateStats};
 use crate::replay::{Experience, StoredObs};
+
+/// The most gradient updates a step may run beside the next move (see the module doc).
+const MAX_OVERLAPPED_UPDATES: u32 = 4;
+
+/// What choosing an action found: the action, or that it is the online network's greedy one.
+enum Decision {
+    Chosen(Choice),
+    Greedy { demo: bool, epsilon: f64 },
+}
 
 /// Whom the step's action came from.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -39,15 +60,104 @@ where
 {
     /// One environment step (starting an episode first when none is open), and the learning
     /// that falls on it.
+    ///
+    /// Where it can, the next step's move runs beside this step's gradient updates, and this
+    /// call makes both steps (see the module doc): the same bits as two calls.
     pub fn step(&mut self) -> Result<(), AgentError> {
         self.begin_episode()?;
         let choice = self.choose_action()?;
         let result = self.act(choice)?;
         self.close_episode(&result, choice.epsilon)?;
+        let ended = result.terminated || result.truncated;
+        if self.updates_due() > 0
+            && !ended
+            && let Some(next) = self.choose_offline_for_overlap()?
+        {
+            return self.overlapped(next);
+        }
         // Learning, target copy, evaluation, checkpoint: see `finish_step`.
+        self.finish_step()?;
+        Ok(())
+    }
+
+    /// Sets `counters.unfinished` to the gradient updates that fall on the step just taken,
+    /// and returns how many.
+    fn updates_due(&mut self) -> u32 {
         let steps = self.counters.env_steps;
         let due = steps > self.cfg.learning_starts && steps.is_multiple_of(self.cfg.train_every);
-        self.counters.unfinished = Some(if due { self.cfg.gradient_steps } else { 0 });
+        let n = if due { self.cfg.gradient_steps } else { 0 };
+        self.counters.unfinished = Some(n);
+        n
+    }
+
+    /// The next step's action, if it needs no network and the next move may run beside this
+    /// step's updates (see the module doc); otherwise nothing is changed and `None`.
+    fn choose_offline_for_overlap(&mut self) -> Result<Option<Choice>, AgentError> {
+        let steps = self.counters.env_steps;
+        let updates = self.counters.unfinished.unwrap_or(0);
+        let eval_due = self.eval_env.is_some()
+            && self.cfg.eval_every_steps > 0
+            && steps.is_multiple_of(self.cfg.eval_every_steps);
+        let checkpoint_due = steps.is_multiple_of(self.cfg.checkpoint_every_steps)
+            || self.cell_checkpoint_due(steps);
+        if !self.overlap
+            || updates > MAX_OVERLAPPED_UPDATES
+            || steps >= self.cfg.total_steps
+            || eval_due
+            || checkpoint_due
+            || self.stopping()
+        {
+            return Ok(None);
+        }
+        let saved = (
+            self.explore_rng.clone(),
+            self.counters.repeat,
+            self.demo_policy.clone(),
+        );
+        match self.decide()? {
+            Decision::Chosen(c) => Ok(Some(c)),
+            Decision::Greedy { .. } => {
+                (self.explore_rng, self.counters.repeat, self.demo_policy) = saved;
+                Ok(None)
+            }
+        }
+    }
+
+    /// This step's gradient updates (on batches drawn as [`Trainer::learn`] draws them) beside
+    /// the next step's move with `next`, then the rest of both steps in order.
+    fn overlapped(&mut self, next: Choice) -> Result<(), AgentError> {
+        let steps = self.counters.env_steps;
+        let updates = self.counters.unfinished.unwrap_or(0);
+        // The draws of the batches do not depend on the updates (the replay has no
+        // priorities), so they may come first.
+        let batches = (0..updates)
+            .map(|_| {
+                self.replay
+                    .sample(self.cfg.batch_size, &mut self.sample_rng)
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let (env, learner) = (&mut self.env, &mut self.learner);
+        let (moved, learned) = rayon::join(
+            || env.step(next.action),
+            || {
+                batches
+                    .iter()
+                    .map(|b| learner.update(b))
+                    .collect::<Result<Vec<_>, _>>()
+            },
+        );
+        for stats in learned? {
+            self.after_update(steps, &stats)?;
+        }
+        self.overlapped_steps += 1;
+        // The rest of this step's phase: eval and checkpoint were not due.
+        if steps.is_multiple_of(self.cfg.target_update_steps) {
+            self.learner.sync_target();
+        }
+        self.counters.unfinished = None;
+        let result = self.record_step(next, moved?)?;
+        self.close_episode(&result, next.epsilon)?;
+        self.updates_due();
         self.finish_step()?;
         Ok(())
     }
@@ -84,10 +194,32 @@ where
     /// Otherwise an ez-greedy repeat goes on, or epsilon (eq. 11) draws a random action, or
     /// the online network's greedy action is taken.
     fn choose_action(&mut self) -> Result<Choice, AgentError> {
+        match self.decide()? {
+            Decision::Chosen(c) => Ok(c),
+            Decision::Greedy { demo, epsilon } => {
+                let obs = self.replay.current_observation().ok_or_else(|| {
+                    AgentError::ExperienceLog(
+                        "the replay buffer lost the open episode's state".into(),
+                    )
+                })?;
+                Ok(Choice {
+                    action: greedy(&self.learner.q_values(&obs.to_batch())?),
+                    demo,
+                    epsilon,
+                })
+            }
+        }
+    }
+
+    /// [`Trainer::choose_action`] up to the network: every draw and the teacher's step, and
+    /// the action unless it is the greedy one.
+    fn decide(&mut self) -> Result<Decision, AgentError> {
         let demo_episode = self.episode.as_ref().is_some_and(|e| e.demo);
-        let obs = self.replay.current_observation().ok_or_else(|| {
-            AgentError::ExperienceLog("the replay buffer lost the open episode's state".into())
-        })?;
+        if self.replay.current_observation().is_none() {
+            return Err(AgentError::ExperienceLog(
+                "the replay buffer lost the open episode's state".into(),
+            ));
+        }
         let teacher = if demo_episode || self.cfg.teacher_step_fraction > 0.0 {
             let task_obs = self.task_obs.as_ref().ok_or_else(|| {
                 AgentError::ExperienceLog("the episode has no observation for the teacher".into())
@@ -115,19 +247,28 @@ where
                 }
                 a
             }
-            _ => greedy(&self.learner.q_values(&obs.to_batch())?),
+            _ => return Ok(Decision::Greedy { demo, epsilon }),
         };
-        Ok(Choice {
+        Ok(Decision::Chosen(Choice {
             action,
             demo,
             epsilon,
-        })
+        }))
     }
 
     /// Phase 3: the move through the TCS, cut by the training time limit (a truncation, never
     /// a terminal), and its record (log first, then replay).
     fn act(&mut self, choice: Choice) -> Result<StepResult, AgentError> {
-        let mut result = self.env.step(choice.action)?;
+        let result = self.env.step(choice.action)?;
+        self.record_step(choice, result)
+    }
+
+    /// [`Trainer::act`] after the move: the training time limit, the record, the counters.
+    fn record_step(
+        &mut self,
+        choice: Choice,
+        mut result: StepResult,
+    ) -> Result<StepResult, AgentError> {
         let steps_in_episode = self.episode.as_ref().map_or(0, |e| e.steps) + 1;
         if self.cfg.train_max_steps > 0
             && steps_in_episode >= self.cfg.train_max_steps
@@ -233,17 +374,23 @@ where
                 .replay
                 .sample(self.cfg.batch_size, &mut self.sample_rng)?;
             let stats = self.learner.update(&batch)?;
-            self.counters.updates += 1;
-            self.last_loss = stats.loss;
-            if self.counters.updates.is_multiple_of(100) {
-                self.metrics.scalar(steps, "losses/td_loss", stats.loss)?;
-                self.metrics
-                    .scalar(steps, "losses/q_values", stats.mean_q)?;
-            }
+            self.after_update(steps, &stats)?;
             left -= 1;
         }
         self.counters.unfinished = Some(0);
         Ok(true)
+    }
+
+    /// The counters and metrics of one gradient update made at step `steps`.
+    fn after_update(&mut self, steps: u64, stats: &UpdateStats) -> Result<(), AgentError> {
+        self.counters.updates += 1;
+        self.last_loss = stats.loss;
+        if self.counters.updates.is_multiple_of(100) {
+            self.metrics.scalar(steps, "losses/td_loss", stats.loss)?;
+            self.metrics
+                .scalar(steps, "losses/q_values", stats.mean_q)?;
+        }
+        Ok(())
     }
 
     /// On a cell that cannot replay episodes (a robot), a checkpoint at least every
