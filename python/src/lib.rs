@@ -14,11 +14,9 @@ use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 use tenon_core::Action;
+use tenon_core::image::ROI_SIZE as IMAGE_SIDE;
 use tenon_task::settings::TaskSettings;
 use tenon_task::{Level, Observation, PegInHoleEnv, SimCell, StepResult, TaskError};
-
-/// Side of the camera's square crop, pixels.
-const IMAGE_SIDE: usize = 100;
 
 /// The wrench values an observation carries: the paper's five (`Fx Fy Fz Mx My`), or six with
 /// `Mz`.

@@ -17,7 +17,6 @@
 use crate::cell::{PegVariant, SimCellConfig};
 use crate::env::{EnvConfig, PegInHoleEnv};
 use crate::error::TaskError;
-use tenon_core::geometry::ShapeKind;
 
 /// Keys of the table that are not [`EnvConfig`]'s.
 const CELL_KEYS: [&str; 4] = ["peg", "sim", "sensor", "camera"];
@@ -94,17 +93,14 @@ impl TaskSettings {
         }
         match table.get("peg") {
             None => {}
-            Some(toml::Value::String(name)) => {
-                cell.sim.geometry.shape = match name.as_str() {
-                    "round" => ShapeKind::Round,
-                    "rectangular" => ShapeKind::Rectangular,
-                    other => {
-                        return Err(bad(format!(
-                            "peg {other:?}: give \"round\", \"rectangular\" or a table such as \
+            Some(name @ toml::Value::String(_)) => {
+                cell.sim.geometry.shape =
+                    name.clone().try_into().map_err(|e: toml::de::Error| {
+                        bad(format!(
+                            "peg {name}: {e}; or give a table such as \
                              {{ shape = \"round\", diameter_mm = 16 }}"
-                        )));
-                    }
-                };
+                        ))
+                    })?;
             }
             Some(toml::Value::Table(t)) => {
                 let peg: PegVariant = toml::Value::Table(t.clone())
@@ -127,6 +123,7 @@ impl TaskSettings {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tenon_core::geometry::ShapeKind;
 
     fn settings(text: &str) -> Result<TaskSettings, TaskError> {
         TaskSettings::from_table(
