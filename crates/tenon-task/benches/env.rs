@@ -1,8 +1,9 @@
 //! `cargo bench -p tenon-task`: environment steps per second through the TCS-guarded moves,
 //! single thread, with the eye-in-hand camera rendering every observation (and AASM's five
-//! views at each reset). Prints a table; then a second one, of a [`VecEnv`] of 1, 2 and 4
+//! views at each reset). Prints a table; then a second one, of a [`VecEnv`] of 1 to 16
 //! environments on 1 and 2 threads (random actions, whole vector steps per second times the
-//! environments).
+//! environments). Rows with the same number of environments step the same episodes, so their
+//! ratio is the pool's parallel efficiency.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::Instant;
@@ -51,7 +52,16 @@ fn main() {
     println!();
     println!("| environments | threads | env steps/s |");
     println!("|---:|---:|---:|");
-    for (num_envs, threads) in [(1, 1), (2, 1), (2, 2), (4, 2)] {
+    for (num_envs, threads) in [
+        (1, 1),
+        (2, 1),
+        (2, 2),
+        (4, 2),
+        (8, 1),
+        (8, 2),
+        (16, 1),
+        (16, 2),
+    ] {
         vec_run(num_envs, threads);
     }
 }

@@ -3,8 +3,14 @@
 //! buffer faster than one environment can.
 //!
 //! Each environment is its own [`PegInHoleEnv`]; a step takes one action per environment and
-//! runs them on a [`rayon`] pool of its own (on one thread, in the caller's thread: handing
-//! each step to a pool thread and waiting for it cost more than a quarter of a step's time).
+//! runs them on `threads` threads: the caller's and a [`rayon`] pool of `threads - 1` of its
+//! own, each taking the next environment not yet taken until none is left (one thread: all in
+//! the caller's thread). The caller works rather than waits because on this project's virtual
+//! machines waking a sleeping thread is slow: handing each step to a pool thread and waiting
+//! for it cost more than a quarter of a step's time, and a `rayon` `install` of the whole
+//! vector (wake a worker, which wakes the next to steal, which wake the caller when done)
+//! added 50-70 us to rounds of 0.4-0.7 ms. Taking environments one at a time balances steps
+//! whose costs differ tenfold (free space against a jam).
 //! An episode is a function of its seed alone, and
 //! an environment's episode seeds come from the vector's seed, its index and its episode
 //! count, never from the order in which the threads ran: the results are the same, bit for
@@ -15,7 +21,8 @@
 //! [`VecStep::reset`] holds the first observation of its next episode, which the next step's
 //! action is for.
 
-use rayon::prelude::*;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, PoisonError};
 
 use crate::cell::{Cell, SimCell, SimCellConfig};
 use crate::env::{EnvConfig, Observation, PegInHoleEnv, StepResult};
@@ -38,7 +45,7 @@ pub struct VecEnv<C: Cell + Send> {
     /// Episodes begun so far, per environment.
     episodes: Vec<u64>,
     seed: u64,
-    /// `None` for one thread: the environments step in the caller's thread.
+    /// The threads beside the caller's (`threads - 1` of them); `None` for one thread.
     pool: Option<rayon::ThreadPool>,
     threads: usize,
 }
@@ -94,7 +101,7 @@ where
             None
         } else {
             let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
+                .num_threads(threads - 1)
                 .thread_name(|i| format!("tenon-vec-env-{i}"))
                 .build()
                 .map_err(|e| TaskError::VecEnv(format!("starting the thread pool: {e}")))?;
@@ -179,29 +186,55 @@ where
 }
 
 impl<C: Cell + Send> VecEnv<C> {
-    /// `f(index, environment, its episode count)` for every environment, on the pool (or in
-    /// this thread for one thread), the results in environment order.
+    /// `f(index, environment, its episode count)` for every environment, on the caller's
+    /// thread and the pool's, the results in environment order.
     fn map_envs<T, F>(&mut self, f: F) -> Vec<T>
     where
         T: Send,
         F: Fn(usize, &mut PegInHoleEnv<C>, &mut u64) -> T + Sync + Send,
     {
         let (envs, episodes) = (&mut self.envs, &mut self.episodes);
-        match &self.pool {
-            None => envs
+        let Some(pool) = &self.pool else {
+            return envs
                 .iter_mut()
                 .zip(episodes.iter_mut())
                 .enumerate()
                 .map(|(i, (env, count))| f(i, env, count))
-                .collect(),
-            Some(pool) => pool.install(|| {
-                envs.par_iter_mut()
-                    .zip(episodes.par_iter_mut())
-                    .enumerate()
-                    .map(|(i, (env, count))| f(i, env, count))
-                    .collect()
-            }),
-        }
+                .collect();
+        };
+        let n = envs.len();
+        // Each environment behind a lock of its own, taken once, by whichever thread draws
+        // its index: never contended, it only hands the `&mut` across threads.
+        let work: Vec<Mutex<(&mut PegInHoleEnv<C>, &mut u64)>> = envs
+            .iter_mut()
+            .zip(episodes.iter_mut())
+            .map(Mutex::new)
+            .collect();
+        let next = AtomicUsize::new(0);
+        let done = Mutex::new(Vec::with_capacity(n));
+        let run = || {
+            let mut mine = Vec::new();
+            loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(slot) = work.get(i) else { break };
+                let mut guard = slot.lock().unwrap_or_else(PoisonError::into_inner);
+                let (env, count) = &mut *guard;
+                mine.push((i, f(i, env, count)));
+            }
+            done.lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .append(&mut mine);
+        };
+        pool.in_place_scope(|scope| {
+            for _ in 0..pool.current_num_threads().min(n - 1) {
+                scope.spawn(|_| run());
+            }
+            run();
+        });
+        let mut done = done.into_inner().unwrap_or_else(PoisonError::into_inner);
+        // Which thread ran what varies; the order given back does not.
+        done.sort_unstable_by_key(|(i, _)| *i);
+        done.into_iter().map(|(_, t)| t).collect()
     }
 }
 
