@@ -951,25 +951,9 @@ fn argmax(row: &[f32]) -> usize {
     best
 }
 
-impl QLearner for NativeLearner {
-    fn q_values(&self, obs: &ObsBatch) -> Result<Vec<f32>, AgentError> {
-        let n = obs.check()?;
-        if n == 0 {
-            return Ok(Vec::new());
-        }
-        let mut pool = Pool::default();
-        let (cols, vectors) = inputs(&self.geometry, obs, n, &mut pool);
-        Ok(forward(
-            &self.geometry,
-            &self.online,
-            (&cols, &vectors),
-            n,
-            (self.par, &mut pool),
-            None,
-        ))
-    }
-
-    fn update(&mut self, batch: &TrainBatch) -> Result<UpdateStats, AgentError> {
+impl NativeLearner {
+    /// [`QLearner::update`] on the calling thread.
+    fn update_here(&mut self, batch: &TrainBatch) -> Result<UpdateStats, AgentError> {
         let n = batch.check()?;
         if n == 0 {
             return Err(AgentError::Observation("an empty training batch".into()));
@@ -1028,6 +1012,38 @@ impl QLearner for NativeLearner {
         // The MLP's inputs are small and not the pool's: they are dropped.
         pool.give_all(cache.cols.into_iter().chain(cache.conv_out));
         Ok(UpdateStats { loss, mean_q })
+    }
+}
+
+impl QLearner for NativeLearner {
+    fn q_values(&self, obs: &ObsBatch) -> Result<Vec<f32>, AgentError> {
+        let n = obs.check()?;
+        if n == 0 {
+            return Ok(Vec::new());
+        }
+        let mut pool = Pool::default();
+        let (cols, vectors) = inputs(&self.geometry, obs, n, &mut pool);
+        Ok(forward(
+            &self.geometry,
+            &self.online,
+            (&cols, &vectors),
+            n,
+            (self.par, &mut pool),
+            None,
+        ))
+    }
+
+    fn update(&mut self, batch: &TrainBatch) -> Result<UpdateStats, AgentError> {
+        // The whole update runs on a thread of rayon's pool, so that its parallel products
+        // split from a worker, whose idle partner steals the other half, instead of each being
+        // injected into the pool from outside and waited for (a wake-up of a sleeping thread,
+        // slow on a virtual machine, per product). Where it is already on a pool thread (the
+        // trainer's overlapped steps, a test's own pool) or single-threaded, it runs in place.
+        if matches!(self.par, Par::Seq) || rayon::current_thread_index().is_some() {
+            self.update_here(batch)
+        } else {
+            rayon::scope(|_| self.update_here(batch))
+        }
     }
 
     fn sync_target(&mut self) {
@@ -1309,6 +1325,30 @@ mod tests {
         };
         assert_eq!(run(1), run(2));
         assert_eq!(run(2), run(3));
+    }
+
+    /// An update called from outside rayon's pool moves onto one of its threads; called on a
+    /// pool thread it runs in place: the same bits either way.
+    #[test]
+    fn an_update_gives_the_same_bits_on_and_off_the_pool() {
+        let run = |on_pool: bool| {
+            let cfg = config(NetworkConfig::fast(), Loss::Huber, true, 0.0);
+            let mut l = ok(NativeLearner::new(cfg, 5));
+            let b = batch(16, false);
+            for _ in 0..2 {
+                if on_pool {
+                    rayon::scope(|_| {
+                        assert!(rayon::current_thread_index().is_some());
+                        ok(l.update(&b))
+                    });
+                } else {
+                    assert!(rayon::current_thread_index().is_none());
+                    ok(l.update(&b));
+                }
+            }
+            bits(&ok(l.export()).online)
+        };
+        assert_eq!(run(true), run(false));
     }
 
     /// What an update takes from the pools it gives back: their size stops at the first one's.
