@@ -1,9 +1,8 @@
 //! `cargo bench -p tenon-task`: environment steps per second through the TCS-guarded moves,
 //! single thread, with the eye-in-hand camera rendering every observation (and AASM's five
 //! views at each reset). Prints a table; then a second one, of a [`VecEnv`] of 1 to 16
-//! environments on 1 and 2 threads (random actions, whole vector steps per second times the
-//! environments). Rows with the same number of environments step the same episodes, so their
-//! ratio is the pool's parallel efficiency.
+//! environments on one thread and on two (random actions, whole vector steps per second times
+//! the environments, and the ratio of the two).
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::Instant;
@@ -50,42 +49,55 @@ fn main() {
     run("random", &mut RandomPolicy::default(), cfg.clone());
     run("spiral", &mut SpiralPolicy::with_plate_height(0.04), cfg);
     println!();
-    println!("| environments | threads | env steps/s |");
-    println!("|---:|---:|---:|");
-    for (num_envs, threads) in [
-        (1, 1),
-        (2, 1),
-        (2, 2),
-        (4, 2),
-        (8, 1),
-        (8, 2),
-        (16, 1),
-        (16, 2),
-    ] {
-        vec_run(num_envs, threads);
+    println!("| environments | 1 thread, env steps/s | 2 threads, env steps/s | speed-up |");
+    println!("|---:|---:|---:|---:|");
+    for num_envs in [1, 2, 4, 8, 16] {
+        vec_run(num_envs);
     }
 }
 
-fn vec_run(num_envs: usize, threads: usize) {
+/// A vector of `num_envs` on one thread and the same vector on two, stepped in alternating
+/// chunks of 20 steps through the same actions: both step the same episodes (the results do
+/// not depend on the thread count) and share the machine's drift, so their ratio is the
+/// second thread's gain.
+fn vec_run(num_envs: usize) {
     let cfg = EnvConfig {
         start_mode: StartMode::Random,
         max_steps: 2000,
         ..Default::default()
     };
-    let mut v = VecEnv::simulated(num_envs, &cfg, &SimCellConfig::default(), 1, threads).unwrap();
-    v.reset(None).unwrap();
+    let make = |threads| {
+        let mut v =
+            VecEnv::simulated(num_envs, &cfg, &SimCellConfig::default(), 1, threads).unwrap();
+        v.reset(None).unwrap();
+        v
+    };
+    let mut vecs = [make(1), make(2)];
+    let mut secs = [0.0; 2];
     let mut rng = Rng::seed_from_u64(3);
-    let rounds = 20_000 / num_envs;
-    let start = Instant::now();
-    for _ in 0..rounds {
-        let actions: Vec<Action> = (0..num_envs)
-            .map(|_| Action::wrapping(rng.below(33) as usize))
+    let chunk = 20;
+    let chunks = 16_000 / num_envs / chunk;
+    for _ in 0..chunks {
+        let actions: Vec<Vec<Action>> = (0..chunk)
+            .map(|_| {
+                (0..num_envs)
+                    .map(|_| Action::wrapping(rng.below(33) as usize))
+                    .collect()
+            })
             .collect();
-        v.step(&actions).unwrap();
+        for (v, t) in vecs.iter_mut().zip(&mut secs) {
+            let start = Instant::now();
+            for a in &actions {
+                v.step(a).unwrap();
+            }
+            *t += start.elapsed().as_secs_f64();
+        }
     }
-    let secs = start.elapsed().as_secs_f64();
+    let steps = (chunks * chunk * num_envs) as f64;
     println!(
-        "| {num_envs} | {threads} | {:.0} |",
-        (rounds * num_envs) as f64 / secs
+        "| {num_envs} | {:.0} | {:.0} | {:.2} |",
+        steps / secs[0],
+        steps / secs[1],
+        secs[0] / secs[1]
     );
 }
