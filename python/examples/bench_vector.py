@@ -1,5 +1,5 @@
 """Steps per second of tenon's Gymnasium environment from Python: one environment, and
-``tenon.VectorEnv`` of 1 and 2 environments on 1 and 2 Rust threads (random actions, random
+``tenon.VectorEnv`` of 1, 2 and 8 environments on 1 and 2 Rust threads (random actions, random
 starts, the camera rendering every observation). Prints a Markdown table.
 
     python python/examples/bench_vector.py [steps]
@@ -41,7 +41,7 @@ def main():
     print("| environment | environments | threads | env steps/s |")
     print("|---|---:|---:|---:|")
     print(f"| `tenon.PegInHoleEnv` | 1 | 1 | {single(steps):.0f} |")
-    for n, th in [(1, 1), (2, 1), (2, 2)]:
+    for n, th in [(1, 1), (2, 1), (2, 2), (8, 1), (8, 2)]:
         print(f"| `tenon.VectorEnv` | {n} | {th} | {vector(n, th, steps):.0f} |")
 
 
