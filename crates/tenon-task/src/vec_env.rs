@@ -7,10 +7,11 @@
 //! own, each taking the next environment not yet taken until none is left (one thread: all in
 //! the caller's thread). The caller works rather than waits because on this project's virtual
 //! machines waking a sleeping thread is slow: handing each step to a pool thread and waiting
-//! for it cost more than a quarter of a step's time, and a `rayon` `install` of the whole
-//! vector (wake a worker, which wakes the next to steal, which wake the caller when done)
-//! added 50-70 us to rounds of 0.4-0.7 ms. Taking environments one at a time balances steps
-//! whose costs differ tenfold (free space against a jam).
+//! for it cost more than a quarter of a step's time, and a `rayon` `install` from outside the
+//! pool (a worker is woken, it wakes another to steal, the caller is woken when both are
+//! done) added 50-70 us to a round of two busy loops of 0.33-0.66 ms each. Taking
+//! environments one at a time balances steps whose costs differ tenfold (free space against
+//! a jam).
 //! An episode is a function of its seed alone, and
 //! an environment's episode seeds come from the vector's seed, its index and its episode
 //! count, never from the order in which the threads ran: the results are the same, bit for
