@@ -95,16 +95,11 @@ where
     fn choose_offline_for_overlap(&mut self) -> Result<Option<Choice>, AgentError> {
         let steps = self.counters.env_steps;
         let updates = self.counters.unfinished.unwrap_or(0);
-        let eval_due = self.eval_env.is_some()
-            && self.cfg.eval_every_steps > 0
-            && steps.is_multiple_of(self.cfg.eval_every_steps);
-        let checkpoint_due = steps.is_multiple_of(self.cfg.checkpoint_every_steps)
-            || self.cell_checkpoint_due(steps);
         if !self.overlap
             || updates > MAX_OVERLAPPED_UPDATES
             || steps >= self.cfg.total_steps
-            || eval_due
-            || checkpoint_due
+            || self.eval_due(steps)
+            || self.checkpoint_due(steps)
             || self.stopping()
         {
             return Ok(None);
@@ -197,11 +192,10 @@ where
         match self.decide()? {
             Decision::Chosen(c) => Ok(c),
             Decision::Greedy { demo, epsilon } => {
-                let obs = self.replay.current_observation().ok_or_else(|| {
-                    AgentError::ExperienceLog(
-                        "the replay buffer lost the open episode's state".into(),
-                    )
-                })?;
+                let obs = self
+                    .replay
+                    .current_observation()
+                    .ok_or_else(lost_open_state)?;
                 Ok(Choice {
                     action: greedy(&self.learner.q_values(&obs.to_batch())?),
                     demo,
@@ -215,10 +209,9 @@ where
     /// the action unless it is the greedy one.
     fn decide(&mut self) -> Result<Decision, AgentError> {
         let demo_episode = self.episode.as_ref().is_some_and(|e| e.demo);
-        if self.replay.current_observation().is_none() {
-            return Err(AgentError::ExperienceLog(
-                "the replay buffer lost the open episode's state".into(),
-            ));
+        // Only the greedy action reads the observation; the others need the episode open.
+        if !self.replay.episode_open() {
+            return Err(lost_open_state());
         }
         let teacher = if demo_episode || self.cfg.teacher_step_fraction > 0.0 {
             let task_obs = self.task_obs.as_ref().ok_or_else(|| {
@@ -345,17 +338,12 @@ where
         if steps.is_multiple_of(self.cfg.target_update_steps) {
             self.learner.sync_target();
         }
-        if self.eval_env.is_some()
-            && self.cfg.eval_every_steps > 0
-            && steps.is_multiple_of(self.cfg.eval_every_steps)
-            && self.evaluate(true)?.is_none()
-        {
+        if self.eval_due(steps) && self.evaluate(true)?.is_none() {
             // Interrupted: the evaluation runs again, from its first episode, on resume.
             return Ok(false);
         }
         self.counters.unfinished = None;
-        if steps.is_multiple_of(self.cfg.checkpoint_every_steps) || self.cell_checkpoint_due(steps)
-        {
+        if self.checkpoint_due(steps) {
             self.save()?;
         }
         Ok(true)
@@ -393,6 +381,18 @@ where
         Ok(())
     }
 
+    /// Whether a greedy evaluation falls on step `steps`.
+    fn eval_due(&self, steps: u64) -> bool {
+        self.eval_env.is_some()
+            && self.cfg.eval_every_steps > 0
+            && steps.is_multiple_of(self.cfg.eval_every_steps)
+    }
+
+    /// Whether a checkpoint falls on step `steps`: the configured cadence, or a cell's.
+    fn checkpoint_due(&self, steps: u64) -> bool {
+        steps.is_multiple_of(self.cfg.checkpoint_every_steps) || self.cell_checkpoint_due(steps)
+    }
+
     /// On a cell that cannot replay episodes (a robot), a checkpoint at least every
     /// [`CELL_CHECKPOINT_STEPS`] steps or [`CELL_CHECKPOINT_S`] seconds, whichever comes first:
     /// robot time is what a crash would cost.
@@ -427,4 +427,10 @@ pub fn greedy(q: &[f32]) -> Action {
         }
     }
     Action::wrapping(best)
+}
+
+/// The error of a step taken while the replay has no open episode: the trainer's own state
+/// went wrong.
+fn lost_open_state() -> AgentError {
+    AgentError::ExperienceLog("the replay buffer lost the open episode's state".into())
 }
