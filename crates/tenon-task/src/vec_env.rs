@@ -41,7 +41,7 @@ pub struct VecStep {
 }
 
 /// `N` environments and a pool of threads to step them on.
-pub struct VecEnv<C: Cell + Send> {
+pub struct VecEnv<C: Cell> {
     envs: Vec<PegInHoleEnv<C>>,
     /// Episodes begun so far, per environment.
     episodes: Vec<u64>,
@@ -51,7 +51,7 @@ pub struct VecEnv<C: Cell + Send> {
     threads: usize,
 }
 
-impl<C: Cell + Send> std::fmt::Debug for VecEnv<C> {
+impl<C: Cell> std::fmt::Debug for VecEnv<C> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("VecEnv")
             .field("num_envs", &self.envs.len())
@@ -83,7 +83,7 @@ impl VecEnv<SimCell> {
     }
 }
 
-impl<C: Cell + Send> VecEnv<C>
+impl<C: Cell> VecEnv<C>
 where
     TaskError: From<C::Error>,
 {
@@ -186,7 +186,7 @@ where
     }
 }
 
-impl<C: Cell + Send> VecEnv<C> {
+impl<C: Cell> VecEnv<C> {
     /// `f(index, environment, its episode count)` for every environment, on the caller's
     /// thread and the pool's, the results in environment order.
     fn map_envs<T, F>(&mut self, f: F) -> Vec<T>

@@ -158,14 +158,13 @@ impl ContactSim {
                 }
             }
         }
-        {
-            self.ws.cache.borrow_mut().phase = if self.ws.use_cache {
-                CachePhase::Filling
-            } else {
-                CachePhase::Off
-            };
-        }
+        self.ws.cache.borrow_mut().phase = if self.ws.use_cache {
+            CachePhase::Filling
+        } else {
+            CachePhase::Off
+        };
         let mut moved;
+        let mut pl;
         let mut cur = std::mem::take(&mut self.ws.states);
         let mut trial = std::mem::take(&mut self.ws.scratch_states);
         let mut best = std::mem::take(&mut self.ws.best_states);
@@ -223,7 +222,7 @@ impl ContactSim {
             // Points that were culled must not have crossed into contact. Their committed
             // distances, less how far any point of the peg can have moved, bound them from
             // below; only those whose bound reaches the margin are measured again.
-            let pl = self.placement(&nominal, &delta);
+            pl = self.placement(&nominal, &delta);
             moved = self.motion_bound(&prev, &pl);
             let mut added = false;
             for f in 0..self.feature_ranges.len() {
@@ -266,7 +265,9 @@ impl ContactSim {
                 break;
             }
         }
-        self.exact_cached_distances(&nominal, &delta, &mut cur);
+        // `pl` and `moved` are the final deflection's: a contact round re-evaluates at the
+        // same `delta` before it loops or stops.
+        self.exact_cached_distances(&pl, moved, &mut cur);
         for (j, &i) in self.ws.candidates.iter().enumerate() {
             self.ws.dist_scratch[i] = -cur[j].penetration_m;
         }
@@ -284,17 +285,15 @@ impl ContactSim {
         }
     }
 
-    /// Ends a solve's [`DistanceCache`]: every point of `cur` (the states at `delta`) that the
-    /// cache proved clear but whose committed distance less the motion does not, gets the
-    /// exact distance that an evaluation without the cache would have measured; the cache is
-    /// then switched off until the next solve.
-    fn exact_cached_distances(&self, nominal: &Pose, delta: &Vector6<f64>, cur: &mut [PointState]) {
+    /// Ends a solve's [`DistanceCache`]: every point of `cur` (the states at placement `pl`,
+    /// `moved` from the sub-step's start) that the cache proved clear but whose committed
+    /// distance less the motion does not, gets the exact distance that an evaluation without
+    /// the cache would have measured; the cache is then switched off until the next solve.
+    fn exact_cached_distances(&self, pl: &Placement, moved: f64, cur: &mut [PointState]) {
         self.ws.cache.borrow_mut().phase = CachePhase::Off;
-        let pl = self.placement(nominal, delta);
-        let moved = self.motion_bound(&self.ws.start_placement, &pl);
         for (j, &i) in self.ws.candidates.iter().enumerate() {
             if cur[j].cached && self.dist[i] - moved <= 0.0 {
-                cur[j].penetration_m = -self.point_distance(&pl, i);
+                cur[j].penetration_m = -self.point_distance(pl, i);
                 cur[j].cached = false;
             }
         }
