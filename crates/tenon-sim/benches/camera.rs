@@ -1,4 +1,5 @@
-//! `cargo bench -p tenon-sim --bench camera`: 100x100 agent frames per second, single thread.
+//! `cargo bench -p tenon-sim --bench camera`: 100x100 agent frames per second, single thread,
+//! the best of 10 batches of 200 frames per pose.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::Instant;
@@ -24,15 +25,17 @@ fn main() {
         let sim =
             ContactSim::new(params, Pose::new(Vector3::new(x, y, 41.0) * 1e-3, down)).unwrap();
         let mut cam = Camera::new(&CameraConfig::default(), &sim, 1).unwrap();
-        let n = 2000;
-        let start = Instant::now();
+        // The best of 10 batches of 200 frames: on a shared machine the slowest batches
+        // measure the neighbours, the fastest the renderer.
+        let mut best = f64::INFINITY;
         let mut black = 0;
-        for _ in 0..n {
-            black = cam.render_roi(&sim).black_pixels();
+        for _ in 0..10 {
+            let start = Instant::now();
+            for _ in 0..200 {
+                black = cam.render_roi(&sim).black_pixels();
+            }
+            best = best.min(start.elapsed().as_secs_f64() / 200.0);
         }
-        println!(
-            "| {name} | {:.0} | {black} |",
-            n as f64 / start.elapsed().as_secs_f64()
-        );
+        println!("| {name} | {:.0} | {black} |", 1.0 / best);
     }
 }

@@ -1,8 +1,9 @@
 //! `cargo bench -p tenon-task`: environment steps per second through the TCS-guarded moves,
 //! single thread, with the eye-in-hand camera rendering every observation (and AASM's five
-//! views at each reset). Prints a table; then a second one, of a [`VecEnv`] of 1 to 16
-//! environments on one thread and on two (random actions, whole vector steps per second times
-//! the environments, and the ratio of the two).
+//! views at each reset), and the random policy's episodes with AASM off with the camera and
+//! without it (the difference is the camera's cost). Prints a table; then a second one, of a [`VecEnv`] of 1 to 16 environments on one thread and on two
+//! (random actions, whole vector steps per second times the environments, and the ratio of
+//! the two).
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::Instant;
@@ -12,8 +13,8 @@ use tenon_task::cell::SimCellConfig;
 use tenon_task::env::{EnvConfig, StartMode};
 use tenon_task::{PegInHoleEnv, Policy, RandomPolicy, SpiralPolicy, VecEnv};
 
-fn run(name: &str, policy: &mut dyn Policy, cfg: EnvConfig) {
-    let mut env = PegInHoleEnv::simulated(cfg, &SimCellConfig::default(), 1).unwrap();
+fn run(name: &str, policy: &mut dyn Policy, cfg: EnvConfig, cell: &SimCellConfig) {
+    let mut env = PegInHoleEnv::simulated(cfg, cell, 1).unwrap();
     let (mut steps, mut polls, mut episodes) = (0u64, 0u64, 0u64);
     let start = Instant::now();
     while steps < 20_000 {
@@ -46,8 +47,33 @@ fn main() {
         max_steps: 2000,
         ..Default::default()
     };
-    run("random", &mut RandomPolicy::default(), cfg.clone());
-    run("spiral", &mut SpiralPolicy::with_plate_height(0.04), cfg);
+    let cell = SimCellConfig::default();
+    run("random", &mut RandomPolicy::default(), cfg.clone(), &cell);
+    run(
+        "spiral",
+        &mut SpiralPolicy::with_plate_height(0.04),
+        cfg.clone(),
+        &cell,
+    );
+    // The camera's share: the random policy with AASM off (its start depends on the images),
+    // with the camera and without it, on the same episodes.
+    let fixed_starts = EnvConfig { aasm: false, ..cfg };
+    run(
+        "random, AASM off",
+        &mut RandomPolicy::default(),
+        fixed_starts.clone(),
+        &cell,
+    );
+    let blind = SimCellConfig {
+        camera: None,
+        ..cell
+    };
+    run(
+        "random, AASM off, no camera",
+        &mut RandomPolicy::default(),
+        fixed_starts,
+        &blind,
+    );
     println!();
     println!("| environments | 1 thread, env steps/s | 2 threads, env steps/s | speed-up |");
     println!("|---:|---:|---:|---:|");
