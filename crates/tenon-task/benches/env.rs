@@ -1,9 +1,9 @@
 //! `cargo bench -p tenon-task`: environment steps per second through the TCS-guarded moves,
 //! single thread, with the eye-in-hand camera rendering every observation (and AASM's five
 //! views at each reset), and the random policy's episodes with AASM off with the camera and
-//! without it (the difference is the camera's cost). Prints a table; then a second one, of a [`VecEnv`] of 1 to 16 environments on one thread and on two
-//! (random actions, whole vector steps per second times the environments, and the ratio of
-//! the two).
+//! without it (the difference is the camera's cost). Prints a table; then a second one, of a
+//! [`VecEnv`] of 1 to 16 environments on one thread and on two (random actions, whole vector
+//! steps per second times the environments, and the ratio of the two).
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::Instant;
@@ -57,7 +57,10 @@ fn main() {
     );
     // The camera's share: the random policy with AASM off (its start depends on the images),
     // with the camera and without it, on the same episodes.
-    let fixed_starts = EnvConfig { aasm: false, ..cfg };
+    let fixed_starts = EnvConfig {
+        aasm: false,
+        ..cfg.clone()
+    };
     run(
         "random, AASM off",
         &mut RandomPolicy::default(),
@@ -78,23 +81,18 @@ fn main() {
     println!("| environments | 1 thread, env steps/s | 2 threads, env steps/s | speed-up |");
     println!("|---:|---:|---:|---:|");
     for num_envs in [1, 2, 4, 8, 16] {
-        vec_run(num_envs);
+        vec_run(num_envs, &cfg);
     }
 }
 
-/// A vector of `num_envs` on one thread and the same vector on two, stepped in alternating
-/// chunks of 20 steps through the same actions: both step the same episodes (the results do
-/// not depend on the thread count) and share the machine's drift, so their ratio is the
-/// second thread's gain.
-fn vec_run(num_envs: usize) {
-    let cfg = EnvConfig {
-        start_mode: StartMode::Random,
-        max_steps: 2000,
-        ..Default::default()
-    };
+/// A vector of `num_envs` environments of `cfg` on one thread and the same vector on two,
+/// stepped in alternating chunks of 20 steps through the same actions: both step the same
+/// episodes (the results do not depend on the thread count) and share the machine's drift,
+/// so their ratio is the second thread's gain.
+fn vec_run(num_envs: usize, cfg: &EnvConfig) {
     let make = |threads| {
         let mut v =
-            VecEnv::simulated(num_envs, &cfg, &SimCellConfig::default(), 1, threads).unwrap();
+            VecEnv::simulated(num_envs, cfg, &SimCellConfig::default(), 1, threads).unwrap();
         v.reset(None).unwrap();
         v
     };
