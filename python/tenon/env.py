@@ -58,7 +58,8 @@ def _plain(value: Any) -> Any:
 
 def observation_space(with_mz: bool = False) -> spaces.Dict:
     """``image`` (the camera's 1x100x100 crop), ``pose`` (the TCP relative to the estimated
-    hole centre, metres, and its rotation vector from straight down, radians) and ``wrench``
+    hole centre, metres, and its rotation vector from straight down, radians, both in the
+    estimated hole frame turned by the wrist turn AASM chose) and ``wrench``
     (the F/T reading less its value at the start: Fx Fy Fz in N, Mx My in N m, and Mz with
     ``wrench_mz``)."""
     side = _tenon.IMAGE_SIDE

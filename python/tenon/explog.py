@@ -6,9 +6,9 @@ exporting it as a Minari dataset (Farama's offline-RL format).
     log.image.shape, log.pose.shape, log.action[:10]
     for ep in log.episodes(): ...
 
-The format is ``tenon_agent::explog``'s (versions 1 to 3): a header, then records of a length,
+The format is ``tenon_agent::explog``'s (versions 1 to 4): a header, then records of a length,
 a CRC-32 and a payload, each a reset (its first observation) or a step (action, flags,
-reward, the observation after it). Reading never changes the file. As tenon does, a torn last
+reward, the teacher's label when flag 8 says there is one, the observation after it). Reading never changes the file. As tenon does, a torn last
 record (a crash while writing it) is left out and reported in ``torn_tail_bytes``; a bad
 record with more data after it is damage, and an error.
 """
@@ -30,7 +30,9 @@ OBS_LEN = VECTOR_LEN * 4 + IMAGE_PIXELS
 OBS_LEN_NO_MZ = OBS_LEN - 4
 RESET_LEN = 1 + OBS_LEN
 STEP_LEN = 7 + OBS_LEN
+TAUGHT_STEP_LEN = STEP_LEN + 1
 OLD = OBS_LEN - OBS_LEN_NO_MZ
+TAUGHT = 8
 
 
 class ExperienceLogError(ValueError):
@@ -42,9 +44,10 @@ class ExperienceLog:
     """Every whole record of a log, one row per record, in order.
 
     ``kind`` is 0 for a reset (the first observation of an episode) and 1 for a step; for a
-    step, ``action``, ``reward``, ``terminated``, ``truncated`` and ``demo`` (a
-    demonstration's step) are the step's and the observation is the one after it; a reset has
-    action -1 and reward 0. Observations: ``image`` ``[n, 1, 100, 100]`` uint8, ``pose``
+    step, ``action``, ``reward``, ``terminated``, ``truncated``, ``demo`` (a
+    demonstration's step) and ``taught`` (the teacher's action in the step's state, when the
+    agent acted and the teacher labelled it; -1 otherwise) are the step's and the observation
+    is the one after it; a reset has action -1 and reward 0. Observations: ``image`` ``[n, 1, 100, 100]`` uint8, ``pose``
     ``[n, 6]`` (m, rad) and ``wrench`` ``[n, 6]`` (N, N m, with ``Mz``; 0 in a log written
     before ``Mz`` was stored), float32, as the agent saw them.
     """
@@ -57,6 +60,7 @@ class ExperienceLog:
     terminated: np.ndarray
     truncated: np.ndarray
     demo: np.ndarray
+    taught: np.ndarray
     image: np.ndarray
     pose: np.ndarray
     wrench: np.ndarray
@@ -68,7 +72,8 @@ class ExperienceLog:
     def episodes(self) -> Iterator[dict]:
         """The episodes, each from its reset to the record before the next reset (or the end):
         ``observations`` (a dict of ``image``, ``pose``, ``wrench``, one more than the steps),
-        ``actions``, ``rewards``, ``terminations``, ``truncations``, ``demo`` and ``ended``
+        ``actions``, ``rewards``, ``terminations``, ``truncations``, ``demo``, ``taught`` and
+        ``ended``
         (whether its last step terminated or truncated it; an episode that a stopped training
         left open has not). Steps before the log's first reset are skipped."""
         starts = np.flatnonzero(self.kind == 0)
@@ -86,6 +91,7 @@ class ExperienceLog:
                 "terminations": self.terminated[steps],
                 "truncations": self.truncated[steps],
                 "demo": self.demo[steps],
+                "taught": self.taught[steps].astype(np.int64),
                 "ended": bool(e - s > 1 and (self.terminated[e - 1] or self.truncated[e - 1])),
             }
 
@@ -97,14 +103,14 @@ def _records(buf, name: str) -> tuple[int, int | None, list[tuple[int, int]], in
     (version,) = struct.unpack_from("<I", buf, 8)
     if version == 1:
         at, run_id = 12, None
-    elif version in (2, 3):
+    elif version in (2, 3, 4):
         if len(buf) < 20:
             raise ExperienceLogError(f"{name}: the header is cut short")
         (run_id,) = struct.unpack_from("<Q", buf, 12)
         at = 20
     else:
         raise ExperienceLogError(
-            f"{name} has format version {version}; this reads versions 1 to 3"
+            f"{name} has format version {version}; this reads versions 1 to 4"
         )
     out = []
     n = len(buf)
@@ -113,20 +119,27 @@ def _records(buf, name: str) -> tuple[int, int | None, list[tuple[int, int]], in
         if at + 8 <= n:
             length, crc = struct.unpack_from("<II", buf, at)
             end = at + 8 + length
-            if end <= n and length in (RESET_LEN, RESET_LEN - OLD, STEP_LEN, STEP_LEN - OLD):
+            lengths = (RESET_LEN, RESET_LEN - OLD, STEP_LEN, STEP_LEN - OLD, TAUGHT_STEP_LEN)
+            if end <= n and length in lengths:
                 payload = buf[at + 8 : end]
                 if zlib.crc32(payload) == crc:
                     if payload[0] == 0:
                         ok = length in (RESET_LEN, RESET_LEN - OLD)
                     elif payload[0] == 1:
+                        flags = payload[2]
+                        labelled = flags & TAUGHT != 0
+                        # The flag and the length agree, a label is an action, and a
+                        # demonstration's step has none (its label is its action).
                         ok = (
-                            length in (STEP_LEN, STEP_LEN - OLD)
+                            length in (STEP_LEN, STEP_LEN - OLD, TAUGHT_STEP_LEN)
                             and payload[1] < 33
-                            and payload[2] <= 7
+                            and flags <= 15
+                            and labelled == (length == TAUGHT_STEP_LEN)
+                            and not (labelled and (flags & 4 or payload[7] >= 33))
                         )
         if not ok:
             tail = n - at
-            if tail > 8 + STEP_LEN:
+            if tail > 8 + TAUGHT_STEP_LEN:
                 raise ExperienceLogError(
                     f"{name}: record {len(out)} at byte {at} is corrupt, with {tail} bytes after it"
                 )
@@ -149,6 +162,7 @@ def read(path: str) -> ExperienceLog:
             action = np.full(n, -1, np.int16)
             reward = np.zeros(n, np.float32)
             flags = np.zeros(n, np.uint8)
+            taught = np.full(n, -1, np.int16)
             vector = np.zeros((n, VECTOR_LEN), np.float32)
             image = np.zeros((n, 1, 100, 100), np.uint8)
             for i, (at, length) in enumerate(recs):
@@ -160,7 +174,11 @@ def read(path: str) -> ExperienceLog:
                     flags[i] = buf[at + 2]
                     (reward[i],) = struct.unpack_from("<f", buf, at + 3)
                     obs_at = at + 7
-                floats = VECTOR_LEN if length in (RESET_LEN, STEP_LEN) else VECTOR_LEN - 1
+                    if length == TAUGHT_STEP_LEN:
+                        taught[i] = buf[at + 7]
+                        obs_at = at + 8
+                full = (RESET_LEN, STEP_LEN, TAUGHT_STEP_LEN)
+                floats = VECTOR_LEN if length in full else VECTOR_LEN - 1
                 vector[i, :floats] = np.frombuffer(buf, "<f4", floats, obs_at)
                 image[i, 0] = np.frombuffer(
                     buf, np.uint8, IMAGE_PIXELS, obs_at + 4 * floats
@@ -174,6 +192,7 @@ def read(path: str) -> ExperienceLog:
         terminated=(flags & 1) != 0,
         truncated=(flags & 2) != 0,
         demo=(flags & 4) != 0,
+        taught=taught,
         image=image,
         pose=vector[:, :6].copy(),
         wrench=vector[:, 6:].copy(),

@@ -28,6 +28,7 @@ def test_every_record_is_what_tenon_reads():
             assert log.terminated[i] == r["terminated"]
             assert log.truncated[i] == r["truncated"]
             assert log.demo[i] == r["demo"]
+            assert log.taught[i] == r["taught"]
         else:
             assert log.action[i] == -1
         vector = np.concatenate([log.pose[i], log.wrench[i]])

@@ -38,6 +38,7 @@ fn row(name: &str, params: usize, learner: &mut impl QLearner, updates: usize, d
             bootstrap_discount: vec![0.8; 32],
             next: obs(32, &mut rng),
             demo: Vec::new(),
+            demo_actions: Vec::new(),
         };
         let t = Instant::now();
         if let Err(e) = learner.update(&batch) {

@@ -7,19 +7,21 @@
 //! (Power loss needs `fsync`: [`ExperienceLog::sync`] runs at every checkpoint.)
 //!
 //! ```text
-//! file   = magic "TENONXP1" | version u32 LE (3) | run id u64 LE | record*
-//!          (version 2, still read and appended to: obs of 11 floats, no Mz;
+//! file   = magic "TENONXP1" | version u32 LE (4) | run id u64 LE | record*
+//!          (version 3, still read and appended to: no taught steps;
+//!           version 2, still read and appended to: obs of 11 floats, no Mz;
 //!           version 1, still read: no run id either)
 //! record = payload length u32 LE | CRC-32 of payload u32 LE | payload
 //! payload (reset) = 0u8 | obs
-//! payload (step)  = 1u8 | action u8 | flags u8 (1 terminated, 2 truncated, 4 demo) | reward f32 LE | obs
+//! payload (step)  = 1u8 | action u8 | flags u8 (1 terminated, 2 truncated, 4 demo, 8 taught)
+//!                   | reward f32 LE | [taught action u8, when flag 8] | obs
 //! obs    = 12 x f32 LE (pose, wrench with Mz; SI) | 10 000 pixels u8
 //!          (11 x f32 in a record of an older tenon: no Mz, read as 0; the length says which)
 //! ```
 //!
-//! Appending to a version-2 log writes version 3 into its header first (the header's length
-//! is the same), so that an older tenon refuses the file instead of calling its new records
-//! corrupt. A run that old never takes `Mz` (its network configuration has no `mz_scale`), so
+//! Appending to a version-2 or -3 log writes version 4 into its header first (the header's
+//! length is the same), so that an older tenon refuses the file instead of calling its new
+//! records corrupt. A run that old never takes `Mz` (its network configuration has no `mz_scale`), so
 //! the 0 it reads back is never used.
 //!
 //! The run id ties the log to its run's checkpoints (a checkpoint of another run is refused),
@@ -39,7 +41,7 @@ use crate::network::{IMAGE_PIXELS, VECTOR_LEN};
 use crate::replay::{Experience, StoredObs};
 
 const MAGIC: &[u8; 8] = b"TENONXP1";
-const VERSION: u32 = 3;
+const VERSION: u32 = 4;
 const HEADER_LEN_V1: usize = 12;
 const HEADER_LEN_V2: usize = 20;
 const OBS_LEN: usize = VECTOR_LEN * 4 + IMAGE_PIXELS;
@@ -47,6 +49,10 @@ const OBS_LEN: usize = VECTOR_LEN * 4 + IMAGE_PIXELS;
 const OBS_LEN_NO_MZ: usize = OBS_LEN - 4;
 const RESET_LEN: usize = 1 + OBS_LEN;
 const STEP_LEN: usize = 1 + 1 + 1 + 4 + OBS_LEN;
+/// A step record with the teacher's label.
+const TAUGHT_STEP_LEN: usize = STEP_LEN + 1;
+/// The flag of a step with the teacher's label.
+const TAUGHT: u8 = 8;
 
 /// Encodes one record's payload.
 pub fn encode(record: &Experience) -> Vec<u8> {
@@ -62,12 +68,21 @@ pub fn encode(record: &Experience) -> Vec<u8> {
             terminated,
             truncated,
             demo,
+            taught,
             next,
         } => {
             out.push(1);
             out.push(u8::from(*action));
-            out.push(u8::from(*terminated) | (u8::from(*truncated) << 1) | (u8::from(*demo) << 2));
+            out.push(
+                u8::from(*terminated)
+                    | (u8::from(*truncated) << 1)
+                    | (u8::from(*demo) << 2)
+                    | (u8::from(taught.is_some()) * TAUGHT),
+            );
             out.extend_from_slice(&reward.to_le_bytes());
+            if let Some(t) = taught {
+                out.push(u8::from(*t));
+            }
             next
         }
     };
@@ -106,18 +121,27 @@ pub fn decode(payload: &[u8]) -> Option<Experience> {
         (0, n) if n == RESET_LEN || n == RESET_LEN - old => {
             Some(Experience::Reset(decode_obs(payload.get(1..)?)?))
         }
-        (1, n) if n == STEP_LEN || n == STEP_LEN - old => {
+        (1, n) if n == STEP_LEN || n == STEP_LEN - old || n == TAUGHT_STEP_LEN => {
             let flags = *payload.get(2)?;
-            if flags > 7 {
+            let has_label = flags & TAUGHT != 0;
+            // The flags say whether the label is there, and the length must agree; a label
+            // is the teacher's, never on a step the teacher took.
+            if flags > 15 || has_label != (n == TAUGHT_STEP_LEN) || (has_label && flags & 4 != 0) {
                 return None;
             }
+            let taught = if has_label {
+                Some(Action::new(usize::from(*payload.get(7)?)).ok()?)
+            } else {
+                None
+            };
             Some(Experience::Step {
                 action: Action::new(usize::from(*payload.get(1)?)).ok()?,
                 terminated: flags & 1 != 0,
                 truncated: flags & 2 != 0,
                 demo: flags & 4 != 0,
+                taught,
                 reward: f32_at(payload, 3)?,
-                next: decode_obs(payload.get(7..)?)?,
+                next: decode_obs(payload.get(7 + usize::from(has_label)..)?)?,
             })
         }
         _ => None,
@@ -208,7 +232,7 @@ impl ExperienceLog {
         let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
         let (mut at, run_id) = match version {
             1 => (HEADER_LEN_V1, None),
-            2 | 3 => match bytes.get(12..HEADER_LEN_V2) {
+            2..=4 => match bytes.get(12..HEADER_LEN_V2) {
                 Some(b) => (
                     HEADER_LEN_V2,
                     Some(u64::from_le_bytes(b.try_into().unwrap_or([0; 8]))),
@@ -221,7 +245,7 @@ impl ExperienceLog {
             },
             _ => {
                 return Err(AgentError::ExperienceLog(format!(
-                    "{name} has format version {version}; this tenon reads versions 1 to 3"
+                    "{name} has format version {version}; this tenon reads versions 1 to 4"
                 )));
             }
         };
@@ -245,7 +269,7 @@ impl ExperienceLog {
                     // Only the last record can be torn: a record a crash cut short is followed
                     // by nothing. Anything else is damage, and refusing it loses nothing.
                     let tail = bytes.len() - at;
-                    if tail > 8 + STEP_LEN {
+                    if tail > 8 + TAUGHT_STEP_LEN {
                         return Err(AgentError::ExperienceLog(format!(
                             "{name}: record {} at byte {at} is corrupt, with {tail} bytes after it",
                             records.len()
@@ -289,7 +313,7 @@ impl ExperienceLog {
                 .and_then(|()| file.sync_all())
                 .map_err(|e| AgentError::io(format!("truncating {}", path.display()), e))?;
         }
-        if contents.version == 2 {
+        if contents.version == 2 || contents.version == 3 {
             file.seek(SeekFrom::Start(8))
                 .and_then(|_| file.write_all(&VERSION.to_le_bytes()))
                 .and_then(|()| file.sync_all())
@@ -367,6 +391,7 @@ mod tests {
                 terminated: false,
                 truncated: true,
                 demo: true,
+                taught: None,
                 next: obs(2),
             },
             Experience::Step {
@@ -375,6 +400,7 @@ mod tests {
                 terminated: true,
                 truncated: false,
                 demo: false,
+                taught: Some(Action::wrapping(20)),
                 next: obs(3),
             },
         ]
@@ -400,6 +426,28 @@ mod tests {
         assert!(decode(&bytes).is_some());
         bytes[1] = 33;
         assert_eq!(decode(&bytes), None);
+    }
+
+    #[test]
+    fn a_label_decodes_only_where_its_flag_and_the_length_agree() {
+        let taught = encode(&records()[2]);
+        assert_eq!(taught.len(), TAUGHT_STEP_LEN);
+        assert_eq!(taught[7], 20);
+        // The flag without the byte, the byte without the flag, a label on a demonstration,
+        // a label that is no action: none decodes.
+        let mut no_flag = taught.clone();
+        no_flag[2] &= !TAUGHT;
+        let mut no_byte = taught.clone();
+        no_byte.remove(7);
+        let mut on_demo = taught.clone();
+        on_demo[2] |= 4;
+        let mut bad = taught.clone();
+        bad[7] = 33;
+        for b in [no_flag, no_byte, on_demo, bad] {
+            assert_eq!(decode(&b), None);
+        }
+        // An unlabelled step is the size it always was.
+        assert_eq!(encode(&records()[1]).len(), STEP_LEN);
     }
 
     #[test]

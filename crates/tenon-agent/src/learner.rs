@@ -66,8 +66,24 @@ pub struct TrainBatch {
     pub bootstrap_discount: Vec<f32>,
     /// The state `s_{t+m}` to bootstrap from.
     pub next: ObsBatch,
-    /// The action came from a demonstration (for the large-margin loss).
+    /// The sample has a teacher's action (for the large-margin loss): a demonstration, or a
+    /// step of the agent's that the teacher labelled.
     pub demo: Vec<bool>,
+    /// The teacher's action of each sample, which the large-margin loss favours where `demo`
+    /// is set: the action taken on a demonstration, the teacher's label on a step the agent
+    /// took. Empty: the actions taken.
+    pub demo_actions: Vec<u32>,
+}
+
+impl TrainBatch {
+    /// The action the large-margin loss favours in sample `i`.
+    pub(crate) fn demo_action(&self, i: usize) -> u32 {
+        self.demo_actions
+            .get(i)
+            .or_else(|| self.actions.get(i))
+            .copied()
+            .unwrap_or(0)
+    }
 }
 
 impl TrainBatch {
@@ -80,6 +96,7 @@ impl TrainBatch {
             || self.returns.len() != n
             || self.bootstrap_discount.len() != n
             || (!self.demo.is_empty() && self.demo.len() != n)
+            || (!self.demo_actions.is_empty() && self.demo_actions.len() != n)
         {
             return Err(AgentError::Observation(format!(
                 "training batch of {n} states has {} next states, {} actions, {} returns, \
@@ -90,7 +107,12 @@ impl TrainBatch {
                 self.bootstrap_discount.len()
             )));
         }
-        if let Some(a) = self.actions.iter().find(|a| **a as usize >= NUM_ACTIONS) {
+        if let Some(a) = self
+            .actions
+            .iter()
+            .chain(&self.demo_actions)
+            .find(|a| **a as usize >= NUM_ACTIONS)
+        {
             return Err(AgentError::Observation(format!("action {a} out of range")));
         }
         if let Some(bad) = self
@@ -295,14 +317,17 @@ impl QLearner for BurnLearner {
             let mut mask = vec![0.0_f32; n];
             #[allow(clippy::cast_possible_truncation)]
             let margin = self.cfg.demo_margin as f32;
-            for (i, (a, d)) in batch.actions.iter().zip(&batch.demo).enumerate() {
+            let mut taught = Vec::with_capacity(n);
+            for (i, d) in batch.demo.iter().enumerate() {
+                let a = batch.demo_action(i);
+                taught.push(i64::from(a));
                 if *d {
                     mask[i] = 1.0;
                     for (k, m) in margins[i * NUM_ACTIONS..(i + 1) * NUM_ACTIONS]
                         .iter_mut()
                         .enumerate()
                     {
-                        if k != *a as usize {
+                        if k != a as usize {
                             *m = margin;
                         }
                     }
@@ -311,11 +336,13 @@ impl QLearner for BurnLearner {
             let margins =
                 Tensor::<2>::from_data(TensorData::new(margins, [n, NUM_ACTIONS]), &self.device);
             let mask = Tensor::<1>::from_data(TensorData::new(mask, [n]), &self.device);
+            let taught = Tensor::<2, Int>::from_data(TensorData::new(taught, [n, 1]), &self.device);
+            let q_taught = q_all.clone().gather(1, taught).reshape([n]);
             let j_e = q_all
                 .add(margins)
                 .max_dim(1)
                 .reshape([n])
-                .sub(q.clone())
+                .sub(q_taught)
                 .mul(mask)
                 .sum();
             #[allow(clippy::cast_precision_loss)]
@@ -407,6 +434,7 @@ mod tests {
             bootstrap_discount: (0..n).map(|i| if i % 3 == 0 { 0.0 } else { 0.9 }).collect(),
             next: obs(n, 2),
             demo: Vec::new(),
+            demo_actions: Vec::new(),
         }
     }
 
@@ -488,26 +516,36 @@ mod tests {
     /// greedy ones.
     #[test]
     fn the_margin_loss_makes_demonstrated_actions_greedy() {
-        let mut cfg = config();
-        cfg.demo_loss_weight = 1.0;
-        let mut l = BurnLearner::new(cfg, 5).unwrap_or_else(|e| panic!("{e}"));
-        let mut b = batch(6);
-        b.demo = vec![true; 6];
-        b.actions = vec![3, 3, 17, 17, 30, 30];
-        // Three clearly different scenes, two samples of each.
-        for (i, px) in b.obs.images.chunks_exact_mut(IMAGE_PIXELS).enumerate() {
-            px.fill([20_u8, 120, 220][i / 2]);
-        }
-        for _ in 0..60 {
-            l.update(&b).unwrap_or_else(|e| panic!("{e}"));
-        }
-        let q = l.q_values(&b.obs).unwrap_or_else(|e| panic!("{e}"));
-        for i in 0..6 {
-            let row = &q[i * NUM_ACTIONS..(i + 1) * NUM_ACTIONS];
-            let best = (0..NUM_ACTIONS)
-                .max_by(|x, y| row[*x].total_cmp(&row[*y]))
-                .unwrap_or(0);
-            assert_eq!(best, b.actions[i] as usize, "sample {i}: {row:?}");
+        // Demonstrations (the label is the action taken), then the teacher's labels on
+        // steps that took other actions: either way the teacher's action becomes greedy.
+        for labelled in [false, true] {
+            let mut cfg = config();
+            cfg.demo_loss_weight = 1.0;
+            let mut l = BurnLearner::new(cfg, 5).unwrap_or_else(|e| panic!("{e}"));
+            let mut b = batch(6);
+            b.demo = vec![true; 6];
+            let teacher = vec![3, 3, 17, 17, 30, 30];
+            if labelled {
+                b.actions = vec![12, 5, 12, 5, 12, 5];
+                b.demo_actions = teacher.clone();
+            } else {
+                b.actions = teacher.clone();
+            }
+            // Three clearly different scenes, two samples of each.
+            for (i, px) in b.obs.images.chunks_exact_mut(IMAGE_PIXELS).enumerate() {
+                px.fill([20_u8, 120, 220][i / 2]);
+            }
+            for _ in 0..60 {
+                l.update(&b).unwrap_or_else(|e| panic!("{e}"));
+            }
+            let q = l.q_values(&b.obs).unwrap_or_else(|e| panic!("{e}"));
+            for i in 0..6 {
+                let row = &q[i * NUM_ACTIONS..(i + 1) * NUM_ACTIONS];
+                let best = (0..NUM_ACTIONS)
+                    .max_by(|x, y| row[*x].total_cmp(&row[*y]))
+                    .unwrap_or(0);
+                assert_eq!(best, teacher[i] as usize, "{labelled} sample {i}: {row:?}");
+            }
         }
     }
 

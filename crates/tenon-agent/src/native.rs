@@ -918,11 +918,11 @@ fn loss_gradient(
         #[allow(clippy::cast_possible_truncation)]
         let (margin, scale_f) = (cfg.demo_margin as f32, scale as f32);
         let mut j_e = 0.0_f64;
-        for (i, (a, d)) in batch.actions.iter().zip(&batch.demo).enumerate() {
+        for (i, d) in batch.demo.iter().enumerate() {
             if !*d {
                 continue;
             }
-            let a = *a as usize;
+            let a = batch.demo_action(i) as usize;
             let row = &q_all[i * NUM_ACTIONS..(i + 1) * NUM_ACTIONS];
             let (mut best, mut best_k) = (f32::NEG_INFINITY, 0);
             for (k, q) in row.iter().enumerate() {
@@ -1183,6 +1183,13 @@ mod tests {
             next: obs(n, 2),
             demo: if demo {
                 (0..n).map(|i| i % 2 == 0).collect()
+            } else {
+                Vec::new()
+            },
+            // Labels that differ from the actions taken on some samples (a teacher's on the
+            // agent's steps): both learners must favour the label, not the action.
+            demo_actions: if demo {
+                (0..n as u32).map(|i| (i * 11 + 3) % 33).collect()
             } else {
                 Vec::new()
             },

@@ -88,6 +88,11 @@ pub enum Experience {
         /// The action came from the teacher (`TrainConfig::demo_policy`): a demonstration
         /// episode, or a teacher step inside the agent's own (`teacher_step_fraction`).
         demo: bool,
+        /// The teacher's action in this step's state when the agent acted instead: its
+        /// label for the large-margin loss (`TrainConfig::teacher_labels`, as DAgger labels
+        /// the states the learner reaches). `None` when the teacher did not label it, and on
+        /// demonstrations (their label is the action).
+        taught: Option<Action>,
         /// The observation after the step.
         next: StoredObs,
     },
@@ -147,6 +152,8 @@ impl ReplayConfig {
 const TERMINATED: u8 = 1;
 const TRUNCATED: u8 = 2;
 const DEMO: u8 = 4;
+/// `t_taught` of a transition the teacher did not label.
+const UNTAUGHT: u8 = u8::MAX;
 
 /// The buffer.
 #[derive(Debug, Clone)]
@@ -162,6 +169,8 @@ pub struct ReplayBuffer {
     t_action: Vec<u8>,
     t_reward: Vec<f32>,
     t_flags: Vec<u8>,
+    /// The teacher's label of each transition ([`UNTAUGHT`]: none).
+    t_taught: Vec<u8>,
     /// Id of the next transition written.
     transitions_written: u64,
     /// Oldest transition still whole (its states not overwritten).
@@ -192,6 +201,7 @@ impl ReplayBuffer {
             t_action: Vec::new(),
             t_reward: Vec::new(),
             t_flags: Vec::new(),
+            t_taught: Vec::new(),
             transitions_written: 0,
             oldest: 0,
             current: None,
@@ -201,7 +211,7 @@ impl ReplayBuffer {
     /// Bytes a full buffer of `capacity` transitions takes.
     pub fn bytes_for(capacity: usize) -> usize {
         let states = capacity + capacity / 8 + 1;
-        states * (IMAGE_PIXELS + VECTOR_LEN * 4) + capacity * (8 + 8 + 1 + 4 + 1)
+        states * (IMAGE_PIXELS + VECTOR_LEN * 4) + capacity * (8 + 8 + 1 + 4 + 1 + 1)
     }
 
     /// The configuration.
@@ -293,6 +303,7 @@ impl ReplayBuffer {
                 terminated,
                 truncated,
                 demo,
+                taught,
                 next,
             } => {
                 let Some(state) = self.current else {
@@ -312,18 +323,21 @@ impl ReplayBuffer {
                 let flags = (u8::from(*terminated) * TERMINATED)
                     | (u8::from(*truncated) * TRUNCATED)
                     | (u8::from(*demo) * DEMO);
+                let label = taught.map_or(UNTAUGHT, u8::from);
                 if self.t_state.len() < self.cfg.capacity {
                     self.t_state.push(state);
                     self.t_next.push(next_id);
                     self.t_action.push(u8::from(*action));
                     self.t_reward.push(*reward);
                     self.t_flags.push(flags);
+                    self.t_taught.push(label);
                 } else {
                     self.t_state[t] = state;
                     self.t_next[t] = next_id;
                     self.t_action[t] = u8::from(*action);
                     self.t_reward[t] = *reward;
                     self.t_flags[t] = flags;
+                    self.t_taught[t] = label;
                 }
                 self.transitions_written += 1;
                 let first = self
@@ -381,7 +395,17 @@ impl ReplayBuffer {
             self.append_state(self.t_state[t], &mut out.obs);
             self.append_state(next, &mut out.next);
             out.actions.push(u32::from(self.t_action[t]));
-            out.demo.push(self.t_flags[t] & DEMO != 0);
+            // The large-margin loss favours the teacher's action: the one taken on a
+            // demonstration, its label on a step the agent took.
+            let (demo, label) = if self.t_flags[t] & DEMO != 0 {
+                (true, self.t_action[t])
+            } else if self.t_taught[t] != UNTAUGHT {
+                (true, self.t_taught[t])
+            } else {
+                (false, self.t_action[t])
+            };
+            out.demo.push(demo);
+            out.demo_actions.push(u32::from(label));
             #[allow(clippy::cast_possible_truncation)]
             {
                 out.returns.push(ret as f32);
@@ -420,6 +444,7 @@ mod tests {
             terminated,
             truncated,
             demo: tag.is_multiple_of(2),
+            taught: None,
             next: obs(tag),
         }
     }
@@ -564,6 +589,43 @@ mod tests {
             let n = b.state(b.t_next[t]).image[0];
             assert_eq!(s, n, "state and next of one episode");
         }
+    }
+
+    #[test]
+    fn a_teachers_label_travels_with_its_transition() {
+        // Odd tags: the agent's steps, those divisible by 3 labelled by the teacher with
+        // action 32; even tags: demonstrations, whose label is their own action.
+        let mut b = buffer(100, 1, 0.5);
+        let mut records = vec![Experience::Reset(obs(0))];
+        for k in 1..=30u8 {
+            let mut r = step(k, 0.0, false, false);
+            if let Experience::Step { taught, demo, .. } = &mut r
+                && !*demo
+                && k % 3 == 0
+            {
+                *taught = Some(Action::wrapping(32));
+            }
+            records.push(r);
+        }
+        feed(&mut b, &records);
+        let s = b
+            .sample(64, &mut Rng::seed_from_u64(5))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let (mut labelled, mut own) = (0, 0);
+        for i in 0..64 {
+            // `step` makes a tag's action the tag itself (they are below 33 here).
+            let (a, tag) = (s.actions[i], s.actions[i]);
+            if tag.is_multiple_of(2) {
+                assert!(s.demo[i] && s.demo_actions[i] == a, "{i}");
+            } else if tag.is_multiple_of(3) {
+                assert!(s.demo[i] && s.demo_actions[i] == 32, "{i}");
+                labelled += 1;
+            } else {
+                assert!(!s.demo[i], "{i}");
+                own += 1;
+            }
+        }
+        assert!(labelled > 0 && own > 0);
     }
 
     #[test]

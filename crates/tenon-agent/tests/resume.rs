@@ -136,6 +136,38 @@ fn a_resume_with_the_teacher_inside_the_agents_episodes_is_bit_exact_too() {
     assert!(taught > 10 && own > 10, "taught {taught}, own {own}");
 }
 
+/// The sighted teacher labelling every step the agent takes (DAgger), and acting on some:
+/// stopped inside an agent episode, the teacher's state is rebuilt and both its steps and its
+/// labels are checked; the labels are in the log, on the agent's own steps only.
+#[test]
+fn a_resume_with_the_teacher_labelling_the_agents_steps_is_bit_exact_too() {
+    let cfg = |steps| TrainConfig {
+        demo_episodes: 1,
+        demo_policy: DemoPolicy::Sighted,
+        teacher_step_fraction: 0.25,
+        teacher_labels: true,
+        ..tiny(steps)
+    };
+    straight_equals_resumed_with("labels", false, cfg);
+    let d = dir("labels-log");
+    let mut t = Trainer::create(&d, cfg(120)).unwrap_or_else(|e| panic!("{e}"));
+    run(&mut t);
+    let (_, contents) = tenon_agent::explog::ExperienceLog::open(&d.join("experience.log"))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let (mut labelled, mut demos) = (0, 0);
+    for r in &contents.records {
+        if let Experience::Step { demo, taught, .. } = r {
+            assert!(!(*demo && taught.is_some()), "a demonstration with a label");
+            labelled += usize::from(taught.is_some());
+            demos += usize::from(*demo);
+        }
+    }
+    assert!(
+        labelled > 40 && demos > 10,
+        "labelled {labelled}, demos {demos}"
+    );
+}
+
 #[test]
 fn after_a_crash_the_experience_since_the_checkpoint_is_kept() {
     let d = dir("crash");

@@ -108,8 +108,11 @@ pub enum PolicyArg {
     Random,
     /// Spiral search under a light force.
     Spiral,
-    /// The spiral search told where the hole is (the fast preset's teacher, with privileged
-    /// knowledge of the hole: not a fair baseline).
+    /// The spiral search that moves over the hole the camera shows first (the presets'
+    /// teacher; it reads only the observation and the camera's calibration).
+    Sighted,
+    /// The spiral search told where the hole is (privileged knowledge of the hole, an
+    /// opt-in teacher for experiments: not a fair baseline).
     Guided,
 }
 
@@ -119,6 +122,7 @@ impl PolicyArg {
         match self {
             PolicyArg::Random => Box::new(RandomPolicy::default()),
             PolicyArg::Spiral => Box::new(SpiralPolicy::with_plate_height(g.action.z_peg_m)),
+            PolicyArg::Sighted => Box::new(SpiralPolicy::sighted(g.action.z_peg_m)),
             PolicyArg::Guided => Box::new(SpiralPolicy::guided(g.action.z_peg_m)),
         }
     }
@@ -275,7 +279,7 @@ fn on_sim(
     let make = move |g: &TaskGeometry| -> Box<dyn Policy> {
         // The rectangular row runs the rectangular-peg agent when one is given.
         let bytes = match &rect_checkpoint {
-            Some(rect) if !g.round_peg => Some(rect),
+            Some(rect) if g.symmetry != tenon_core::PegSymmetry::Round => Some(rect),
             _ => checkpoint.as_ref(),
         };
         match bytes {

@@ -168,8 +168,9 @@ fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     }
     if cfg.uses_privileged_teacher() {
         eprintln!(
-            "the teacher is the guided search, told where the hole is: privileged state (on a \
-             cell, the taught hole pose); --preset blind trains without it"
+            "privileged teacher: demo_policy = \"guided\" is told where the hole is (the \
+             simulator's truth; on a cell, the taught hole pose), which no cell knows so well; \
+             the presets' sighted teacher reads only the observation"
         );
     }
     Ok(cfg)

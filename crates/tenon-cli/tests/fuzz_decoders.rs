@@ -209,6 +209,16 @@ fn targets() -> Vec<Target> {
                 terminated: false,
                 truncated: true,
                 demo: true,
+                taught: None,
+                next: obs.clone(),
+            }),
+            tenon_agent::explog::encode(&Experience::Step {
+                action: tenon_core::Action::wrapping(7),
+                reward: 0.5,
+                terminated: true,
+                truncated: false,
+                demo: false,
+                taught: Some(tenon_core::Action::wrapping(13)),
                 next: obs,
             }),
         ]

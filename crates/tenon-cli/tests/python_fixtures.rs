@@ -9,8 +9,9 @@
 //! of the task).
 //!
 //! `python/tests/fixtures/tiny-run-experience.log` is the `experience.log` of a 12-step
-//! `tenon train` (tiny network, one demonstration episode, 5-step episodes, so three episodes,
-//! the last left open, with teacher steps); `tiny-run-experience.json` is what
+//! `tenon train --preset fast --config python/tests/fixtures/tiny-run.toml` (tiny network, one
+//! demonstration episode, 5-step episodes, so three episodes, the last left open, with teacher
+//! steps and teacher labels: format version 4); `tiny-run-experience.json` is what
 //! `tenon_agent::explog` reads in it, record by record.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
@@ -185,10 +186,12 @@ fn the_experience_log_fixture_reads_as_its_json_says() {
                 terminated,
                 truncated,
                 demo,
+                taught,
                 next,
             } => serde_json::json!({
                 "kind": 1, "action": action.index(), "reward": reward,
                 "terminated": terminated, "truncated": truncated, "demo": demo,
+                "taught": taught.map_or(-1, |a| a.index() as i64),
                 "obs": obs_json(next),
             }),
         })
@@ -212,6 +215,15 @@ fn the_experience_log_fixture_reads_as_its_json_says() {
     let steps = |f: &dyn Fn(&Experience) -> bool| contents.records.iter().filter(|r| f(r)).count();
     assert_eq!(steps(&|r| matches!(r, Experience::Reset(_))), 3);
     assert!(steps(&|r| matches!(r, Experience::Step { demo: true, .. })) > 0);
+    assert!(
+        steps(&|r| matches!(
+            r,
+            Experience::Step {
+                taught: Some(_),
+                ..
+            }
+        )) > 0
+    );
     assert!(
         steps(&|r| matches!(
             r,

@@ -239,7 +239,60 @@ pub struct PegHole {
     pub hole: HoleSpec,
 }
 
+/// The turns about the tool axis that map a peg and its hole onto themselves: what AASM may
+/// turn the wrist by without misaligning the peg with its hole.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PegSymmetry {
+    /// A round peg in a round hole: any turn.
+    Round,
+    /// `n` turns of `360 / n` degrees (2: a rectangle's half turn; 4: a square's quarter
+    /// turns; 1: none but the identity).
+    Turns(u32),
+}
+
+impl PegSymmetry {
+    /// The turns, radians, in `(-pi, pi]`, the identity first: `k 2 pi / n` for `k < n`,
+    /// taken past a half turn as negative. `round_angles_rad` for a round peg.
+    pub fn turns_rad(self, round_angles_rad: &[f64]) -> Vec<f64> {
+        match self {
+            PegSymmetry::Round => round_angles_rad.to_vec(),
+            PegSymmetry::Turns(n) => {
+                let n = n.max(1);
+                (0..n)
+                    .map(|k| {
+                        let a = std::f64::consts::TAU * f64::from(k) / f64::from(n);
+                        if a > std::f64::consts::PI + 1e-12 {
+                            a - std::f64::consts::TAU
+                        } else {
+                            a
+                        }
+                    })
+                    .collect()
+            }
+        }
+    }
+}
+
 impl PegHole {
+    /// The turns about the axis that map this peg and hole onto themselves: a round pair any,
+    /// a rectangular pair a half turn, a square peg in a square pocket quarter turns.
+    pub fn symmetry(&self) -> PegSymmetry {
+        match (self.peg.shape, self.hole.shape) {
+            (PegShape::Round { .. }, _) => PegSymmetry::Round,
+            (
+                PegShape::Rectangular { half_x_m, half_y_m },
+                HoleShape::Rectangular {
+                    half_x_m: hx,
+                    half_y_m: hy,
+                    ..
+                },
+            ) if (half_x_m - half_y_m).abs() < 1e-9 && (hx - hy).abs() < 1e-9 => {
+                PegSymmetry::Turns(4)
+            }
+            _ => PegSymmetry::Turns(2),
+        }
+    }
+
     /// Pairs a peg with a hole; the shapes must match and every clearance must be > 0.
     pub fn new(peg: PegSpec, hole: HoleSpec) -> Result<Self, CoreError> {
         match (peg.shape, hole.shape) {

@@ -9,6 +9,7 @@
 //! real frame and a simulated one frame the same part of the scene.
 
 use crate::error::CoreError;
+use nalgebra::Vector3;
 
 /// Side of the square image the agent sees, pixels.
 pub const ROI_SIZE: usize = 100;
@@ -32,6 +33,55 @@ impl GrayImage {
     /// Pixels below [`BLACK_LEVEL`].
     pub fn black_pixels(&self) -> usize {
         self.pixels.iter().filter(|p| **p < BLACK_LEVEL).count()
+    }
+}
+
+/// Where the crop's pixels look, in the TCP frame: the camera's optical centre and, for each
+/// of the `ROI_SIZE x ROI_SIZE` output pixels (row-major), the direction of the ray through
+/// its centre. This is the camera's calibration as the task needs it (intrinsics, the mount
+/// on the gripper and the ROI together): with the plate's depth below the TCP, every pixel
+/// maps to a point of the plate. The camera rides on the gripper, so the rays are fixed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CropRays {
+    origin_in_tcp: Vector3<f64>,
+    dirs_in_tcp: Vec<Vector3<f64>>,
+}
+
+impl CropRays {
+    /// Rays from `origin_in_tcp` along `dirs_in_tcp`, one per output pixel, row-major; `None`
+    /// unless there are `ROI_SIZE^2` finite directions and a finite origin.
+    pub fn new(origin_in_tcp: Vector3<f64>, dirs_in_tcp: Vec<Vector3<f64>>) -> Option<Self> {
+        let finite = |v: &Vector3<f64>| v.iter().all(|c| c.is_finite());
+        (dirs_in_tcp.len() == ROI_SIZE * ROI_SIZE
+            && finite(&origin_in_tcp)
+            && dirs_in_tcp.iter().all(|d| finite(d) && d.norm() > 0.0))
+        .then_some(Self {
+            origin_in_tcp,
+            dirs_in_tcp,
+        })
+    }
+
+    /// The camera's optical centre in the TCP frame, metres.
+    pub fn origin_in_tcp(&self) -> Vector3<f64> {
+        self.origin_in_tcp
+    }
+
+    /// The direction of the ray through the centre of output pixel `(i, j)` (column, row),
+    /// TCP frame; `None` outside the crop.
+    pub fn dir(&self, i: usize, j: usize) -> Option<Vector3<f64>> {
+        (i < ROI_SIZE && j < ROI_SIZE).then(|| self.dirs_in_tcp[j * ROI_SIZE + i])
+    }
+
+    /// Where a ray along `dir` from the optical centre meets the plane `z = plane_z_m` of the
+    /// TCP frame (a plane normal to the tool axis, `plane_z_m` down the tool), as its `[x, y]`
+    /// in the TCP frame; `None` when the ray does not reach it (parallel, or behind).
+    pub fn on_plane(&self, dir: &Vector3<f64>, plane_z_m: f64) -> Option<[f64; 2]> {
+        let o = self.origin_in_tcp;
+        if dir.z.abs() < 1e-12 {
+            return None;
+        }
+        let t = (plane_z_m - o.z) / dir.z;
+        (t > 0.0).then(|| [o.x + t * dir.x, o.y + t * dir.y])
     }
 }
 

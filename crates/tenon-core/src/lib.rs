@@ -26,7 +26,9 @@ pub mod wrench;
 
 pub use action::{Action, ActionKind, Axis, NUM_ACTIONS};
 pub use error::CoreError;
-pub use geometry::{Chamfer, HoleDepth, HoleShape, HoleSpec, PegHole, PegShape, PegSpec};
+pub use geometry::{
+    Chamfer, HoleDepth, HoleShape, HoleSpec, PegHole, PegShape, PegSpec, PegSymmetry,
+};
 pub use pose::Pose;
 pub use rng::Rng;
 pub use wrench::Wrench;

@@ -8,8 +8,8 @@
 use serde::{Deserialize, Serialize};
 use tenon_core::check::Limit;
 use tenon_core::geometry::{PegHoleConfig, ShapeKind};
-use tenon_core::image::GrayImage;
-use tenon_core::{Pose, Rng, Vector3, Wrench};
+use tenon_core::image::{CropRays, GrayImage};
+use tenon_core::{PegSymmetry, Pose, Rng, Wrench};
 use tenon_sim::camera::{Camera, CameraConfig};
 use tenon_sim::{ContactSim, FtSensor, FtSensorConfig, SimConfig, SimError};
 
@@ -68,15 +68,18 @@ pub trait Cell: Send {
         Ok(())
     }
 
-    /// The peg of the episode begun last, if the cell knows it (a simulated cell may draw one
-    /// per episode, [`Randomization::pegs`]); `None` keeps the task geometry's.
-    fn peg_shape(&self) -> Option<ShapeKind> {
+    /// The symmetry of the episode's peg and hole, if the cell knows it (a simulated cell
+    /// may draw a peg per episode, [`Randomization::pegs`]); `None` keeps the task
+    /// geometry's.
+    fn peg_symmetry(&self) -> Option<PegSymmetry> {
         None
     }
 
-    /// Where the camera sits in the TCP frame, metres, if the cell knows (the task keeps a
-    /// rectangular peg's random starts out of the camera's blind spot with it).
-    fn camera_in_tcp_m(&self) -> Option<Vector3<f64>> {
+    /// The camera's calibration, if the cell has a camera and knows it: the rays of the
+    /// crop's pixels in the TCP frame ([`CropRays`]), which an image-guided policy
+    /// back-projects the crop onto the plate with. The default (a camera not calibrated to
+    /// the tool, or none) is `None`.
+    fn crop_rays(&self) -> Option<CropRays> {
         None
     }
 
@@ -367,9 +370,6 @@ pub struct SimCell {
     poll_angular_rad: f64,
     /// Where the cell was made, clear of contact; each episode's cell is made there again.
     parked: Pose,
-    /// The peg of the episode (the configured one, or the one drawn from
-    /// [`Randomization::pegs`]).
-    episode_shape: ShapeKind,
     /// The contact simulator refused a sub-step as an overload (beyond what its penalty
     /// model is trusted for): a protective stop, until the next episode's fresh cell.
     stopped: bool,
@@ -400,7 +400,6 @@ impl SimCell {
             poll_linear_m,
             poll_angular_rad,
             parked: base_from_tcp,
-            episode_shape: cfg.sim.geometry.shape,
             stopped: false,
         })
     }
@@ -487,14 +486,12 @@ impl Cell for SimCell {
         true
     }
 
-    fn peg_shape(&self) -> Option<ShapeKind> {
-        Some(self.episode_shape)
+    fn peg_symmetry(&self) -> Option<PegSymmetry> {
+        Some(self.sim.params().geometry.symmetry())
     }
 
-    fn camera_in_tcp_m(&self) -> Option<Vector3<f64>> {
-        self.camera
-            .as_ref()
-            .map(|c| c.tcp_from_camera().translation_m)
+    fn crop_rays(&self) -> Option<CropRays> {
+        self.camera.as_ref().and_then(Camera::crop_rays)
     }
 
     fn protective_stop(&self) -> bool {

@@ -19,15 +19,19 @@
 //! (`I_nor = 1 - I/256`, eq. 13, via [`Observation::image_normalized`]).
 //!
 //! AASM (section 3.2.3) runs at each reset when the cell has a camera: the wrist turns through
-//! -90, -45, 0, +45 and +90 deg and the episode starts at the angle whose image shows the most
-//! black (hole) pixels. Actions are in the tool's frame, so they turn with it.
+//! the turns the peg's symmetry allows (a round peg: -90, -45, 0, +45 and +90 deg; a
+//! rectangle: 0 and a half turn; a square: quarter turns) and the episode starts at the turn
+//! whose image shows the most black (hole) pixels. A symmetric peg stays aligned with its
+//! pocket, and the camera looks from another side: where the peg hid the hole from one side,
+//! the other shows it. Actions are in the tool's frame, so they turn with it, and so does the
+//! frame the pose is observed in (the estimated hole frame turned by AASM's choice): for the
+//! agent, a turned start looks like an unturned one from another place around the hole.
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use tenon_core::check::{Limit, check_all, check_each};
-use tenon_core::geometry::ShapeKind;
 use tenon_core::pose::{Pose, rotvec_from_rotation};
-use tenon_core::{Action, Rng, UnitQuaternion, Wrench};
+use tenon_core::{Action, PegSymmetry, Rng, UnitQuaternion, Wrench};
 
 use crate::cell::{Cell, PollAction, Randomization, SimCell, SimCellConfig};
 use crate::error::TaskError;
@@ -87,12 +91,12 @@ pub struct EnvConfig {
     pub descent_reward_per_m: f64,
     /// Domain randomisation drawn for every episode (simulated cells only). Default none.
     pub randomization: Randomization,
-    /// AASM (section 3.2.3): before each episode, turn the last wrist through
-    /// `aasm_angles_deg` and start from the angle whose image shows the most black (hole)
-    /// pixels. Needs a camera; skipped for a rectangular peg, which any turn but a half turn
-    /// would misalign with its hole. Default on.
+    /// AASM (section 3.2.3): before each episode, turn the last wrist through the turns the
+    /// peg's symmetry allows (`aasm_angles_deg` for a round peg; a rectangle's half turn, a
+    /// square's quarter turns) and start from the turn whose image shows the most black
+    /// (hole) pixels. Needs a camera. Default on.
     pub aasm: bool,
-    /// The wrist angles AASM tries, degrees. Default `[-90, -45, 0, 45, 90]`.
+    /// The wrist angles AASM tries for a round peg, degrees. Default `[-90, -45, 0, 45, 90]`.
     pub aasm_angles_deg: Vec<f64>,
     /// A rectangular peg's yaw error: the hole's estimated orientation is off by a yaw drawn
     /// uniformly in `+- this` each episode (degrees), so the peg starts turned by it against
@@ -100,31 +104,15 @@ pub struct EnvConfig {
     /// +-z rotations correct it (section 4 of the paper). A round peg has none. Default 2.
     #[serde(skip_serializing_if = "is_default_yaw_error")]
     pub yaw_error_deg: f64,
-    /// A rectangular peg's random starts avoid the camera's blind spot (section 4: starts
-    /// "somewhat constrained"): a start whose offset from the hole points within this angle of
-    /// the camera's side is drawn again, since the peg then hides the pocket from the camera.
-    /// 0 turns the constraint off; a cell that does not know where its camera is has none.
-    /// Degrees, half the excluded sector. Default 90: the camera's half of the disc. A peg of
-    /// 12-20 mm hides the pocket behind it from the camera whenever the start lies toward
-    /// the camera from the hole, at a bearing anywhere in that half for offsets of 1-4 mm:
-    /// with 45 deg (a quarter excluded), the `versatile` agent failed 45 of 69 starts in
-    /// the rest of that half and none of 131 in the other (README).
-    #[serde(skip_serializing_if = "is_default_blind_spot")]
-    pub blind_spot_half_angle_deg: f64,
 }
 
 // The settings added after runs existed are written only when they differ from their
 // defaults: a configuration that does not use them serialises as before, so a run's id (a
 // digest of its configuration) and its resume stay as they were.
 const DEFAULT_YAW_ERROR_DEG: f64 = 2.0;
-const DEFAULT_BLIND_SPOT_HALF_ANGLE_DEG: f64 = 90.0;
 
 fn is_default_yaw_error(v: &f64) -> bool {
     *v == DEFAULT_YAW_ERROR_DEG
-}
-
-fn is_default_blind_spot(v: &f64) -> bool {
-    *v == DEFAULT_BLIND_SPOT_HALF_ANGLE_DEG
 }
 
 impl Default for EnvConfig {
@@ -146,7 +134,6 @@ impl Default for EnvConfig {
             aasm: true,
             aasm_angles_deg: vec![-90.0, -45.0, 0.0, 45.0, 90.0],
             yaw_error_deg: DEFAULT_YAW_ERROR_DEG,
-            blind_spot_half_angle_deg: DEFAULT_BLIND_SPOT_HALF_ANGLE_DEG,
         }
     }
 }
@@ -222,11 +209,6 @@ impl EnvConfig {
                     "a yaw error the +-z rotations can take out",
                 ),
             ),
-            (
-                "env.blind_spot_half_angle_deg",
-                self.blind_spot_half_angle_deg,
-                Limit::closed(0.0, 90.0, "deg", "at most half the starts excluded"),
-            ),
         ])?;
         check_each(
             "env.fixed_offset_mm",
@@ -269,8 +251,9 @@ pub struct TaskGeometry {
     pub base_from_hole: Pose,
     /// CBP on the TCP's z axis.
     pub action: ActionGeometry,
-    /// The peg is round (AASM may turn it about its axis).
-    pub round_peg: bool,
+    /// The turns about the tool axis that map the peg and its hole onto themselves (AASM
+    /// chooses among them).
+    pub symmetry: PegSymmetry,
 }
 
 /// What the agent sees.
@@ -278,9 +261,10 @@ pub struct TaskGeometry {
 pub struct Observation {
     /// The camera's 100x100 grayscale crop, row-major (`None` for a cell without a camera).
     pub image: Option<Vec<u8>>,
-    /// `[x, y, z]` of the TCP relative to the estimated hole centre (metres, hole frame axes),
-    /// then the rotation vector of the TCP relative to the tool pointing straight down into the
-    /// hole (radians, in that frame; its z part is the wrist turn AASM chose).
+    /// `[x, y, z]` of the TCP relative to the estimated hole centre (metres), then the
+    /// rotation vector of the TCP relative to the tool pointing straight down into the hole
+    /// (radians), both in the estimated hole frame turned by the wrist turn AASM chose: at
+    /// the start the tool's x and y are the frame's, whichever turn AASM took.
     pub pose: [f64; 6],
     /// `[Fx, Fy, Fz, Mx, My, Mz]` of the F/T reading less its value at the start (N, N m),
     /// in the sensor frame. The paper's F is the first five; `Mz` is what a yaw error of a
@@ -349,15 +333,16 @@ pub struct PegInHoleEnv<C: Cell> {
     start: Pose,
     /// The tool pointing straight down into the hole, base frame.
     tool_down: UnitQuaternion<f64>,
-    /// The tool pointing down into the estimated hole of the open episode (turned by its yaw
-    /// error about the tool axis), base frame: the agent's pose is relative to it.
+    /// The tool pointing down into the estimated hole of the open episode, turned about the
+    /// tool axis by its yaw error and by AASM's turn, base frame: the agent's pose is
+    /// relative to it.
     estimate_down: UnitQuaternion<f64>,
     /// The open episode's yaw error of the hole estimate about the tool axis, radians.
     yaw_error_rad: f64,
-    /// Whether the open episode's peg is round (a cell may change its peg per episode).
-    round_peg: bool,
-    /// Random starts drawn again for the blind spot, over all episodes (for the record).
-    blind_spot_redraws: u64,
+    /// The open episode's AASM turn about the tool axis, radians (0 without AASM).
+    aasm_turn_rad: f64,
+    /// The symmetry of the open episode's peg (a cell may change its peg per episode).
+    symmetry: PegSymmetry,
     start_height_m: f64,
     hole_estimate_in_base: Vector3<f64>,
     f_start: Option<Wrench>,
@@ -376,10 +361,7 @@ impl PegInHoleEnv<SimCell> {
             action: ActionGeometry {
                 z_peg_m: params.tcp_from_peg.translation_m.z,
             },
-            round_peg: matches!(
-                params.geometry.peg.shape,
-                tenon_core::PegShape::Round { .. }
-            ),
+            symmetry: params.geometry.symmetry(),
         };
         // Created clear above the hole; reset places it at each episode's start.
         let parked = start_pose(&geometry, [0.0, 0.0], 50e-3);
@@ -422,8 +404,8 @@ impl<C: Cell> PegInHoleEnv<C> {
             tool_down: start_pose(&geometry, [0.0, 0.0], 0.0).rotation,
             estimate_down: start_pose(&geometry, [0.0, 0.0], 0.0).rotation,
             yaw_error_rad: 0.0,
-            round_peg: geometry.round_peg,
-            blind_spot_redraws: 0,
+            aasm_turn_rad: 0.0,
+            symmetry: geometry.symmetry,
             start_height_m: 0.0,
             hole_estimate_in_base: geometry.base_from_hole.translation_m,
             f_start: None,
@@ -465,68 +447,44 @@ impl<C: Cell> PegInHoleEnv<C> {
 
     /// The open episode's yaw error of the hole estimate, radians: the estimated hole frame
     /// turned about the tool axis against the true one, so the peg starts turned by it (zero
-    /// for a round peg). With the pose's `rz` (relative to the estimate), the peg's yaw
-    /// against the true pocket is `rz + this`. Only a privileged teacher is told it.
+    /// for a round peg). With the pose's `rz` (relative to the estimate turned by AASM), the
+    /// peg's yaw against the true pocket is `rz + this`, up to AASM's turn, which the pocket's
+    /// symmetry maps onto itself. Only a privileged teacher is told it.
     pub fn hole_estimate_yaw_error_rad(&self) -> f64 {
         self.yaw_error_rad
     }
 
     /// Whether the open episode's peg is round.
     pub fn round_peg(&self) -> bool {
-        self.round_peg
+        self.symmetry == PegSymmetry::Round
     }
 
-    /// How many random starts were drawn again because they fell in the camera's blind spot,
-    /// over every episode so far.
-    pub fn blind_spot_redraws(&self) -> u64 {
-        self.blind_spot_redraws
+    /// The open episode's AASM turn of the wrist about the tool axis, radians (0 without
+    /// AASM): the frame the pose is observed in is the estimated hole frame turned by it.
+    pub fn aasm_turn_rad(&self) -> f64 {
+        self.aasm_turn_rad
     }
 
-    /// A hole-frame vector of the plate's plane in the estimated hole frame's axes (turned by
-    /// the yaw error).
+    /// A hole-frame vector of the plate's plane in the axes the pose is observed in: the
+    /// estimated hole frame's, turned by the yaw error and AASM's turn.
     fn in_estimate_axes(&self, x: f64, y: f64) -> [f64; 2] {
         // The tool turned by `yaw` about its own axis (pointing down) turns by `-yaw` about
-        // the hole's z; the estimate's axes are the true ones turned so.
-        if self.yaw_error_rad == 0.0 {
+        // the hole's z; the observed axes are the true ones turned so.
+        let turn = self.yaw_error_rad + self.aasm_turn_rad;
+        if turn == 0.0 {
             return [x, y];
         }
-        let (c, s) = (self.yaw_error_rad.cos(), self.yaw_error_rad.sin());
+        let (c, s) = (turn.cos(), turn.sin());
         [c * x - s * y, s * x + c * y]
     }
 
-    /// A random start offset in the disc; for a rectangular peg, outside the camera's blind
-    /// spot (drawn again while in it).
-    fn random_offset(&mut self, rng: &mut Rng, round: bool) -> [f64; 2] {
+    /// A random start offset, uniform over the disc of `random_radius_mm` around the hole,
+    /// for every peg alike.
+    fn random_offset(&self, rng: &mut Rng) -> [f64; 2] {
         let radius = self.cfg.random_radius_mm * 1e-3;
-        let half = self.cfg.blind_spot_half_angle_deg.to_radians();
-        let camera = if round || half == 0.0 {
-            None
-        } else {
-            self.cell.camera_in_tcp_m()
-        };
-        let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
-        let camera_azimuth = camera.map(|c| {
-            let c = down * c;
-            c.y.atan2(c.x)
-        });
-        // At most half the disc is excluded, so 64 draws all in the blind spot happen about
-        // once in 2^64 episodes; the last draw is kept then.
-        let mut offset = [0.0; 2];
-        for _ in 0..64 {
-            // Uniform over the disc.
-            let r = radius * rng.uniform().sqrt();
-            let a = rng.uniform_range(0.0, std::f64::consts::TAU);
-            offset = [r * a.cos(), r * a.sin()];
-            let blind = camera_azimuth.is_some_and(|az| {
-                let d = (a - az).rem_euclid(std::f64::consts::TAU);
-                d.min(std::f64::consts::TAU - d) < half
-            });
-            if !blind {
-                break;
-            }
-            self.blind_spot_redraws += 1;
-        }
-        offset
+        let r = radius * rng.uniform().sqrt();
+        let a = rng.uniform_range(0.0, std::f64::consts::TAU);
+        [r * a.cos(), r * a.sin()]
     }
 
     /// Starts an episode; everything random in it comes from `seed`.
@@ -538,15 +496,12 @@ impl<C: Cell> PegInHoleEnv<C> {
         let mut physics = Rng::derive(seed, "randomization");
         self.cell
             .begin_episode(&mut physics, &self.cfg.randomization)?;
-        let round = self
-            .cell
-            .peg_shape()
-            .map_or(self.geometry.round_peg, |s| s == ShapeKind::Round);
-        self.round_peg = round;
+        self.symmetry = self.cell.peg_symmetry().unwrap_or(self.geometry.symmetry);
+        let round = self.symmetry == PegSymmetry::Round;
         let mut rng = Rng::derive(seed, "episode-start");
         let offset = match self.cfg.start_mode {
             StartMode::Fixed => self.cfg.fixed_offset_mm.map(|v| v * 1e-3),
-            StartMode::Random => self.random_offset(&mut rng, round),
+            StartMode::Random => self.random_offset(&mut rng),
         };
         let [lo, hi] = self.cfg.hole_estimate_error_mm;
         let e = rng.uniform_range(lo, hi.max(lo + f64::EPSILON)) * 1e-3;
@@ -563,14 +518,28 @@ impl<C: Cell> PegInHoleEnv<C> {
         };
         self.start = start_pose(&self.geometry, offset, self.cfg.start_height_mm * 1e-3);
         self.estimate_down = self.tool_down;
+        self.aasm_turn_rad = 0.0;
         if self.yaw_error_rad != 0.0 {
             let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.yaw_error_rad);
             self.estimate_down = self.tool_down * turn;
             self.start = Pose::new(self.start.translation_m, self.start.rotation * turn);
         }
         self.cell.go_to_start(&self.start)?;
-        if self.cfg.aasm && round {
-            self.start = self.aasm()?;
+        if self.cfg.aasm {
+            let round_angles: Vec<f64> = self
+                .cfg
+                .aasm_angles_deg
+                .iter()
+                .map(|a| a.to_radians())
+                .collect();
+            let turns = self.symmetry.turns_rad(&round_angles);
+            if turns.len() > 1 || turns.first().is_some_and(|a| *a != 0.0) {
+                let (turn_rad, start) = self.aasm(&turns)?;
+                self.aasm_turn_rad = turn_rad;
+                self.start = start;
+                let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn_rad);
+                self.estimate_down *= turn;
+            }
         }
         self.start_height_m = self.height_m();
         if self.f_start.is_none() || self.cfg.tare == TareMode::EachEpisode {
@@ -583,30 +552,31 @@ impl<C: Cell> PegInHoleEnv<C> {
         self.observe(&wrench)
     }
 
-    /// AASM: the start pose turned about the tool axis to the angle whose image shows the
-    /// most black pixels (ties keep the earlier angle). The TCP ends there. Without a camera,
-    /// the start is kept.
-    fn aasm(&mut self) -> Result<Pose, TaskError>
+    /// AASM: the start pose turned about the tool axis by the one of `turns_rad` whose image
+    /// shows the most black pixels (ties keep the earlier turn). The TCP ends there; each turn
+    /// is a move of the cell's guarded travel to a start. Without a camera, the start is kept
+    /// (turn 0).
+    fn aasm(&mut self, turns_rad: &[f64]) -> Result<(f64, Pose), TaskError>
     where
         TaskError: From<C::Error>,
     {
-        let mut best: Option<(usize, Pose)> = None;
-        for angle in self.cfg.aasm_angles_deg.clone() {
-            let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), angle.to_radians());
+        let mut best: Option<(usize, f64, Pose)> = None;
+        for &angle in turns_rad {
+            let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), angle);
             let pose = Pose::new(self.start.translation_m, self.start.rotation * turn);
             self.cell.go_to_start(&pose)?;
             let Some(image) = self.cell.capture()? else {
                 self.cell.go_to_start(&self.start)?;
-                return Ok(self.start);
+                return Ok((0.0, self.start));
             };
             let black = image.black_pixels();
-            if best.is_none_or(|(b, _)| black > b) {
-                best = Some((black, pose));
+            if best.is_none_or(|(b, _, _)| black > b) {
+                best = Some((black, angle, pose));
             }
         }
-        let chosen = best.map_or(self.start, |(_, p)| p);
+        let (angle, chosen) = best.map_or((0.0, self.start), |(_, a, p)| (a, p));
         self.cell.go_to_start(&chosen)?;
-        Ok(chosen)
+        Ok((angle, chosen))
     }
 
     fn tared(&self, w: &Wrench) -> Wrench {

@@ -125,6 +125,7 @@ where
         let mut obs = env.reset(s)?;
         policy.reset(s);
         policy.set_hole_estimate_error(env.hole_estimate_error_m());
+        policy.set_camera(env.cell().crop_rays().as_ref());
         let mut rec = EpisodeRecord {
             row: row.to_owned(),
             policy: policy.name(),

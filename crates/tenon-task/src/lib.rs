@@ -18,12 +18,13 @@ pub mod motion;
 pub mod policy;
 pub mod settings;
 pub mod shift;
+pub mod sight;
 pub mod tcs;
 pub mod vec_env;
 
 pub use cell::{Cell, PollAction, Randomization, SimCell};
 pub use env::{EnvConfig, Observation, PegInHoleEnv, StartMode, StepResult};
 pub use error::TaskError;
-pub use policy::{Policy, RandomPolicy, SpiralPolicy};
+pub use policy::{Guidance, Policy, RandomPolicy, SpiralPolicy};
 pub use tcs::{Decision, Level, Tcs, TcsThresholds};
 pub use vec_env::{VecEnv, VecStep};

@@ -1,11 +1,17 @@
 //! Policies that are not learned: the random policy (what an untrained agent does) and the
-//! classical contact-model strategy a user would pick instead of learning, a spiral search.
+//! classical strategy a user would pick instead of learning, a spiral search, in three forms:
+//! blind (centred where it starts), sighted (moving over the hole the camera shows first,
+//! [`crate::sight`]) and guided (told where the hole is: privileged, for experiments).
 //!
-//! Both act through the same environment, action set and TCS as the agent.
+//! All act through the same environment, action set and TCS as the agent.
 
+use std::sync::Arc;
+
+use tenon_core::image::CropRays;
 use tenon_core::{Action, NUM_ACTIONS, Rng};
 
 use crate::env::Observation;
+use crate::sight::{SightConfig, sight_hole};
 
 /// Anything that picks actions from observations.
 pub trait Policy {
@@ -20,6 +26,10 @@ pub trait Policy {
     /// `PegInHoleEnv::hole_estimate_error_m` gives). Only a teacher that is told where the
     /// hole is uses it; the default ignores it.
     fn set_hole_estimate_error(&mut self, _error_m: [f64; 2]) {}
+    /// Called after [`Policy::reset`] with the cell's camera calibration, if it has one
+    /// (`Cell::crop_rays`). Only a policy that reads the image geometrically uses it; the
+    /// default ignores it.
+    fn set_camera(&mut self, _rays: Option<&CropRays>) {}
 }
 
 /// Uniform over the 33 actions.
@@ -50,11 +60,33 @@ impl Policy for RandomPolicy {
     }
 }
 
-/// Spiral search: find the plate in small steps, then sweep an Archimedean spiral around the
-/// start while pressing lightly; where the plate gives way under the peg (it has slipped over
-/// the chamfer) or the contact pushes it sideways (an edge of the hole), follow the push and go
+/// What a spiral search knows of where the hole is before it touches the plate.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub enum Guidance {
+    /// Nothing: the spiral is centred where the search starts.
+    #[default]
+    Blind,
+    /// The hole the camera shows ([`crate::sight`]), through the cell's calibration (given
+    /// by [`Policy::set_camera`]): clear of the plate, the search moves over it, then goes
+    /// down and spirals around the last place it saw it. It reads only the observation.
+    Sighted {
+        /// The camera's calibration; `None` until the cell gives it.
+        rays: Option<Arc<CropRays>>,
+        /// How the hole is picked out of the image.
+        sight: SightConfig,
+    },
+    /// Told where the taught hole centre is ([`Policy::set_hole_estimate_error`]): exact in
+    /// the simulator, which no cell knows so well. Privileged: an opt-in teacher for
+    /// experiments.
+    Told,
+}
+
+/// Spiral search: find the plate, then sweep an Archimedean spiral around the start while
+/// pressing lightly; where the plate gives way under the peg (it has slipped over the
+/// chamfer) or the contact pushes it sideways (an edge of the hole), follow the push and go
 /// down; where the pocket twists the peg about its axis (a rectangular peg off its yaw, on the
-/// chamfer), follow the twist. Moves only by the 33 actions, under the TCS like the agent.
+/// chamfer), follow the twist. With [`Guidance`], it first moves over the hole clear of the
+/// plate. Moves only by the 33 actions, under the TCS like the agent.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SpiralPolicy {
     /// Distance between the spiral's turns, metres. Default 0.8 mm: below the 1 mm chamfer's
@@ -74,14 +106,31 @@ pub struct SpiralPolicy {
     /// Descent below the plate's height that says the peg has dropped into the chamfer or the
     /// bore, metres. Default 0.3 mm.
     pub drop_depth_m: f64,
+    /// The tool's axial stiffness (arm, gripper and sensor in series), N/m: how far pressing
+    /// sinks the TCP with the peg held up by the plate. Default 20 000 (the simulator's 20
+    /// N/mm; an integrator measures it by pressing on the plate).
+    pub axial_stiffness_n_per_m: f64,
     /// Height of the TCP above the plate when the peg's bottom touches it (`z_peg` for a tool
     /// pointing down), metres, if the cell knows the plate's height; otherwise the policy
     /// learns it from the first touch. Default unknown.
     pub plate_tcp_height_m: Option<f64>,
-    /// A guided search ([`SpiralPolicy::guided`]): told where the hole is, it first moves
-    /// there clear of the plate and centres its spiral on it. Default off: the search is blind
-    /// and centred on where it starts.
-    pub guided: bool,
+    /// Where the search looks for the hole before touching the plate. Default blind.
+    pub guidance: Guidance,
+    /// How near the hole, along each axis of the plate, a guided or sighted search must be
+    /// before it goes down, metres. Default 0.15 mm (the guided search's, told the hole
+    /// exactly); the sighted search's is 0.5 mm: half the 1 mm lead-in, more than its
+    /// sighting's error, so that "over the hole" is a target of three pixels, not one.
+    pub aim_tolerance_m: f64,
+    /// Steps a sighted search takes away from the camera while the hole stays hidden, before
+    /// it searches blind. Default 4.
+    pub hidden_steps_max: u32,
+    /// The size of a sighted search's steps down over the hole, clear of the plate: 0, 1 or 2
+    /// (0.1, 0.5 or 1 mm). Default 1: two steps from the start to the plate, each a chance
+    /// to correct the aim on a closer view.
+    pub descent_size: usize,
+    /// Steps a sighted search presses on the plate over where it sees the hole, without the
+    /// peg dropping, before it spirals around that place instead. Default 8.
+    pub pressed_steps_max: u32,
     state: SpiralState,
 }
 
@@ -91,6 +140,12 @@ struct SpiralState {
     origin: Option<[f64; 2]>,
     surface_z: Option<f64>,
     inserting: bool,
+    hidden_steps: u32,
+    pressed_steps: u32,
+    /// The direction of the last turn that followed a twist (+1 or -1; 0 none yet).
+    last_twist: i8,
+    /// Times a followed twist turned back the way the one before came.
+    twist_reversals: u32,
 }
 
 const FRESH: SpiralState = SpiralState {
@@ -98,6 +153,10 @@ const FRESH: SpiralState = SpiralState {
     origin: None,
     surface_z: None,
     inserting: false,
+    hidden_steps: 0,
+    pressed_steps: 0,
+    last_twist: 0,
+    twist_reversals: 0,
 };
 
 impl Default for SpiralPolicy {
@@ -109,8 +168,13 @@ impl Default for SpiralPolicy {
             edge_force_n: 1.5,
             twist_moment_nm: 0.015,
             drop_depth_m: 0.3e-3,
+            axial_stiffness_n_per_m: 20e3,
             plate_tcp_height_m: None,
-            guided: false,
+            guidance: Guidance::Blind,
+            aim_tolerance_m: 0.15e-3,
+            hidden_steps_max: 4,
+            pressed_steps_max: 8,
+            descent_size: 1,
             state: FRESH,
         }
     }
@@ -129,6 +193,9 @@ const DOWN: usize = 4;
 const PLUS_RZ: usize = 9;
 const MINUS_RZ: usize = 10;
 
+/// Reversals of the followed twist after which a search takes the peg's yaw as found.
+const TWIST_REVERSALS_MAX: u32 = 2;
+
 /// The turn that follows a moment `mz` about the tool axis (sensor frame, N m), as a wrist
 /// held loosely would: the edges of a rectangular pocket's chamfer turn a peg that is off its
 /// yaw toward it. The sensor's z axis points down the tool, against the action frame's, so a
@@ -144,6 +211,22 @@ fn toward(dx: f64, dy: f64, size: usize) -> Action {
     } else {
         translate(if dy >= 0.0 { PLUS_Y } else { MINUS_Y }, size)
     }
+}
+
+/// The step over a hole `(dx, dy)` away (action frame): the largest that does not overshoot,
+/// along the larger component; `None` within `tolerance_m` (over it).
+fn approach(dx: f64, dy: f64, tolerance_m: f64) -> Option<Action> {
+    let error = dx.abs().max(dy.abs());
+    (error >= tolerance_m).then(|| {
+        let size = if error >= 1.0e-3 {
+            2
+        } else if error >= 0.5e-3 {
+            1
+        } else {
+            0
+        };
+        toward(dx, dy, size)
+    })
 }
 
 /// A hole-frame displacement expressed along the action frame's x and y, for a tool turned by
@@ -174,7 +257,22 @@ impl SpiralPolicy {
     /// search's moves depend only on where it started.
     pub fn guided(plate_tcp_height_m: f64) -> Self {
         Self {
-            guided: true,
+            guidance: Guidance::Told,
+            ..Self::with_plate_height(plate_tcp_height_m)
+        }
+    }
+
+    /// The sighted search: a spiral search that knows the plate's height and moves over the
+    /// hole the camera shows before it goes down ([`Guidance::Sighted`]); the calibration
+    /// comes from the cell, through [`Policy::set_camera`]. It reads only the observation
+    /// (the image, the pose relative to the estimate and the wrench).
+    pub fn sighted(plate_tcp_height_m: f64) -> Self {
+        Self {
+            guidance: Guidance::Sighted {
+                rays: None,
+                sight: SightConfig::default(),
+            },
+            aim_tolerance_m: 0.5e-3,
             ..Self::with_plate_height(plate_tcp_height_m)
         }
     }
@@ -207,9 +305,17 @@ impl Policy for SpiralPolicy {
     }
 
     fn set_hole_estimate_error(&mut self, error_m: [f64; 2]) {
-        if self.guided {
+        if self.guidance == Guidance::Told {
             // The observed pose is relative to the estimate: the hole sits at minus its error.
             self.state.origin = Some([-error_m[0], -error_m[1]]);
+        }
+    }
+
+    fn set_camera(&mut self, given: Option<&CropRays>) {
+        if let Guidance::Sighted { rays, .. } = &mut self.guidance
+            && rays.as_deref() != given
+        {
+            *rays = given.map(|r| Arc::new(r.clone()));
         }
     }
 
@@ -225,14 +331,27 @@ impl Policy for SpiralPolicy {
             self.state.surface_z = Some(self.state.surface_z.map_or(z, |s: f64| s.max(z)));
         }
         let plate = self.plate_tcp_height_m.or(self.state.surface_z);
-        if plate.is_some_and(|surface| z < surface - self.drop_depth_m) {
+        // Pressing sinks the TCP by the tool's compliance without the peg going anywhere:
+        // the peg's own depth is the TCP's less that.
+        let sunk = press.max(0.0) / self.axial_stiffness_n_per_m;
+        if plate.is_some_and(|surface| z + sunk < surface - self.drop_depth_m) {
             self.state.inserting = true;
         }
         // The pocket's chamfer turns a peg that is off its yaw: follow the twist first (a
         // rectangular peg cannot go in until its yaw is within the clearance's 0.25 deg; a
         // round peg reads no such moment). Only a measured moment drives this, so the turn
         // is one an agent can learn from what it senses.
-        if touching && obs.wrench[5].abs() >= self.twist_moment_nm {
+        // Once the twist has turned the peg back and forth twice, its yaw is within a step of
+        // the pocket's and the moment left is the contact's, not the yaw's: stop following it.
+        if touching
+            && obs.wrench[5].abs() >= self.twist_moment_nm
+            && self.state.twist_reversals < TWIST_REVERSALS_MAX
+        {
+            let sign = if obs.wrench[5] < 0.0 { 1 } else { -1 };
+            if self.state.last_twist == -sign {
+                self.state.twist_reversals += 1;
+            }
+            self.state.last_twist = sign;
             return Ok(follow_twist(obs.wrench[5]));
         }
         // An edge pushes the peg sideways: follow the push, toward the hole's axis.
@@ -242,20 +361,64 @@ impl Policy for SpiralPolicy {
         if self.state.inserting {
             return Ok(translate(DOWN, if touching { 0 } else { 2 }));
         }
-        if self.guided && !touching && !self.state.inserting {
-            // Clear of the plate: over the hole. The wrist's turn (AASM's choice of view, or
-            // a rectangular peg's yaw) is left to the twist the pocket gives, above.
+        if self.guidance == Guidance::Told && !touching && !self.state.inserting {
+            // Clear of the plate: over the hole. The wrist's turn (a rectangular peg's yaw)
+            // is left to the twist the pocket gives, above.
             let (dx, dy) = to_action_frame(origin[0] - x, origin[1] - y, obs.pose[5]);
-            let error = dx.abs().max(dy.abs());
-            if error >= 0.15e-3 {
-                let size = if error >= 1.0e-3 {
-                    2
-                } else if error >= 0.5e-3 {
-                    1
-                } else {
-                    0
-                };
-                return Ok(toward(dx, dy, size));
+            if let Some(a) = approach(dx, dy, self.aim_tolerance_m) {
+                return Ok(a);
+            }
+        }
+        if let Guidance::Sighted { rays: None, .. } = self.guidance {
+            return Err(crate::TaskError::Policy(
+                "the sighted search needs the cell's camera and its calibration (the rays of \
+                 the crop's pixels in the TCP frame), and this cell gives none"
+                    .into(),
+            ));
+        }
+        if let Guidance::Sighted {
+            rays: Some(rays),
+            sight,
+        } = &self.guidance
+            && self.state.hidden_steps < self.hidden_steps_max
+            && self.state.pressed_steps < self.pressed_steps_max
+            && let (Some(image), Some(plate)) = (obs.image.as_deref(), plate)
+        {
+            // What it does depends on what it sees now (and the few counters below), not on
+            // where it started: moves an agent can learn from its own observations.
+            // The plate lies `z` down the tool (tilts are small), the peg's bottom at the
+            // height the TCP has when it touches the plate.
+            match sight_hole(image, rays, z, plate, sight) {
+                Some(seen) => {
+                    // TCP axes to the action frame's: x along x, y against y.
+                    let [cx, cy] = seen.centre_in_tcp_m;
+                    let (dx, dy) = (cx, -cy);
+                    // Remember it in the pose's frame: the spiral's centre if it comes to
+                    // that.
+                    let (ex, ey) = to_action_frame(dx, dy, -obs.pose[5]);
+                    self.state.origin = Some([x + ex, y + ey]);
+                    if let Some(a) = approach(dx, dy, self.aim_tolerance_m) {
+                        return Ok(a);
+                    }
+                    // Over it: down, in the largest steps clear of the plate (a Warning
+                    // stops one that meets it, after 0.25 mm of pressing at the default
+                    // compliance), in the smallest on it. Pressing on the plate where it sees
+                    // the hole, for long, means the sighting is off: then it spirals.
+                    if touching {
+                        self.state.pressed_steps += 1;
+                        return Ok(translate(DOWN, 0));
+                    }
+                    return Ok(translate(DOWN, self.descent_size));
+                }
+                None if !touching => {
+                    // Hidden: the peg stands between the hole and the camera. Step away
+                    // from the camera (its side, in the action frame: x along x, y
+                    // against y).
+                    self.state.hidden_steps += 1;
+                    let o = rays.origin_in_tcp();
+                    return Ok(toward(-o.x, o.y, 2));
+                }
+                None => {}
             }
         }
         if !touching {
@@ -268,7 +431,12 @@ impl Policy for SpiralPolicy {
     }
 
     fn name(&self) -> String {
-        if self.guided { "guided" } else { "spiral" }.into()
+        match self.guidance {
+            Guidance::Blind => "spiral",
+            Guidance::Sighted { .. } => "sighted",
+            Guidance::Told => "guided",
+        }
+        .into()
     }
 }
 

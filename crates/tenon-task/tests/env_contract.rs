@@ -396,17 +396,27 @@ fn aasm_turns_the_wrist_to_see_the_hole() {
             px.iter()
                 .filter(|p| **p < tenon_core::image::BLACK_LEVEL)
                 .count(),
-            obs.pose[5],
+            e.aasm_turn_rad(),
+            obs.pose,
         )
     };
-    let (without, turn0) = black(blind);
-    let (with, turn) = black(seeing);
+    let (without, turn0, pose0) = black(blind);
+    let (with, turn, pose) = black(seeing);
     assert_eq!(turn0, 0.0);
     assert!(
         with > without,
         "AASM saw {with} black pixels, the plain start {without}"
     );
     assert!(turn.abs() > 0.1, "AASM kept the blind angle");
+    // The pose is observed in the frame AASM turned to: no turn shows, and the start's
+    // offset is the same one turned.
+    assert!(pose[5].abs() < 1e-12 && pose0[5] == 0.0, "{pose:?}");
+    let (c, s) = (turn.cos(), turn.sin());
+    let turned = [c * pose0[0] - s * pose0[1], s * pose0[0] + c * pose0[1]];
+    assert!(
+        (turned[0] - pose[0]).abs() < 1e-9 && (turned[1] - pose[1]).abs() < 1e-9,
+        "{turned:?} vs {pose:?}"
+    );
 }
 
 #[test]

@@ -1,5 +1,6 @@
 //! The versatile task of the paper's table 4: a rectangular peg that starts with a yaw error
-//! and out of the camera's blind spot, and pegs of several shapes and sizes drawn per episode.
+//! from anywhere in the disc (AASM turning it by its half turn where the peg would hide the
+//! pocket), and pegs of several shapes and sizes drawn per episode.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use tenon_core::Action;
@@ -34,10 +35,10 @@ fn a_rectangular_peg_starts_turned_by_a_yaw_error_its_pose_does_not_show() {
         let obs = env.reset(seed).unwrap();
         let e = env.hole_estimate_yaw_error_rad();
         assert!(e.abs() <= 2f64.to_radians(), "{e}");
-        // Turned against the pocket by the error, and the pose relative to the estimate
-        // does not show it.
+        // Turned against the pocket by the error (AASM may have added a half turn, which the
+        // pocket maps onto itself), and the pose relative to the estimate does not show it.
         assert!(
-            (true_yaw(&env) + e).abs() < 1e-12,
+            (yaw_mod_half_turn(&env) + e).abs() < 1e-9,
             "{} vs {e}",
             true_yaw(&env)
         );
@@ -108,39 +109,113 @@ fn the_searches_turn_a_yawed_peg_by_the_twist_its_pocket_gives() {
 }
 
 #[test]
-fn rectangular_random_starts_keep_out_of_the_cameras_blind_spot() {
-    // The default excludes the camera's half of the disc; a narrower sector is a setting.
-    for (half, excluded) in [(None, 0.5), (Some(45.0), 0.25)] {
-        let mut cfg = random_starts();
-        if let Some(h) = half {
-            cfg.blind_spot_half_angle_deg = h;
+fn rectangular_random_starts_cover_the_whole_disc() {
+    // Drawn as the round peg's: uniform over the disc, the camera's side included.
+    let mut env = PegInHoleEnv::simulated(random_starts(), &rect_cell(), 3).unwrap();
+    let n = 400;
+    let (mut camera_side, mut inner) = (0, 0);
+    for seed in 0..n {
+        env.reset(seed).unwrap();
+        // The start, before AASM's turn: the peg's bottom centre in the hole frame. A half
+        // turn about the tool axis leaves it where it is.
+        let tip = env.cell().sim().hole_from_peg().translation_m;
+        let r = tip.x.hypot(tip.y);
+        assert!(r <= 4e-3 + 1e-9, "seed {seed}: {r}");
+        // The camera sits on the hole frame's +y side for a tool pointing down.
+        let bearing = tip.y.atan2(tip.x).to_degrees();
+        if (bearing - 90.0).abs() < 45.0 {
+            camera_side += 1;
         }
-        let half_deg = cfg.blind_spot_half_angle_deg;
+        if r < 2e-3 {
+            inner += 1;
+        }
+    }
+    // A quarter of the disc within 45 deg of the camera, a quarter of its area within 2 mm.
+    let share = |k: i32| f64::from(k) / f64::from(n as i32);
+    assert!((share(camera_side) - 0.25).abs() < 0.05, "{camera_side}");
+    assert!((share(inner) - 0.25).abs() < 0.05, "{inner}");
+}
+
+/// The peg's yaw against its pocket modulo the pocket's half turn, radians, from the
+/// simulator's truth.
+fn yaw_mod_half_turn(env: &PegInHoleEnv<SimCell>) -> f64 {
+    let y = true_yaw(env);
+    let pi = std::f64::consts::PI;
+    (y + 0.5 * pi).rem_euclid(pi) - 0.5 * pi
+}
+
+#[test]
+fn aasm_turns_a_rectangular_peg_by_a_half_turn_to_see_past_it() {
+    // A start 3 mm toward the camera hides the pocket behind the peg; a half turn puts the
+    // camera on the other side, and the peg stays aligned with the pocket.
+    let at = |offset: [f64; 2], aasm: bool| {
+        let cfg = EnvConfig {
+            fixed_offset_mm: offset,
+            aasm,
+            ..EnvConfig::default()
+        };
         let mut env = PegInHoleEnv::simulated(cfg, &rect_cell(), 3).unwrap();
-        let n = 400;
-        for seed in 0..n {
-            env.reset(seed).unwrap();
-            // The camera sits on the hole frame's +y side for a tool pointing down: the
-            // start's offset from the hole never points within the half angle of it.
-            let tip = env.cell().sim().hole_from_peg().translation_m;
-            let bearing = tip.y.atan2(tip.x).to_degrees();
-            assert!(
-                (bearing - 90.0).abs() >= half_deg - 1e-6,
-                "seed {seed}: {bearing} deg"
-            );
-        }
-        // Each draw lands in the excluded sector with its share of the disc.
-        let redraws = env.blind_spot_redraws() as f64;
-        let fraction = redraws / (redraws + n as f64);
-        println!("half angle {half_deg}: {fraction:.4} of the draws of {n} episodes redrawn");
-        assert!((fraction - excluded).abs() < 0.04, "{fraction}");
+        let obs = env.reset(5).unwrap();
+        let black = obs
+            .image
+            .as_ref()
+            .unwrap()
+            .iter()
+            .filter(|p| **p < tenon_core::image::BLACK_LEVEL)
+            .count();
+        (env, obs, black)
+    };
+    let (env, obs, black) = at([0.0, 3.0], true);
+    let (_, plain_obs, plain_black) = at([0.0, 3.0], false);
+    assert!(
+        (env.aasm_turn_rad().abs() - std::f64::consts::PI).abs() < 1e-12,
+        "{}",
+        env.aasm_turn_rad()
+    );
+    assert!(black > plain_black + 100, "{black} vs {plain_black}");
+    // Aligned with the pocket as before the turn: off by the yaw error only.
+    let e = env.hole_estimate_yaw_error_rad();
+    assert!((yaw_mod_half_turn(&env) + e).abs() < 1e-9, "{e}");
+    // Observed in the turned frame: no turn shows, and the offset is the same one turned.
+    assert!(obs.pose[5].abs() < 1e-12, "{:?}", obs.pose);
+    assert!((obs.pose[0] + plain_obs.pose[0]).abs() < 1e-9);
+    assert!((obs.pose[1] + plain_obs.pose[1]).abs() < 1e-9);
+    // The +x action moves along the turned frame's +x.
+    let mut env = env;
+    let after = env.step(Action::new(2).unwrap()).unwrap().observation.pose;
+    assert!((after[0] - obs.pose[0] - 1e-3).abs() < 1e-9, "{after:?}");
+    // A start away from the camera shows the pocket unturned.
+    let (env, _, _) = at([0.0, -3.0], true);
+    assert_eq!(env.aasm_turn_rad(), 0.0);
+}
+
+#[test]
+fn a_square_peg_may_take_a_quarter_turn() {
+    let mut square = rect_cell();
+    PegVariant::Rectangular {
+        sides_mm: [14.0, 14.0],
     }
-    // A round peg's starts are not constrained.
-    let mut round = PegInHoleEnv::simulated(random_starts(), &SimCellConfig::default(), 3).unwrap();
-    for seed in 0..50 {
-        round.reset(seed).unwrap();
+    .apply(&mut square.sim.geometry, 0.05);
+    let mut turns = Vec::new();
+    for offset in [[3.0, 0.0], [-3.0, 0.0], [0.0, 3.0], [0.0, -3.0]] {
+        let cfg = EnvConfig {
+            fixed_offset_mm: offset,
+            ..EnvConfig::default()
+        };
+        let mut env = PegInHoleEnv::simulated(cfg, &square, 3).unwrap();
+        env.reset(2).unwrap();
+        let quarter = std::f64::consts::FRAC_PI_2;
+        let t = env.aasm_turn_rad();
+        assert!(
+            ((t / quarter).round() * quarter - t).abs() < 1e-12,
+            "{offset:?}: {t}"
+        );
+        turns.push((t / quarter).round() as i32);
     }
-    assert_eq!(round.blind_spot_redraws(), 0);
+    // The four sides each show the pocket from another turn.
+    turns.sort_unstable();
+    turns.dedup();
+    assert!(turns.len() >= 3, "{turns:?}");
 }
 
 #[test]
@@ -273,4 +348,86 @@ fn an_overload_is_a_protective_stop_that_ends_the_episode() {
     assert!(r.info.penalty <= tenon_task::env::PROTECTIVE_STOP_PENALTY);
     env.reset(2).unwrap();
     assert!(!env.cell().protective_stop());
+}
+
+/// A cell of `peg` (its hole 0.05 mm larger a side).
+fn cell_of(peg: PegVariant) -> SimCellConfig {
+    let mut c = SimCellConfig::default();
+    peg.apply(&mut c.sim.geometry, 0.05);
+    c
+}
+
+#[test]
+fn the_sighted_search_inserts_every_peg_from_the_whole_disc() {
+    // It reads only the observation and the camera's calibration, and moves over the hole
+    // it sees before it goes down: quicker than the blind spiral on every peg.
+    for peg in [
+        PegVariant::Round { diameter_mm: 16.0 },
+        PegVariant::Round { diameter_mm: 24.0 },
+        PegVariant::Rectangular {
+            sides_mm: [20.0, 12.0],
+        },
+        PegVariant::Rectangular {
+            sides_mm: [16.0, 10.0],
+        },
+    ] {
+        let cfg = EnvConfig {
+            max_steps: 600,
+            ..random_starts()
+        };
+        let mut env = PegInHoleEnv::simulated(cfg, &cell_of(peg), 3).unwrap();
+        let z = env.geometry().action.z_peg_m;
+        let mut sighted = SpiralPolicy::sighted(z);
+        let seen = run_episodes(&mut env, &mut sighted, "RT", 8, 300).unwrap();
+        let mut blind = SpiralPolicy::with_plate_height(z);
+        let felt = run_episodes(&mut env, &mut blind, "RT", 8, 300).unwrap();
+        let ok = seen.iter().filter(|r| r.success).count();
+        let steps = |r: &[tenon_task::eval::EpisodeRecord]| {
+            r.iter().map(|e| f64::from(e.steps)).sum::<f64>() / r.len() as f64
+        };
+        println!(
+            "{}: sighted {ok}/8 in {:.1} steps, blind {:.1}",
+            peg.label(),
+            steps(&seen),
+            steps(&felt)
+        );
+        assert!(ok >= 7, "{}: {seen:?}", peg.label());
+        assert!(steps(&seen) < steps(&felt), "{}", peg.label());
+    }
+}
+
+#[test]
+fn the_sighted_search_is_told_nothing() {
+    let cfg = EnvConfig {
+        max_steps: 60,
+        ..random_starts()
+    };
+    let mut env = PegInHoleEnv::simulated(cfg, &rect_cell(), 3).unwrap();
+    let z = env.geometry().action.z_peg_m;
+    use tenon_task::{Cell, Policy};
+    for seed in 0..3 {
+        let mut obs = env.reset(seed).unwrap();
+        let rays = env.cell().crop_rays();
+        let (mut told, mut plain) = (SpiralPolicy::sighted(z), SpiralPolicy::sighted(z));
+        for p in [&mut told, &mut plain] {
+            p.reset(seed);
+            p.set_camera(rays.as_ref());
+        }
+        told.set_hole_estimate_error(env.hole_estimate_error_m());
+        for _ in 0..30 {
+            let a = plain.act(&obs).unwrap();
+            assert_eq!(told.act(&obs).unwrap(), a);
+            let r = env.step(a).unwrap();
+            if r.terminated || r.truncated {
+                break;
+            }
+            obs = r.observation;
+        }
+    }
+    // Without the cell's calibration it refuses to act, rather than search blind.
+    let mut uncalibrated = SpiralPolicy::sighted(z);
+    uncalibrated.reset(0);
+    let obs = env.reset(0).unwrap();
+    let e = uncalibrated.act(&obs).unwrap_err().to_string();
+    assert!(e.contains("calibration"), "{e}");
 }

@@ -304,6 +304,12 @@ impl Cell for UrCell {
         Ok(Some(cam.camera.render_roi(&cam.scene)))
     }
 
+    fn crop_rays(&self) -> Option<tenon_core::image::CropRays> {
+        // The emulator's rendered camera knows its calibration; a real camera's is not
+        // measured yet.
+        self.camera.as_ref().and_then(|c| c.camera.crop_rays())
+    }
+
     fn begin_episode(&mut self, _rng: &mut Rng, _r: &Randomization) -> Result<(), CellError> {
         if let Some(cam) = self.camera.as_mut() {
             cam.camera.begin_episode();

@@ -5,6 +5,7 @@
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
+use tenon_core::PegSymmetry;
 use tenon_core::check::{Limit, check_all};
 use tenon_rtde::UrConfig;
 use tenon_sim::config::PoseConfig;
@@ -59,8 +60,17 @@ pub struct TaskSection {
     /// Distance from the TCP to the peg's bottom centre along the TCP's z, mm. Default 40
     /// (the simulator's grasp).
     pub tcp_to_peg_bottom_mm: f64,
-    /// The peg is round (AASM may turn it). Default true.
+    /// The peg is round (AASM may turn it by any of its angles). Default true.
     pub round_peg: bool,
+    /// For a peg that is not round: how many turns about the tool axis map the peg and its
+    /// hole onto themselves, which AASM chooses among (2: a rectangle's half turn; 4: a
+    /// square's quarter turns; 1: no turn). 1 to 8; default 2.
+    #[serde(default = "default_symmetry_turns")]
+    pub peg_symmetry_turns: u32,
+}
+
+fn default_symmetry_turns() -> u32 {
+    2
 }
 
 impl Default for TaskSection {
@@ -69,6 +79,7 @@ impl Default for TaskSection {
             hole_pose: PoseConfig::default(),
             tcp_to_peg_bottom_mm: tenon_sim::config::GraspConfig::default().tcp_to_tip_mm,
             round_peg: true,
+            peg_symmetry_turns: default_symmetry_turns(),
         }
     }
 }
@@ -291,6 +302,11 @@ impl UrCellConfig {
                 Limit::above(0.0, 1000.0, "mm", "a tool within a metre of the flange"),
             ),
             (
+                "task.peg_symmetry_turns",
+                f64::from(self.task.peg_symmetry_turns),
+                Limit::closed(1.0, 8.0, "", "turns that map the peg onto itself"),
+            ),
+            (
                 "ft.max_age_ms",
                 self.ft.max_age_ms,
                 Limit::closed(
@@ -416,7 +432,11 @@ impl UrCellConfig {
             action: ActionGeometry {
                 z_peg_m: self.task.tcp_to_peg_bottom_mm * 1e-3,
             },
-            round_peg: self.task.round_peg,
+            symmetry: if self.task.round_peg {
+                PegSymmetry::Round
+            } else {
+                PegSymmetry::Turns(self.task.peg_symmetry_turns)
+            },
         })
     }
 }

@@ -42,7 +42,11 @@ pub enum DemoPolicy {
     /// The blind spiral search, centred where it starts.
     #[default]
     Spiral,
-    /// The spiral search told where the hole is: over it first, then down.
+    /// The sighted search ([`SpiralPolicy::sighted`]): over the hole the camera shows, then
+    /// down; it reads only the observation and the camera's calibration.
+    Sighted,
+    /// The spiral search told where the hole is: over it first, then down. Privileged (no
+    /// cell knows its hole so well): an opt-in teacher for experiments, which no preset uses.
     Guided,
 }
 
@@ -52,6 +56,7 @@ impl DemoPolicy {
     pub(crate) fn teacher(self, plate_tcp_height_m: f64) -> SpiralPolicy {
         match self {
             DemoPolicy::Spiral => SpiralPolicy::with_plate_height(plate_tcp_height_m),
+            DemoPolicy::Sighted => SpiralPolicy::sighted(plate_tcp_height_m),
             DemoPolicy::Guided => SpiralPolicy::guided(plate_tcp_height_m),
         }
     }
@@ -91,10 +96,12 @@ pub struct TrainConfig {
     /// TCS, their experience logged and replayed like the agent's own (a scripted search is
     /// what a cell's integrator would run anyway). 0 in the paper.
     pub demo_episodes: u32,
-    /// Who runs the demonstration episodes: `spiral`, the blind spiral search (the default),
-    /// or `guided`, the spiral search told where the taught hole centre is
-    /// ([`SpiralPolicy::guided`]: exact in the simulator; on a robot, the integrator's taught
-    /// hole pose). The agent sees neither; it learns from the moves they make.
+    /// Who runs the demonstration episodes: `spiral`, the blind spiral search (the default);
+    /// `sighted`, the search that moves over the hole the camera shows
+    /// ([`SpiralPolicy::sighted`], which needs the cell's camera calibration); or `guided`,
+    /// the spiral search told where the taught hole centre is ([`SpiralPolicy::guided`]:
+    /// exact in the simulator, privileged, for experiments only). The agent learns from the
+    /// moves they make.
     #[serde(default)]
     pub demo_policy: DemoPolicy,
     /// In the agent's own episodes, the fraction of steps on which the teacher
@@ -104,6 +111,14 @@ pub struct TrainConfig {
     /// and the paper) never.
     #[serde(default)]
     pub teacher_step_fraction: f64,
+    /// On every step of the agent's own episodes that the agent takes, the teacher's action
+    /// in that state is kept as the step's label for the large-margin loss (DAgger: the
+    /// teacher labels the states the agent itself reaches, where its own mistakes lead,
+    /// while the agent's action is what the step's return is learned for). Default false
+    /// (and written only when true, so a configuration from before it existed identifies its
+    /// run as it did).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub teacher_labels: bool,
     /// Exploration.
     pub epsilon: EpsilonConfig,
     /// Temporally extended exploration (ez-greedy, Dabney et al. 2021): an exploring step
@@ -152,6 +167,7 @@ impl TrainConfig {
             demo_episodes: 0,
             demo_policy: DemoPolicy::Spiral,
             teacher_step_fraction: 0.0,
+            teacher_labels: false,
             epsilon: EpsilonConfig {
                 start: 1.0,
                 end: 0.1,
@@ -180,8 +196,9 @@ impl TrainConfig {
 
     /// What reaches the goal quickest on a 2-core CPU: `paper` with the departures of the
     /// README's "Presets" table, where each is measured or reasoned (a smaller network with
-    /// inputs of order one, Double DQN and Huber, 100 demonstration episodes of the guided
-    /// teacher with the large-margin loss, and the teacher on a quarter of the agent's steps).
+    /// inputs of order one, Double DQN and Huber, 100 demonstration episodes of the sighted
+    /// search with the large-margin loss, the teacher on a quarter of the agent's steps and
+    /// its label on the rest).
     pub fn fast() -> Self {
         let mut c = Self::paper();
         c.preset = "fast".into();
@@ -191,8 +208,9 @@ impl TrainConfig {
         c.target_update_steps = 500;
         c.train_max_steps = 300;
         c.demo_episodes = 100;
-        c.demo_policy = DemoPolicy::Guided;
+        c.demo_policy = DemoPolicy::Sighted;
         c.teacher_step_fraction = 0.25;
+        c.teacher_labels = true;
         c.epsilon.decay_steps = 10_000;
         c.epsilon.end = 0.05;
         c.learner = LearnerConfig {
@@ -244,9 +262,9 @@ impl TrainConfig {
         c
     }
 
-    /// `fast` without a privileged teacher: nothing in training knows where the hole is.
-    /// The demonstrations are the blind spiral's (centred where it starts; it reads only the
-    /// pose and the wrench), 200 of them, and no teacher acts in the agent's own episodes
+    /// `fast` without a teacher that reads the image: the demonstrations are the blind
+    /// spiral's (centred where it starts; it reads only the pose and the wrench), 200 of
+    /// them, and no teacher acts in the agent's own episodes
     /// (the spiral's moves depend on where it started, which the agent cannot see, so its
     /// steps in the agent's episodes contradicted each other); a replay of 100 000 keeps the
     /// demonstrations until step 100 000 or so, when the agent's own steps replace them;
@@ -258,6 +276,7 @@ impl TrainConfig {
         c.demo_policy = DemoPolicy::Spiral;
         c.demo_episodes = 200;
         c.teacher_step_fraction = 0.0;
+        c.teacher_labels = false;
         c.replay.capacity = 100_000;
         c
     }
@@ -265,8 +284,18 @@ impl TrainConfig {
     /// Whether a run of this configuration uses privileged state anywhere: a teacher told
     /// where the hole is (the guided search) that demonstrates or acts.
     pub fn uses_privileged_teacher(&self) -> bool {
-        self.demo_policy == DemoPolicy::Guided
-            && (self.demo_episodes > 0 || self.teacher_step_fraction > 0.0)
+        self.demo_policy == DemoPolicy::Guided && self.teacher_acts()
+    }
+
+    /// Whether the teacher takes part in the run at all: demonstrations, steps of its own in
+    /// the agent's episodes, or labels of the agent's steps.
+    pub fn teacher_acts(&self) -> bool {
+        self.demo_episodes > 0 || self.teacher_in_agent_episodes()
+    }
+
+    /// Whether the teacher sees the agent's own episodes (to act in them, or to label them).
+    pub fn teacher_in_agent_episodes(&self) -> bool {
+        self.teacher_step_fraction > 0.0 || self.teacher_labels
     }
 
     /// The named preset.

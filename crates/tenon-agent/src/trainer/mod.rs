@@ -159,6 +159,21 @@ pub(crate) const CONFIG: &str = "config.toml";
 
 /// `init` records a warm start ([`Trainer::create_warm_with`]); a configuration that sets it
 /// by hand would claim weights the run does not have.
+/// Refuses a sighted teacher that would act on a cell without a calibrated camera: it would
+/// search blind, and the run would not be what its configuration says.
+fn check_teacher_sees<C: Cell>(cfg: &TrainConfig, cell: &C) -> Result<(), AgentError> {
+    if cfg.teacher_acts() && cfg.demo_policy == DemoPolicy::Sighted && cell.crop_rays().is_none() {
+        return Err(AgentError::Config(
+            "demo_policy = \"sighted\" needs the cell's camera and its calibration (the \
+             rays of the crop's pixels in the TCP frame), and this cell gives none: set \
+             demo_policy = \"spiral\", or demo_episodes = 0, teacher_step_fraction = 0 and \
+             teacher_labels = false"
+                .into(),
+        ));
+    }
+    Ok(())
+}
+
 fn refuse_hand_set_init(cfg: &TrainConfig) -> Result<(), AgentError> {
     match &cfg.init {
         None => Ok(()),
@@ -310,6 +325,7 @@ where
         eval_env: Option<PegInHoleEnv<C>>,
     ) -> Result<Self, AgentError> {
         cfg.validate()?;
+        check_teacher_sees(&cfg, env.cell())?;
         std::fs::create_dir_all(dir)
             .map_err(|e| AgentError::io(format!("creating {}", dir.display()), e))?;
         if let Some(f) = [LOG, CHECKPOINT, CONFIG, BEST]
@@ -564,7 +580,7 @@ mod tests {
     }
 
     #[test]
-    fn the_blind_preset_uses_no_privileged_state() {
+    fn no_preset_uses_privileged_state() {
         let b = TrainConfig::blind();
         b.validate().unwrap_or_else(|e| panic!("{e}"));
         assert!(!b.uses_privileged_teacher());
@@ -577,9 +593,18 @@ mod tests {
             (f.learner.clone(), f.env.clone())
         );
         assert_eq!(TrainConfig::preset("blind").ok(), Some(b));
-        // `fast` and `versatile` learn from the guided search, and say so.
-        assert!(f.uses_privileged_teacher());
-        assert!(TrainConfig::versatile().uses_privileged_teacher());
+        // `fast` and `versatile` learn from the sighted search; the guided one is opt-in.
+        for p in ["paper", "fast", "versatile", "blind"] {
+            let c = TrainConfig::preset(p).unwrap_or_else(|e| panic!("{e}"));
+            assert!(!c.uses_privileged_teacher(), "{p}");
+            assert_ne!(c.demo_policy, DemoPolicy::Guided, "{p}");
+        }
+        assert_eq!(f.demo_policy, DemoPolicy::Sighted);
+        assert_eq!(TrainConfig::versatile().demo_policy, DemoPolicy::Sighted);
+        let told = f
+            .with_overrides("demo_policy = \"guided\"")
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(told.uses_privileged_teacher());
     }
 
     #[test]
@@ -624,9 +649,12 @@ mod tests {
             .with_overrides("peg_shape = \"rectangular\"")
             .unwrap_or_else(|e| panic!("{e}"));
         let (env, eval_env) = make_envs(&c).unwrap_or_else(|e| panic!("{e}"));
-        assert!(!env.geometry().round_peg && !eval_env.geometry().round_peg);
+        assert!(
+            env.geometry().symmetry == tenon_core::PegSymmetry::Turns(2)
+                && eval_env.geometry().symmetry == tenon_core::PegSymmetry::Turns(2)
+        );
         let (env, _) = make_envs(&TrainConfig::fast()).unwrap_or_else(|e| panic!("{e}"));
-        assert!(env.geometry().round_peg);
+        assert_eq!(env.geometry().symmetry, tenon_core::PegSymmetry::Round);
         assert!(
             TrainConfig::fast()
                 .with_overrides("peg_shape = \"oval\"")
@@ -715,7 +743,7 @@ mod tests {
         let c: TrainConfig = table.try_into().unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(c, TrainConfig::paper());
         let fast = TrainConfig::fast();
-        assert_eq!(fast.demo_policy, DemoPolicy::Guided);
+        assert_eq!(fast.demo_policy, DemoPolicy::Sighted);
         assert!((fast.teacher_step_fraction - 0.25).abs() < 1e-12);
     }
 }

@@ -150,6 +150,7 @@ where
         let mut counters = meta.counters.clone();
         let mut episode = meta.episode.clone();
         let mut demo_policy = cfg.demo_policy.teacher(env.geometry().action.z_peg_m);
+        super::check_teacher_sees(&cfg, env.cell())?;
         let mut task_obs = None;
         let extra = &records[usize::try_from(meta.log_records).unwrap_or(usize::MAX)..];
         if extra.is_empty() && env.cell().replays_episodes() {
@@ -160,7 +161,7 @@ where
                     ep,
                     &records,
                     &mut demo_policy,
-                    cfg.teacher_step_fraction > 0.0,
+                    cfg.teacher_in_agent_episodes(),
                 )?);
             }
         } else if extra.is_empty() {
@@ -223,9 +224,9 @@ where
 
 /// Rebuilds the episode in progress on a deterministic environment: reset with its seed, then
 /// its logged actions, every observation checked against the log.
-/// A demonstration episode (and any episode, when the teacher may act in the agent's own,
-/// `teacher_every_episode`) also replays through the teacher, whose state it rebuilds; the
-/// steps it took are checked against the log too. Returns the episode's latest observation.
+/// A demonstration episode (and any episode, when the teacher may act in or label the agent's
+/// own, `teacher_every_episode`) also replays through the teacher, whose state it rebuilds;
+/// the steps it took and the labels it gave are checked against the log too. Returns the episode's latest observation.
 fn replay_episode<C: Cell>(
     env: &mut PegInHoleEnv<C>,
     ep: &EpisodeProgress,
@@ -257,19 +258,26 @@ where
     if teacher_sees {
         demo_policy.reset(ep.seed);
         demo_policy.set_hole_estimate_error(env.hole_estimate_error_m());
+        demo_policy.set_camera(env.cell().crop_rays().as_ref());
     }
     for (k, r) in records.iter().skip(start + 1).enumerate() {
         let Experience::Step {
-            action, next, demo, ..
+            action,
+            next,
+            demo,
+            taught: label,
+            ..
         } = r
         else {
             return Err(mismatch(k + 1));
         };
         if teacher_sees {
             let taught = demo_policy.act(&obs)?;
-            if *demo && taught != *action {
+            if (*demo && taught != *action) || label.is_some_and(|l| l != taught) {
                 return Err(mismatch(k + 1));
             }
+        } else if label.is_some() {
+            return Err(mismatch(k + 1));
         }
         let result = env.step(*action)?;
         if StoredObs::from_observation(&result.observation)? != *next {

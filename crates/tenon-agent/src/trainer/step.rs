@@ -41,7 +41,11 @@ const MAX_OVERLAPPED_UPDATES: u32 = 4;
 /// What choosing an action found: the action, or that it is the online network's greedy one.
 enum Decision {
     Chosen(Choice),
-    Greedy { demo: bool, epsilon: f64 },
+    Greedy {
+        demo: bool,
+        taught: Option<Action>,
+        epsilon: f64,
+    },
 }
 
 /// Whom the step's action came from.
@@ -50,6 +54,9 @@ pub(crate) struct Choice {
     pub(crate) action: Action,
     /// The teacher's: a demonstration for the large-margin loss.
     pub(crate) demo: bool,
+    /// The teacher's action in the state, when the agent acted and the teacher labels its
+    /// steps (`teacher_labels`).
+    pub(crate) taught: Option<Action>,
     /// Epsilon at this step (for the episode metrics).
     pub(crate) epsilon: f64,
 }
@@ -167,10 +174,12 @@ where
         let first = self.env.reset(seed)?;
         let obs = StoredObs::from_observation(&first)?;
         let demo = self.counters.episodes < u64::from(self.cfg.demo_episodes);
-        if demo || self.cfg.teacher_step_fraction > 0.0 {
+        if demo || self.cfg.teacher_in_agent_episodes() {
             self.demo_policy.reset(seed);
             self.demo_policy
                 .set_hole_estimate_error(self.env.hole_estimate_error_m());
+            self.demo_policy
+                .set_camera(self.env.cell().crop_rays().as_ref());
         }
         self.episode = Some(EpisodeProgress {
             seed,
@@ -191,7 +200,11 @@ where
     fn choose_action(&mut self) -> Result<Choice, AgentError> {
         match self.decide()? {
             Decision::Chosen(c) => Ok(c),
-            Decision::Greedy { demo, epsilon } => {
+            Decision::Greedy {
+                demo,
+                taught,
+                epsilon,
+            } => {
                 let obs = self
                     .replay
                     .current_observation()
@@ -199,6 +212,7 @@ where
                 Ok(Choice {
                     action: greedy(&self.learner.q_values(&obs.to_batch())?),
                     demo,
+                    taught,
                     epsilon,
                 })
             }
@@ -213,7 +227,7 @@ where
         if !self.replay.episode_open() {
             return Err(lost_open_state());
         }
-        let teacher = if demo_episode || self.cfg.teacher_step_fraction > 0.0 {
+        let teacher = if demo_episode || self.cfg.teacher_in_agent_episodes() {
             let task_obs = self.task_obs.as_ref().ok_or_else(|| {
                 AgentError::ExperienceLog("the episode has no observation for the teacher".into())
             })?;
@@ -225,6 +239,8 @@ where
             || (self.cfg.teacher_step_fraction > 0.0
                 && self.explore_rng.uniform() < self.cfg.teacher_step_fraction);
         let epsilon = self.cfg.epsilon.at(self.counters.env_steps);
+        // On the agent's own steps, the teacher's action is their label when it labels them.
+        let taught = teacher.filter(|_| !demo && self.cfg.teacher_labels);
         let action = match (self.counters.repeat, teacher) {
             (_, Some(a)) if demo => a,
             (Some((a, left)), _) if left > 0 => {
@@ -240,11 +256,18 @@ where
                 }
                 a
             }
-            _ => return Ok(Decision::Greedy { demo, epsilon }),
+            _ => {
+                return Ok(Decision::Greedy {
+                    demo,
+                    taught,
+                    epsilon,
+                });
+            }
         };
         Ok(Decision::Chosen(Choice {
             action,
             demo,
+            taught,
             epsilon,
         }))
     }
@@ -279,6 +302,7 @@ where
             terminated: result.terminated,
             truncated: result.truncated,
             demo: choice.demo,
+            taught: choice.taught,
             next,
         })?;
         self.counters.env_steps += 1;

@@ -247,6 +247,15 @@ impl Camera {
         self.tcp_from_camera
     }
 
+    /// The rays of the crop's pixels in the TCP frame: the calibration an image-guided
+    /// policy back-projects the crop onto the plate with (`None` only if a ray is not
+    /// finite, which a validated camera's are).
+    pub fn crop_rays(&self) -> Option<tenon_core::image::CropRays> {
+        let r = self.tcp_from_camera.rotation;
+        let dirs = self.roi_rays.iter().map(|d| r * d).collect();
+        tenon_core::image::CropRays::new(self.tcp_from_camera.translation_m, dirs)
+    }
+
     /// Draws this episode's exposure gain.
     pub fn begin_episode(&mut self) {
         let j = self.cfg.exposure_jitter;
