@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -24,6 +25,8 @@ def settings_json(settings: dict[str, Any]) -> str:
     ``None`` values are left out (the default stays).
     """
     s = {k: v for k, v in settings.items() if v is not None}
+    for k, v in s.items():
+        _check_value(k, v)
     shape = s.pop("shape", None)
     size = s.pop("size_mm", None)
     if shape is not None or size is not None:
@@ -45,6 +48,72 @@ def settings_json(settings: dict[str, Any]) -> str:
         return json.dumps(s, default=_plain)
     except (TypeError, ValueError) as e:
         raise ValueError(f"tenon settings: {e}") from e
+
+
+#: The largest seed: seeds are unsigned 64-bit integers.
+MAX_SEED = 2**64 - 1
+#: Bound on the nesting of a settings value (a table of tables of lists ...).
+MAX_DEPTH = 8
+#: Bound on a settings list's length (tenon's own lists are shorter still).
+MAX_LIST = 4096
+
+
+def _check_value(key: str, value: Any, depth: int = 0) -> None:
+    """Refuses a settings value that tenon's reader could not report by key: a non-finite
+    number, something that is not a number, string, boolean, list or dict, or a structure too
+    deep or too long. The error names the key (``sim.contact.friction``)."""
+    if depth > MAX_DEPTH:
+        raise ValueError(f"tenon setting {key}: nested deeper than {MAX_DEPTH}")
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    elif isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, bool) or isinstance(value, str):
+        return
+    if isinstance(value, int):
+        if not -(2**63) <= value <= MAX_SEED:
+            raise ValueError(f"tenon setting {key} = {value}: too large for a setting")
+        return
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"tenon setting {key} = {value}: give a finite number")
+        return
+    if isinstance(value, dict):
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise ValueError(f"tenon setting {key}: key {k!r} is not a string")
+            _check_value(f"{key}.{k}", v, depth + 1)
+        return
+    if isinstance(value, (list, tuple)):
+        if len(value) > MAX_LIST:
+            raise ValueError(f"tenon setting {key}: a list of {len(value)}, at most {MAX_LIST}")
+        for i, v in enumerate(value):
+            _check_value(f"{key}[{i}]", v, depth + 1)
+        return
+    raise ValueError(
+        f"tenon setting {key} = {value!r}: give a number, string, boolean, list or dict"
+    )
+
+
+def flag(name: str, value: Any) -> bool:
+    """A boolean argument: ``True`` or ``False`` (a numpy bool too), nothing else."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    raise ValueError(f"{name} = {value!r}: give True or False")
+
+
+def count(name: str, value: Any, lo: int, hi: int) -> int:
+    """An integer argument in ``[lo, hi]`` (not a bool, not a float)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} = {value!r}: give an integer from {lo} to {hi}")
+    if not lo <= int(value) <= hi:
+        raise ValueError(f"{name} = {value}: give an integer from {lo} to {hi}")
+    return int(value)
+
+
+def seed_value(name: str, value: Any) -> int:
+    """A seed: an integer in ``[0, 2**64 - 1]``."""
+    return count(name, value, 0, MAX_SEED)
 
 
 def _plain(value: Any) -> Any:
@@ -110,14 +179,16 @@ class PegInHoleEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r}: give None or 'rgb_array'")
         self.render_mode = render_mode
-        self._env = _tenon.Env(settings_json(settings), int(cell_seed), bool(wrench_mz))
+        wrench_mz = flag("wrench_mz", wrench_mz)
+        cell_seed = seed_value("cell_seed", cell_seed)
+        self._env = _tenon.Env(settings_json(settings), cell_seed, wrench_mz)
         self.observation_space = observation_space(wrench_mz)
         self.action_space = spaces.Discrete(_tenon.NUM_ACTIONS)
         self._last: dict[str, np.ndarray] | None = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
-            raise ValueError(f"seed {seed!r}: give a non-negative integer")
+        if seed is not None:
+            seed = seed_value("seed", seed)
         if options:
             raise ValueError(
                 f"reset options {options!r}: this environment takes none (its settings are "

@@ -23,7 +23,11 @@ from typing import Iterator
 
 import numpy as np
 
+from ._files import open_input
+
 MAGIC = b"TENONXP1"
+#: Bound on a log's size, as tenon's reader's: 16 GiB.
+MAX_LOG_BYTES = 16 << 30
 IMAGE_PIXELS = 100 * 100
 VECTOR_LEN = 12
 OBS_LEN = VECTOR_LEN * 4 + IMAGE_PIXELS
@@ -151,7 +155,7 @@ def _records(buf, name: str) -> tuple[int, int | None, list[tuple[int, int]], in
 
 def read(path: str) -> ExperienceLog:
     """Every whole record of the experience log at ``path``."""
-    with open(path, "rb") as f:
+    with open_input(path, "experience log", MAX_LOG_BYTES) as f:
         size = f.seek(0, 2)
         if size == 0:
             raise ExperienceLogError(f"{path} is not a tenon experience log (empty)")

@@ -14,16 +14,141 @@ Needs ``torch`` and ``safetensors`` (``pip install ./python[torch]``).
 from __future__ import annotations
 
 import json
+import math
+import os
+import struct
 from typing import Any, Mapping
 
 import numpy as np
 import torch
-from safetensors import safe_open
-from safetensors.torch import load_file
+from safetensors.torch import load
 from torch import nn
+
+from ._files import open_input
 
 FORMAT = "tenon-qnet-1"
 NUM_ACTIONS = 33
+#: Bound on an export's size: the paper's network in f32 is about 7 MB.
+MAX_EXPORT_BYTES = 1 << 30
+#: Bound on the header's JSON.
+MAX_HEADER_BYTES = 1 << 20
+#: Bounds on the architecture the metadata may describe (tenon's own limits are within them).
+MAX_LAYERS = 16
+MAX_WIDTH = 1 << 16
+MAX_PARAMS = 1 << 28
+#: The observation's vector: pose (6) and wrench (6).
+VECTOR_LEN = 12
+
+
+def _int_in(v: Any, lo: int, hi: int, what: str, path: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise ValueError(f"{path}: metadata {what} = {v!r} is not an integer in [{lo}, {hi}]")
+    return v
+
+
+def _read_header(data: bytes, path: str):
+    """The network, inputs, source and tensor shapes of a safetensors file's header, every
+    value checked."""
+    if len(data) > MAX_EXPORT_BYTES:
+        raise ValueError(f"{path}: more than {MAX_EXPORT_BYTES} bytes")
+    if len(data) < 8:
+        raise ValueError(f"{path}: not a safetensors file ({len(data)} bytes)")
+    (n,) = struct.unpack_from("<Q", data, 0)
+    if n > MAX_HEADER_BYTES or 8 + n > len(data):
+        raise ValueError(f"{path}: not a safetensors file (a header of {n} bytes)")
+    try:
+        header = json.loads(data[8 : 8 + n])
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not a safetensors file (its header is not JSON: {e})") from e
+    if not isinstance(header, dict):
+        raise ValueError(f"{path}: not a safetensors file (its header is not a JSON object)")
+    meta = header.pop("__metadata__", None) or {}
+    if not isinstance(meta, dict) or "tenon" not in meta:
+        raise ValueError(f"{path}: not a tenon export (no 'tenon' metadata)")
+    try:
+        info = json.loads(meta["tenon"])
+    except (TypeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: the 'tenon' metadata is not JSON ({e})") from e
+    if not isinstance(info, dict):
+        raise ValueError(f"{path}: the 'tenon' metadata is not a JSON object")
+    if info.get("format") != FORMAT:
+        raise ValueError(f"{path}: format {info.get('format')!r}, this reads {FORMAT!r}")
+    net = info.get("network")
+    if not isinstance(net, dict):
+        raise ValueError(f"{path}: metadata 'network' is missing or not an object")
+    conv = net.get("conv")
+    if not isinstance(conv, list) or not 1 <= len(conv) <= MAX_LAYERS:
+        raise ValueError(f"{path}: metadata network.conv must be a list of 1 to {MAX_LAYERS} layers")
+    network: dict[str, Any] = {"conv": []}
+    side = 100
+    for i, c in enumerate(conv):
+        if not isinstance(c, dict):
+            raise ValueError(f"{path}: metadata network.conv[{i}] is not an object")
+        ch = _int_in(c.get("channels"), 1, MAX_WIDTH, f"network.conv[{i}].channels", path)
+        k = _int_in(c.get("kernel"), 1, side, f"network.conv[{i}].kernel", path)
+        st = _int_in(c.get("stride"), 1, 100, f"network.conv[{i}].stride", path)
+        side = (side - k) // st + 1
+        network["conv"].append({"channels": ch, "kernel": k, "stride": st})
+    network["image_features"] = _int_in(
+        net.get("image_features"), 1, MAX_WIDTH, "network.image_features", path
+    )
+    hidden = net.get("hidden")
+    if not isinstance(hidden, list) or len(hidden) > MAX_LAYERS:
+        raise ValueError(f"{path}: metadata network.hidden must be a list of at most {MAX_LAYERS}")
+    network["hidden"] = [
+        _int_in(h, 1, MAX_WIDTH, f"network.hidden[{i}]", path) for i, h in enumerate(hidden)
+    ]
+    raw_inputs = info.get("inputs")
+    if not isinstance(raw_inputs, list) or not 1 <= len(raw_inputs) <= VECTOR_LEN:
+        raise ValueError(f"{path}: metadata 'inputs' must be a list of 1 to {VECTOR_LEN} pairs")
+    inputs = []
+    for i, pair in enumerate(raw_inputs):
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise ValueError(f"{path}: metadata inputs[{i}] is not an [index, scale] pair")
+        idx = _int_in(pair[0], 0, VECTOR_LEN - 1, f"inputs[{i}] index", path)
+        scale = pair[1]
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not math.isfinite(
+            scale
+        ):
+            raise ValueError(f"{path}: metadata inputs[{i}] scale = {scale!r} is not a finite number")
+        inputs.append((idx, float(scale)))
+    source = info.get("source", {})
+    shapes = {}
+    for name, t in header.items():
+        shape = t.get("shape") if isinstance(t, dict) else None
+        if not isinstance(shape, list) or not all(
+            isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape
+        ):
+            raise ValueError(f"{path}: tensor {name!r} has no valid shape")
+        shapes[name] = tuple(shape)
+    params = sum(math.prod(s) for s in _expected_shapes(network, len(inputs)).values())
+    if params > MAX_PARAMS:
+        raise ValueError(f"{path}: the metadata's network has {params} parameters, over {MAX_PARAMS}")
+    return network, inputs, source, shapes
+
+
+def _expected_shapes(network: Mapping[str, Any], n_inputs: int) -> dict[str, tuple[int, ...]]:
+    """The tensors a network of this architecture has, by name, with their shapes."""
+    out: dict[str, tuple[int, ...]] = {}
+    channels, side = 1, 100
+    for i, c in enumerate(network["conv"]):
+        out[f"conv.{i}.weight"] = (c["channels"], channels, c["kernel"], c["kernel"])
+        out[f"conv.{i}.bias"] = (c["channels"],)
+        channels = c["channels"]
+        side = (side - c["kernel"]) // c["stride"] + 1
+    feat = network["image_features"]
+    out["image_fc.weight"] = (feat, channels * side * side)
+    out["image_fc.bias"] = (feat,)
+    width = feat + n_inputs
+    for i, h in enumerate(network["hidden"]):
+        out[f"hidden.{i}.weight"] = (h, width)
+        out[f"hidden.{i}.bias"] = (h,)
+        width = h
+    out["value.weight"] = (1, width)
+    out["value.bias"] = (1,)
+    out["advantage.weight"] = (NUM_ACTIONS, width)
+    out["advantage.bias"] = (NUM_ACTIONS,)
+    return out
 
 
 class QNet(nn.Module):
@@ -57,17 +182,29 @@ class QNet(nn.Module):
 
     @classmethod
     def from_safetensors(cls, path: str) -> "QNet":
-        """The network of a ``tenon export`` file; an error if it is not one."""
-        with safe_open(path, framework="pt") as f:
-            meta = f.metadata() or {}
-        if "tenon" not in meta:
-            raise ValueError(f"{path}: not a tenon export (no 'tenon' metadata)")
-        info = json.loads(meta["tenon"])
-        if info.get("format") != FORMAT:
-            raise ValueError(f"{path}: format {info.get('format')!r}, this reads {FORMAT!r}")
-        net = cls(info["network"], [(int(i), float(s)) for i, s in info["inputs"]])
-        net.source = info.get("source", {})
-        net.load_state_dict(load_file(path), strict=True)
+        """The network of a ``tenon export`` file. A file that is not one, or whose metadata
+        does not describe its tensors, is a ``ValueError`` naming the file, raised before any
+        layer is built."""
+        path = os.fspath(path)
+        with open_input(path, "safetensors file", MAX_EXPORT_BYTES) as f:
+            data = f.read(MAX_EXPORT_BYTES + 1)
+        network, inputs, source, shapes = _read_header(data, path)
+        expected = _expected_shapes(network, len(inputs))
+        if shapes != expected:
+            missing = sorted(set(expected) - set(shapes))
+            extra = sorted(set(shapes) - set(expected))
+            wrong = sorted(k for k in expected if k in shapes and shapes[k] != expected[k])
+            raise ValueError(
+                f"{path}: the tensors do not match the metadata's network (missing {missing}, "
+                f"unexpected {extra}, other shapes {wrong})"
+            )
+        net = cls(network, inputs)
+        net.source = source
+        try:
+            tensors = load(data)
+        except Exception as e:  # safetensors raises its own SafetensorError
+            raise ValueError(f"{path}: not a readable safetensors file ({e})") from e
+        net.load_state_dict(tensors, strict=True)
         return net.eval()
 
     @property

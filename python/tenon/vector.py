@@ -11,7 +11,12 @@ from gymnasium.vector import AutoresetMode, VectorEnv as _GymVectorEnv
 from gymnasium.vector.utils import batch_space
 
 from tenon import _tenon
-from tenon.env import observation_space, settings_json, unpack
+from tenon.env import count, flag, observation_space, seed_value, settings_json, unpack
+
+#: The most environments a vector holds, and the most threads it steps them on (tenon's own
+#: bounds).
+MAX_ENVS = 4096
+MAX_THREADS = 256
 
 
 class VectorEnv(_GymVectorEnv):
@@ -35,11 +40,14 @@ class VectorEnv(_GymVectorEnv):
         wrench_mz: bool = False,
         **settings: Any,
     ) -> None:
+        self.num_envs = count("num_envs", num_envs, 1, MAX_ENVS)
         if threads is None:
-            threads = max(1, min(num_envs, os.cpu_count() or 1))
-        self.num_envs = int(num_envs)
+            threads = max(1, min(self.num_envs, os.cpu_count() or 1, MAX_THREADS))
+        threads = count("threads", threads, 1, MAX_THREADS)
+        seed = seed_value("seed", seed)
+        wrench_mz = flag("wrench_mz", wrench_mz)
         self._env = _tenon.VecEnv(
-            self.num_envs, settings_json(settings), int(seed), int(threads), bool(wrench_mz)
+            self.num_envs, settings_json(settings), seed, threads, wrench_mz
         )
         self.single_observation_space = observation_space(wrench_mz)
         self.single_action_space = spaces.Discrete(_tenon.NUM_ACTIONS)
@@ -49,8 +57,8 @@ class VectorEnv(_GymVectorEnv):
         self._started = False
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
-            raise ValueError(f"seed {seed!r}: give one non-negative integer for the vector")
+        if seed is not None:
+            seed = seed_value("seed", seed)
         if options:
             raise ValueError(f"reset options {options!r}: this vector takes none")
         self._started = True

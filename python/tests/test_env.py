@@ -215,3 +215,49 @@ def test_stepping_releases_the_gil():
         time.sleep(0)
     t.join()
     assert ticks > 200
+
+
+@pytest.mark.parametrize(
+    "kw, needle",
+    [
+        # Issue 27 item 6: the same checks as the CLI's, each naming its key.
+        ({"peg": {"shape": "round", "diameter_mm": 0.001}}, r"peg\.diameter_mm = 0\.001"),
+        ({"shape": "rectangular", "size_mm": [20, 1e9]}, r"peg\.sides_mm\[1\] = 1e9"),
+        ({"max_steps": float("nan")}, "max_steps = nan"),
+        ({"sim": {"contact": {"friction": float("inf")}}}, r"sim\.contact\.friction = inf"),
+        ({"hole_estimate_error_mm": [1.0, float("-inf")]}, r"hole_estimate_error_mm\[1\]"),
+        ({"aasm_angles_deg": list(range(10_000))}, r"aasm_angles_deg: a list of 10000"),
+        ({"aasm_angles_deg": [0.0] * 17}, r"len\(env\.aasm_angles_deg\) = 17"),
+        ({"sim": {"contact": {"frictionx": 0.3}}}, r"in \[sim\.contact\]: unknown field"),
+        ({"randomization": {"stiffness_scale": [0.0, 1.0]}}, "stiffness_scale"),
+        ({"start_mode": object()}, "start_mode"),
+        ({"wrench_mz": "no"}, "wrench_mz = 'no'"),
+        ({"wrench_mz": 1}, "wrench_mz = 1"),
+        ({"cell_seed": -1}, "cell_seed = -1"),
+        ({"cell_seed": 2**64}, "cell_seed = 18446744073709551616"),
+    ],
+)
+def test_careless_settings_are_a_value_error_naming_the_key(kw, needle):
+    with pytest.raises(ValueError, match=needle):
+        make(**kw)
+
+
+def test_seeds_and_counts_are_checked_before_they_reach_rust():
+    env = tenon.PegInHoleEnv()
+    for bad in (-1, 2**64, 1.5, True):
+        with pytest.raises(ValueError, match="seed"):
+            env.reset(seed=bad)
+    env.reset(seed=2**64 - 1)
+    for bad in (1.5, 0, 4097, "2", True):
+        with pytest.raises(ValueError, match="num_envs"):
+            tenon.VectorEnv(bad)
+    for bad in (0, 257, 2.0):
+        with pytest.raises(ValueError, match="threads"):
+            tenon.VectorEnv(1, threads=bad)
+    with pytest.raises(ValueError, match="seed"):
+        tenon.VectorEnv(1, seed=-3)
+    with pytest.raises(ValueError, match="wrench_mz"):
+        tenon.VectorEnv(1, wrench_mz="yes")
+    v = tenon.VectorEnv(1)
+    with pytest.raises(ValueError, match="seed"):
+        v.reset(seed=2**64)

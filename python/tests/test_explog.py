@@ -95,3 +95,16 @@ def test_the_log_exports_to_minari_and_reads_back(tmp_path, monkeypatch):
     last = list(back.iterate_episodes())[-1]
     assert last.truncations[-1] and not eps[-1]["ended"]
     shutil.rmtree(tmp_path / "tenon", ignore_errors=True)
+
+
+def test_a_device_a_folder_or_a_fifo_is_refused_before_it_is_read(tmp_path):
+    import os
+
+    for path, kind in [("/dev/zero", "a device"), (str(tmp_path), "a folder")]:
+        with pytest.raises(ValueError, match=f"is {kind}, not a regular file"):
+            read(path)
+    if hasattr(os, "mkfifo"):
+        fifo = tmp_path / "pipe"
+        os.mkfifo(fifo)
+        with pytest.raises(ValueError, match="is a FIFO"):
+            read(str(fifo))

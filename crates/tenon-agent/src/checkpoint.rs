@@ -21,6 +21,7 @@ use std::path::Path;
 
 use serde::Serialize;
 use serde::de::DeserializeOwned;
+use tenon_core::input::{MAX_CHECKPOINT_BYTES, read_input};
 
 use crate::error::AgentError;
 use crate::learner::LearnerState;
@@ -252,8 +253,7 @@ pub fn save<M: Serialize>(path: &Path, meta: &M, learner: &LearnerState) -> Resu
 
 /// Loads a checkpoint.
 pub fn load<M: DeserializeOwned>(path: &Path) -> Result<(M, LearnerState), AgentError> {
-    let bytes = std::fs::read(path)
-        .map_err(|e| AgentError::io(format!("reading {}", path.display()), e))?;
+    let bytes = read_input(path, "checkpoint", MAX_CHECKPOINT_BYTES)?;
     decode(&bytes).map_err(|e| match e {
         AgentError::Checkpoint(m) => AgentError::Checkpoint(format!("{}: {m}", path.display())),
         other => other,

@@ -23,6 +23,9 @@ pub enum AgentError {
     /// The environment failed.
     #[error(transparent)]
     Task(#[from] tenon_task::TaskError),
+    /// An input file is not a regular file, too large, or unreadable.
+    #[error(transparent)]
+    Input(#[from] tenon_core::input::InputError),
     /// A file could not be read or written.
     #[error("{context}: {source}")]
     Io {

@@ -35,12 +35,15 @@ use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use tenon_core::Action;
+use tenon_core::input::read_input;
 
 use crate::error::AgentError;
 use crate::network::{IMAGE_PIXELS, VECTOR_LEN};
 use crate::replay::{Experience, StoredObs};
 
 const MAGIC: &[u8; 8] = b"TENONXP1";
+/// Bound on the size of a log read whole: 16 GiB, about 1.6 million steps of 100x100 images.
+const MAX_LOG_BYTES: u64 = 16 << 30;
 const VERSION: u32 = 4;
 const HEADER_LEN_V1: usize = 12;
 const HEADER_LEN_V2: usize = 20;
@@ -216,13 +219,44 @@ impl ExperienceLog {
         })
     }
 
+    /// The run id in the header of the log at `path` (`None` for a version-1 log), reading
+    /// only the header.
+    pub fn read_run_id(path: &Path) -> Result<Option<u64>, AgentError> {
+        let (mut f, _) = tenon_core::input::open_input(path, "experience log", MAX_LOG_BYTES)?;
+        let mut header = [0u8; HEADER_LEN_V2];
+        let mut got = 0;
+        while got < header.len() {
+            match f.read(&mut header[got..]) {
+                Ok(0) => break,
+                Ok(n) => got += n,
+                Err(e) => return Err(AgentError::io(format!("reading {}", path.display()), e)),
+            }
+        }
+        if got < HEADER_LEN_V1 || &header[..8] != MAGIC {
+            return Err(AgentError::ExperienceLog(format!(
+                "{} is not a tenon experience log",
+                path.display()
+            )));
+        }
+        let version = u32::from_le_bytes([header[8], header[9], header[10], header[11]]);
+        match version {
+            1 => Ok(None),
+            _ if got == HEADER_LEN_V2 => {
+                let mut id = [0u8; 8];
+                id.copy_from_slice(&header[12..HEADER_LEN_V2]);
+                Ok(Some(u64::from_le_bytes(id)))
+            }
+            _ => Err(AgentError::ExperienceLog(format!(
+                "{}: its header is cut short",
+                path.display()
+            ))),
+        }
+    }
+
     /// Reads every whole record of the log at `path`. A torn tail is reported, not an error;
     /// a bad header, or a bad record followed by more data, is.
     pub fn read(path: &Path) -> Result<LogContents, AgentError> {
-        let mut bytes = Vec::new();
-        File::open(path)
-            .and_then(|mut f| f.read_to_end(&mut bytes))
-            .map_err(|e| AgentError::io(format!("reading {}", path.display()), e))?;
+        let bytes = read_input(path, "experience log", MAX_LOG_BYTES)?;
         let name = path.display();
         if bytes.len() < 12 || &bytes[..8] != MAGIC {
             return Err(AgentError::ExperienceLog(format!(

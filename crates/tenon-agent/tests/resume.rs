@@ -295,7 +295,12 @@ fn a_foreign_checkpoint_is_refused_and_the_folder_is_left_as_it_was() {
         .map(|_| ())
         .expect_err("a foreign checkpoint was accepted")
         .to_string();
-    assert!(err.contains("differs from the configuration"), "{err}");
+    // The folder's config.toml and log are run a's: the checkpoint is the stranger, and
+    // nothing was edited.
+    assert!(
+        err.contains("checkpoint.ckpt belongs to another run") && !err.contains("edit"),
+        "{err}"
+    );
     assert_eq!(log_bytes(&a), log, "a refused resume cut the log");
     // The same config text on disk too: the run id still tells them apart.
     std::fs::copy(b.join("config.toml"), a.join("config.toml")).unwrap_or_else(|e| panic!("{e}"));
@@ -305,6 +310,43 @@ fn a_foreign_checkpoint_is_refused_and_the_folder_is_left_as_it_was() {
         .to_string();
     assert!(err.contains("another run"), "{err}");
     assert_eq!(log_bytes(&a), log, "a refused resume cut the log");
+}
+
+/// Issue 27 item 4: a run killed in its first milliseconds (a log without a record, a
+/// config.toml, perhaps a checkpoint at step 0) is no dead end: `--resume` says to start it
+/// again in place, and a new run starts in place; a folder with a step in it is still refused.
+#[test]
+fn a_run_that_never_took_a_step_restarts_in_place() {
+    for keep_checkpoint in [false, true] {
+        let d = dir(&format!("stepless-{keep_checkpoint}"));
+        drop(Trainer::create(&d, tiny(30)).unwrap_or_else(|e| panic!("{e}")));
+        assert_eq!(log_bytes(&d).len(), 20, "a fresh run's log is its header");
+        if !keep_checkpoint {
+            std::fs::remove_file(d.join("checkpoint.ckpt")).unwrap_or_else(|e| panic!("{e}"));
+            let err = Trainer::resume(&d, None)
+                .map(|_| ())
+                .expect_err("a run without a step resumed")
+                .to_string();
+            assert!(
+                err.contains("stopped before its first step") && err.contains("tenon train --out"),
+                "{err}"
+            );
+        }
+        let other = TrainConfig {
+            seed: 5,
+            ..tiny(20)
+        };
+        let mut t = Trainer::create(&d, other).unwrap_or_else(|e| panic!("{e}"));
+        run(&mut t);
+        assert_eq!(t.counters().env_steps, 20);
+        drop(t);
+        let err = Trainer::create(&d, tiny(30))
+            .map(|_| ())
+            .expect_err("a run with steps was started over")
+            .to_string();
+        assert!(err.contains("already holds a run's"), "{err}");
+        assert!(Trainer::resume(&d, Some(25)).is_ok());
+    }
 }
 
 /// Item 13: an edited config.toml, a budget below the steps taken, and a new run in a folder

@@ -21,12 +21,12 @@ fn image_err(path: &Path, reason: impl Into<String>) -> CameraError {
     }
 }
 
+/// Bound on an image file's size: a 4K frame, uncompressed, in 16-bit RGBA is 66 MB.
+const MAX_IMAGE_BYTES: u64 = 256 << 20;
+
 /// Reads an image file as a grayscale frame.
 pub fn read_gray(path: &Path) -> Result<GrayImage, CameraError> {
-    let bytes = std::fs::read(path).map_err(|source| CameraError::Io {
-        context: format!("reading {}", path.display()),
-        source,
-    })?;
+    let bytes = tenon_core::input::read_input(path, "image", MAX_IMAGE_BYTES)?;
     decode_gray(&bytes, path)
 }
 

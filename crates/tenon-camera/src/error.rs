@@ -5,6 +5,9 @@ use thiserror::Error;
 /// What a camera source can fail with.
 #[derive(Debug, Error)]
 pub enum CameraError {
+    /// An input file is not a regular file, too large, or unreadable.
+    #[error(transparent)]
+    Input(#[from] tenon_core::input::InputError),
     /// A file or device could not be read.
     #[error("{context}: {source}")]
     Io {

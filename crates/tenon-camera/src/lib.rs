@@ -70,6 +70,9 @@ impl RoiCamera {
     /// The agent's 100x100 view of the next frame.
     pub fn capture(&mut self) -> Result<GrayImage, CameraError> {
         let frame = self.source.next_frame()?;
+        // The frame's size is known only now: a region of interest off it is an error, not
+        // a crop of the frame's clamped border.
+        tenon_core::image::check_quad_in(&self.roi_px, frame.image.width, frame.image.height)?;
         Ok(tenon_core::image::crop(&frame.image, &self.roi_px)?)
     }
 

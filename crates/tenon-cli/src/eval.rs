@@ -93,11 +93,7 @@ fn parse_peg(text: &str) -> Result<PegVariant, String> {
         }
         _ => return Err(bad()),
     };
-    let check = tenon_task::Randomization {
-        pegs: vec![peg],
-        ..Default::default()
-    };
-    check.validate().map_err(|e| e.to_string())?;
+    peg.validate("--peg").map_err(|e| e.to_string())?;
     Ok(peg)
 }
 
@@ -182,10 +178,11 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         write_report(dir, &report, args.traces, &changes)?;
     }
     if let Some(planned) = interrupted {
-        bail!(
+        return Err(crate::Interrupted(format!(
             "interrupted after {} of {planned} episodes; the robot was sent stopL",
             report.records.len()
-        );
+        ))
+        .into());
     }
     Ok(())
 }
@@ -193,7 +190,8 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
 /// A checkpoint's bytes, checked to load.
 fn read_checkpoint(path: Option<&Path>) -> Result<Option<Vec<u8>>> {
     let Some(path) = path else { return Ok(None) };
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let bytes =
+        tenon_core::input::read_input(path, "checkpoint", tenon_core::input::MAX_CHECKPOINT_BYTES)?;
     tenon_agent::policy::GreedyAgent::from_bytes(&bytes)
         .with_context(|| format!("loading {}", path.display()))?;
     Ok(Some(bytes))
@@ -261,8 +259,11 @@ fn on_sim(
     };
     let mut changes = Vec::new();
     if let Some(path) = &args.shift {
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let text = tenon_core::input::read_input_text(
+            path,
+            "shift file",
+            tenon_core::input::MAX_CONFIG_BYTES,
+        )?;
         let shift = Shift::apply(&text, &env, &cell)
             .with_context(|| format!("--shift {}", path.display()))?;
         println!("Under the shift of {}:", path.display());

@@ -204,6 +204,42 @@ fn render(args: &RenderArgs) -> Result<()> {
     Ok(())
 }
 
+/// A command stopped by Ctrl-C (or SIGTERM) after it saved what it had: the process exits
+/// with status 130, as a shell reports a command killed by SIGINT, so `train ... && eval ...`
+/// stops there.
+#[derive(Debug)]
+pub(crate) struct Interrupted(pub String);
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
+/// An error and its causes on one line, each said once: an error type that both prints its
+/// source and returns it as `source()` would otherwise repeat it ("x is outside [0, 10]: x is
+/// outside [0, 10]").
+fn one_line(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        let text = text.trim();
+        if text.is_empty() || out.contains(text) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(text);
+    }
+    out
+}
+
+/// The exit status of an interrupted command.
+const EXIT_INTERRUPTED: u8 = 130;
+
 /// A flag that SIGINT (Ctrl-C) and SIGTERM set: every long command polls it and stops
 /// cleanly within a second.
 pub(crate) fn interrupt_flag() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
@@ -232,9 +268,15 @@ pub(crate) fn check_out_dir(dir: &std::path::Path, files: &[&str]) -> Result<()>
     }
 }
 
+/// What an interrupted probe says.
+const INTERRUPTED_PROBE: &str = "interrupted (Ctrl-C); nothing was written";
+
 fn probe(scenario: &std::path::Path, out: &std::path::Path, seed: Option<u64>) -> Result<()> {
-    let text = std::fs::read_to_string(scenario)
-        .with_context(|| format!("reading {}", scenario.display()))?;
+    let text = tenon_core::input::read_input_text(
+        scenario,
+        "probe scenario",
+        tenon_core::input::MAX_CONFIG_BYTES,
+    )?;
     let mut sc = Scenario::from_toml(&text)
         .with_context(|| format!("in scenario {}", scenario.display()))?;
     if let Some(s) = seed {
@@ -250,12 +292,15 @@ fn probe(scenario: &std::path::Path, out: &std::path::Path, seed: Option<u64>) -
             if stop.load(std::sync::atomic::Ordering::Relaxed) {
                 return Err(std::io::Error::new(
                     std::io::ErrorKind::Interrupted,
-                    "interrupted (Ctrl-C); nothing was written",
+                    INTERRUPTED_PROBE,
                 ));
             }
             writeln!(w, "{}", row.to_csv())
         })
         .map_err(|e| match e {
+            ProbeError::Sink(e) if e.kind() == std::io::ErrorKind::Interrupted => {
+                anyhow::Error::new(Interrupted(INTERRUPTED_PROBE.into()))
+            }
             ProbeError::Sim(e) => anyhow::Error::new(e).context("simulating the scenario"),
             ProbeError::Sink(e) => {
                 anyhow::Error::new(e).context(format!("writing {}", out.display()))
@@ -305,8 +350,12 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.downcast_ref::<Interrupted>().is_some() => {
+            eprintln!("{}", one_line(&e));
+            ExitCode::from(EXIT_INTERRUPTED)
+        }
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", one_line(&e));
             ExitCode::FAILURE
         }
     }

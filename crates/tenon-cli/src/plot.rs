@@ -43,11 +43,15 @@ fn font() -> Result<()> {
     }
 }
 
+/// Bound on a CSV read for a plot, which holds it in memory: 4 GiB (an evaluation's
+/// `traces.csv` of 1 000 episodes of 5 000 steps is about 1 GB).
+const MAX_CSV_BYTES: u64 = 4 << 30;
+
 /// Reads a CSV file with the `csv` crate (quoted fields stay one field); a row whose field
 /// count differs from the header's is an error.
 fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<String>>)> {
     let mut r =
-        csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
+        csv::Reader::from_reader(tenon_core::input::open_input(path, "table", MAX_CSV_BYTES)?.0);
     let header: Vec<String> = r
         .headers()
         .with_context(|| format!("reading the header of {}", path.display()))?

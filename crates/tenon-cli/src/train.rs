@@ -22,9 +22,10 @@ pub struct TrainArgs {
     cell: Option<PathBuf>,
     /// Hyper-parameter preset: `paper` (table 1 exactly), `fast` (the quickest to the round
     /// peg's goal on a CPU; see the README for each departure), `versatile` (`fast` on a mix
-    /// of five pegs, round and rectangular: one network for table 4) or `blind` (`fast`
-    /// without a privileged teacher: the blind spiral's demonstrations only). `fast` and
-    /// `versatile` learn from the guided search, which is told where the hole is.
+    /// of five pegs, round and rectangular: one network for table 4) or `blind` (`fast` with
+    /// a teacher that sees nothing: the blind spiral's demonstrations only). `fast` and
+    /// `versatile` learn from the sighted search, which finds the hole in the camera image;
+    /// no preset uses a teacher told where the hole is.
     #[arg(long, default_value = "fast", conflicts_with = "resume")]
     preset: String,
     /// TOML file of fields to change from the preset (tables merge key by key).
@@ -126,8 +127,11 @@ fn train_on_cell(args: &TrainArgs, cell_path: &Path) -> Result<()> {
             }
             .with_context(|| format!("starting a run in {}", dir.display()))?;
             // Keep the cell file with the run, for the record.
-            let cell_text = std::fs::read(cell_path)
-                .with_context(|| format!("reading {}", cell_path.display()))?;
+            let cell_text = tenon_core::input::read_input(
+                cell_path,
+                "cell file",
+                tenon_core::input::MAX_CONFIG_BYTES,
+            )?;
             crate::write_output(&dir.join("cell.toml"), &cell_text)?;
             (t, dir)
         }
@@ -154,8 +158,11 @@ fn say_resumed(dir: &Path, c: &Counters) {
 fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     let mut cfg = TrainConfig::preset(&args.preset)?;
     if let Some(path) = &args.config {
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let text = tenon_core::input::read_input_text(
+            path,
+            "training config",
+            tenon_core::input::MAX_CONFIG_BYTES,
+        )?;
         cfg = cfg
             .with_overrides(&text)
             .with_context(|| format!("in {}", path.display()))?;
@@ -226,18 +233,15 @@ where
         bar.set(p.env_steps, &msg);
     });
     bar.finish();
-    match outcome.context("training")? {
-        Stop::Finished => println!(
+    let stopped = outcome.context("training")?;
+    if stopped == Stop::Finished {
+        println!(
             "finished {} steps ({} of this process's moves ran beside gradient updates); \
              checkpoint in {}",
             trainer.counters().env_steps,
             trainer.overlapped_steps(),
             dir.join("checkpoint.ckpt").display()
-        ),
-        Stop::Interrupted => println!(
-            "interrupted at step {}; saved. Resume with: {resume_command}",
-            trainer.counters().env_steps,
-        ),
+        );
     }
     if let Some(b) = trainer.best() {
         println!(
@@ -247,6 +251,13 @@ where
             b.at_step,
             dir.join("best.ckpt").display()
         );
+    }
+    if stopped == Stop::Interrupted {
+        return Err(crate::Interrupted(format!(
+            "interrupted at step {}; saved. Resume with: {resume_command}",
+            trainer.counters().env_steps,
+        ))
+        .into());
     }
     Ok(())
 }

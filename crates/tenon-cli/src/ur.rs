@@ -34,8 +34,11 @@ pub struct UrSimArgs {
 pub fn ursim(args: &UrSimArgs) -> Result<()> {
     let mut cfg = match &args.config {
         Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let text = tenon_core::input::read_input_text(
+                p,
+                "emulator config",
+                tenon_core::input::MAX_CONFIG_BYTES,
+            )?;
             UrSimConfig::from_toml(&text).with_context(|| format!("in {}", p.display()))?
         }
         None => UrSimConfig::default(),
@@ -181,8 +184,11 @@ pub struct CameraCheckArgs {
 /// Writes one frame of the cell's camera, with its ROI, and the agent's view.
 pub fn camera_check(args: &CameraCheckArgs) -> Result<()> {
     // Parsed without the full check: choosing roi_px is what this command is for.
-    let text = std::fs::read_to_string(&args.cell)
-        .with_context(|| format!("reading {}", args.cell.display()))?;
+    let text = tenon_core::input::read_input_text(
+        &args.cell,
+        "cell file",
+        tenon_core::input::MAX_CONFIG_BYTES,
+    )?;
     let cfg: UrCellConfig =
         toml_from_str(&text).with_context(|| format!("in {}", args.cell.display()))?;
     let Some(mut source) = tenon_ur::open_frame_source(&cfg.camera)? else {

@@ -151,7 +151,11 @@ fn eval_refuses_bad_outputs_and_counts_before_running() {
 fn eval_checks_its_peg_and_chamfer() {
     for (flag, value, says) in [
         ("--peg", "oval:3", "round:DIAMETER"),
-        ("--peg", "round:1", "pegs.diameter_mm"),
+        (
+            "--peg",
+            "round:1",
+            "--peg.diameter_mm = 1 is outside [2, 100] mm",
+        ),
         ("--peg", "rectangular:20", "rectangular:XxY"),
         ("--rect-chamfer-mm", "-1", "chamfer"),
     ] {
@@ -241,4 +245,82 @@ fn eval_runs_under_a_shift_and_refuses_a_bad_one() {
         let _ = std::fs::remove_dir_all(d);
     }
     let _ = std::fs::remove_file(&shift);
+}
+
+/// Issue 27 items 2 and 7: a shift that sets a list without bound, a stiffness matrix out of
+/// range or a region of interest off the frame is refused before an episode runs, and every
+/// refusal says the real value once, on one line, in the section it was written in.
+#[test]
+fn shift_refusals_say_the_real_value_once_in_the_right_section() {
+    let dir = std::env::temp_dir().join(format!("tenon-eval-refusals-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let angles: Vec<String> = (0..10_000).map(|i| format!("{}.0", i % 90)).collect();
+    let identity_but = |v: &str| {
+        let rows: Vec<String> = (0..6)
+            .map(|i| {
+                let row: Vec<&str> = (0..6)
+                    .map(|j| match (i, j) {
+                        (0, 0) => v,
+                        _ if i == j => "1e4",
+                        _ => "0",
+                    })
+                    .collect();
+                format!("[{}]", row.join(", "))
+            })
+            .collect();
+        format!("[sim.compliance]\nmatrix_si = [{}]\n", rows.join(", "))
+    };
+    for (i, (text, says)) in [
+        (
+            "[camera]\nblur_px = 1e9\n".to_owned(),
+            "camera.blur_px = 1e9 is outside [0, 10] px",
+        ),
+        (
+            "[sim.contact]\nfrictionx = 0.3\n".to_owned(),
+            "in [sim.contact]: unknown field `frictionx`",
+        ),
+        (
+            format!("[env]\naasm_angles_deg = [{}]\n", angles.join(", ")),
+            "len(env.aasm_angles_deg) = 10000 is outside [0, 16] entries",
+        ),
+        (
+            identity_but("-1"),
+            "compliance.matrix_si[0][0] = -1 is outside [100, 1e9] N/m",
+        ),
+        (
+            identity_but("1e-300"),
+            "compliance.matrix_si[0][0] = 1e-300 is outside [100, 1e9] N/m",
+        ),
+        (
+            identity_but("1e300"),
+            "compliance.matrix_si[0][0] = 1e300 is outside [100, 1e9] N/m",
+        ),
+        (
+            "[camera]\nroi_px = [[0, 0], [1e9, 0], [1e9, 1e9], [0, 1e9]]\n".to_owned(),
+            "camera.roi_px[1][0] = 1e9 is invalid: a corner must lie in the 640x480 frame",
+        ),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let shift = dir.join(format!("shift-{i}.toml"));
+        std::fs::write(&shift, &text).unwrap();
+        let out = tenon()
+            .args(["eval", "--policy", "spiral", "--episodes", "1", "--shift"])
+            .arg(&shift)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{says}: accepted");
+        assert!(err.contains(says), "{says}: {err}");
+        assert_eq!(
+            err.trim_end().lines().count(),
+            1,
+            "{says}: not one line: {err}"
+        );
+        let head = &says[..says.find(" = ").unwrap_or(says.len())];
+        assert_eq!(err.matches(head).count(), 1, "{says}: said twice: {err}");
+        assert!(!err.contains("NaN"), "{says}: {err}");
+    }
 }

@@ -81,25 +81,22 @@ fn resume(d: &Path, steps: u64) -> String {
 }
 
 #[test]
-fn sigint_saves_and_exits_cleanly_and_the_run_resumes() {
+fn sigint_saves_exits_130_and_the_run_resumes() {
     let d = fresh("sigint");
     let child = spawn_train(&d, 1_000_000);
     wait_for(&d.join("run/checkpoint.ckpt"));
     signal(&child, "-INT");
     let out = child.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(stdout.contains("interrupted at step"), "{stdout}");
-    let at: u64 = stdout
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    // 130, as a shell reports SIGINT: `train ... && eval ...` stops at a Ctrl-C.
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("interrupted at step"), "{stderr}");
+    let at: u64 = stderr
         .split("interrupted at step ")
         .nth(1)
         .and_then(|s| s.split(';').next())
         .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| panic!("{stdout}"));
+        .unwrap_or_else(|| panic!("{stderr}"));
     let out = resume(&d, at + 20);
     assert!(
         out.contains(&format!("finished {} steps", at + 20)),
@@ -149,11 +146,9 @@ fn sigkill_at_any_moment_never_leaves_an_unreadable_checkpoint() {
     }
     signal(&child, "-INT");
     let out = child.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("interrupted at step"), "{stderr}");
 }
 
 #[test]

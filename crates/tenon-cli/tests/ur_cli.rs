@@ -248,7 +248,7 @@ fn ctrl_c_in_run_stops_the_robot_and_keeps_the_episodes() {
         .unwrap();
     let out = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "{err}");
+    assert_eq!(out.status.code(), Some(130), "{err}");
     assert!(
         err.contains("interrupted after") && err.contains("stopL"),
         "{err}"

@@ -146,6 +146,14 @@ pub fn check_each(field: &str, values: &[f64], limit: Limit) -> Result<(), Range
     Ok(())
 }
 
+/// Checks a list setting's length: at most `max` entries (`len(field)` in the error), so that
+/// no list a configuration gives makes an episode or a check loop or allocate without bound.
+pub fn check_len(field: &str, len: usize, max: usize, why: &'static str) -> Result<(), RangeError> {
+    Limit::closed(0.0, max as f64, "entries", why)
+        .check(&format!("len({field})"), len as f64)
+        .map(|_| ())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -180,6 +188,12 @@ mod tests {
             e.to_string(),
             "motion.speed_mm_s = 1e-300 is outside [0.1, 1000] mm/s: slower never arrives"
         );
+        let e = check_len("env.aasm_angles_deg", 10_000, 16, "a view per wrist angle").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "len(env.aasm_angles_deg) = 10000 is outside [0, 16] entries: a view per wrist angle"
+        );
+        assert!(check_len("x", 16, 16, "").is_ok());
         let e = check_each("p", &[0.0, f64::NAN], Limit::finite("mm")).unwrap_err();
         assert_eq!(e.field, "p[1]");
         assert!(e.to_string().contains("finite numbers"));

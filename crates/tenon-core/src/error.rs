@@ -6,7 +6,7 @@ use thiserror::Error;
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum CoreError {
     /// A numeric field is outside its allowed range (or not finite).
-    #[error("{field} = {value} is invalid: {reason}")]
+    #[error("{field} = {} is invalid: {reason}", crate::check::num(*.value))]
     OutOfRange {
         /// The field's name, with its unit (`hole.radius_mm`).
         field: String,

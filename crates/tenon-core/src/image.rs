@@ -109,13 +109,16 @@ pub fn pixel_centre(quad: &[[f64; 2]; 4], i: usize, j: usize, n: usize) -> [f64;
 /// Checks four corners: finite, and a quad of nonzero area whose corners go around one way
 /// (a twisted "bow tie" would flip part of the image).
 pub fn check_quad(quad: &[[f64; 2]; 4]) -> Result<(), CoreError> {
-    let bad = |reason: &str| CoreError::OutOfRange {
-        field: "camera.roi_px".into(),
-        value: f64::NAN,
-        reason: reason.into(),
-    };
-    if !quad.iter().flatten().all(|v| v.is_finite()) {
-        return Err(bad("corners must be finite"));
+    for (k, p) in quad.iter().enumerate() {
+        for (axis, v) in p.iter().enumerate() {
+            if !v.is_finite() {
+                return Err(CoreError::OutOfRange {
+                    field: format!("camera.roi_px[{k}][{axis}]"),
+                    value: *v,
+                    reason: "corners must be finite".into(),
+                });
+            }
+        }
     }
     let cross = |k: usize| {
         let (p, q, r) = (quad[k], quad[(k + 1) % 4], quad[(k + 2) % 4]);
@@ -123,9 +126,36 @@ pub fn check_quad(quad: &[[f64; 2]; 4]) -> Result<(), CoreError> {
     };
     let c: Vec<f64> = (0..4).map(cross).collect();
     if !(c.iter().all(|v| *v > 0.0) || c.iter().all(|v| *v < 0.0)) {
-        return Err(bad(
-            "the four corners must form a convex quad, clockwise from top left",
-        ));
+        // The corner where the outline turns against the others, or not at all.
+        let sign = c.iter().filter(|v| **v > 0.0).count() >= 2;
+        let k = (0..4)
+            .find(|&k| (c[k] > 0.0) != sign || c[k] == 0.0)
+            .unwrap_or(0);
+        return Err(CoreError::OutOfRange {
+            field: format!("camera.roi_px (the turn at corner {}, px^2)", (k + 1) % 4),
+            value: c[k],
+            reason: "the four corners must form a convex quad, clockwise from top left".into(),
+        });
+    }
+    Ok(())
+}
+
+/// [`check_quad`], and every corner inside a `width` x `height` frame (pixels, from 0 to the
+/// frame's edge): a region of interest off the frame would crop the frame's clamped border.
+pub fn check_quad_in(quad: &[[f64; 2]; 4], width: usize, height: usize) -> Result<(), CoreError> {
+    check_quad(quad)?;
+    for (k, p) in quad.iter().enumerate() {
+        for (axis, (&v, size)) in p.iter().zip([width, height]).enumerate() {
+            if !(0.0..=size as f64).contains(&v) {
+                return Err(CoreError::OutOfRange {
+                    field: format!("camera.roi_px[{k}][{axis}]"),
+                    value: v,
+                    reason: format!(
+                        "a corner must lie in the {width}x{height} frame, [0, {size}] px"
+                    ),
+                });
+            }
+        }
     }
     Ok(())
 }

@@ -7,8 +7,9 @@
 //! Everything inside is SI (metres, radians, newtons). Millimetres and degrees appear only in the
 //! `*_mm` / `*_deg` fields of the serde configuration structs, which convert into the SI
 //! descriptors and validate them. Its only I/O is [`output`], the one way tenon's tools write a
-//! result file; [`check`] is the one range checker of every configuration, and [`overrides`] the
-//! one way a settings file changes only what it names.
+//! result file, and [`input`], the one way they read a file they are given; [`check`] is the
+//! one range checker of every configuration, and [`overrides`] the one way a settings file
+//! changes only what it names.
 //!
 //! Frames are named in fields and variables: a pose called `base_from_tcp` maps points in the TCP
 //! frame into the base frame (`p_in_base = base_from_tcp * p_in_tcp`).
@@ -18,6 +19,7 @@ pub mod check;
 pub mod error;
 pub mod geometry;
 pub mod image;
+pub mod input;
 pub mod output;
 pub mod overrides;
 pub mod pose;

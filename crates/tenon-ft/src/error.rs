@@ -6,6 +6,9 @@ use thiserror::Error;
 /// What an F/T sensor connection can fail with.
 #[derive(Debug, Error)]
 pub enum FtError {
+    /// An input file is not a regular file, too large, or unreadable.
+    #[error(transparent)]
+    Input(#[from] tenon_core::input::InputError),
     /// The serial port or socket failed.
     #[error("{context}: {source}")]
     Io {

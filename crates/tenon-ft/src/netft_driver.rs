@@ -111,12 +111,11 @@ impl NetFt {
             CalibrationSource::Http { port } => {
                 http_get(resolve(&cfg.host, *port)?, "/netftapi2.xml", cfg.timeout)?
             }
-            CalibrationSource::File(p) => {
-                std::fs::read_to_string(p).map_err(|source| FtError::Io {
-                    context: format!("reading the Net F/T configuration {}", p.display()),
-                    source,
-                })?
-            }
+            CalibrationSource::File(p) => tenon_core::input::read_input_text(
+                p,
+                "Net F/T configuration",
+                tenon_core::input::MAX_CONFIG_BYTES,
+            )?,
         };
         let cal = Calibration::from_xml(&xml)?;
         let peer = resolve(&cfg.host, cfg.rdt_port)?;

@@ -379,27 +379,33 @@ fn scalar_limits(c: &SimConfig) -> Vec<(&'static str, f64, Limit)> {
             (
                 "compliance.lateral_n_per_mm",
                 cc.lateral_n_per_mm,
-                Limit::above(0.0, 1e6, "N/mm", "a positive stiffness"),
+                Limit::closed(0.1, 1e6, "N/mm", STIFFNESS_WHY),
             ),
             (
                 "compliance.axial_n_per_mm",
                 cc.axial_n_per_mm,
-                Limit::above(0.0, 1e6, "N/mm", "a positive stiffness"),
+                Limit::closed(0.1, 1e6, "N/mm", STIFFNESS_WHY),
             ),
             (
                 "compliance.tilt_nm_per_rad",
                 cc.tilt_nm_per_rad,
-                Limit::above(0.0, 1e7, "N m/rad", "a positive stiffness"),
+                Limit::closed(0.1, 1e7, "N m/rad", STIFFNESS_WHY),
             ),
             (
                 "compliance.twist_nm_per_rad",
                 cc.twist_nm_per_rad,
-                Limit::above(0.0, 1e7, "N m/rad", "a positive stiffness"),
+                Limit::closed(0.1, 1e7, "N m/rad", STIFFNESS_WHY),
             ),
         ]);
     }
     rows
 }
+
+/// Why a compliance's stiffness has the bounds it has: 0.1 N/mm (100 N/m) and 0.1 N m/rad
+/// are far softer than any compliance device, whose peg would sag centimetres under its own
+/// contact forces; the upper ends are a rigid mount. The same bounds hold whichever keys set
+/// the stiffness (the four per-axis values or `matrix_si`'s diagonal, in SI).
+const STIFFNESS_WHY: &str = "a compliance between far softer than any device and a rigid mount";
 
 /// A grasp offset beyond this misses the gripper's fingers, mm.
 const GRASP_OFFSET_LIMIT: Limit =
@@ -429,18 +435,49 @@ impl SimConfig {
         let stiffness = match c.matrix_si {
             Some(m) => {
                 let k = Matrix6::from_fn(|i, j| m[i][j]);
-                check_each("compliance.matrix_si", k.as_slice(), Limit::finite("SI"))?;
-                if (k - k.transpose()).abs().max() > 1e-9 * k.abs().max() {
+                for (i, row) in m.iter().enumerate() {
+                    check_each(
+                        &format!("compliance.matrix_si[{i}]"),
+                        row,
+                        Limit::finite("SI"),
+                    )?;
+                }
+                // The diagonal in the ranges of the per-axis stiffnesses, in SI: N/m for the
+                // three forces, N m/rad for the three moments.
+                for (i, row) in m.iter().enumerate() {
+                    let limit = if i < 3 {
+                        Limit::closed(100.0, 1e9, "N/m", STIFFNESS_WHY)
+                    } else {
+                        Limit::closed(0.1, 1e7, "N m/rad", STIFFNESS_WHY)
+                    };
+                    limit.check(&format!("compliance.matrix_si[{i}][{i}]"), row[i])?;
+                }
+                let (mut worst, mut at) = (0.0_f64, (0, 0));
+                for (i, row) in m.iter().enumerate() {
+                    for (j, &v) in row.iter().enumerate() {
+                        let d = (v - m[j][i]).abs();
+                        if d > worst {
+                            (worst, at) = (d, (i, j));
+                        }
+                    }
+                }
+                if worst > 1e-9 * k.abs().max() {
                     return Err(SimError::Config {
-                        field: "compliance.matrix_si".into(),
-                        value: f64::NAN,
-                        reason: "must be symmetric".into(),
+                        field: format!("compliance.matrix_si[{}][{}]", at.0, at.1),
+                        value: m[at.0][at.1],
+                        reason: format!(
+                            "must be symmetric: matrix_si[{}][{}] is {}",
+                            at.1,
+                            at.0,
+                            tenon_core::check::num(m[at.1][at.0])
+                        ),
                     });
                 }
                 if k.cholesky().is_none() {
+                    let lowest = k.symmetric_eigenvalues().min();
                     return Err(SimError::Config {
-                        field: "compliance.matrix_si".into(),
-                        value: f64::NAN,
+                        field: "compliance.matrix_si (its lowest eigenvalue)".into(),
+                        value: lowest,
                         reason: "must be positive definite".into(),
                     });
                 }

@@ -9,7 +9,7 @@ pub enum SimError {
     #[error(transparent)]
     Geometry(#[from] tenon_core::CoreError),
     /// A configuration value is out of range.
-    #[error("config: {field} = {value} is invalid: {reason}")]
+    #[error("config: {field} = {} is invalid: {reason}", tenon_core::check::num(*.value))]
     Config {
         /// Field path with unit (`contact.friction`).
         field: String,

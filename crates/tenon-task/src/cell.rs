@@ -125,6 +125,9 @@ pub struct Randomization {
 
 const DEFAULT_PEG_CLEARANCE_MM: f64 = 0.05;
 
+/// The most pegs [`Randomization::pegs`] may list.
+pub const MAX_PEGS: usize = 32;
+
 fn is_default_clearance(v: &f64) -> bool {
     *v == DEFAULT_PEG_CLEARANCE_MM
 }
@@ -146,7 +149,29 @@ pub enum PegVariant {
     },
 }
 
+/// The sizes a peg may have, mm.
+const PEG_SIZE: Limit = Limit::closed(
+    2.0,
+    100.0,
+    "mm",
+    "a peg the gripper and the camera can take",
+);
+
 impl PegVariant {
+    /// Checks its sizes, naming them under `field` (`peg`, `randomization.pegs[2]`): the one
+    /// check of a peg, wherever one is given (a config, a shift, `--peg`, Python's settings).
+    pub fn validate(&self, field: &str) -> Result<(), SimError> {
+        match self {
+            PegVariant::Round { diameter_mm } => {
+                PEG_SIZE.check(&format!("{field}.diameter_mm"), *diameter_mm)?;
+            }
+            PegVariant::Rectangular { sides_mm } => {
+                tenon_core::check::check_each(&format!("{field}.sides_mm"), sides_mm, PEG_SIZE)?;
+            }
+        }
+        Ok(())
+    }
+
     /// `geometry` with this peg and its hole, `clearance_mm` larger on every side.
     pub fn apply(&self, geometry: &mut PegHoleConfig, clearance_mm: f64) {
         match *self {
@@ -207,27 +232,29 @@ impl Randomization {
     /// Checks the ranges.
     pub fn validate(&self) -> Result<(), SimError> {
         let mut rows = Vec::new();
-        for (name, r, max, why) in [
-            ("friction", self.friction, 2.0, "a Coulomb coefficient"),
+        for (name, r, min, max, why) in [
+            ("friction", self.friction, 0.0, 2.0, "a Coulomb coefficient"),
             (
                 "stiffness_scale",
                 self.stiffness_scale,
+                0.01,
                 100.0,
-                "a factor on the stiffness",
+                "a factor on the stiffness (no stiffness is no compliance)",
             ),
             (
                 "sensor_noise_scale",
                 self.sensor_noise_scale,
+                0.0,
                 100.0,
                 "a factor on the noise",
             ),
         ] {
             if let Some([lo, hi]) = r {
-                rows.push((name, lo, Limit::closed(0.0, max, "", why)));
+                rows.push((name, lo, Limit::closed(min, max, "", why)));
                 rows.push((
                     name,
                     hi,
-                    Limit::closed(lo.max(0.0), max, "", "the high end at least the low"),
+                    Limit::closed(lo.max(min), max, "", "the high end at least the low"),
                 ));
             }
         }
@@ -251,22 +278,14 @@ impl Randomization {
                 "a tight fit: a hole larger by this on every side",
             ),
         ));
-        let size = Limit::closed(
-            2.0,
-            100.0,
-            "mm",
-            "a peg the gripper and the camera can take",
-        );
-        for p in &self.pegs {
-            match p {
-                PegVariant::Round { diameter_mm } => {
-                    rows.push(("pegs.diameter_mm", *diameter_mm, size))
-                }
-                PegVariant::Rectangular { sides_mm } => {
-                    rows.push(("pegs.sides_mm[0]", sides_mm[0], size));
-                    rows.push(("pegs.sides_mm[1]", sides_mm[1], size));
-                }
-            }
+        tenon_core::check::check_len(
+            "randomization.pegs",
+            self.pegs.len(),
+            MAX_PEGS,
+            "one peg is drawn per episode; the check builds a cell for each",
+        )?;
+        for (i, p) in self.pegs.iter().enumerate() {
+            p.validate(&format!("randomization.pegs[{i}]"))?;
         }
         let rows: Vec<(String, f64, Limit)> = rows
             .into_iter()

@@ -29,7 +29,7 @@
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
-use tenon_core::check::{Limit, check_all, check_each};
+use tenon_core::check::{Limit, check_all, check_each, check_len};
 use tenon_core::pose::{Pose, rotvec_from_rotation};
 use tenon_core::{Action, PegSymmetry, Rng, UnitQuaternion, Wrench};
 
@@ -96,7 +96,8 @@ pub struct EnvConfig {
     /// square's quarter turns) and start from the turn whose image shows the most black
     /// (hole) pixels. Needs a camera. Default on.
     pub aasm: bool,
-    /// The wrist angles AASM tries for a round peg, degrees. Default `[-90, -45, 0, 45, 90]`.
+    /// The wrist angles AASM tries for a round peg, degrees, at most [`MAX_AASM_ANGLES`].
+    /// Default `[-90, -45, 0, 45, 90]`.
     pub aasm_angles_deg: Vec<f64>,
     /// A rectangular peg's yaw error: the hole's estimated orientation is off by a yaw drawn
     /// uniformly in `+- this` each episode (degrees), so the peg starts turned by it against
@@ -224,6 +225,12 @@ impl EnvConfig {
                     .into(),
             });
         }
+        check_len(
+            "env.aasm_angles_deg",
+            self.aasm_angles_deg.len(),
+            MAX_AASM_ANGLES,
+            "AASM renders one view per angle before every episode",
+        )?;
         check_each(
             "env.aasm_angles_deg",
             &self.aasm_angles_deg,
@@ -233,6 +240,9 @@ impl EnvConfig {
         self.tcs.validate()
     }
 }
+
+/// The most wrist angles AASM may try: each is a rendered view before every episode.
+pub const MAX_AASM_ANGLES: usize = 16;
 
 /// The punishing reward of a protective stop ([`Cell::protective_stop`]), which ends the
 /// episode aborted: what ten Dangerous readings in a row cost before the TCS aborts.

@@ -41,7 +41,6 @@ pub(crate) fn merge_cell_section(
     let toml::Value::Table(table) = value else {
         return Err(format!("[{section}] must be a table, not {value}"));
     };
-    let merged = |e: String| format!("in [{section}]: {e}");
     match section {
         "sim" => {
             if let Some((sub, _)) = table.iter().find(|(k, v)| {
@@ -52,16 +51,16 @@ pub(crate) fn merge_cell_section(
                     "unknown section [sim.{sub}]; sim has geometry, compliance, contact and grasp"
                 ));
             }
-            cell.sim = tenon_core::overrides::merged(&cell.sim, table).map_err(merged)?;
+            cell.sim = tenon_core::overrides::merged_in(&cell.sim, table, "sim")?;
         }
         "sensor" => {
-            cell.sensor = tenon_core::overrides::merged(&cell.sensor, table).map_err(merged)?;
+            cell.sensor = tenon_core::overrides::merged_in(&cell.sensor, table, "sensor")?;
         }
         "camera" => {
             let Some(camera) = &cell.camera else {
                 return Err("[camera]: this cell has no camera".into());
             };
-            cell.camera = Some(tenon_core::overrides::merged(camera, table).map_err(merged)?);
+            cell.camera = Some(tenon_core::overrides::merged_in(camera, table, "camera")?);
         }
         other => return Err(format!("[{other}] is not a section of the cell")),
     }
@@ -106,9 +105,7 @@ impl TaskSettings {
                 let peg: PegVariant = toml::Value::Table(t.clone())
                     .try_into()
                     .map_err(|e: toml::de::Error| bad(format!("in peg: {e}")))?;
-                if !peg.largest_mm().is_finite() || peg.largest_mm() <= 0.0 {
-                    return Err(bad(format!("peg {peg:?}: sizes must be positive")));
-                }
+                peg.validate("peg").map_err(|e| bad(e.to_string()))?;
                 peg.apply(&mut cell.sim.geometry, env.randomization.peg_clearance_mm);
             }
             Some(other) => {
@@ -166,7 +163,20 @@ mod tests {
             ("peg = \"hexagonal\"\n", "hexagonal"),
             (
                 "peg = { shape = \"round\", diameter_mm = -4 }\n",
-                "positive",
+                "peg.diameter_mm = -4 is outside [2, 100] mm",
+            ),
+            (
+                "peg = { shape = \"round\", diameter_mm = 0.001 }\n",
+                "peg.diameter_mm = 0.001 is outside [2, 100] mm",
+            ),
+            (
+                "peg = { shape = \"rectangular\", sides_mm = [20, 1e9] }\n",
+                "peg.sides_mm[1] = 1e9 is outside [2, 100] mm",
+            ),
+            (
+                "aasm_angles_deg = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, \
+                 12.0, 13.0, 14.0, 15.0, 16.0]\n",
+                "len(env.aasm_angles_deg) = 17 is outside [0, 16] entries",
             ),
             ("peg = { shape = \"round\", radius_mm = 4 }\n", "radius_mm"),
             ("[sim.solverx]\na = 1\n", "sim.solverx"),

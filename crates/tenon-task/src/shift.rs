@@ -73,7 +73,7 @@ impl Shift {
                 )));
             };
             match section.as_str() {
-                "env" => out_env = merged(&out_env, table, "[env]")?,
+                "env" => out_env = merged(&out_env, table, "env")?,
                 "sim" | "sensor" | "camera" => {
                     crate::settings::merge_cell_section(&mut out_cell, section, value)
                         .map_err(|e| bad(format!("{e}; a shift file has {SECTIONS}")))?;
@@ -108,8 +108,7 @@ fn merged<T>(base: &T, over: &toml::Table, section: &str) -> Result<T, TaskError
 where
     T: serde::Serialize + serde::de::DeserializeOwned,
 {
-    tenon_core::overrides::merged(base, over)
-        .map_err(|e| TaskError::Shift(format!("in {section}: {e}")))
+    tenon_core::overrides::merged_in(base, over, section).map_err(TaskError::Shift)
 }
 
 /// Every leaf of `table` as `(dotted key, value)`.

@@ -97,10 +97,11 @@ impl UrCell {
     fn sim_camera(cfg: &UrCellConfig) -> Result<SimCamera, CellError> {
         let mut sim_cfg = match &cfg.camera.sim_config {
             Some(p) => {
-                let text = std::fs::read_to_string(p).map_err(|source| CellError::Io {
-                    context: format!("reading camera.sim_config {}", p.display()),
-                    source,
-                })?;
+                let text = tenon_core::input::read_input_text(
+                    p,
+                    "camera.sim_config",
+                    tenon_core::input::MAX_CONFIG_BYTES,
+                )?;
                 SimConfig::from_toml(&text)
                     .map_err(|e| CellError::Config(format!("{}: {e}", p.display())))?
             }

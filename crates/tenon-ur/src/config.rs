@@ -242,10 +242,11 @@ pub struct UrCellConfig {
 impl UrCellConfig {
     /// Reads and checks a cell file.
     pub fn load(path: &Path) -> Result<Self, CellError> {
-        let text = std::fs::read_to_string(path).map_err(|source| CellError::Io {
-            context: format!("reading cell file {}", path.display()),
-            source,
-        })?;
+        let text = tenon_core::input::read_input_text(
+            path,
+            "cell file",
+            tenon_core::input::MAX_CONFIG_BYTES,
+        )?;
         let cfg: UrCellConfig = toml::from_str(&text)
             .map_err(|e| CellError::Config(format!("{}: {e}", path.display())))?;
         cfg.validate()?;

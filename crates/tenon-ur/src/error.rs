@@ -8,6 +8,9 @@ use thiserror::Error;
 /// What a UR cell can fail with.
 #[derive(Debug, Error)]
 pub enum CellError {
+    /// An input file is not a regular file, too large, or unreadable.
+    #[error(transparent)]
+    Input(#[from] tenon_core::input::InputError),
     /// The robot's connection or control program failed (or Ctrl-C stopped it:
     /// [`UrError::Interrupted`]).
     #[error(transparent)]

@@ -157,6 +157,54 @@ pub(crate) const BEST: &str = "best.ckpt";
 pub(crate) const LOG: &str = "experience.log";
 pub(crate) const CONFIG: &str = "config.toml";
 
+/// Whether `dir` holds a run that never took a step: an experience log without a record (a
+/// run killed in its first milliseconds leaves one, perhaps with `config.toml`), no
+/// `best.ckpt`, and no checkpoint or one at step 0. Such a run has no experience to lose.
+pub(crate) fn is_stepless_run(dir: &Path) -> bool {
+    let log = dir.join(LOG);
+    if !std::fs::symlink_metadata(&log).is_ok_and(|m| m.is_file())
+        || std::fs::symlink_metadata(dir.join(BEST)).is_ok()
+    {
+        return false;
+    }
+    let Ok(contents) = ExperienceLog::read(&log) else {
+        return false;
+    };
+    if !contents.records.is_empty() {
+        return false;
+    }
+    let ckpt = dir.join(CHECKPOINT);
+    match std::fs::symlink_metadata(&ckpt) {
+        Err(_) => true,
+        Ok(_) => checkpoint::load::<CheckpointMeta>(&ckpt)
+            .is_ok_and(|(m, _)| m.counters.env_steps == 0 && m.log_records == 0),
+    }
+}
+
+/// Clears a run that never took a step out of `dir`, so that a new run starts there in place
+/// (there is nothing in it to resume, and nothing lost).
+fn clear_stepless_run(dir: &Path) -> Result<(), AgentError> {
+    if !is_stepless_run(dir) {
+        return Ok(());
+    }
+    tracing::warn!(
+        "{} holds a run that never took a step; starting the new run in its place",
+        dir.display()
+    );
+    for f in [LOG, CHECKPOINT, CONFIG] {
+        match std::fs::remove_file(dir.join(f)) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                return Err(AgentError::io(
+                    format!("clearing {}", dir.join(f).display()),
+                    e,
+                ));
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
 /// `init` records a warm start ([`Trainer::create_warm_with`]); a configuration that sets it
 /// by hand would claim weights the run does not have.
 /// Refuses a sighted teacher that would act on a cell without a calibrated camera: it would
@@ -328,6 +376,7 @@ where
         check_teacher_sees(&cfg, env.cell())?;
         std::fs::create_dir_all(dir)
             .map_err(|e| AgentError::io(format!("creating {}", dir.display()), e))?;
+        clear_stepless_run(dir)?;
         if let Some(f) = [LOG, CHECKPOINT, CONFIG, BEST]
             .iter()
             .find(|f| std::fs::symlink_metadata(dir.join(f)).is_ok())

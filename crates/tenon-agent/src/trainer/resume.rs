@@ -33,11 +33,19 @@ impl SavedRun {
     /// budget (to train on).
     pub fn open(dir: &Path, total_steps: Option<u64>) -> Result<Self, AgentError> {
         let path = dir.join(CHECKPOINT);
+        if !path.exists() && super::is_stepless_run(dir) {
+            return Err(AgentError::Checkpoint(format!(
+                "{} holds a run that stopped before its first step: there is nothing to \
+                 resume. Start it again in place: tenon train --out {} (with the preset or \
+                 --config it had)",
+                dir.display(),
+                dir.display()
+            )));
+        }
         if !path.exists() && dir.join(LOG).exists() {
             return Err(AgentError::Checkpoint(format!(
-                "{} has an experience log but no checkpoint.ckpt: the run stopped before its \
-                 first checkpoint was written (tenon writes one at step 0 since this check \
-                 exists); start a new run",
+                "{} has an experience log with steps but no checkpoint.ckpt: the checkpoint \
+                 was removed, and the run cannot be resumed without it",
                 dir.display()
             )));
         }
@@ -57,12 +65,28 @@ impl SavedRun {
         // The run's config.toml must say what the checkpoint does: an edit would be ignored
         // silently otherwise (the budget aside, which --steps changes).
         let on_disk = dir.join(CONFIG);
-        let text = std::fs::read_to_string(&on_disk)
-            .map_err(|e| AgentError::io(format!("reading {}", on_disk.display()), e))?;
+        let text = tenon_core::input::read_input_text(
+            &on_disk,
+            "run configuration",
+            tenon_core::input::MAX_CONFIG_BYTES,
+        )?;
         let mut written: TrainConfig = toml::from_str(&text)
             .map_err(|e| AgentError::Config(format!("{}: {e}", on_disk.display())))?;
         written.total_steps = meta.config.total_steps;
         if written != meta.config {
+            // Which of the two is the folder's own: the experience log was made with the
+            // run's id, the hash of the configuration it started with.
+            let log_id = ExperienceLog::read_run_id(&dir.join(LOG)).ok().flatten();
+            if log_id.is_some() && log_id == run_id(&written).ok() && log_id != Some(meta.run_id) {
+                return Err(AgentError::Checkpoint(format!(
+                    "{} belongs to another run (id {:016x}; this folder's config.toml and \
+                     experience.log are run {:016x}): put back this run's checkpoint, or \
+                     resume the other run in its own folder",
+                    path.display(),
+                    meta.run_id,
+                    log_id.unwrap_or(0)
+                )));
+            }
             return Err(AgentError::Config(format!(
                 "{} differs from the configuration in the checkpoint: a resumed run goes on \
                  with the settings it was trained with. Undo the edit, or start a new run \

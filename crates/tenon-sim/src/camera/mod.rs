@@ -20,7 +20,7 @@ use tenon_core::{Pose, Rng};
 use crate::error::SimError;
 use crate::sim::ContactSim;
 use tenon_core::check::{Limit, check_all, check_each};
-use tenon_core::image::{GrayImage, ROI_SIZE, check_quad, pixel_centre};
+use tenon_core::image::{GrayImage, ROI_SIZE, check_quad_in, pixel_centre};
 use trace::Scene;
 
 #[cfg(test)]
@@ -219,10 +219,8 @@ impl Camera {
         };
         cam.roi_px = match cfg.roi_px {
             Some(q) => {
-                if !q.iter().flatten().all(|v| v.is_finite()) {
-                    return Err(bad("roi_px", f64::NAN));
-                }
-                check_quad(&q)?;
+                let [w, h] = cfg.resolution_px;
+                check_quad_in(&q, w as usize, h as usize)?;
                 q
             }
             None => cam.default_roi(sim)?,
@@ -290,9 +288,10 @@ impl Camera {
             *o = self
                 .project(&(plane + Vector3::new(dx, dy, 0.0)))
                 .ok_or_else(|| SimError::Config {
-                    field: "camera.roi_px".into(),
-                    value: f64::NAN,
-                    reason: "the default region of interest is behind the camera; give roi_px"
+                    field: "camera.roi_plane_below_tip_mm".into(),
+                    value: self.cfg.roi_plane_below_tip_mm,
+                    reason: "the default region of interest, a square of roi_side_mm on this \
+                             plane, is behind the camera; give roi_px"
                         .into(),
                 })?;
         }

@@ -226,8 +226,8 @@ impl ContactSim {
             .stiffness
             .try_inverse()
             .ok_or_else(|| SimError::Config {
-                field: "compliance".into(),
-                value: f64::NAN,
+                field: "compliance (the stiffness matrix's determinant)".into(),
+                value: params.stiffness.determinant(),
                 reason: "the stiffness matrix is singular".into(),
             })?;
         let peg = &params.geometry.peg;
@@ -443,8 +443,8 @@ impl ContactSim {
         stiffness: nalgebra::Matrix6<f64>,
     ) -> Result<SubstepRecord, SimError> {
         let inverse = stiffness.try_inverse().ok_or_else(|| SimError::Config {
-            field: "compliance".into(),
-            value: f64::NAN,
+            field: "compliance (the stiffness matrix's determinant)".into(),
+            value: stiffness.determinant(),
             reason: "the stiffness matrix is singular".into(),
         })?;
         self.params.stiffness = stiffness;
