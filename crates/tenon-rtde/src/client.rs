@@ -285,6 +285,15 @@ impl RtdeClient {
         match self.request(&req, "the output setup")? {
             Package::SetupOutputsReply { recipe_id, types } => {
                 let r = Recipe::from_reply(recipe_id.unwrap_or(1), &names, &types)?;
+                if recipe_id == Some(0) {
+                    // Every field exists, yet the controller refused: the frequency or the
+                    // recipe's size.
+                    return Err(UrError::Protocol(format!(
+                        "the controller refused the output setup at {frequency_hz} Hz \
+                         (recipe id 0): a frequency outside what it streams, or more fields \
+                         than one package holds"
+                    )));
+                }
                 self.output = Some(r.clone());
                 self.state = ClientState::Configured;
                 Ok(r)

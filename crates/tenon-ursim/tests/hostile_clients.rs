@@ -52,13 +52,12 @@ fn an_absurd_movel_target_is_refused_and_the_clock_keeps_running() {
 #[test]
 fn an_absurd_output_rate_is_refused_and_the_inputs_stay_free() {
     let sim = emulator(UrSimConfig::on_free_ports());
-    for f in [1e-300, 0.001, 1e300, f64::NAN] {
+    for f in [1e-300, 0.001, 1e300, f64::NAN, f64::INFINITY, -5.0] {
         let mut c = RtdeClient::connect(sim.rtde_addr(), Timeouts::default()).unwrap();
         c.negotiate(2).unwrap();
-        assert!(
-            c.setup_outputs(f, &["timestamp"]).is_err() || c.start().is_err(),
-            "{f} Hz"
-        );
+        // Refused at setup (issue 27: it used to answer recipe id 1, then fail at Start).
+        let err = c.setup_outputs(f, &["timestamp"]).unwrap_err().to_string();
+        assert!(err.contains("refused the output setup"), "{f} Hz: {err}");
         // The same connection still takes an input recipe: its thread is alive.
         c.setup_inputs(&["input_int_register_30".into()]).unwrap();
         c.close();
@@ -172,4 +171,79 @@ fn a_stalled_client_mid_move_gets_the_move_stopped() {
     let left = snap.base_from_tcp.translation_m.z - far.translation_m.z;
     assert!(left > 10e-3, "only {left} m short of the end");
     assert!(!robot.state().unwrap().async_running());
+}
+
+/// Issue 27 item 5: an output recipe too large for one data package is refused at setup,
+/// not accepted to stream nothing.
+#[test]
+fn an_output_recipe_too_large_for_one_package_is_refused_at_setup() {
+    let sim = emulator(UrSimConfig::on_free_ports());
+    let mut c = RtdeClient::connect(sim.rtde_addr(), Timeouts::default()).unwrap();
+    c.negotiate(2).unwrap();
+    let names = vec!["actual_TCP_pose"; 1400];
+    let err = c.setup_outputs(125.0, &names).unwrap_err().to_string();
+    assert!(err.contains("refused the output setup"), "{err}");
+    // One that fits streams.
+    let names = vec!["actual_TCP_pose"; 1300];
+    c.setup_outputs(125.0, &names).unwrap();
+    c.start().unwrap();
+    assert_clock_runs(&sim);
+}
+
+/// Issue 27 item 5: a client that sets up a heavy recipe at the full rate and then stops
+/// reading loses its connection when a write times out; the emulator serves others meanwhile
+/// and shuts down promptly (it took 19 s after SIGINT before).
+#[test]
+fn a_client_that_stops_reading_is_closed_and_shutdown_is_prompt() {
+    let sim = emulator(UrSimConfig::on_free_ports());
+    let mut greedy = RtdeClient::connect(sim.rtde_addr(), Timeouts::default()).unwrap();
+    greedy.negotiate(2).unwrap();
+    let names = vec!["actual_TCP_pose"; 1300];
+    greedy.setup_outputs(500.0, &names).unwrap();
+    greedy.start().unwrap();
+    // It reads nothing from here on, while 31 MB/s are sent to it.
+    std::thread::sleep(Duration::from_secs(3));
+    let mut other = RtdeClient::connect(sim.rtde_addr(), Timeouts::default()).unwrap();
+    other.negotiate(2).unwrap();
+    other.setup_outputs(125.0, &["timestamp"]).unwrap();
+    assert_clock_runs(&sim);
+    let t = Instant::now();
+    sim.shutdown();
+    // Every write waits at most a second, every read 50 ms.
+    assert!(
+        t.elapsed() < Duration::from_secs(5),
+        "shutdown took {:?}",
+        t.elapsed()
+    );
+    drop(greedy);
+}
+
+/// Issue 27 item 5: silent connections cannot lock the others out: when a server is full, a
+/// newcomer evicts the connection silent the longest.
+#[test]
+fn silent_connections_give_way_to_a_new_client() {
+    let cfg = UrSimConfig {
+        max_connections: 16,
+        idle_timeout_s: 600.0,
+        ..UrSimConfig::on_free_ports()
+    };
+    let sim = emulator(cfg);
+    let silent: Vec<TcpStream> = (0..16)
+        .map(|_| TcpStream::connect(sim.rtde_addr()).unwrap())
+        .collect();
+    std::thread::sleep(Duration::from_millis(1500));
+    let mut c = RtdeClient::connect(sim.rtde_addr(), Timeouts::default()).unwrap();
+    c.negotiate(2).unwrap();
+    c.setup_outputs(125.0, &["timestamp"]).unwrap();
+    // Exactly one silent connection was closed for it.
+    let mut closed = 0;
+    for mut s in silent {
+        s.set_read_timeout(Some(Duration::from_millis(100)))
+            .unwrap();
+        let mut b = [0u8; 16];
+        if matches!(s.read(&mut b), Ok(0)) {
+            closed += 1;
+        }
+    }
+    assert_eq!(closed, 1);
 }

@@ -9,6 +9,10 @@
 //!   interpreted: the emulator plays the register handshake itself).
 //!
 //! A malformed package closes its connection with a log line; the emulator keeps running.
+//! Every write has a timeout ([`WRITE_TIMEOUT`]), so a client that stops reading loses its
+//! connection instead of holding a thread, and shutdown is bounded. When a server holds its
+//! `max_connections`, a new client evicts the connection idle the longest (silent for at
+//! least [`EVICT_AFTER`]), so silent clients cannot lock the others out.
 
 use std::io::{ErrorKind, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
@@ -29,6 +33,50 @@ use text::{serve_dashboard, serve_script};
 
 mod rtde;
 mod text;
+
+/// How long one write to a client may block: a client that reads nothing for this long is
+/// closed.
+pub(crate) const WRITE_TIMEOUT: Duration = Duration::from_secs(1);
+/// A connection silent this long may be evicted for a new one when the server is full.
+pub(crate) const EVICT_AFTER: Duration = Duration::from_secs(1);
+
+/// A connection's activity, which its server thread keeps and the accept loop reads: when it
+/// last heard or wrote something, and whether it is asked to close for a newcomer.
+#[derive(Debug)]
+pub(crate) struct Activity {
+    born: Instant,
+    /// Milliseconds since `born` of the last byte read or package written.
+    last_ms: AtomicU64,
+    evict: AtomicBool,
+}
+
+impl Activity {
+    fn new() -> Self {
+        Self {
+            born: Instant::now(),
+            last_ms: AtomicU64::new(0),
+            evict: AtomicBool::new(false),
+        }
+    }
+
+    /// Something was read or written.
+    pub(crate) fn touch(&self) {
+        let ms = u64::try_from(self.born.elapsed().as_millis()).unwrap_or(u64::MAX);
+        self.last_ms.store(ms, Ordering::Relaxed);
+    }
+
+    /// How long the connection has been silent.
+    fn idle(&self) -> Duration {
+        self.born
+            .elapsed()
+            .saturating_sub(Duration::from_millis(self.last_ms.load(Ordering::Relaxed)))
+    }
+
+    /// Whether the accept loop asked this connection to close.
+    pub(crate) fn evicted(&self) -> bool {
+        self.evict.load(Ordering::Relaxed)
+    }
+}
 
 /// State shared by all threads.
 #[derive(Debug)]
@@ -121,8 +169,8 @@ impl UrSim {
         threads.push(std::thread::spawn(move || {
             let sh = s.clone();
             guarded(&sh, "RTDE accept", || {
-                accept_loop(rtde_l, &s, max, "RTDE", move |stream, sh, id| {
-                    serve_rtde(stream, sh, id, &c)
+                accept_loop(rtde_l, &s, max, "RTDE", move |stream, sh, id, a| {
+                    serve_rtde(stream, sh, id, &c, a)
                 })
             })
         }));
@@ -131,8 +179,8 @@ impl UrSim {
         threads.push(std::thread::spawn(move || {
             let sh = s.clone();
             guarded(&sh, "dashboard accept", || {
-                accept_loop(dash_l, &s, max, "dashboard", move |stream, sh, _| {
-                    serve_dashboard(stream, sh, &c)
+                accept_loop(dash_l, &s, max, "dashboard", move |stream, sh, _, a| {
+                    serve_dashboard(stream, sh, &c, a)
                 })
             })
         }));
@@ -141,8 +189,8 @@ impl UrSim {
         threads.push(std::thread::spawn(move || {
             let sh = s.clone();
             guarded(&sh, "script accept", || {
-                accept_loop(script_l, &s, max, "script", move |stream, sh, _| {
-                    serve_script(stream, sh, idle)
+                accept_loop(script_l, &s, max, "script", move |stream, sh, _, a| {
+                    serve_script(stream, sh, idle, a)
                 })
             })
         }));
@@ -282,27 +330,57 @@ fn accept_loop<F>(
     what: &'static str,
     serve: F,
 ) where
-    F: Fn(TcpStream, &Arc<Shared>, u64) + Send + Sync + Clone + 'static,
+    F: Fn(TcpStream, &Arc<Shared>, u64, &Activity) + Send + Sync + Clone + 'static,
 {
-    let mut workers: Vec<JoinHandle<()>> = Vec::new();
+    let mut workers: Vec<(JoinHandle<()>, Arc<Activity>)> = Vec::new();
     while !shared.stop.load(Ordering::Relaxed) {
-        workers.retain(|w| !w.is_finished());
+        workers.retain(|(w, _)| !w.is_finished());
         match listener.accept() {
-            Ok((stream, peer)) if workers.len() >= max => {
-                tracing::warn!(%peer, "{what}: {max} connections held already; closing the new one");
-                drop(stream);
-            }
             Ok((stream, peer)) => {
+                let live = workers.iter().filter(|(_, a)| !a.evicted()).count();
+                if live >= max {
+                    // Full: the connection silent the longest makes room, if any is idle.
+                    let idlest = workers
+                        .iter()
+                        .filter(|(_, a)| !a.evicted() && a.idle() >= EVICT_AFTER)
+                        .max_by_key(|(_, a)| a.idle());
+                    match idlest {
+                        Some((_, a)) => {
+                            tracing::warn!(
+                                %peer,
+                                "{what}: {max} connections held; closing the one silent for \
+                                 {:?} for the new one",
+                                a.idle()
+                            );
+                            a.evict.store(true, Ordering::Relaxed);
+                        }
+                        None => {
+                            tracing::warn!(
+                                %peer,
+                                "{what}: {max} active connections held already; closing the \
+                                 new one"
+                            );
+                            drop(stream);
+                            continue;
+                        }
+                    }
+                }
                 tracing::debug!(%peer, "connection");
                 let _ = stream.set_nonblocking(false);
                 let _ = stream.set_nodelay(true);
+                let _ = stream.set_write_timeout(Some(WRITE_TIMEOUT));
                 let id = shared.next_conn.fetch_add(1, Ordering::Relaxed);
                 let s = shared.clone();
                 let f = serve.clone();
-                workers.push(std::thread::spawn(move || {
-                    let sh = s.clone();
-                    guarded(&sh, what, || f(stream, &s, id));
-                }));
+                let activity = Arc::new(Activity::new());
+                let a = activity.clone();
+                workers.push((
+                    std::thread::spawn(move || {
+                        let sh = s.clone();
+                        guarded(&sh, what, || f(stream, &s, id, &a));
+                    }),
+                    activity,
+                ));
             }
             Err(e) if e.kind() == ErrorKind::WouldBlock => {
                 std::thread::sleep(Duration::from_millis(5))
@@ -313,7 +391,7 @@ fn accept_loop<F>(
             }
         }
     }
-    for w in workers {
+    for (w, _) in workers {
         let _ = w.join();
     }
 }
@@ -329,13 +407,18 @@ enum Fill {
     Closed,
 }
 
-/// Reads into `buf` with a short timeout so the stop flag is seen.
-fn fill(stream: &mut TcpStream, buf: &mut Vec<u8>) -> Fill {
+/// Reads into `buf` with a short timeout so the stop flag is seen; an evicted connection
+/// reads as closed.
+fn fill(stream: &mut TcpStream, buf: &mut Vec<u8>, activity: &Activity) -> Fill {
+    if activity.evicted() {
+        return Fill::Closed;
+    }
     let mut chunk = [0u8; 8192];
     match stream.read(&mut chunk) {
         Ok(0) => Fill::Closed,
         Ok(n) => {
             buf.extend_from_slice(&chunk[..n]);
+            activity.touch();
             Fill::Data
         }
         Err(e)

@@ -16,6 +16,10 @@ impl Drop for ReleaseInputs<'_> {
     }
 }
 
+/// A data package's bytes besides its fields: the length (2), the type (1) and the recipe id
+/// (1, protocol version 2).
+const DATA_HEADER_LEN: usize = 4;
+
 #[derive(Debug, Clone)]
 struct OutputRecipe {
     fields: Vec<(String, RtdeType)>,
@@ -37,7 +41,13 @@ fn write_all(writer: &Mutex<TcpStream>, bytes: &[u8]) -> bool {
     w.write_all(bytes).is_ok()
 }
 
-pub(super) fn serve_rtde(mut stream: TcpStream, shared: &Arc<Shared>, id: u64, cfg: &UrSimConfig) {
+pub(super) fn serve_rtde(
+    mut stream: TcpStream,
+    shared: &Arc<Shared>,
+    id: u64,
+    cfg: &UrSimConfig,
+    activity: &Activity,
+) {
     let _ = stream.set_read_timeout(Some(Duration::from_millis(50)));
     let Ok(w) = stream.try_clone() else { return };
     let mut conn = RtdeConn {
@@ -55,7 +65,19 @@ pub(super) fn serve_rtde(mut stream: TcpStream, shared: &Arc<Shared>, id: u64, c
     let idle = Duration::from_secs_f64(cfg.idle_timeout_s);
     let mut heard = Instant::now();
     'outer: while !shared.stop.load(Ordering::Relaxed) {
-        match fill(&mut stream, &mut buf) {
+        if !alive.load(Ordering::Relaxed) {
+            // The output stream could not write: the client stopped reading.
+            tracing::warn!(
+                conn = id,
+                "RTDE client stopped reading its outputs: closing"
+            );
+            break;
+        }
+        if conn.streaming.load(Ordering::Relaxed) {
+            // A receive-only client is busy while its outputs flow.
+            activity.touch();
+        }
+        match fill(&mut stream, &mut buf, activity) {
             Fill::Closed => break,
             Fill::Data => heard = Instant::now(),
             Fill::Quiet => {
@@ -143,27 +165,46 @@ fn handle_rtde(
                 .collect();
             let f = frequency_hz.unwrap_or(125.0);
             // The controller streams at 1 Hz to its cycle rate; a slower stream cannot guard a
-            // motion, and a rate like 1e-300 would be a period of 1e300 s.
+            // motion, and a rate like 1e-300 would be a period of 1e300 s (NaN and the
+            // infinities are outside too).
             let rate_ok = (1.0..=cfg.tick_hz).contains(&f);
-            conn.output =
-                (types.iter().all(Option::is_some) && rate_ok && !names.is_empty()).then(|| {
-                    OutputRecipe {
-                        fields: names
-                            .iter()
-                            .cloned()
-                            .zip(types.iter().flatten().copied())
-                            .collect(),
-                        period: Duration::from_secs_f64(1.0 / f),
+            // One data package holds the whole recipe: its length field is 16 bits.
+            let payload: usize = types.iter().flatten().map(|t| t.size()).sum();
+            let fits = payload + DATA_HEADER_LEN <= usize::from(u16::MAX);
+            let valid = types.iter().all(Option::is_some) && rate_ok && fits && !names.is_empty();
+            if !valid {
+                tracing::warn!(
+                    conn = conn.id,
+                    frequency_hz = f,
+                    payload,
+                    "refusing an output setup: {}",
+                    if !rate_ok {
+                        format!("a frequency outside [1, {}] Hz", cfg.tick_hz)
+                    } else if !fits {
+                        format!("{payload} bytes of fields do not fit one package")
+                    } else {
+                        "no fields, or a field that does not exist".into()
                     }
-                });
+                );
+            }
+            conn.output = valid.then(|| OutputRecipe {
+                fields: names
+                    .iter()
+                    .cloned()
+                    .zip(types.iter().flatten().copied())
+                    .collect(),
+                period: Duration::from_secs_f64(1.0 / f),
+            });
             let type_names = types
                 .iter()
                 .map(|t| t.map_or(NOT_FOUND, RtdeType::name).to_string())
                 .collect();
+            // Recipe id 0 is a failed setup, as for inputs; the types say which field was
+            // not found, if that was the reason.
             reply(
                 conn,
                 Package::SetupOutputsReply {
-                    recipe_id: Some(1),
+                    recipe_id: Some(u8::from(valid)),
                     types: type_names,
                 },
             )
@@ -224,7 +265,10 @@ fn handle_rtde(
                 let shared = shared.clone();
                 conn.streamer = Some(std::thread::spawn(move || {
                     guarded(&shared, "RTDE output", || {
-                        stream_outputs(&shared, &out, version, &streaming, &alive, &writer)
+                        if !stream_outputs(&shared, &out, version, &streaming, &alive, &writer) {
+                            // A write failed or timed out: the connection is done.
+                            alive.store(false, Ordering::Relaxed);
+                        }
                     })
                 }));
             }
@@ -285,7 +329,8 @@ fn handle_rtde(
     }
 }
 
-/// Streams output packages at the recipe's rate while the connection is streaming.
+/// Streams output packages at the recipe's rate while the connection is streaming; `false`
+/// when a package could not be written (the client stopped reading: the write timed out).
 fn stream_outputs(
     shared: &Shared,
     out: &OutputRecipe,
@@ -293,7 +338,7 @@ fn stream_outputs(
     streaming: &AtomicBool,
     alive: &AtomicBool,
     writer: &Mutex<TcpStream>,
-) {
+) -> bool {
     let mut next = Instant::now();
     let mut payload = Vec::with_capacity(1024);
     while streaming.load(Ordering::Relaxed)
@@ -313,10 +358,10 @@ fn stream_outputs(
         };
         let Ok(bytes) = pkg.encode(version) else {
             tracing::warn!("an output recipe too large for one package");
-            return;
+            return false;
         };
         if !write_all(writer, &bytes) {
-            return;
+            return false;
         }
         next += out.period;
         let now = Instant::now();
@@ -326,4 +371,5 @@ fn stream_outputs(
             next = now;
         }
     }
+    true
 }

@@ -68,7 +68,12 @@ fn dashboard_reply(line: &str, shared: &Shared, cfg: &UrSimConfig) -> (String, b
 /// The longest dashboard command line, bytes (a real controller's commands are far shorter).
 pub(super) const DASHBOARD_LINE_MAX: usize = 4096;
 
-pub(super) fn serve_dashboard(mut stream: TcpStream, shared: &Arc<Shared>, cfg: &UrSimConfig) {
+pub(super) fn serve_dashboard(
+    mut stream: TcpStream,
+    shared: &Arc<Shared>,
+    cfg: &UrSimConfig,
+    activity: &Activity,
+) {
     let _ = stream.set_read_timeout(Some(Duration::from_millis(50)));
     let Ok(mut writer) = stream.try_clone() else {
         return;
@@ -96,7 +101,7 @@ pub(super) fn serve_dashboard(mut stream: TcpStream, shared: &Arc<Shared>, cfg: 
             tracing::warn!("dashboard line over {DASHBOARD_LINE_MAX} bytes: closing");
             return;
         }
-        match fill(&mut stream, &mut buf) {
+        match fill(&mut stream, &mut buf, activity) {
             Fill::Closed => return,
             Fill::Data => heard = Instant::now(),
             Fill::Quiet if heard.elapsed() > idle => {
@@ -127,61 +132,85 @@ pub fn program_offset(program: &str) -> usize {
     0
 }
 
-/// Splits complete programs off the front of `text`: a line `def name():` (or `sec`) in
-/// column 0, through a line `end` in column 0. Returns the programs and the bytes consumed.
-pub fn take_programs(text: &str) -> (Vec<String>, usize) {
-    let mut programs = Vec::new();
-    let mut consumed = 0;
-    let mut start: Option<usize> = None;
-    let mut pos = 0;
-    for line in text.split_inclusive('\n') {
-        if !line.ends_with('\n') {
-            break;
-        }
-        let l = line.trim_end_matches(['\n', '\r']);
-        if start.is_none() && (l.starts_with("def ") || l.starts_with("sec ")) {
-            start = Some(pos);
-        } else if start.is_some() && l == "end" {
-            if let Some(s) = start.take() {
-                programs.push(text[s..pos + line.len()].to_string());
-            }
-            consumed = pos + line.len();
-        } else if start.is_none() {
-            // A one-line primary command outside a program: not emulated.
-            if !l.trim().is_empty() {
-                tracing::warn!("script line outside a program ignored: {l:?}");
-            }
-            consumed = pos + line.len();
-        }
-        pos += line.len();
-    }
-    (programs, consumed)
+/// The script port's reader: bytes in, complete programs out. Each byte is looked at once
+/// (a program that never ends costs its length, not its length squared: the whole buffer was
+/// scanned again on every read before).
+#[derive(Debug, Default)]
+pub struct ProgramScanner {
+    /// Bytes not yet consumed: an open program, or a line without its newline.
+    buf: Vec<u8>,
+    /// Where the next unscanned line starts in `buf`.
+    pos: usize,
+    /// Where the open program's `def` line starts in `buf`.
+    start: Option<usize>,
 }
 
-pub(super) fn serve_script(mut stream: TcpStream, shared: &Arc<Shared>, idle: Duration) {
+impl ProgramScanner {
+    /// Adds `bytes`; returns the programs they complete.
+    pub fn push(&mut self, bytes: &[u8]) -> Vec<String> {
+        self.buf.extend_from_slice(bytes);
+        let mut programs = Vec::new();
+        let mut consumed = 0;
+        while let Some(n) = self.buf[self.pos..].iter().position(|&b| b == b'\n') {
+            let end = self.pos + n + 1;
+            let line = String::from_utf8_lossy(&self.buf[self.pos..end]);
+            let l = line.trim_end_matches(['\n', '\r']);
+            if self.start.is_none() && (l.starts_with("def ") || l.starts_with("sec ")) {
+                self.start = Some(self.pos);
+            } else if self.start.is_some() && l == "end" {
+                if let Some(s) = self.start.take() {
+                    programs.push(String::from_utf8_lossy(&self.buf[s..end]).into_owned());
+                }
+                consumed = end;
+            } else if self.start.is_none() {
+                // A one-line primary command outside a program: not emulated.
+                if !l.trim().is_empty() {
+                    tracing::warn!("script line outside a program ignored: {l:?}");
+                }
+                consumed = end;
+            }
+            self.pos = end;
+        }
+        if consumed > 0 {
+            self.buf.drain(..consumed);
+            self.pos -= consumed;
+            self.start = self.start.map(|s| s - consumed);
+        }
+        programs
+    }
+
+    /// Bytes held: an open program or a partial line.
+    pub fn buffered(&self) -> usize {
+        self.buf.len()
+    }
+}
+
+pub(super) fn serve_script(
+    mut stream: TcpStream,
+    shared: &Arc<Shared>,
+    idle: Duration,
+    activity: &Activity,
+) {
     let _ = stream.set_read_timeout(Some(Duration::from_millis(50)));
     let mut buf = Vec::new();
+    let mut scan = ProgramScanner::default();
     let mut heard = Instant::now();
     while !shared.stop.load(Ordering::Relaxed) {
-        match fill(&mut stream, &mut buf) {
+        match fill(&mut stream, &mut buf, activity) {
             Fill::Closed => return,
             Fill::Data => heard = Instant::now(),
             Fill::Quiet if heard.elapsed() > idle => return,
             Fill::Quiet => continue,
         }
-        let text = String::from_utf8_lossy(&buf).into_owned();
-        let (programs, consumed) = take_programs(&text);
+        let programs = scan.push(&buf);
+        buf.clear();
         for p in &programs {
             let offset = program_offset(p);
             tracing::info!(bytes = p.len(), offset, "program received");
             let heartbeat = p.contains("tenon_heartbeat");
             shared.robot().load_program(offset, heartbeat);
         }
-        if consumed > 0 {
-            // `consumed` counts bytes of the lossy text; ASCII programs map 1:1.
-            buf.drain(..consumed.min(buf.len()));
-        }
-        if buf.len() > 1 << 20 {
+        if scan.buffered() > 1 << 20 {
             tracing::warn!("script connection sent over 1 MiB without a complete program");
             return;
         }
