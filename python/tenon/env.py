@@ -33,15 +33,22 @@ def settings_json(settings: dict[str, Any]) -> str:
         if "peg" in s:
             raise ValueError("give either peg or shape/size_mm, not both")
         shape = shape or "round"
+        if not isinstance(shape, str):
+            raise ValueError(f"shape {shape!r}: give 'round' or 'rectangular'")
         if size is None:
             s["peg"] = shape
         elif shape == "round":
+            if isinstance(size, (bool, np.bool_)) or not isinstance(size, (int, float, np.number)):
+                raise ValueError(f"a round peg's size_mm is one diameter, not {size!r}")
             s["peg"] = {"shape": "round", "diameter_mm": float(size)}
         elif shape == "rectangular":
-            sides = [float(v) for v in np.atleast_1d(size)]
-            if len(sides) != 2:
+            sides = list(np.atleast_1d(size)) if not isinstance(size, str) else [size]
+            if len(sides) != 2 or not all(
+                isinstance(v, (int, float, np.number)) and not isinstance(v, (bool, np.bool_))
+                for v in sides
+            ):
                 raise ValueError(f"a rectangular peg's size_mm is two sides, not {size!r}")
-            s["peg"] = {"shape": "rectangular", "sides_mm": sides}
+            s["peg"] = {"shape": "rectangular", "sides_mm": [float(v) for v in sides]}
         else:
             raise ValueError(f"shape {shape!r}: give 'round' or 'rectangular'")
     try:
