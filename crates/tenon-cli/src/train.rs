@@ -222,12 +222,18 @@ where
     let mut bar = crate::progress::Progress::new("training", trainer.config().total_steps, "steps");
     bar.set(start, "starting");
     let outcome = trainer.run(stop, |p| {
+        // No update yet in this process (a resumed run that is already at its budget, or
+        // one still in its warm-up): no loss to show, rather than NaN.
+        let loss = if p.loss.is_finite() {
+            format!("{:.4}", p.loss)
+        } else {
+            "-".into()
+        };
         let msg = format!(
-            "episodes {} | success {:.0}% | eps {:.3} | loss {:.4} | {:.0} steps/s",
+            "episodes {} | success {:.0}% | eps {:.3} | loss {loss} | {:.0} steps/s",
             p.episodes,
             100.0 * p.success_rate,
             p.epsilon,
-            p.loss,
             p.steps_per_s,
         );
         bar.set(p.env_steps, &msg);

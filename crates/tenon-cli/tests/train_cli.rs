@@ -102,6 +102,19 @@ fn sigint_saves_exits_130_and_the_run_resumes() {
         out.contains(&format!("finished {} steps", at + 20)),
         "{out}"
     );
+    // Issue 27 item 7: resuming a finished run says it finished, with no "loss NaN".
+    let again = run_ok(
+        tenon()
+            .args(["train", "--steps", &(at + 20).to_string(), "--resume"])
+            .arg(d.join("run")),
+    );
+    let all = format!(
+        "{}{}",
+        String::from_utf8_lossy(&again.stdout),
+        String::from_utf8_lossy(&again.stderr)
+    );
+    assert!(all.contains("finished"), "{all}");
+    assert!(!all.contains("NaN"), "{all}");
 }
 
 #[test]
