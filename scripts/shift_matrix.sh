@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The shift matrix of the README ("Under changed conditions"): one checkpoint evaluated under
+# The shift matrix of docs/evaluation.md ("Under changed conditions"): one checkpoint evaluated under
 # each changed condition (`tenon eval --shift`), rows RT, FT, circular and rectangular, and a
 # markdown table of the success rates.
 #   bash scripts/shift_matrix.sh CHECKPOINT [EPISODES per row, default 200] [SEED, default 20000]

@@ -13,7 +13,7 @@
 //! a probe scenario's features are set up. A panic is caught, counted and reported with its
 //! input; a step that never returns is reported by the watchdog with the input it was on.
 //!
-//! CI runs 300 inputs per target. The README's count comes from
+//! CI runs 300 inputs per target. The table in docs/reliability.md comes from
 //! `TENON_FUZZ_INPUTS=1000000 cargo test --release -p tenon-cli --test fuzz_configs -- --nocapture`
 //! which prints `config | inputs tried | panics | refused | ran an episode`.
 #![allow(clippy::unwrap_used, missing_docs)]

@@ -6,7 +6,7 @@
 //! runs), splicing two valid inputs, patching length fields, and plain random bytes. A panic
 //! anywhere is caught, counted and reported with the input that caused it.
 //!
-//! CI runs 3 000 inputs per decoder. The README's table comes from
+//! CI runs 3 000 inputs per decoder. The table in docs/reliability.md comes from
 //! `TENON_FUZZ_INPUTS=1000000 cargo test -p tenon-cli --test fuzz_decoders -- --nocapture`
 //! which prints `decoder | inputs tried | panics | refused`.
 #![allow(clippy::unwrap_used, missing_docs)]

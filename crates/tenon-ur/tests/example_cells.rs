@@ -1,4 +1,4 @@
-//! The example cell files shipped in `examples/` parse and pass every check, so the README's
+//! The example cell files shipped in `examples/` parse and pass every check, so docs/cell.md's
 //! commands work as written.
 
 use std::path::Path;
