@@ -83,7 +83,11 @@ fn a_bad_scenario_is_a_clear_error() {
         .output()
         .unwrap();
     assert!(!missing.status.success());
-    assert!(String::from_utf8_lossy(&missing.stderr).contains("reading"));
+    let err = String::from_utf8_lossy(&missing.stderr);
+    assert!(
+        err.contains("probe scenario /nonexistent/x.toml: No such file"),
+        "{err}"
+    );
 }
 
 /// Issue 17 item 7: `--out` through a symlink writes its target and keeps the link; a device
