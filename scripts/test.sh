@@ -33,6 +33,7 @@ fi
 .venv-peers/bin/pip install --quiet --disable-pip-version-check tensorboard==2.22.0 ur-rtde==1.6.5 minimalmodbus==2.1.1 pyserial==3.5 netft==2.0.1
 export TENON_PEER_PYTHON="$PWD/.venv-peers/bin/python"
 cargo fmt --all -- --check
+python3 scripts/check_module_cycles.py --self-test
 python3 scripts/check_module_cycles.py
 cargo clippy --workspace --all-targets -- -D warnings
 cargo clippy -p tenon-cli -p tenon-camera --features tenon-cli/v4l,tenon-camera/v4l --all-targets -- -D warnings

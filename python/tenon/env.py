@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from tenon import _tenon
+import tenon._tenon as _tenon
 
 
 def settings_json(settings: dict[str, Any]) -> str:

@@ -10,7 +10,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv as _GymVectorEnv
 from gymnasium.vector.utils import batch_space
 
-from tenon import _tenon
+import tenon._tenon as _tenon
 from tenon.env import count, flag, observation_space, seed_value, settings_json, unpack
 
 #: The most environments a vector holds, and the most threads it steps them on (tenon's own

@@ -7,11 +7,23 @@ use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
-use tenon_core::NUM_ACTIONS;
+use tenon_core::{Action, NUM_ACTIONS};
 
 use crate::error::AgentError;
 use crate::nadam::{Nadam, NadamConfig, NadamState, to_host};
 use crate::network::{HostParams, IMAGE_PIXELS, NetworkConfig, QNet, VECTOR_LEN, image_tensor};
+
+/// The greedy action of Q values (the first of equal maxima; the first action when `q` is
+/// empty).
+pub fn greedy(q: &[f32]) -> Action {
+    let mut best = 0;
+    for (i, v) in q.iter().enumerate().take(NUM_ACTIONS) {
+        if *v > q[best] {
+            best = i;
+        }
+    }
+    Action::wrapping(best)
+}
 
 /// Observations packed for the network: `len` images of `u8` (as the camera gives them) and
 /// `len` vectors of pose then wrench in SI units.

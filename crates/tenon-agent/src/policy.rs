@@ -1,7 +1,7 @@
-//! A learner as a [`tenon_task::Policy`]: greedy on its online network, so `tenon eval
-//! --checkpoint` and the trainer's own evaluation run it through the same evaluation as the
-//! baselines. [`GreedyAgent`] owns its learner (a checkpoint's); [`Greedy`] borrows one (the
-//! trainer's, between updates).
+//! A checkpoint's learner as a [`tenon_task::Policy`]: greedy on its online network, so
+//! `tenon eval --checkpoint` runs it through the same evaluation as the baselines.
+//! [`GreedyAgent`] owns its learner (a checkpoint's); the trainer's own evaluation borrows its
+//! learner as [`crate::trainer::Greedy`], with the same greedy action.
 
 use std::path::Path;
 
@@ -13,43 +13,7 @@ use crate::checkpoint;
 use crate::error::AgentError;
 use crate::learner::QLearner;
 use crate::replay::StoredObs;
-use crate::trainer::{CheckpointMeta, greedy};
-
-/// Greedy action of a borrowed learner's online network.
-#[derive(Debug)]
-pub struct Greedy<'a, L: QLearner> {
-    learner: &'a L,
-    name: &'a str,
-}
-
-impl<'a, L: QLearner> Greedy<'a, L> {
-    /// The greedy policy of `learner`, called `name` in tables.
-    pub fn new(learner: &'a L, name: &'a str) -> Self {
-        Self { learner, name }
-    }
-}
-
-/// The greedy action of `learner` on `observation`.
-fn greedy_action<L: QLearner>(learner: &L, observation: &Observation) -> Result<Action, TaskError> {
-    let obs =
-        StoredObs::from_observation(observation).map_err(|e| TaskError::Policy(e.to_string()))?;
-    let q = learner
-        .q_values(&obs.to_batch())
-        .map_err(|e| TaskError::Policy(e.to_string()))?;
-    Ok(greedy(&q))
-}
-
-impl<L: QLearner> Policy for Greedy<'_, L> {
-    fn reset(&mut self, _seed: u64) {}
-
-    fn act(&mut self, observation: &Observation) -> Result<Action, TaskError> {
-        greedy_action(self.learner, observation)
-    }
-
-    fn name(&self) -> String {
-        self.name.to_owned()
-    }
-}
+use crate::trainer::{CheckpointMeta, greedy_action};
 
 /// Greedy action of a trained network.
 #[derive(Debug)]

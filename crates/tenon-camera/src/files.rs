@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use crate::decode::read_gray;
 use crate::error::CameraError;
-use crate::{Frame, FrameSource};
+use crate::frame::{Frame, FrameSource};
 
 /// One image file, read once.
 #[derive(Debug)]

@@ -15,7 +15,7 @@ use v4l::video::Capture;
 use v4l::{Device, FourCC};
 
 use crate::error::CameraError;
-use crate::{Frame, FrameSource};
+use crate::frame::{Frame, FrameSource};
 
 /// A streaming V4L2 device.
 pub struct V4lSource {

@@ -148,7 +148,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         bail!("--episodes {episodes} must be in [1, {MAX_EVAL_EPISODES}] per row");
     }
     if let Some(dir) = &args.out {
-        crate::check_out_dir(dir, &OUTPUTS)?;
+        crate::files::check_out_dir(dir, &OUTPUTS)?;
     }
     // Read and check the checkpoints once, before any episode runs; each row builds its
     // agent from these bytes.
@@ -178,7 +178,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         write_report(dir, &report, args.traces, &changes)?;
     }
     if let Some(planned) = interrupted {
-        return Err(crate::Interrupted(format!(
+        return Err(crate::stop::Interrupted(format!(
             "interrupted after {} of {planned} episodes; the robot was sent stopL",
             report.records.len()
         ))
@@ -345,7 +345,7 @@ fn on_cell(
         rows.push(row);
     }
     let geometry = cfg.geometry()?;
-    let stop = crate::interrupt_flag()?;
+    let stop = crate::stop::interrupt_flag()?;
     let mut cell = crate::ur::connect(&cfg)?;
     cell.set_interrupt(stop.clone());
     let env_cfg = EnvConfig {
@@ -444,10 +444,10 @@ fn write_report(
 ) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let csv = dir.join("episodes.csv");
-    crate::write_output(&csv, records_csv(&report.records)?.as_bytes())?;
+    crate::files::write_output(&csv, records_csv(&report.records)?.as_bytes())?;
     if traces {
         let path = dir.join("traces.csv");
-        crate::write_output(
+        crate::files::write_output(
             &path,
             tenon_task::eval::traces_csv(&report.traces)?.as_bytes(),
         )?;
@@ -463,7 +463,7 @@ fn write_report(
         map.insert("shift".into(), serde_json::Value::Object(changed));
     }
     let text = serde_json::to_string_pretty(&value).context("encoding the report")?;
-    crate::write_output(&json, text.as_bytes())?;
+    crate::files::write_output(&json, text.as_bytes())?;
     println!(
         "wrote {} ({} episodes) and {}",
         csv.display(),

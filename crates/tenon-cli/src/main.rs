@@ -11,9 +11,14 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use tenon_sim::scenario::{ProbeError, ProbeRow, Scenario};
 
+use files::{frame_with_roi, write_output};
+use stop::{EXIT_INTERRUPTED, Interrupted, interrupt_flag};
+
 mod eval;
+mod files;
 mod plot;
 mod progress;
+mod stop;
 mod train;
 mod ur;
 
@@ -133,35 +138,6 @@ fn export(checkpoint: &std::path::Path, out: &std::path::Path) -> Result<()> {
     Ok(())
 }
 
-/// Writes a result file without clobbering: a symlink is followed, a device, FIFO or folder
-/// refused, the bytes renamed into place (see [`tenon_core::output`]).
-pub(crate) fn write_output(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
-    tenon_core::output::OutputFile::write_all(path, bytes)
-        .with_context(|| format!("writing {}", path.display()))
-}
-
-/// A grayscale frame as RGB with the region of interest's quad drawn in red.
-pub(crate) fn frame_with_roi(
-    full: &tenon_core::image::GrayImage,
-    quad: Option<&[[f64; 2]; 4]>,
-) -> Vec<u8> {
-    let mut rgb: Vec<u8> = full.pixels.iter().flat_map(|p| [*p, *p, *p]).collect();
-    let Some(quad) = quad else { return rgb };
-    for k in 0..4 {
-        let (a, b) = (quad[k], quad[(k + 1) % 4]);
-        let steps = ((b[0] - a[0]).abs().max((b[1] - a[1]).abs()).ceil() as usize).max(1);
-        for s in 0..=steps {
-            let t = s as f64 / steps as f64;
-            let (px, py) = (a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t);
-            if px >= 0.0 && py >= 0.0 && (px as usize) < full.width && (py as usize) < full.height {
-                let i = 3 * (py as usize * full.width + px as usize);
-                rgb[i..i + 3].copy_from_slice(&[255, 40, 40]);
-            }
-        }
-    }
-    rgb
-}
-
 fn render(args: &RenderArgs) -> Result<()> {
     use tenon_core::{Pose, UnitQuaternion, Vector3};
     use tenon_sim::camera::{Camera, CameraConfig};
@@ -204,20 +180,6 @@ fn render(args: &RenderArgs) -> Result<()> {
     Ok(())
 }
 
-/// A command stopped by Ctrl-C (or SIGTERM) after it saved what it had: the process exits
-/// with status 130, as a shell reports a command killed by SIGINT, so `train ... && eval ...`
-/// stops there.
-#[derive(Debug)]
-pub(crate) struct Interrupted(pub String);
-
-impl std::fmt::Display for Interrupted {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for Interrupted {}
-
 /// An error and its causes on one line, each said once: an error type that both prints its
 /// source and returns it as `source()` would otherwise repeat it ("x is outside [0, 10]: x is
 /// outside [0, 10]").
@@ -235,37 +197,6 @@ fn one_line(e: &anyhow::Error) -> String {
         out.push_str(text);
     }
     out
-}
-
-/// The exit status of an interrupted command.
-const EXIT_INTERRUPTED: u8 = 130;
-
-/// A flag that SIGINT (Ctrl-C) and SIGTERM set: every long command polls it and stops
-/// cleanly within a second.
-pub(crate) fn interrupt_flag() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))
-            .context("installing the Ctrl-C handler")?;
-    }
-    Ok(stop)
-}
-
-/// Refuses an output folder that cannot take the results, before any work is done: an
-/// existing non-folder, or a folder whose result files are not regular files.
-pub(crate) fn check_out_dir(dir: &std::path::Path, files: &[&str]) -> Result<()> {
-    match std::fs::metadata(dir) {
-        Ok(m) if !m.is_dir() => bail!("--out {} exists and is not a folder", dir.display()),
-        Ok(_) => {
-            for f in files {
-                tenon_core::output::resolve_target(&dir.join(f))
-                    .with_context(|| format!("--out {}", dir.display()))?;
-            }
-            Ok(())
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
-        Err(e) => Err(e).with_context(|| format!("--out {}", dir.display())),
-    }
 }
 
 /// What an interrupted probe says.

@@ -170,7 +170,7 @@ fn draw_png(
         draw(&root)?;
         root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
     }
-    crate::write_output(
+    crate::files::write_output(
         path,
         &tenon_sim::png::encode(W as usize, H as usize, 3, &buf)?,
     )

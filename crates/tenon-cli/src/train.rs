@@ -65,7 +65,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
 }
 
 fn train_on_sim(args: &TrainArgs) -> Result<()> {
-    let stop = crate::interrupt_flag()?;
+    let stop = crate::stop::interrupt_flag()?;
     let device = tenon_agent::backend::device_by_name(&args.device)?;
     let (mut trainer, dir) = match &args.resume {
         Some(dir) => {
@@ -93,7 +93,7 @@ fn train_on_sim(args: &TrainArgs) -> Result<()> {
 /// Trains on a UR cell: the simulator's trainer with the robot as its cell.
 fn train_on_cell(args: &TrainArgs, cell_path: &Path) -> Result<()> {
     let cfg = UrCellConfig::load(cell_path)?;
-    let stop = crate::interrupt_flag()?;
+    let stop = crate::stop::interrupt_flag()?;
     let geometry = cfg.geometry()?;
     let device = tenon_agent::backend::device_by_name(&args.device)?;
     let (mut trainer, dir) = match &args.resume {
@@ -132,7 +132,7 @@ fn train_on_cell(args: &TrainArgs, cell_path: &Path) -> Result<()> {
                 "cell file",
                 tenon_core::input::MAX_CONFIG_BYTES,
             )?;
-            crate::write_output(&dir.join("cell.toml"), &cell_text)?;
+            crate::files::write_output(&dir.join("cell.toml"), &cell_text)?;
             (t, dir)
         }
     };
@@ -259,7 +259,7 @@ where
         );
     }
     if stopped == Stop::Interrupted {
-        return Err(crate::Interrupted(format!(
+        return Err(crate::stop::Interrupted(format!(
             "interrupted at step {}; saved. Resume with: {resume_command}",
             trainer.counters().env_steps,
         ))

@@ -58,7 +58,7 @@ pub fn ursim(args: &UrSimArgs) -> Result<()> {
     if let Some(t) = args.time_scale {
         cfg.time_scale = t;
     }
-    let stop = crate::interrupt_flag()?;
+    let stop = crate::stop::interrupt_flag()?;
     let sim = UrSim::start(&cfg).context("starting the emulator")?;
     let hole = cfg.sim.hole_pose;
     println!(
@@ -201,8 +201,8 @@ pub fn camera_check(args: &CameraCheckArgs) -> Result<()> {
     if let Some(q) = &quad {
         tenon_core::image::check_quad(q).context("camera.roi_px")?;
     }
-    let rgb = crate::frame_with_roi(full, quad.as_ref());
-    crate::write_output(
+    let rgb = crate::files::frame_with_roi(full, quad.as_ref());
+    crate::files::write_output(
         &args.out,
         &tenon_sim::png::encode(full.width, full.height, 3, &rgb)?,
     )?;
@@ -219,7 +219,7 @@ pub fn camera_check(args: &CameraCheckArgs) -> Result<()> {
             |s| s.to_string_lossy().into_owned(),
         );
         let path = args.out.with_file_name(format!("{stem}-roi.png"));
-        crate::write_output(
+        crate::files::write_output(
             &path,
             &tenon_sim::png::encode(view.width, view.height, 1, &view.pixels)?,
         )?;

@@ -214,7 +214,7 @@ fn ctrl_c_in_run_stops_the_robot_and_keeps_the_episodes() {
     .unwrap();
     let cell = write(
         "run-ctrl-c.toml",
-        &toml::to_string(&sim.cell_config()).unwrap(),
+        &toml::to_string(&common::cell_config(&sim)).unwrap(),
     );
     let out_dir = std::env::temp_dir().join(format!("tenon-ur-cli-{}-run-out", std::process::id()));
     let _ = std::fs::remove_dir_all(&out_dir);
@@ -338,7 +338,7 @@ fn a_simulator_trained_agent_fine_tuned_on_the_emulator_keeps_its_success() {
         ..tenon_ursim::UrSimConfig::on_free_ports()
     })
     .unwrap();
-    let mut cell_cfg = sim.cell_config();
+    let mut cell_cfg = common::cell_config(&sim);
     // The agent sees the emulator's scene through the simulator's renderer.
     cell_cfg.camera.kind = tenon_ur::CameraKind::Sim;
     let cell = write("finetune-cell.toml", &toml::to_string(&cell_cfg).unwrap());

@@ -11,6 +11,7 @@ use tenon_core::image::CropRays;
 use tenon_core::{Action, NUM_ACTIONS, Rng};
 
 use crate::env::Observation;
+use crate::error::TaskError;
 use crate::sight::{SightConfig, sight_hole};
 
 /// Anything that picks actions from observations.
@@ -18,7 +19,7 @@ pub trait Policy {
     /// Called at every episode start.
     fn reset(&mut self, seed: u64);
     /// The next action; an error when the policy cannot pick one.
-    fn act(&mut self, observation: &Observation) -> Result<Action, crate::TaskError>;
+    fn act(&mut self, observation: &Observation) -> Result<Action, TaskError>;
     /// A short name for tables.
     fn name(&self) -> String;
     /// Called after [`Policy::reset`] with the episode's error of the hole-centre estimate
@@ -51,7 +52,7 @@ impl Policy for RandomPolicy {
         self.rng = Rng::derive(seed, "random-policy");
     }
 
-    fn act(&mut self, _: &Observation) -> Result<Action, crate::TaskError> {
+    fn act(&mut self, _: &Observation) -> Result<Action, TaskError> {
         Ok(Action::wrapping(self.rng.below(NUM_ACTIONS as u64) as usize))
     }
 
@@ -319,7 +320,7 @@ impl Policy for SpiralPolicy {
         }
     }
 
-    fn act(&mut self, obs: &Observation) -> Result<Action, crate::TaskError> {
+    fn act(&mut self, obs: &Observation) -> Result<Action, TaskError> {
         let [x, y, z] = [obs.pose[0], obs.pose[1], obs.pose[2]];
         let origin = *self.state.origin.get_or_insert([x, y]);
         // Pressing on the plate pushes the peg up: a negative Fz in the tool-down sensor frame.
@@ -370,7 +371,7 @@ impl Policy for SpiralPolicy {
             }
         }
         if let Guidance::Sighted { rays: None, .. } = self.guidance {
-            return Err(crate::TaskError::Policy(
+            return Err(TaskError::Policy(
                 "the sighted search needs the cell's camera and its calibration (the rays of \
                  the crop's pixels in the TCP frame), and this cell gives none"
                     .into(),

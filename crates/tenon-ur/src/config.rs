@@ -240,6 +240,25 @@ pub struct UrCellConfig {
 }
 
 impl UrCellConfig {
+    /// The default cell file pointed at a UR emulator (or any controller) at `rtde`,
+    /// `dashboard` and `script`, with its hole pose and TCP-to-peg-bottom distance.
+    pub fn for_emulator(
+        rtde: std::net::SocketAddr,
+        dashboard: std::net::SocketAddr,
+        script: std::net::SocketAddr,
+        hole_pose: PoseConfig,
+        tcp_to_peg_bottom_mm: f64,
+    ) -> Self {
+        let mut c = Self::default();
+        c.robot.host = rtde.ip().to_string();
+        c.robot.rtde_port = rtde.port();
+        c.robot.dashboard_port = dashboard.port();
+        c.robot.script_port = script.port();
+        c.task.hole_pose = hole_pose;
+        c.task.tcp_to_peg_bottom_mm = tcp_to_peg_bottom_mm;
+        c
+    }
+
     /// Reads and checks a cell file.
     pub fn load(path: &Path) -> Result<Self, CellError> {
         let text = tenon_core::input::read_input_text(

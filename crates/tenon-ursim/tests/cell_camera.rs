@@ -2,6 +2,8 @@
 //! the shared region-of-interest code; and the errors a user meets when configuring one.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use tenon_task::cell::Cell;
 use tenon_ur::CellError;
 use tenon_ur::{CameraKind, UrCell};
@@ -25,7 +27,7 @@ fn a_folder_of_frames_is_the_cells_camera() {
         )
         .unwrap();
     }
-    let mut cfg = sim.cell_config();
+    let mut cfg = common::cell_config(&sim);
     cfg.camera.kind = CameraKind::Files;
     cfg.camera.path = Some(d.clone());
     cfg.camera.roi_px = Some([[8.0, 4.0], [56.0, 4.0], [56.0, 44.0], [8.0, 44.0]]);
@@ -44,7 +46,7 @@ fn a_folder_of_frames_is_the_cells_camera() {
 #[test]
 fn camera_settings_are_checked_with_clear_errors() {
     let sim = emulator();
-    let mut cfg = sim.cell_config();
+    let mut cfg = common::cell_config(&sim);
     cfg.camera.kind = CameraKind::Files;
     cfg.camera.path = Some("/no/such/frames".into());
     let err = cfg.validate().unwrap_err().to_string();

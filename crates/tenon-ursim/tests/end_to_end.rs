@@ -2,6 +2,8 @@
 //! moves) scores as it does on the in-process simulator for the same seeds.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use tenon_task::cell::SimCellConfig;
 use tenon_task::env::{EnvConfig, PegInHoleEnv, StartMode};
 use tenon_task::eval::{paper_protocol_rows, run_episodes, summarize};
@@ -19,7 +21,7 @@ fn spiral_through_the_emulator_matches_the_in_process_simulator() {
         ..UrSimConfig::on_free_ports()
     })
     .unwrap();
-    let mut cell_cfg = sim.cell_config();
+    let mut cell_cfg = common::cell_config(&sim);
     cell_cfg.camera.kind = CameraKind::Sim;
     let geometry = cell_cfg.geometry().unwrap();
     let make = |g: &tenon_task::env::TaskGeometry| -> Box<dyn Policy> {

@@ -3,6 +3,8 @@
 //! as a fault.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use std::time::Duration;
 
 use tenon_core::{Pose, Wrench};
@@ -19,7 +21,7 @@ fn setup() -> (UrSim, Ft300Emulator, UrCell) {
     })
     .unwrap();
     let ft = Ft300Emulator::start().unwrap();
-    let mut cfg = sim.cell_config();
+    let mut cfg = common::cell_config(&sim);
     cfg.ft.kind = FtKind::Ft300;
     cfg.ft.device = Some(ft.path().to_string());
     // A loaded CI machine may delay a pty frame; 40 ms is still four RTDE cycles.
@@ -84,7 +86,7 @@ fn a_stalled_sensor_stops_the_motion_as_a_fault() {
 #[test]
 fn a_missing_sensor_device_fails_before_the_robot_moves() {
     let sim = UrSim::start(&UrSimConfig::on_free_ports()).unwrap();
-    let mut cfg = sim.cell_config();
+    let mut cfg = common::cell_config(&sim);
     cfg.ft.kind = FtKind::Ft300;
     cfg.ft.device = Some("/dev/tenon-no-such-tty".into());
     let err = UrCell::connect(&cfg).unwrap_err();
@@ -103,7 +105,7 @@ fn the_cell_reads_a_net_ft_too() {
     })
     .unwrap();
     ft.set_wrench([0.0, 1.0, -4.0, 0.0, 0.0, 0.0]);
-    let mut cfg = sim.cell_config();
+    let mut cfg = common::cell_config(&sim);
     cfg.ft.kind = FtKind::Netft;
     cfg.ft.device = Some("127.0.0.1".into());
     cfg.ft.rdt_port = ft.rdt_addr().port();

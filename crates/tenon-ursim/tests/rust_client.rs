@@ -1,6 +1,8 @@
 //! tenon-ur's client against the emulator, on loopback with ephemeral ports.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::time::Duration;
@@ -212,7 +214,7 @@ fn garbage_closes_only_its_own_connection() {
 #[test]
 fn the_ur_cell_stops_a_guarded_move_within_a_cycle_of_the_poll() {
     let sim = emulator(4.0);
-    let cell_cfg = sim.cell_config();
+    let cell_cfg = common::cell_config(&sim);
     let mut cell = UrCell::connect(&cell_cfg).unwrap();
     let start = cell.base_from_tcp();
     let target = down(&start, 10.0);

@@ -3,6 +3,8 @@
 //! is cut (a robot cannot replay it) instead of rebuilt.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -73,7 +75,7 @@ fn training_on_the_emulator_stops_and_resumes_without_losing_experience() {
         ..UrSimConfig::on_free_ports()
     })
     .unwrap();
-    let mut cell_cfg = sim.cell_config();
+    let mut cell_cfg = common::cell_config(&sim);
     cell_cfg.camera.kind = CameraKind::Sim;
     let d = dir("resume");
     let stop = Arc::new(AtomicBool::new(false));

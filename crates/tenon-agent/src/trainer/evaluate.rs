@@ -2,19 +2,60 @@
 //! random starts on the evaluation environment, run by [`tenon_task::eval`] exactly as
 //! `tenon eval` runs a checkpoint, and the best of these kept as `best.ckpt`.
 
-use tenon_task::TaskError;
+use tenon_core::Action;
 use tenon_task::cell::Cell;
 use tenon_task::eval::{EpisodeRecord, Hooks, run_episodes_into};
+use tenon_task::{Observation, Policy, TaskError};
 
 use super::{BEST, EvalSummary, Trainer};
 use crate::checkpoint;
 use crate::error::AgentError;
 use crate::learner::QLearner;
-use crate::policy::Greedy;
+use crate::learner::greedy;
+use crate::replay::StoredObs;
 
 /// Seed of the first evaluation episode; episode `k` uses this plus `k`, at every evaluation,
 /// so that evaluations compare like with like.
 pub(crate) const EVAL_SEED: u64 = 0xe7a1_0000;
+
+/// Greedy action of a borrowed learner's online network.
+#[derive(Debug)]
+pub struct Greedy<'a, L: QLearner> {
+    learner: &'a L,
+    name: &'a str,
+}
+
+impl<'a, L: QLearner> Greedy<'a, L> {
+    /// The greedy policy of `learner`, called `name` in tables.
+    pub fn new(learner: &'a L, name: &'a str) -> Self {
+        Self { learner, name }
+    }
+}
+
+/// The greedy action of `learner` on `observation`.
+pub(crate) fn greedy_action<L: QLearner>(
+    learner: &L,
+    observation: &Observation,
+) -> Result<Action, TaskError> {
+    let obs =
+        StoredObs::from_observation(observation).map_err(|e| TaskError::Policy(e.to_string()))?;
+    let q = learner
+        .q_values(&obs.to_batch())
+        .map_err(|e| TaskError::Policy(e.to_string()))?;
+    Ok(greedy(&q))
+}
+
+impl<L: QLearner> Policy for Greedy<'_, L> {
+    fn reset(&mut self, _seed: u64) {}
+
+    fn act(&mut self, observation: &Observation) -> Result<Action, TaskError> {
+        greedy_action(self.learner, observation)
+    }
+
+    fn name(&self) -> String {
+        self.name.to_owned()
+    }
+}
 
 impl<C: Cell, L: QLearner> Trainer<C, L>
 where

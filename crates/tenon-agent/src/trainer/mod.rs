@@ -54,10 +54,12 @@ use crate::learner::QLearner;
 use crate::metrics::MetricsSink;
 use crate::replay::{Experience, ReplayBuffer};
 
+pub use crate::learner::greedy;
 pub use config::{DemoPolicy, EpsilonConfig, TrainConfig};
+pub use evaluate::Greedy;
+pub(crate) use evaluate::greedy_action;
 pub use resume::SavedRun;
 pub use state::{CheckpointMeta, Counters, EpisodeProgress, EvalSummary, run_id};
-pub use step::greedy;
 pub use warm::{InitSource, WarmStart};
 
 /// Why [`Trainer::run`] returned.

@@ -32,7 +32,7 @@ use tenon_task::{Policy, StepResult, TaskError};
 
 use super::{CELL_CHECKPOINT_S, CELL_CHECKPOINT_STEPS, EpisodeProgress, Trainer};
 use crate::error::AgentError;
-use crate::learner::{QLearner, UpdateStats};
+use crate::learner::{QLearner, UpdateStats, greedy};
 use crate::replay::{Experience, StoredObs};
 
 /// The most gradient updates a step may run beside the next move (see the module doc).
@@ -439,18 +439,6 @@ pub(crate) fn zeta_duration(mu: f64, max: u32, rng: &mut Rng) -> u32 {
         }
     }
     max
-}
-
-/// The greedy action of Q values (the first of equal maxima; the first action when `q` is
-/// empty).
-pub fn greedy(q: &[f32]) -> Action {
-    let mut best = 0;
-    for (i, v) in q.iter().enumerate().take(NUM_ACTIONS) {
-        if *v > q[best] {
-            best = i;
-        }
-    }
-    Action::wrapping(best)
 }
 
 /// The error of a step taken while the replay has no open episode: the trainer's own state

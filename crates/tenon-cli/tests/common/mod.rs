@@ -18,3 +18,14 @@ pub fn run_ok(cmd: &mut Command) -> Output {
     );
     out
 }
+
+/// A cell file's settings for the emulator `sim`: its address and ports, and its hole pose.
+pub fn cell_config(sim: &tenon_ursim::UrSim) -> tenon_ur::UrCellConfig {
+    tenon_ur::UrCellConfig::for_emulator(
+        sim.rtde_addr(),
+        sim.dashboard_addr(),
+        sim.script_addr(),
+        sim.hole_pose(),
+        sim.tcp_to_peg_bottom_mm(),
+    )
+}

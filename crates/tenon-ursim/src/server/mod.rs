@@ -229,16 +229,15 @@ impl UrSim {
         c
     }
 
-    /// A cell file's settings for this emulator: its address and ports, and its hole pose.
-    pub fn cell_config(&self) -> tenon_ur::UrCellConfig {
-        let mut c = tenon_ur::UrCellConfig::default();
-        c.robot.host = self.rtde.ip().to_string();
-        c.robot.rtde_port = self.rtde.port();
-        c.robot.dashboard_port = self.dashboard.port();
-        c.robot.script_port = self.script.port();
-        c.task.hole_pose = self.hole_pose;
-        c.task.tcp_to_peg_bottom_mm = self.tcp_to_tip_mm;
-        c
+    /// Where the emulator's hole is (base frame), as a cell file writes it: what a user
+    /// teaches a real cell (`UrCellConfig::for_emulator` in tenon-ur takes it).
+    pub fn hole_pose(&self) -> tenon_sim::config::PoseConfig {
+        self.hole_pose
+    }
+
+    /// The emulated gripper's TCP-to-peg-bottom distance, mm.
+    pub fn tcp_to_peg_bottom_mm(&self) -> f64 {
+        self.tcp_to_tip_mm
     }
 
     /// The robot's state now.
