@@ -372,7 +372,6 @@ impl ExperienceLog {
         let payload = encode(record);
         let mut buf = Vec::with_capacity(payload.len() + 8);
         // Payloads are 10 kB; the length always fits.
-        #[allow(clippy::cast_possible_truncation)]
         buf.extend_from_slice(&(payload.len() as u32).to_le_bytes());
         let crc = crc32fast::hash(&payload);
         buf.extend_from_slice(&crc.to_le_bytes());

@@ -327,7 +327,6 @@ impl QLearner for BurnLearner {
             // J_E = max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E), over the demonstration samples.
             let mut margins = vec![0.0_f32; n * NUM_ACTIONS];
             let mut mask = vec![0.0_f32; n];
-            #[allow(clippy::cast_possible_truncation)]
             let margin = self.cfg.demo_margin as f32;
             let mut taught = Vec::with_capacity(n);
             for (i, d) in batch.demo.iter().enumerate() {
@@ -357,7 +356,6 @@ impl QLearner for BurnLearner {
                 .sub(q_taught)
                 .mul(mask)
                 .sum();
-            #[allow(clippy::cast_precision_loss)]
             let scale = self.cfg.demo_loss_weight / demos as f64;
             loss.add(j_e.mul_scalar(scale))
         } else {

@@ -132,7 +132,6 @@ impl MetricsSink {
         }
         let wall = now_s();
         // A new file per process, as TensorBoard's own writers do; it reads them all.
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
         let secs = wall as u64;
         let ev_path = dir.join(format!(
             "events.out.tfevents.{secs}.tenon.{}",
@@ -161,7 +160,6 @@ impl MetricsSink {
         let wall = now_s();
         writeln!(self.csv, "{step},{wall:.3},{tag},{value}")
             .map_err(|e| AgentError::io(format!("writing {}", self.csv_path.display()), e))?;
-        #[allow(clippy::cast_possible_truncation)]
         let value = value as f32;
         let rec = encode_record(&encode_event(wall, step, EventBody::Scalar { tag, value }));
         self.events

@@ -105,7 +105,6 @@ impl StepCoefficients {
     pub(crate) fn advance(config: &NadamConfig, t: u64, mu_product: &mut f64) -> Self {
         let mu = |t: u64| {
             // The exponent is t * psi; t stays far below 2^53.
-            #[allow(clippy::cast_precision_loss)]
             let t = t as f64;
             config.beta1 * (1.0 - 0.5 * 0.96_f64.powf(t * config.momentum_decay))
         };

@@ -483,7 +483,6 @@ fn forward(
         par,
     );
     add_bias(&mut q, &p[ai + 1]);
-    #[allow(clippy::cast_precision_loss)]
     let actions = NUM_ACTIONS as f32;
     for (row, v) in q.chunks_exact_mut(NUM_ACTIONS).zip(&v) {
         // Eq. 8: Q = V + A - mean(A).
@@ -519,7 +518,6 @@ fn backward(
     let mut grads: Vec<Vec<f32>> = p.iter().map(|v| pool.take(v.len())).collect();
     let (vi, ai) = (g.value_index(), g.advantage_index());
     // Heads: dA_k = dQ_k - mean(dQ), dV = sum(dQ).
-    #[allow(clippy::cast_precision_loss)]
     let actions = NUM_ACTIONS as f32;
     let mut da = dq.to_vec();
     let mut dv = vec![0.0_f32; n];
@@ -723,7 +721,6 @@ struct HostNadam {
 }
 
 impl HostNadam {
-    #[allow(clippy::cast_possible_truncation)]
     fn step(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>]) {
         self.step += 1;
         let c = StepCoefficients::advance(&self.config, self.step, &mut self.mu_product);
@@ -887,7 +884,6 @@ fn loss_gradient(
     n: usize,
 ) -> (Vec<f32>, f64, f64) {
     let mut dq = vec![0.0_f32; n * NUM_ACTIONS];
-    #[allow(clippy::cast_precision_loss)]
     let inv_n = 1.0 / n as f32;
     let (mut loss, mut mean_q) = (0.0_f64, 0.0_f64);
     for i in 0..n {
@@ -906,16 +902,13 @@ fn loss_gradient(
         loss += l;
         dq[i * NUM_ACTIONS + a] = -d * inv_n;
     }
-    #[allow(clippy::cast_precision_loss)]
     let nf = n as f64;
     loss /= nf;
     mean_q /= nf;
     let demos = batch.demo.iter().filter(|d| **d).count();
     if cfg.demo_loss_weight > 0.0 && demos > 0 {
         // J_E = max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E), over the demonstration samples.
-        #[allow(clippy::cast_precision_loss)]
         let scale = cfg.demo_loss_weight / demos as f64;
-        #[allow(clippy::cast_possible_truncation)]
         let (margin, scale_f) = (cfg.demo_margin as f32, scale as f32);
         let mut j_e = 0.0_f64;
         for (i, d) in batch.demo.iter().enumerate() {
@@ -1163,11 +1156,9 @@ mod tests {
     fn obs(n: usize, salt: u32) -> ObsBatch {
         let mut rng = tenon_core::Rng::seed_from_u64(u64::from(salt));
         ObsBatch {
-            #[allow(clippy::cast_possible_truncation)]
             images: (0..n * IMAGE_PIXELS)
                 .map(|_| rng.below(256) as u8)
                 .collect(),
-            #[allow(clippy::cast_possible_truncation)]
             vectors: (0..n * VECTOR_LEN)
                 .map(|_| rng.uniform_range(-0.02, 0.02) as f32)
                 .collect(),
@@ -1258,7 +1249,6 @@ mod tests {
             let mut checked = 0;
             for (t, g) in grads.iter().enumerate() {
                 for _ in 0..6 {
-                    #[allow(clippy::cast_possible_truncation)]
                     let i = rng.below(g.len() as u64) as usize;
                     let h = 1e-3_f32;
                     let mut p = l.online.clone();

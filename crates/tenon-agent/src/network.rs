@@ -149,7 +149,6 @@ impl NetworkConfig {
 
     /// The stored values the network takes, `(index into the stored vector, factor)`, in order.
     pub fn taken_inputs(&self) -> Vec<(usize, f32)> {
-        #[allow(clippy::cast_possible_truncation)]
         self.input_scales()
             .iter()
             .enumerate()
@@ -424,10 +423,8 @@ impl ModuleMapper for SeededInit {
             4 => self.fan_in = dims[1] * dims[2] * dims[3],
             _ => {}
         }
-        #[allow(clippy::cast_precision_loss)]
         let bound = 1.0 / (self.fan_in.max(1) as f64).sqrt();
         let n: usize = dims.iter().product();
-        #[allow(clippy::cast_possible_truncation)]
         let values: Vec<f32> = (0..n)
             .map(|_| self.rng.uniform_range(-bound, bound) as f32)
             .collect();

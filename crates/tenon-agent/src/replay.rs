@@ -51,7 +51,6 @@ impl StoredObs {
                     "pose/wrench value {x} is not finite"
                 )));
             }
-            #[allow(clippy::cast_possible_truncation)]
             let x32 = *x as f32;
             *v = x32;
         }
@@ -181,9 +180,7 @@ pub struct ReplayBuffer {
 
 fn slot(id: u64, cap: usize) -> usize {
     // cap fits usize, so the remainder does too.
-    #[allow(clippy::cast_possible_truncation)]
-    let s = (id % cap as u64) as usize;
-    s
+    (id % cap as u64) as usize
 }
 
 impl ReplayBuffer {
@@ -222,9 +219,7 @@ impl ReplayBuffer {
     /// Transitions that can be sampled.
     pub fn len(&self) -> usize {
         // Bounded by the capacity.
-        #[allow(clippy::cast_possible_truncation)]
-        let n = (self.transitions_written - self.oldest) as usize;
-        n
+        (self.transitions_written - self.oldest) as usize
     }
 
     /// Nothing to sample yet.
@@ -406,7 +401,6 @@ impl ReplayBuffer {
             };
             out.demo.push(demo);
             out.demo_actions.push(u32::from(label));
-            #[allow(clippy::cast_possible_truncation)]
             {
                 out.returns.push(ret as f32);
                 out.bootstrap_discount.push(discount as f32);

@@ -19,7 +19,6 @@ fn tensorboard_reads_our_event_files() {
     std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
     let mut m = MetricsSink::open(&dir).unwrap_or_else(|e| panic!("{e}"));
     for step in [10_u64, 20, 300_000] {
-        #[allow(clippy::cast_precision_loss)]
         m.scalar(step, "charts/episode_reward", step as f64 * 0.5)
             .unwrap_or_else(|e| panic!("{e}"));
     }

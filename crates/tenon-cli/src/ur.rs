@@ -155,7 +155,6 @@ pub fn ft_check(args: &FtCheckArgs) -> Result<()> {
     let st = ft.stats();
     let secs = start.elapsed().as_secs_f64();
     let samples = st.samples - first.samples;
-    #[allow(clippy::cast_precision_loss)]
     let rate = samples as f64 / secs;
     println!(
         "{samples} samples in {secs:.2} s: {rate:.1} Hz (nominal {:.1} Hz); {} dropped, {} damaged; {faults} polls without a fresh sample",
@@ -283,7 +282,6 @@ fn ur_wrench_check(cfg: &UrCellConfig, seconds: f64) -> Result<()> {
         }
     }
     let secs = start.elapsed().as_secs_f64();
-    #[allow(clippy::cast_precision_loss)]
     let rate = n as f64 / secs;
     let span = last_t - first_t.unwrap_or(last_t);
     println!(

@@ -29,7 +29,6 @@ pub struct EpsilonConfig {
 impl EpsilonConfig {
     /// Epsilon after `steps` environment steps.
     pub fn at(&self, steps: u64) -> f64 {
-        #[allow(clippy::cast_precision_loss)]
         let frac = steps as f64 / self.decay_steps.max(1) as f64;
         (self.end + (self.start - self.end) * (1.0 - frac)).max(self.end)
     }

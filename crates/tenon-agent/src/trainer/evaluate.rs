@@ -131,7 +131,6 @@ fn summarize(at_step: u64, records: &[EpisodeRecord], total_reward: f64) -> Eval
     let n = records.len().max(1) as f64;
     let wins: Vec<&EpisodeRecord> = records.iter().filter(|r| r.success).collect();
     let success_steps: u64 = wins.iter().map(|r| u64::from(r.steps)).sum();
-    #[allow(clippy::cast_precision_loss)]
     EvalSummary {
         at_step,
         success_rate: wins.len() as f64 / n,

@@ -517,14 +517,12 @@ where
     /// What the progress display shows now.
     pub fn progress(&self) -> Progress {
         let recent = &self.counters.recent;
-        #[allow(clippy::cast_precision_loss)]
         let success_rate = if recent.is_empty() {
             0.0
         } else {
             recent.iter().filter(|s| **s).count() as f64 / recent.len() as f64
         };
         let secs = self.started.elapsed().as_secs_f64().max(1e-9);
-        #[allow(clippy::cast_precision_loss)]
         let steps_per_s = (self.counters.env_steps - self.steps_at_start) as f64 / secs;
         Progress {
             env_steps: self.counters.env_steps,

@@ -294,7 +294,6 @@ where
         }
         let next = StoredObs::from_observation(&result.observation)?;
         self.task_obs = Some(result.observation.clone());
-        #[allow(clippy::cast_possible_truncation)]
         let reward = result.reward as f32;
         self.record(&Experience::Step {
             action: choice.action,

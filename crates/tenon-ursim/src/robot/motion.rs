@@ -5,7 +5,6 @@
 use nalgebra::{UnitQuaternion, Vector3};
 use tenon_core::Pose;
 
-#[allow(clippy::wildcard_imports)]
 use super::*;
 
 /// A trapezoidal profile over a unit path.

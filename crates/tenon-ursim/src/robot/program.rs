@@ -2,7 +2,6 @@
 //! per `sync()` through the input registers, real-time commands (speedL, servoL), the move
 //! heartbeat's watchdog, and the end of the program.
 
-#[allow(clippy::wildcard_imports)]
 use super::*;
 
 /// What a non-real-time command waits for before it reports done.

@@ -1,7 +1,6 @@
 //! The RTDE server: version and recipe negotiation, input registers claimed per connection
 //! (released however the connection ends), and the output stream at the client's frequency.
 
-#[allow(clippy::wildcard_imports)]
 use super::*;
 
 /// Gives a connection's input fields back when its thread ends, however it ends.

@@ -2,7 +2,6 @@
 //! port (programs between `def` and `end`, the register offset read from tenon's or
 //! ur_rtde's control script).
 
-#[allow(clippy::wildcard_imports)]
 use super::*;
 
 /// The dashboard's reply to one command line.
