@@ -30,7 +30,7 @@ pub struct UrSimArgs {
     time_scale: Option<f64>,
 }
 
-/// Runs the emulator until Ctrl-C.
+/// Runs the emulator until Ctrl-C; then `Err(Interrupted)`, so the process exits 130.
 pub fn ursim(args: &UrSimArgs) -> Result<()> {
     let mut cfg = match &args.config {
         Some(p) => {
@@ -79,7 +79,9 @@ pub fn ursim(args: &UrSimArgs) -> Result<()> {
         "stopped after {:.1} s simulated, {} programs, {} protective stops",
         snap.time_s, snap.programs_loaded, snap.protective_stops
     );
-    ran.context("the emulator failed")
+    ran.context("the emulator failed")?;
+    // Stopped by Ctrl-C, as it is meant to be: still an interrupted command (status 130).
+    Err(crate::stop::Interrupted("tenon ursim: stopped (Ctrl-C)".into()).into())
 }
 
 /// Connects to the UR of a cell file, saying where on failure.

@@ -93,7 +93,8 @@ fn ursim_serves_until_interrupted() {
         .status()
         .unwrap();
     let out = child.wait_with_output().unwrap();
-    assert!(out.status.success());
+    // Interrupted, as every command stopped by Ctrl-C: 130 (issue 27 item 3).
+    assert_eq!(out.status.code(), Some(130));
     assert!(String::from_utf8_lossy(&out.stdout).contains("stopped after"));
 }
 
