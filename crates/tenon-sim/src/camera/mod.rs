@@ -164,6 +164,26 @@ impl Camera {
                 cfg.blur_px,
                 Limit::closed(0.0, 10.0, "px", "a blur radius within the 100-pixel view"),
             ),
+            (
+                "camera.roi_side_mm",
+                cfg.roi_side_mm,
+                Limit::above(
+                    0.0,
+                    200.0,
+                    "mm",
+                    "the side of the plate's square the view shows",
+                ),
+            ),
+            (
+                "camera.roi_plane_below_tip_mm",
+                cfg.roi_plane_below_tip_mm,
+                Limit::closed(
+                    -50.0,
+                    100.0,
+                    "mm",
+                    "the plate within reach of the peg's tip",
+                ),
+            ),
         ])?;
         check_each(
             "camera.position_in_tcp_mm",

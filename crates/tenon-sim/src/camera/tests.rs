@@ -234,6 +234,23 @@ fn bad_settings_are_refused() {
             roi_px: Some([[f64::NAN, 0.0]; 4]),
             ..Default::default()
         },
+        // Issue 27: the default region's square and plane, and a region off the frame.
+        CameraConfig {
+            roi_side_mm: f64::NAN,
+            ..Default::default()
+        },
+        CameraConfig {
+            roi_side_mm: 1e300,
+            ..Default::default()
+        },
+        CameraConfig {
+            roi_plane_below_tip_mm: -1e9,
+            ..Default::default()
+        },
+        CameraConfig {
+            roi_px: Some([[0.0, 0.0], [1e9, 0.0], [1e9, 1e9], [0.0, 1e9]]),
+            ..Default::default()
+        },
     ] {
         assert!(Camera::new(&cfg, &sim, 0).is_err(), "{cfg:?}");
     }
