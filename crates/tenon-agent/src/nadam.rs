@@ -19,6 +19,8 @@ use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
+use rayon::prelude::*;
+
 use crate::error::AgentError;
 use tenon_core::check::Limit;
 
@@ -301,6 +303,73 @@ impl ModuleMapper for StepMapper<'_> {
             updated = updated.require_grad();
         }
         Param::from_mapped_value(id, updated, mapper)
+    }
+}
+
+/// Nadam on host vectors: the update of the `nadam` module, element by element.
+#[derive(Debug, Clone)]
+pub(crate) struct HostNadam {
+    pub(crate) config: NadamConfig,
+    pub(crate) step: u64,
+    pub(crate) mu_product: f64,
+    /// Per parameter `(m, v)`; empty before the first step.
+    pub(crate) moments: Vec<(Vec<f32>, Vec<f32>)>,
+}
+
+impl HostNadam {
+    /// One step of every parameter with its gradient.
+    pub(crate) fn step(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>]) {
+        self.step += 1;
+        let c = StepCoefficients::advance(&self.config, self.step, &mut self.mu_product);
+        let first = self.moments.is_empty();
+        if first {
+            self.moments = params
+                .iter()
+                .map(|p| (vec![0.0; p.len()], vec![0.0; p.len()]))
+                .collect();
+        }
+        let b1 = self.config.beta1 as f32;
+        let b2 = self.config.beta2 as f32;
+        let (c1, c2) = (
+            (1.0 - self.config.beta1) as f32,
+            (1.0 - self.config.beta2) as f32,
+        );
+        let eps = self.config.epsilon as f32;
+        let inv_bias2 = c.inv_bias2 as f32;
+        let grad_coeff = c.grad_coeff as f32;
+        let moment_coeff = c.moment_coeff as f32;
+        params
+            .par_iter_mut()
+            .zip(grads.par_iter())
+            .zip(self.moments.par_iter_mut())
+            .for_each(|((p, g), (m, v))| {
+                for (((p, g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                    if first {
+                        *m = g * c1;
+                        *v = g * g * c2;
+                    } else {
+                        *m = *m * b1 + g * c1;
+                        *v = *v * b2 + g * g * c2;
+                    }
+                    let denom = (*v * inv_bias2).sqrt() + eps;
+                    *p -= (g * grad_coeff + *m * moment_coeff) / denom;
+                }
+            });
+    }
+
+    /// The state, each moment laid out by `layout(parameter index, values)` (burn's layout
+    /// from the learner's own).
+    pub(crate) fn export(&self, layout: impl Fn(usize, &[f32]) -> Vec<f32>) -> NadamState {
+        NadamState {
+            step: self.step,
+            mu_product: self.mu_product,
+            moments: self
+                .moments
+                .iter()
+                .enumerate()
+                .map(|(i, (m, v))| Some((layout(i, m), layout(i, v))))
+                .collect(),
+        }
     }
 }
 
