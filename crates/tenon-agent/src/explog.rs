@@ -196,6 +196,34 @@ pub struct ExperienceLog {
     digest: crc32fast::Hasher,
 }
 
+/// The header of a log (its first bytes, at least the header's): where the records start and
+/// the run id (none in version 1). An error for another file, a cut header or an unknown
+/// version.
+fn parse_header(bytes: &[u8], path: &Path) -> Result<(usize, Option<u64>), AgentError> {
+    let name = path.display();
+    if bytes.len() < HEADER_LEN_V1 || &bytes[..8] != MAGIC {
+        return Err(AgentError::ExperienceLog(format!(
+            "{name} is not a tenon experience log"
+        )));
+    }
+    let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
+    match version {
+        1 => Ok((HEADER_LEN_V1, None)),
+        2..=4 => match bytes.get(12..HEADER_LEN_V2) {
+            Some(b) => Ok((
+                HEADER_LEN_V2,
+                Some(u64::from_le_bytes(b.try_into().unwrap_or([0; 8]))),
+            )),
+            None => Err(AgentError::ExperienceLog(format!(
+                "{name}: the header is cut short"
+            ))),
+        },
+        _ => Err(AgentError::ExperienceLog(format!(
+            "{name} has format version {version}; this tenon reads versions 1 to 4"
+        ))),
+    }
+}
+
 impl ExperienceLog {
     /// Creates a new, empty log of run `run_id`; an error if the file exists.
     pub fn create(path: &Path, run_id: u64) -> Result<Self, AgentError> {
@@ -222,67 +250,21 @@ impl ExperienceLog {
     /// The run id in the header of the log at `path` (`None` for a version-1 log), reading
     /// only the header.
     pub fn read_run_id(path: &Path) -> Result<Option<u64>, AgentError> {
-        let (mut f, _) = tenon_core::input::open_input(path, "experience log", MAX_LOG_BYTES)?;
-        let mut header = [0u8; HEADER_LEN_V2];
-        let mut got = 0;
-        while got < header.len() {
-            match f.read(&mut header[got..]) {
-                Ok(0) => break,
-                Ok(n) => got += n,
-                Err(e) => return Err(AgentError::io(format!("reading {}", path.display()), e)),
-            }
-        }
-        if got < HEADER_LEN_V1 || &header[..8] != MAGIC {
-            return Err(AgentError::ExperienceLog(format!(
-                "{} is not a tenon experience log",
-                path.display()
-            )));
-        }
-        let version = u32::from_le_bytes([header[8], header[9], header[10], header[11]]);
-        match version {
-            1 => Ok(None),
-            _ if got == HEADER_LEN_V2 => {
-                let mut id = [0u8; 8];
-                id.copy_from_slice(&header[12..HEADER_LEN_V2]);
-                Ok(Some(u64::from_le_bytes(id)))
-            }
-            _ => Err(AgentError::ExperienceLog(format!(
-                "{}: its header is cut short",
-                path.display()
-            ))),
-        }
+        let (f, _) = tenon_core::input::open_input(path, "experience log", MAX_LOG_BYTES)?;
+        let mut header = Vec::with_capacity(HEADER_LEN_V2);
+        f.take(HEADER_LEN_V2 as u64)
+            .read_to_end(&mut header)
+            .map_err(|e| AgentError::io(format!("reading {}", path.display()), e))?;
+        Ok(parse_header(&header, path)?.1)
     }
 
     /// Reads every whole record of the log at `path`. A torn tail is reported, not an error;
     /// a bad header, or a bad record followed by more data, is.
     pub fn read(path: &Path) -> Result<LogContents, AgentError> {
         let bytes = read_input(path, "experience log", MAX_LOG_BYTES)?;
-        let name = path.display();
-        if bytes.len() < 12 || &bytes[..8] != MAGIC {
-            return Err(AgentError::ExperienceLog(format!(
-                "{name} is not a tenon experience log"
-            )));
-        }
+        let (mut at, run_id) = parse_header(&bytes, path)?;
         let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
-        let (mut at, run_id) = match version {
-            1 => (HEADER_LEN_V1, None),
-            2..=4 => match bytes.get(12..HEADER_LEN_V2) {
-                Some(b) => (
-                    HEADER_LEN_V2,
-                    Some(u64::from_le_bytes(b.try_into().unwrap_or([0; 8]))),
-                ),
-                None => {
-                    return Err(AgentError::ExperienceLog(format!(
-                        "{name}: the header is cut short"
-                    )));
-                }
-            },
-            _ => {
-                return Err(AgentError::ExperienceLog(format!(
-                    "{name} has format version {version}; this tenon reads versions 1 to 4"
-                )));
-            }
-        };
+        let name = path.display();
         let mut records = Vec::new();
         let mut record_crcs = Vec::new();
         while at < bytes.len() {
