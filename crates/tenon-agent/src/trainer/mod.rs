@@ -159,6 +159,10 @@ pub(crate) const BEST: &str = "best.ckpt";
 pub(crate) const LOG: &str = "experience.log";
 pub(crate) const CONFIG: &str = "config.toml";
 
+/// A log larger than this holds records (one reset record is 10 kB), so its run is not
+/// stepless, and it is not read whole to find that out.
+const STEPLESS_LOG_MAX_BYTES: u64 = 64 << 10;
+
 /// Whether `dir` holds a run that never took a step: an experience log without a record (a
 /// run killed in its first milliseconds leaves one, perhaps with `config.toml`), no
 /// `best.ckpt`, and no checkpoint or one at step 0. Such a run has no experience to lose.
@@ -167,6 +171,9 @@ pub(crate) fn is_stepless_run(dir: &Path) -> bool {
     if !std::fs::symlink_metadata(&log).is_ok_and(|m| m.is_file())
         || std::fs::symlink_metadata(dir.join(BEST)).is_ok()
     {
+        return false;
+    }
+    if std::fs::metadata(&log).map_or(true, |m| m.len() > STEPLESS_LOG_MAX_BYTES) {
         return false;
     }
     let Ok(contents) = ExperienceLog::read(&log) else {
