@@ -53,7 +53,3 @@ def open_input(path: str, what: str, max_bytes: int):
         raise
     return os.fdopen(fd, "rb")
 
-
-def check_input(path: str, what: str, max_bytes: int) -> None:
-    """The checks of ``open_input``, for readers that open the file themselves."""
-    open_input(path, what, max_bytes).close()

@@ -89,8 +89,8 @@ fn kind_of(m: &Metadata) -> &'static str {
 }
 
 /// Refuses a path that is not a regular file or is larger than `max_bytes`, without reading
-/// it: the checks of [`read_input`], for readers that open the file themselves.
-pub fn check_input(path: &Path, what: &str, max_bytes: u64) -> Result<u64, InputError> {
+/// it (the look before [`open_input`] opens it).
+fn check_input(path: &Path, what: &str, max_bytes: u64) -> Result<u64, InputError> {
     let meta = std::fs::metadata(path).map_err(|source| InputError::Io {
         what: what.into(),
         path: path.display().to_string(),
