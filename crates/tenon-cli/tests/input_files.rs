@@ -42,14 +42,17 @@ fn run_bounded(cmd: &mut Command) -> Output {
     child.wait_with_output().unwrap()
 }
 
-/// A FIFO in `dir`, or None where `mkfifo` is missing.
+/// A FIFO in `dir`, or None where `mkfifo` is missing (and only then: a failing `mkfifo` that
+/// exists fails the test).
 fn fifo(dir: &Path) -> Option<PathBuf> {
     let p = dir.join("pipe");
-    let ok = Command::new("mkfifo")
-        .arg(&p)
-        .status()
-        .is_ok_and(|s| s.success());
-    ok.then_some(p)
+    match Command::new("mkfifo").arg(&p).status() {
+        Ok(s) => {
+            assert!(s.success(), "mkfifo {} failed", p.display());
+            Some(p)
+        }
+        Err(_) => None,
+    }
 }
 
 /// The main job's agent, a good checkpoint beside a bad one.
@@ -164,7 +167,6 @@ fn a_fifo_is_refused_without_blocking_by_every_command_that_reads_a_file() {
     let d = scratch("fifo");
     let Some(p) = fifo(&d) else {
         // No mkfifo here: the device and folder cases still run.
-        assert!(Command::new("mkfifo").arg("--version").output().is_err());
         return;
     };
     refuses(&p, "a FIFO");
@@ -174,7 +176,6 @@ fn a_fifo_is_refused_without_blocking_by_every_command_that_reads_a_file() {
 fn plot_refuses_a_fifo_in_place_of_a_table() {
     let d = scratch("plot");
     let Some(p) = fifo(&d) else {
-        assert!(Command::new("mkfifo").arg("--version").output().is_err());
         return;
     };
     std::fs::rename(&p, d.join("episodes.csv")).unwrap();
