@@ -5,7 +5,8 @@ A module's edges: to every module of its crate it names by a `crate::` path or a
 by `super::`, and to each of its own child modules (a parent holds its children: it declares
 them and re-exports what they define). A path that reaches the module again, or one of its
 ancestors, is a loop: `trainer::evaluate -> policy -> trainer` is one, since `trainer` holds
-`evaluate`. A name in the crate root (`crate::Item`, where the root is `lib.rs` or `main.rs`)
+`evaluate`. A name in the crate root (`crate::Item`, or `super::item` in a top-level module;
+the root is `lib.rs` or `main.rs`)
 is an edge to the root, which holds every module: a module that uses a helper or a re-export
 of the root imports back up. A child's own `super::` items are not edges (Rust's split `impl`
 blocks tie a child to its parent). Comments and `#[cfg(test)]` modules are left out, each
@@ -73,10 +74,12 @@ def crate_cycles(src):
                     if t != m and (t == () or m[:len(t)] != t):
                         edges.add((m, t))
                     break
-        for ref in re.findall(r'super::([a-z_][a-z_0-9]*)', txt):
+        for ref in re.findall(r'super::([A-Za-z_][A-Za-z_0-9]*)', txt):
             t = m[:-1] + (ref,)
             if t in mods and t != m:
                 edges.add((m, t))
+            elif len(m) == 1 and t not in mods:
+                edges.add((m, ()))  # a top-level module's `super::item` is the root's
     adj = {}
     for a, b in edges:
         adj.setdefault(a, set()).add(b)
@@ -140,6 +143,12 @@ def self_test():
         'train.rs': 'fn f() { crate::helper(); }\n',
     })
     assert len(check(helper)) == 1, check(helper)
+    # So is it by `super::` from a top-level module.
+    helper_super = tree({
+        'main.rs': 'mod train;\nfn helper() {}\n',
+        'train.rs': 'use super::helper;\n',
+    })
+    assert len(check(helper_super)) == 1, check(helper_super)
     # A loop after a test module is still seen.
     after = tree({
         'lib.rs': 'mod a;\nmod b;\n',
