@@ -118,7 +118,8 @@ fn check_meta(meta: &Metadata, path: &Path, what: &str, max: u64) -> Result<u64,
     Ok(meta.len())
 }
 
-/// Opens `path` for reading after [`check_input`], and checks the opened handle again.
+/// Opens `path` for reading after looking at it (`check_input`), and checks the opened
+/// handle again.
 pub fn open_input(path: &Path, what: &str, max_bytes: u64) -> Result<(File, u64), InputError> {
     check_input(path, what, max_bytes)?;
     let io_err = |source| InputError::Io {
