@@ -5,7 +5,8 @@
 use std::time::Instant;
 
 use tenon_agent::NadamConfig;
-use tenon_agent::learner::{BurnLearner, LearnerConfig, Loss, ObsBatch, QLearner, TrainBatch};
+use tenon_agent::burn_learner::BurnLearner;
+use tenon_agent::learner::{LearnerConfig, Loss, ObsBatch, QLearner, TrainBatch};
 use tenon_agent::native::NativeLearner;
 use tenon_agent::network::{IMAGE_PIXELS, NetworkConfig, VECTOR_LEN};
 use tenon_core::Rng;

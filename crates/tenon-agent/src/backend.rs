@@ -3,10 +3,9 @@
 
 use burn::tensor::Device;
 
+use crate::burn_learner::BurnLearner;
 use crate::error::AgentError;
-use crate::learner::{
-    BurnLearner, LearnerConfig, LearnerState, ObsBatch, QLearner, TrainBatch, UpdateStats,
-};
+use crate::learner::{LearnerConfig, LearnerState, ObsBatch, QLearner, TrainBatch, UpdateStats};
 use crate::native::NativeLearner;
 
 /// Where the networks run.

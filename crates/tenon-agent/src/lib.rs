@@ -21,7 +21,9 @@
 //! run folder it is given.
 
 pub mod backend;
+pub mod burn_learner;
 pub mod checkpoint;
+pub mod dqn;
 pub mod error;
 pub mod explog;
 pub mod export;

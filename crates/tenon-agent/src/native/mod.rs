@@ -16,7 +16,7 @@
 //!   (a test below compares 1, 2 and 3 threads bit for bit): same seed, same bits;
 //! - the parameters, their shapes and their order are burn's ([`QNet::export`]: conv weights
 //!   `[out, in, k, k]`, linear weights `[in, out]`), so checkpoints are shared with
-//!   [`crate::learner::BurnLearner`] and a seed gives the same initial network on both.
+//!   [`crate::burn_learner::BurnLearner`] and a seed gives the same initial network on both.
 //!
 //! Nadam is the update of the crate's `nadam` module (burn's), element by element on the host
 //! (`HostNadam`), with its state in the same [`crate::NadamState`].
@@ -24,23 +24,20 @@
 //! The parts: `layout` (each layer's shape, and parameters between burn's layout and this
 //! one), `kernels` (the matrix product, im2col and its adjoint, buffers, the elementwise
 //! steps), `forward` (the pass, keeping what the backward pass needs), `backward`; here, the
-//! learner and its loss.
+//! learner: its update takes its targets, loss and `dL/dQ` from [`crate::dqn`].
 
 mod backward;
 mod forward;
 mod kernels;
 mod layout;
 
-use faer::Par;
-use tenon_core::NUM_ACTIONS;
-
+use crate::dqn;
 use crate::error::AgentError;
-use crate::learner::{
-    LearnerConfig, LearnerState, Loss, ObsBatch, QLearner, TrainBatch, UpdateStats,
-};
+use crate::learner::{LearnerConfig, LearnerState, ObsBatch, QLearner, TrainBatch, UpdateStats};
 use crate::nadam::HostNadam;
 use crate::network::{HostParams, QNet};
 use backward::backward;
+use faer::Par;
 use forward::{Cache, forward, inputs};
 use kernels::Pool;
 use layout::{Geometry, relayout, to_burn, to_internal};
@@ -145,75 +142,6 @@ impl NativeLearner {
     }
 }
 
-/// `dL/dQ` for the TD loss (and the margin loss), with the loss and the mean Q taken.
-fn loss_gradient(
-    cfg: &LearnerConfig,
-    batch: &TrainBatch,
-    q_all: &[f32],
-    target: &[f32],
-    n: usize,
-) -> (Vec<f32>, f64, f64) {
-    let mut dq = vec![0.0_f32; n * NUM_ACTIONS];
-    let inv_n = 1.0 / n as f32;
-    let (mut loss, mut mean_q) = (0.0_f64, 0.0_f64);
-    for i in 0..n {
-        let a = batch.actions[i] as usize;
-        let q = q_all[i * NUM_ACTIONS + a];
-        let diff = target[i] - q;
-        mean_q += f64::from(q);
-        let (l, d) = match cfg.loss {
-            Loss::HalfSquared => (0.5 * f64::from(diff).powi(2), diff),
-            Loss::Huber => {
-                let abs = f64::from(diff.abs());
-                let quad = abs.min(1.0);
-                (0.5 * quad * quad + (abs - quad), diff.clamp(-1.0, 1.0))
-            }
-        };
-        loss += l;
-        dq[i * NUM_ACTIONS + a] = -d * inv_n;
-    }
-    let nf = n as f64;
-    loss /= nf;
-    mean_q /= nf;
-    let demos = batch.demo.iter().filter(|d| **d).count();
-    if cfg.demo_loss_weight > 0.0 && demos > 0 {
-        // J_E = max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E), over the demonstration samples.
-        let scale = cfg.demo_loss_weight / demos as f64;
-        let (margin, scale_f) = (cfg.demo_margin as f32, scale as f32);
-        let mut j_e = 0.0_f64;
-        for (i, d) in batch.demo.iter().enumerate() {
-            if !*d {
-                continue;
-            }
-            let a = batch.demo_action(i) as usize;
-            let row = &q_all[i * NUM_ACTIONS..(i + 1) * NUM_ACTIONS];
-            let (mut best, mut best_k) = (f32::NEG_INFINITY, 0);
-            for (k, q) in row.iter().enumerate() {
-                let v = q + if k == a { 0.0 } else { margin };
-                if v > best {
-                    best = v;
-                    best_k = k;
-                }
-            }
-            j_e += f64::from(best - row[a]);
-            dq[i * NUM_ACTIONS + best_k] += scale_f;
-            dq[i * NUM_ACTIONS + a] -= scale_f;
-        }
-        loss += scale * j_e;
-    }
-    (dq, loss, mean_q)
-}
-
-fn argmax(row: &[f32]) -> usize {
-    let mut best = 0;
-    for (k, v) in row.iter().enumerate() {
-        if *v > row[best] {
-            best = k;
-        }
-    }
-    best
-}
-
 impl NativeLearner {
     /// [`QLearner::update`] on the calling thread.
     fn update_here(&mut self, batch: &TrainBatch) -> Result<UpdateStats, AgentError> {
@@ -246,23 +174,16 @@ impl NativeLearner {
                 let (next_cols, next_vectors) = inputs(g, &batch.next, n, side_pool);
                 let next = (next_cols.as_slice(), next_vectors.as_slice());
                 let q_next = forward(g, target_net, next, n, (par, &mut *side_pool), None);
-                let picks: Vec<usize> = if double {
-                    let online_next = forward(g, online, next, n, (par, &mut *side_pool), None);
-                    online_next.chunks_exact(NUM_ACTIONS).map(argmax).collect()
-                } else {
-                    q_next.chunks_exact(NUM_ACTIONS).map(argmax).collect()
-                };
+                let online_next =
+                    double.then(|| forward(g, online, next, n, (par, &mut *side_pool), None));
                 side_pool.give(next_cols);
-                (q_next, picks)
+                (q_next, online_next)
             },
         );
-        let target: Vec<f32> = (0..n)
-            .map(|i| {
-                batch.returns[i] + batch.bootstrap_discount[i] * q_next[i * NUM_ACTIONS + picks[i]]
-            })
-            .collect();
+        let targets = dqn::td_targets(batch, &q_next, picks.as_deref());
         drop(vectors);
-        let (dq, loss, mean_q) = loss_gradient(&self.cfg, batch, &q_all, &target, n);
+        let dqn::LossGradient { dq, loss, mean_q } =
+            dqn::loss_gradient(&self.cfg, batch, &q_all, &targets);
         if !loss.is_finite() {
             return Err(AgentError::Backend(format!(
                 "the TD loss is {loss}; refusing to step the optimizer"
@@ -384,9 +305,11 @@ impl QLearner for NativeLearner {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::learner::BurnLearner;
+    use crate::burn_learner::BurnLearner;
+    use crate::learner::Loss;
     use crate::nadam::NadamConfig;
     use crate::network::{ConvLayer, IMAGE_PIXELS, NetworkConfig, VECTOR_LEN};
+    use tenon_core::NUM_ACTIONS;
 
     /// A small network unlike the presets: a first stride that does not divide its kernel (no
     /// blocks), two hidden layers, `Mz` taken.
@@ -496,7 +419,7 @@ mod tests {
         let (cols, vectors) = inputs(&l.geometry, &b.obs, n, &mut pool);
         let input = (cols.as_slice(), vectors.as_slice());
         let q = forward(&l.geometry, params, input, n, (Par::Seq, &mut pool), None);
-        loss_gradient(&l.cfg, b, &q, target, n).1
+        dqn::loss_gradient(&l.cfg, b, &q, target).loss
     }
 
     /// The backward pass against central differences of the loss, on every kind of layer and
@@ -515,7 +438,7 @@ mod tests {
             let input = (cols.as_slice(), vectors.as_slice());
             let par = (Par::Seq, &mut pool);
             let q = forward(&l.geometry, &l.online, input, n, par, Some(&mut cache));
-            let (dq, _, _) = loss_gradient(&l.cfg, &b, &q, &target, n);
+            let dq = dqn::loss_gradient(&l.cfg, &b, &q, &target).dq;
             let par = (Par::Seq, &mut pool);
             let grads = backward(&l.geometry, &l.online, (&cols, &cache), &dq, n, par);
             let mut rng = tenon_core::Rng::seed_from_u64(5);
