@@ -12,7 +12,9 @@ use common::tiny;
 use tenon_agent::checkpoint;
 use tenon_agent::learner::QLearner;
 use tenon_agent::replay::Experience;
-use tenon_agent::trainer::{CheckpointMeta, DemoPolicy, Stop, TrainConfig, Trainer};
+use tenon_agent::trainer::{
+    CheckpointMeta, DemoPolicy, Stop, TrainConfig, Trainer, TrainerBuilder,
+};
 
 fn dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("tenon-resume-{}-{name}", std::process::id()));
@@ -56,11 +58,15 @@ fn straight_equals_resumed(name: &str, demo_episodes: u32) {
 /// demonstration one if `stops_in_demo`) + a resume to 160: the same bits.
 fn straight_equals_resumed_with(name: &str, stops_in_demo: bool, cfg: impl Fn(u64) -> TrainConfig) {
     let a = dir(&format!("{name}-straight"));
-    let mut straight = Trainer::create(&a, cfg(160)).unwrap_or_else(|e| panic!("{e}"));
+    let mut straight = TrainerBuilder::new(&a, cfg(160))
+        .on_sim()
+        .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(run(&mut straight), Stop::Finished);
 
     let b = dir(&format!("{name}-halves"));
-    let mut first = Trainer::create(&b, cfg(40)).unwrap_or_else(|e| panic!("{e}"));
+    let mut first = TrainerBuilder::new(&b, cfg(40))
+        .on_sim()
+        .unwrap_or_else(|e| panic!("{e}"));
     run(&mut first);
     drop(first);
     // Stopped mid-episode: the resume must rebuild that episode by replaying it.
@@ -72,7 +78,9 @@ fn straight_equals_resumed_with(name: &str, stops_in_demo: bool, cfg: impl Fn(u6
         ep.demo, stops_in_demo,
         "stopped in the wrong kind of episode"
     );
-    let mut second = Trainer::resume(&b, Some(160)).unwrap_or_else(|e| panic!("{e}"));
+    let mut second = TrainerBuilder::resume(&b, Some(160))
+        .and_then(TrainerBuilder::on_sim)
+        .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(second.counters().env_steps, 40);
     run(&mut second);
 
@@ -105,7 +113,7 @@ fn a_resume_with_the_teacher_inside_the_agents_episodes_is_bit_exact_too() {
     });
     // The log holds teacher steps inside the agent's episodes (where the agent also acted).
     let d = dir("teacher-mix");
-    let mut t = Trainer::create(
+    let mut t = TrainerBuilder::new(
         &d,
         TrainConfig {
             demo_episodes: 1,
@@ -114,6 +122,7 @@ fn a_resume_with_the_teacher_inside_the_agents_episodes_is_bit_exact_too() {
             ..tiny(120)
         },
     )
+    .on_sim()
     .unwrap_or_else(|e| panic!("{e}"));
     run(&mut t);
     let (_, contents) = tenon_agent::explog::ExperienceLog::open(&d.join("experience.log"))
@@ -150,7 +159,9 @@ fn a_resume_with_the_teacher_labelling_the_agents_steps_is_bit_exact_too() {
     };
     straight_equals_resumed_with("labels", false, cfg);
     let d = dir("labels-log");
-    let mut t = Trainer::create(&d, cfg(120)).unwrap_or_else(|e| panic!("{e}"));
+    let mut t = TrainerBuilder::new(&d, cfg(120))
+        .on_sim()
+        .unwrap_or_else(|e| panic!("{e}"));
     run(&mut t);
     let (_, contents) = tenon_agent::explog::ExperienceLog::open(&d.join("experience.log"))
         .unwrap_or_else(|e| panic!("{e}"));
@@ -171,18 +182,24 @@ fn a_resume_with_the_teacher_labelling_the_agents_steps_is_bit_exact_too() {
 #[test]
 fn after_a_crash_the_experience_since_the_checkpoint_is_kept() {
     let d = dir("crash");
-    let mut t = Trainer::create(&d, tiny(50)).unwrap_or_else(|e| panic!("{e}"));
+    let mut t = TrainerBuilder::new(&d, tiny(50))
+        .on_sim()
+        .unwrap_or_else(|e| panic!("{e}"));
     run(&mut t);
     drop(t);
     let ckpt = d.join("checkpoint.ckpt");
     let at_50 = std::fs::read(&ckpt).unwrap_or_default();
-    let mut t = Trainer::resume(&d, Some(90)).unwrap_or_else(|e| panic!("{e}"));
+    let mut t = TrainerBuilder::resume(&d, Some(90))
+        .and_then(TrainerBuilder::on_sim)
+        .unwrap_or_else(|e| panic!("{e}"));
     run(&mut t);
     drop(t);
     // As if the process died at step 90 with its last checkpoint at step 50.
     std::fs::write(&ckpt, &at_50).unwrap_or_else(|e| panic!("{e}"));
     let log_before = log_bytes(&d);
-    let t = Trainer::resume(&d, Some(100)).unwrap_or_else(|e| panic!("{e}"));
+    let t = TrainerBuilder::resume(&d, Some(100))
+        .and_then(TrainerBuilder::on_sim)
+        .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(t.counters().env_steps, 90, "the 40 logged steps count");
     assert_eq!(log_bytes(&d), log_before, "nothing of the log is lost");
 }
@@ -195,7 +212,9 @@ fn checkpoints_after_greedy_evaluations_load() {
     c.eval_every_steps = 20;
     c.eval_episodes = 2;
     c.eval_max_steps = 15;
-    let mut t = Trainer::create(&d, c).unwrap_or_else(|e| panic!("{e}"));
+    let mut t = TrainerBuilder::new(&d, c)
+        .on_sim()
+        .unwrap_or_else(|e| panic!("{e}"));
     run(&mut t);
     assert!(t.best().is_some());
     drop(t);
@@ -203,21 +222,27 @@ fn checkpoints_after_greedy_evaluations_load() {
         let r: Result<(CheckpointMeta, _), _> = checkpoint::load(&d.join(f));
         assert!(r.is_ok(), "{f}: {:?}", r.err());
     }
-    let t = Trainer::resume(&d, Some(60)).unwrap_or_else(|e| panic!("{e}"));
+    let t = TrainerBuilder::resume(&d, Some(60))
+        .and_then(TrainerBuilder::on_sim)
+        .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(t.counters().env_steps, 40);
 }
 
 #[test]
 fn a_torn_log_record_is_cut_and_training_goes_on() {
     let d = dir("torn");
-    let mut t = Trainer::create(&d, tiny(30)).unwrap_or_else(|e| panic!("{e}"));
+    let mut t = TrainerBuilder::new(&d, tiny(30))
+        .on_sim()
+        .unwrap_or_else(|e| panic!("{e}"));
     run(&mut t);
     drop(t);
     // A crash in the middle of writing a record after the checkpoint.
     let mut log = log_bytes(&d);
     log.extend_from_slice(&[0x11, 0x27, 0, 0, 1, 2, 3]);
     std::fs::write(d.join("experience.log"), &log).unwrap_or_else(|e| panic!("{e}"));
-    let mut t = Trainer::resume(&d, Some(40)).unwrap_or_else(|e| panic!("{e}"));
+    let mut t = TrainerBuilder::resume(&d, Some(40))
+        .and_then(TrainerBuilder::on_sim)
+        .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(t.counters().env_steps, 30);
     run(&mut t);
     assert_eq!(t.counters().env_steps, 40);
@@ -226,14 +251,17 @@ fn a_torn_log_record_is_cut_and_training_goes_on() {
 #[test]
 fn a_damaged_checkpoint_is_a_clear_error() {
     let d = dir("damaged");
-    let mut t = Trainer::create(&d, tiny(20)).unwrap_or_else(|e| panic!("{e}"));
+    let mut t = TrainerBuilder::new(&d, tiny(20))
+        .on_sim()
+        .unwrap_or_else(|e| panic!("{e}"));
     run(&mut t);
     drop(t);
     let ckpt = d.join("checkpoint.ckpt");
     let good = std::fs::read(&ckpt).unwrap_or_default();
     let err = |bytes: &[u8]| {
         std::fs::write(&ckpt, bytes).unwrap_or_else(|e| panic!("{e}"));
-        Trainer::resume(&d, None)
+        TrainerBuilder::resume(&d, None)
+            .and_then(TrainerBuilder::on_sim)
             .map(|_| ())
             .expect_err("a damaged checkpoint was accepted")
             .to_string()
@@ -246,8 +274,12 @@ fn a_damaged_checkpoint_is_a_clear_error() {
     assert!(err(b"").contains("not a tenon checkpoint"));
     // A new run never overwrites an old one.
     std::fs::write(&ckpt, &good).unwrap_or_else(|e| panic!("{e}"));
-    assert!(Trainer::create(&d, tiny(20)).is_err());
-    assert!(Trainer::resume(&dir("nothing-here"), None).is_err());
+    assert!(TrainerBuilder::new(&d, tiny(20)).on_sim().is_err());
+    assert!(
+        TrainerBuilder::resume(&dir("nothing-here"), None)
+            .and_then(TrainerBuilder::on_sim)
+            .is_err()
+    );
 }
 
 /// Issue 17 item 4: a run killed before its first periodic checkpoint resumes from the one
@@ -255,14 +287,18 @@ fn a_damaged_checkpoint_is_a_clear_error() {
 #[test]
 fn a_run_killed_before_its_first_periodic_checkpoint_resumes_with_its_experience() {
     let d = dir("early-kill");
-    let mut t = Trainer::create(&d, tiny(100)).unwrap_or_else(|e| panic!("{e}"));
+    let mut t = TrainerBuilder::new(&d, tiny(100))
+        .on_sim()
+        .unwrap_or_else(|e| panic!("{e}"));
     for _ in 0..25 {
         t.step().unwrap_or_else(|e| panic!("{e}"));
     }
     // As if SIGKILLed: no save.
     drop(t);
     let log_before = log_bytes(&d);
-    let mut t = Trainer::resume(&d, None).unwrap_or_else(|e| panic!("{e}"));
+    let mut t = TrainerBuilder::resume(&d, None)
+        .and_then(TrainerBuilder::on_sim)
+        .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(t.counters().env_steps, 25, "the logged steps count");
     assert_eq!(log_bytes(&d), log_before);
     run(&mut t);
@@ -274,7 +310,9 @@ fn a_run_killed_before_its_first_periodic_checkpoint_resumes_with_its_experience
 #[test]
 fn a_foreign_checkpoint_is_refused_and_the_folder_is_left_as_it_was() {
     let a = dir("foreign-a");
-    let mut t = Trainer::create(&a, tiny(30)).unwrap_or_else(|e| panic!("{e}"));
+    let mut t = TrainerBuilder::new(&a, tiny(30))
+        .on_sim()
+        .unwrap_or_else(|e| panic!("{e}"));
     run(&mut t);
     drop(t);
     let b = dir("foreign-b");
@@ -282,7 +320,9 @@ fn a_foreign_checkpoint_is_refused_and_the_folder_is_left_as_it_was() {
         seed: 99,
         ..tiny(30)
     };
-    let mut t = Trainer::create(&b, other).unwrap_or_else(|e| panic!("{e}"));
+    let mut t = TrainerBuilder::new(&b, other)
+        .on_sim()
+        .unwrap_or_else(|e| panic!("{e}"));
     run(&mut t);
     drop(t);
     // b's checkpoint into a's folder, and a crash's torn tail on a's log.
@@ -291,7 +331,8 @@ fn a_foreign_checkpoint_is_refused_and_the_folder_is_left_as_it_was() {
     let mut log = log_bytes(&a);
     log.extend_from_slice(&[0x11, 0x27, 0, 0, 1, 2, 3]);
     std::fs::write(a.join("experience.log"), &log).unwrap_or_else(|e| panic!("{e}"));
-    let err = Trainer::resume(&a, Some(40))
+    let err = TrainerBuilder::resume(&a, Some(40))
+        .and_then(TrainerBuilder::on_sim)
         .map(|_| ())
         .expect_err("a foreign checkpoint was accepted")
         .to_string();
@@ -304,7 +345,8 @@ fn a_foreign_checkpoint_is_refused_and_the_folder_is_left_as_it_was() {
     assert_eq!(log_bytes(&a), log, "a refused resume cut the log");
     // The same config text on disk too: the run id still tells them apart.
     std::fs::copy(b.join("config.toml"), a.join("config.toml")).unwrap_or_else(|e| panic!("{e}"));
-    let err = Trainer::resume(&a, Some(40))
+    let err = TrainerBuilder::resume(&a, Some(40))
+        .and_then(TrainerBuilder::on_sim)
         .map(|_| ())
         .expect_err("a foreign checkpoint was accepted")
         .to_string();
@@ -319,11 +361,16 @@ fn a_foreign_checkpoint_is_refused_and_the_folder_is_left_as_it_was() {
 fn a_run_that_never_took_a_step_restarts_in_place() {
     for keep_checkpoint in [false, true] {
         let d = dir(&format!("stepless-{keep_checkpoint}"));
-        drop(Trainer::create(&d, tiny(30)).unwrap_or_else(|e| panic!("{e}")));
+        drop(
+            TrainerBuilder::new(&d, tiny(30))
+                .on_sim()
+                .unwrap_or_else(|e| panic!("{e}")),
+        );
         assert_eq!(log_bytes(&d).len(), 20, "a fresh run's log is its header");
         if !keep_checkpoint {
             std::fs::remove_file(d.join("checkpoint.ckpt")).unwrap_or_else(|e| panic!("{e}"));
-            let err = Trainer::resume(&d, None)
+            let err = TrainerBuilder::resume(&d, None)
+                .and_then(TrainerBuilder::on_sim)
                 .map(|_| ())
                 .expect_err("a run without a step resumed")
                 .to_string();
@@ -336,16 +383,23 @@ fn a_run_that_never_took_a_step_restarts_in_place() {
             seed: 5,
             ..tiny(20)
         };
-        let mut t = Trainer::create(&d, other).unwrap_or_else(|e| panic!("{e}"));
+        let mut t = TrainerBuilder::new(&d, other)
+            .on_sim()
+            .unwrap_or_else(|e| panic!("{e}"));
         run(&mut t);
         assert_eq!(t.counters().env_steps, 20);
         drop(t);
-        let err = Trainer::create(&d, tiny(30))
+        let err = TrainerBuilder::new(&d, tiny(30))
+            .on_sim()
             .map(|_| ())
             .expect_err("a run with steps was started over")
             .to_string();
         assert!(err.contains("already holds a run's"), "{err}");
-        assert!(Trainer::resume(&d, Some(25)).is_ok());
+        assert!(
+            TrainerBuilder::resume(&d, Some(25))
+                .and_then(TrainerBuilder::on_sim)
+                .is_ok()
+        );
     }
 }
 
@@ -354,10 +408,13 @@ fn a_run_that_never_took_a_step_restarts_in_place() {
 #[test]
 fn edited_configs_shrunk_budgets_and_reused_folders_are_refused() {
     let d = dir("edited");
-    let mut t = Trainer::create(&d, tiny(30)).unwrap_or_else(|e| panic!("{e}"));
+    let mut t = TrainerBuilder::new(&d, tiny(30))
+        .on_sim()
+        .unwrap_or_else(|e| panic!("{e}"));
     run(&mut t);
     drop(t);
-    let err = Trainer::resume(&d, Some(10))
+    let err = TrainerBuilder::resume(&d, Some(10))
+        .and_then(TrainerBuilder::on_sim)
         .map(|_| ())
         .expect_err("a budget below the steps taken was accepted")
         .to_string();
@@ -366,17 +423,26 @@ fn edited_configs_shrunk_budgets_and_reused_folders_are_refused() {
     let text = std::fs::read_to_string(&path).unwrap_or_default();
     std::fs::write(&path, text.replace("batch_size = 8", "batch_size = 16"))
         .unwrap_or_else(|e| panic!("{e}"));
-    let err = Trainer::resume(&d, Some(40))
+    let err = TrainerBuilder::resume(&d, Some(40))
+        .and_then(TrainerBuilder::on_sim)
         .map(|_| ())
         .expect_err("an edited config.toml was ignored")
         .to_string();
     assert!(err.contains("config.toml differs"), "{err}");
     std::fs::write(&path, &text).unwrap_or_else(|e| panic!("{e}"));
-    assert!(Trainer::resume(&d, Some(40)).is_ok());
+    assert!(
+        TrainerBuilder::resume(&d, Some(40))
+            .and_then(TrainerBuilder::on_sim)
+            .is_ok()
+    );
     let only_config = dir("only-config");
     std::fs::create_dir_all(&only_config).unwrap_or_else(|e| panic!("{e}"));
     std::fs::write(only_config.join("config.toml"), "x").unwrap_or_else(|e| panic!("{e}"));
-    assert!(Trainer::create(&only_config, tiny(30)).is_err());
+    assert!(
+        TrainerBuilder::new(&only_config, tiny(30))
+            .on_sim()
+            .is_err()
+    );
     assert_eq!(
         std::fs::read(only_config.join("config.toml")).unwrap_or_default(),
         b"x",
@@ -393,12 +459,16 @@ fn ctrl_c_inside_a_long_gradient_phase_stops_between_updates_and_resumes_exactly
         ..tiny(steps)
     };
     let a = dir("phase-straight");
-    let mut straight = Trainer::create(&a, cfg(48)).unwrap_or_else(|e| panic!("{e}"));
+    let mut straight = TrainerBuilder::new(&a, cfg(48))
+        .on_sim()
+        .unwrap_or_else(|e| panic!("{e}"));
     run(&mut straight);
     let mut caught_mid_phase = false;
     for attempt in 0..3 {
         let b = dir(&format!("phase-stopped-{attempt}"));
-        let mut t = Trainer::create(&b, cfg(48)).unwrap_or_else(|e| panic!("{e}"));
+        let mut t = TrainerBuilder::new(&b, cfg(48))
+            .on_sim()
+            .unwrap_or_else(|e| panic!("{e}"));
         let stop = Arc::new(AtomicBool::new(false));
         let s = stop.clone();
         // Raised from another thread, as the signal handler does, well inside the learning.
@@ -413,7 +483,9 @@ fn ctrl_c_inside_a_long_gradient_phase_stops_between_updates_and_resumes_exactly
             checkpoint::load(&b.join("checkpoint.ckpt")).unwrap_or_else(|e| panic!("{e}"));
         caught_mid_phase |=
             how == Stop::Interrupted && meta.counters.unfinished.is_some_and(|n| n > 0);
-        let mut resumed = Trainer::resume(&b, None).unwrap_or_else(|e| panic!("{e}"));
+        let mut resumed = TrainerBuilder::resume(&b, None)
+            .and_then(TrainerBuilder::on_sim)
+            .unwrap_or_else(|e| panic!("{e}"));
         run(&mut resumed);
         assert_eq!(straight.counters(), resumed.counters());
         assert_eq!(weights_bits(&straight), weights_bits(&resumed));
@@ -467,7 +539,9 @@ fn moves_beside_the_updates_change_no_bits() {
         let mut runs = Vec::new();
         for overlap in [true, false] {
             let d = dir(&format!("overlap-{name}-{overlap}"));
-            let mut t = Trainer::create(&d, cfg.clone()).unwrap_or_else(|e| panic!("{e}"));
+            let mut t = TrainerBuilder::new(&d, cfg.clone())
+                .on_sim()
+                .unwrap_or_else(|e| panic!("{e}"));
             t.set_overlap(overlap);
             assert_eq!(run(&mut t), Stop::Finished);
             if overlap {

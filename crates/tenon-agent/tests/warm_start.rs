@@ -12,7 +12,7 @@ use tenon_agent::checkpoint;
 use tenon_agent::learner::QLearner;
 mod common;
 
-use tenon_agent::trainer::{CheckpointMeta, Stop, TrainConfig, Trainer, WarmStart};
+use tenon_agent::trainer::{CheckpointMeta, Stop, TrainConfig, Trainer, TrainerBuilder, WarmStart};
 
 fn tiny(total_steps: u64, seed: u64) -> TrainConfig {
     let mut c = common::tiny(total_steps);
@@ -45,7 +45,9 @@ fn bits(p: &[(Vec<usize>, Vec<f32>)]) -> Vec<u32> {
 /// A source run trained for 60 steps; its checkpoint's path.
 fn source(name: &str) -> PathBuf {
     let d = dir(name);
-    let mut t = Trainer::create(&d, tiny(60, 1)).unwrap_or_else(|e| panic!("{e}"));
+    let mut t = TrainerBuilder::new(&d, tiny(60, 1))
+        .on_sim()
+        .unwrap_or_else(|e| panic!("{e}"));
     run(&mut t);
     assert!(t.counters().updates > 0);
     d.join("checkpoint.ckpt")
@@ -65,7 +67,9 @@ fn a_warm_start_takes_the_weights_and_nothing_else() {
 
     let d = dir("warm");
     let cfg = tiny(30, 2);
-    let t = Trainer::create_warm_on(&d, cfg.clone(), tenon_agent::backend::Backend::Cpu, &warm)
+    let t = TrainerBuilder::new(&d, cfg.clone())
+        .warm(warm.clone())
+        .and_then(TrainerBuilder::on_sim)
         .unwrap_or_else(|e| panic!("{e}"));
     let state = t.learner().export().unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(bits(&state.online), bits(&src_state.online));
@@ -93,7 +97,9 @@ fn a_warm_start_takes_the_weights_and_nothing_else() {
     );
 
     // It trains and resumes as any run.
-    let mut t = Trainer::resume(&d, None).unwrap_or_else(|e| panic!("{e}"));
+    let mut t = TrainerBuilder::resume(&d, None)
+        .and_then(TrainerBuilder::on_sim)
+        .unwrap_or_else(|e| panic!("{e}"));
     run(&mut t);
     assert_eq!(t.counters().env_steps, 30);
     let after = t.learner().export().unwrap_or_else(|e| panic!("{e}"));
@@ -114,7 +120,9 @@ fn a_warm_start_refuses_another_network_a_damaged_file_and_a_hand_set_init() {
     let d = dir("other-net");
     let mut other = tiny(30, 2);
     other.learner.network.hidden = vec![32];
-    let err = Trainer::create_warm_on(&d, other, tenon_agent::backend::Backend::Cpu, &warm)
+    let err = TrainerBuilder::new(&d, other)
+        .warm(warm.clone())
+        .and_then(TrainerBuilder::on_sim)
         .err()
         .map(|e| e.to_string())
         .unwrap_or_default();
@@ -139,7 +147,8 @@ fn a_warm_start_refuses_another_network_a_damaged_file_and_a_hand_set_init() {
         .with_overrides(&text)
         .unwrap_or_else(|e| panic!("{e}"));
     let d2 = dir("hand-set");
-    let err = Trainer::create(&d2, hand_set)
+    let err = TrainerBuilder::new(&d2, hand_set)
+        .on_sim()
         .err()
         .map(|e| e.to_string())
         .unwrap_or_default();

@@ -6,10 +6,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use tenon_task::cell::PegVariant;
-use tenon_task::env::{EnvConfig, PegInHoleEnv, TaskGeometry};
+use tenon_task::env::{EnvConfig, TaskGeometry};
 use tenon_task::eval::{
-    EpisodeRecord, EvalRow, Hooks, ProtocolReport, ROWS, RowSummary, StepTrace, format_table3,
-    format_table4, paper_protocol_with_progress, records_csv, run_episodes_into, summarize,
+    Bench, CellBench, EpisodeRecord, ProtocolReport, ProtocolRun, Row, SimBench, format_table3,
+    format_table4, records_csv, run_protocol,
 };
 use tenon_task::shift::Shift;
 use tenon_task::{Policy, RandomPolicy, SpiralPolicy};
@@ -55,7 +55,7 @@ pub struct EvalArgs {
     /// Only these rows (FNT, RT, FT, circular, rectangular), comma-separated; each keeps
     /// its seeds. Default all five; FT on a cell.
     #[arg(long, value_delimiter = ',')]
-    rows: Option<Vec<String>>,
+    rows: Option<Vec<Row>>,
     /// The simulator's peg (and its hole, 0.05 mm larger a side) instead of the default 20 mm
     /// round and 20 x 12 mm rectangular ones: `round:16` or `rectangular:16x10` (a size
     /// breakdown); the shape rows keep their shape and take this size for it.
@@ -93,7 +93,8 @@ fn parse_peg(text: &str) -> Result<PegVariant, String> {
         }
         _ => return Err(bad()),
     };
-    peg.validate("--peg").map_err(|e| e.to_string())?;
+    peg.validate("--peg")
+        .map_err(|e| tenon_core::error::chain(&e))?;
     Ok(peg)
 }
 
@@ -202,7 +203,7 @@ fn agent(bytes: &[u8]) -> Box<dyn Policy> {
     match tenon_agent::policy::GreedyAgent::from_bytes(bytes) {
         Ok(agent) => Box::new(agent),
         // Decoded once already; should it ever fail, every action reports it.
-        Err(e) => Box::new(Broken(e.to_string())),
+        Err(e) => Box::new(Broken(tenon_core::error::chain(&e))),
     }
 }
 
@@ -221,7 +222,7 @@ fn untrained(checkpoint: Option<&[u8]>, seed: u64) -> Box<dyn Policy> {
     };
     match agent {
         Ok(agent) => Box::new(agent),
-        Err(e) => Box::new(Broken(e.to_string())),
+        Err(e) => Box::new(Broken(tenon_core::error::chain(&e))),
     }
 }
 
@@ -288,36 +289,55 @@ fn on_sim(
             None => policy.policy(g),
         }
     };
-    let rows: Vec<&str> = match &args.rows {
-        Some(r) => r.iter().map(String::as_str).collect(),
-        None => ROWS.to_vec(),
-    };
-    let total = u64::from(episodes) * rows.len() as u64;
-    let mut bar = crate::progress::Progress::new("eval", total, "episodes");
-    let (mut done, mut ok) = (0_u64, 0_u64);
-    let report = paper_protocol_with_progress(
-        &env,
-        &cell,
+    let rows = args.rows.clone().unwrap_or_else(|| Row::ALL.to_vec());
+    let mut bench = SimBench { env, cell };
+    let jobs = args.jobs.map_or_else(
+        || std::thread::available_parallelism().map_or(1, usize::from),
+        usize::from,
+    );
+    let (report, ended) = run_rows(
+        args,
+        &mut bench,
         (&make, &make_untrained),
-        tenon_task::eval::ProtocolRun {
-            episodes,
-            seed: args.seed,
-            with_traces: args.traces,
-            jobs: args.jobs.map_or_else(
-                || std::thread::available_parallelism().map_or(1, usize::from),
-                usize::from,
-            ),
-        },
+        episodes,
+        jobs,
         &rows,
-        &mut |r| {
-            done += 1;
-            ok += u64::from(r.success);
-            bar.set(done, &format!("row {} | {ok}/{done} successes", r.row));
-        },
-    )
-    .context("running the evaluation")?;
-    bar.finish();
+    );
+    ended.context("running the evaluation")?;
     Ok((report, changes))
+}
+
+/// The protocol's `rows` on `bench`, `episodes` each, with a progress bar.
+fn run_rows(
+    args: &EvalArgs,
+    bench: &mut dyn Bench,
+    policies: tenon_task::eval::RowPolicies<'_>,
+    episodes: u32,
+    jobs: usize,
+    rows: &[Row],
+) -> (ProtocolReport, Result<(), tenon_task::TaskError>) {
+    let planned = u64::from(episodes) * tenon_task::eval::in_protocol_order(rows).len() as u64;
+    let mut bar = crate::progress::Progress::new("eval", planned, "episodes");
+    let (mut done, mut ok) = (0_u64, 0_u64);
+    let run = ProtocolRun {
+        episodes,
+        seed: args.seed,
+        with_traces: args.traces,
+        jobs,
+    };
+    let out = run_protocol(bench, policies, run, rows, &mut |r: &EpisodeRecord| {
+        done += 1;
+        ok += u64::from(r.success);
+        bar.set(
+            done,
+            &format!(
+                "row {} | {ok}/{done} successes, last {} steps",
+                r.row, r.steps
+            ),
+        );
+    });
+    bar.finish();
+    out
 }
 
 /// The table-3 rows on a UR cell, with the simulator's seeds. Ctrl-C stops the robot (stopL);
@@ -329,109 +349,47 @@ fn on_cell(
     checkpoint: Option<&[u8]>,
 ) -> Result<(ProtocolReport, Option<u64>)> {
     let cfg = UrCellConfig::load(path)?;
-    let names: Vec<&str> = match &args.rows {
-        Some(r) => r.iter().map(String::as_str).collect(),
-        None => vec!["FT"],
-    };
-    let mut rows: Vec<&EvalRow> = Vec::new();
-    for name in &names {
-        // The protocol's own row, so the seeds match `tenon eval` on the simulator.
-        let row = EvalRow::by_name(name)?;
-        if row.shape.is_some() {
-            bail!(
-                "--rows {name}: a UR cell runs FT, RT or FNT (the peg is the one in the gripper)"
-            );
-        }
-        rows.push(row);
+    let rows = args.rows.clone().unwrap_or_else(|| vec![Row::Ft]);
+    // A row a cell cannot run is refused before the robot is contacted.
+    for &row in &rows {
+        tenon_task::eval::check_on_cell(row).context("--rows")?;
     }
     let geometry = cfg.geometry()?;
     let stop = crate::stop::interrupt_flag()?;
     let mut cell = crate::ur::connect(&cfg)?;
     cell.set_interrupt(stop.clone());
-    let env_cfg = EnvConfig {
+    let env = EnvConfig {
         max_steps: args.max_steps.unwrap_or(cfg.env.max_steps),
         ..cfg.env.clone()
     };
-    let mut cell = Some(cell);
-    let planned = u64::from(episodes) * rows.len() as u64;
-    let mut bar = crate::progress::Progress::new("eval", planned, "episodes");
-    let (mut done, mut ok) = (0_u64, 0_u64);
-    let mut records: Vec<EpisodeRecord> = Vec::new();
-    let mut traces: Vec<StepTrace> = Vec::new();
-    let mut table3: Vec<RowSummary> = Vec::new();
-    let mut interrupted = None;
-    let mut fault = None;
-    for row in rows {
-        let Some(c) = cell.take() else { break };
-        let row_cfg = EnvConfig {
-            start_mode: row.start_mode,
-            ..env_cfg.clone()
-        };
-        let mut env = PegInHoleEnv::new(c, row_cfg, geometry)?;
-        let mut policy: Box<dyn Policy> = match checkpoint {
-            _ if row.untrained => untrained(checkpoint, args.seed),
-            Some(bytes) => agent(bytes),
-            None => args.policy.policy(env.geometry()),
-        };
-        let mut on_episode = |r: &EpisodeRecord| {
-            done += 1;
-            ok += u64::from(r.success);
-            bar.set(
-                done,
-                &format!(
-                    "row {} | {ok}/{done} successes, last {} steps",
-                    r.row, r.steps
-                ),
-            );
-        };
-        let mut out = Vec::new();
-        let ran = run_episodes_into(
-            &mut env,
-            policy.as_mut(),
-            row.name,
-            episodes,
-            row.seed(args.seed),
-            Hooks {
-                traces: args.traces.then_some(&mut traces),
-                stop: Some(&stop),
-                on_episode: Some(&mut on_episode),
-                max_steps: None,
-            },
-            &mut out,
-        );
-        cell = Some(env.into_cell());
-        // A cell runs table 3's rows only (checked above).
-        if !out.is_empty() {
-            table3.push(summarize(&out));
-        }
-        records.extend(out);
-        match ran {
-            Ok(()) => {}
-            Err(e) if crate::ur::is_interrupt(&e) => {
-                interrupted = Some(planned);
-                break;
-            }
-            Err(e) => {
-                fault = Some(e);
-                break;
-            }
-        }
-    }
-    bar.finish();
-    let report = ProtocolReport {
-        table3,
-        table4: Vec::new(),
-        records,
-        traces,
+    let mut bench = CellBench::new(cell, env, geometry, Some(stop));
+    let seed = args.seed;
+    let make_untrained = move |_: &TaskGeometry| untrained(checkpoint, seed);
+    let policy = args.policy;
+    let make = move |g: &TaskGeometry| match checkpoint {
+        Some(bytes) => agent(bytes),
+        None => policy.policy(g),
     };
-    if let Some(e) = fault {
-        // Keep what was measured before the fault.
-        if let Some(dir) = &args.out {
-            write_report(dir, &report, args.traces, &[])?;
+    let (report, ended) = run_rows(
+        args,
+        &mut bench,
+        (&make, &make_untrained),
+        episodes,
+        1,
+        &rows,
+    );
+    let planned = u64::from(episodes) * tenon_task::eval::in_protocol_order(&rows).len() as u64;
+    match ended {
+        Ok(()) => Ok((report, None)),
+        Err(e) if crate::ur::is_interrupt(&e) => Ok((report, Some(planned))),
+        Err(e) => {
+            // Keep what was measured before the fault.
+            if let Some(dir) = &args.out {
+                write_report(dir, &report, args.traces, &[])?;
+            }
+            Err(e).context("running episodes on the cell")
         }
-        return Err(e).context("running episodes on the cell");
     }
-    Ok((report, interrupted))
 }
 
 /// Writes `episodes.csv`, `report.json` (with `shift`, the values `--shift` changed, when

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, Result};
-use tenon_agent::trainer::{Counters, SavedRun, Stop, TrainConfig, Trainer, WarmStart};
+use tenon_agent::trainer::{Counters, Stop, TrainConfig, Trainer, TrainerBuilder, WarmStart};
 use tenon_task::env::PegInHoleEnv;
 use tenon_ur::UrCellConfig;
 
@@ -56,92 +56,109 @@ pub struct TrainArgs {
     device: String,
 }
 
-/// Runs `tenon train`.
+/// Runs `tenon train`: one path for the simulator and a cell, which differ only in the
+/// environment the trainer is built on.
 pub fn train(args: &TrainArgs) -> Result<()> {
-    match &args.cell {
-        Some(path) => train_on_cell(args, path),
-        None => train_on_sim(args),
-    }
-}
-
-fn train_on_sim(args: &TrainArgs) -> Result<()> {
-    let stop = crate::stop::interrupt_flag()?;
-    let device = tenon_agent::backend::device_by_name(&args.device)?;
-    let (mut trainer, dir) = match &args.resume {
-        Some(dir) => {
-            let t = Trainer::resume_on(dir, args.steps, device)
-                .with_context(|| format!("resuming the run in {}", dir.display()))?;
-            say_resumed(dir, t.counters());
-            (t, dir.clone())
+    // A cell file, and the task geometry it gives, are checked before anything else.
+    let cell = match &args.cell {
+        Some(path) => {
+            let cfg = UrCellConfig::load(path)?;
+            let geometry = cfg.geometry()?;
+            Some((path.as_path(), cfg, geometry))
         }
-        None => {
-            let mut cfg = resolve_config(args)?;
-            let warm = warm_start(args, &mut cfg)?;
-            let dir = args.out.clone().unwrap_or_else(|| "train-run".into());
-            let t = match &warm {
-                Some(w) => Trainer::create_warm_on(&dir, cfg, device, w),
-                None => Trainer::create_on(&dir, cfg, device),
-            }
-            .with_context(|| format!("starting a run in {}", dir.display()))?;
-            (t, dir)
-        }
+        None => None,
     };
-    let resume = format!("tenon train --resume {}", dir.display());
-    drive(&mut trainer, &dir, &stop, &resume)
-}
-
-/// Trains on a UR cell: the simulator's trainer with the robot as its cell.
-fn train_on_cell(args: &TrainArgs, cell_path: &Path) -> Result<()> {
-    let cfg = UrCellConfig::load(cell_path)?;
     let stop = crate::stop::interrupt_flag()?;
-    let geometry = cfg.geometry()?;
     let device = tenon_agent::backend::device_by_name(&args.device)?;
-    let (mut trainer, dir) = match &args.resume {
+    let (builder, dir) = match &args.resume {
         Some(dir) => {
-            let saved = SavedRun::open(dir, args.steps)
+            let b = TrainerBuilder::resume(dir, args.steps)
                 .with_context(|| format!("reading the run in {}", dir.display()))?;
-            if saved.config().env != cfg.env {
+            if cell
+                .as_ref()
+                .is_some_and(|(_, c, _)| b.config().env != c.env)
+            {
                 tracing::warn!(
                     "the cell file's [env] differs from the run's; the run's settings are kept"
                 );
             }
-            let mut cell = crate::ur::connect(&cfg)?;
-            cell.set_interrupt(stop.clone());
-            let env = PegInHoleEnv::new(cell, saved.config().env.clone(), geometry)?;
-            let t = Trainer::resume_with(saved, device, env, None)
-                .with_context(|| format!("resuming the run in {}", dir.display()))?;
-            say_resumed(dir, t.counters());
-            (t, dir.clone())
+            (b, dir.clone())
         }
         None => {
-            let mut tcfg = resolve_config(args)?;
-            tcfg.env = cfg.env.clone();
-            let warm = warm_start(args, &mut tcfg)?;
-            let dir = args.out.clone().unwrap_or_else(|| "train-run-cell".into());
-            let mut cell = crate::ur::connect(&cfg)?;
-            cell.set_interrupt(stop.clone());
-            let env = PegInHoleEnv::new(cell, tcfg.env.clone(), geometry)?;
-            let t = match &warm {
-                Some(w) => Trainer::create_warm_with(&dir, tcfg, device, env, None, w),
-                None => Trainer::create_with(&dir, tcfg, device, env, None),
+            let mut cfg = resolve_config(args)?;
+            if let Some((_, c, _)) = &cell {
+                cfg.env = c.env.clone();
             }
-            .with_context(|| format!("starting a run in {}", dir.display()))?;
+            let warm = warm_start(args, &mut cfg)?;
+            let default = if cell.is_some() {
+                "train-run-cell"
+            } else {
+                "train-run"
+            };
+            let dir = args.out.clone().unwrap_or_else(|| default.into());
+            let mut b = TrainerBuilder::new(&dir, cfg);
+            if let Some(w) = warm {
+                b = b.warm(w)?;
+            }
+            (b, dir)
+        }
+    };
+    let builder = builder.device(device);
+    let doing = match &args.resume {
+        Some(_) => "resuming",
+        None => "starting",
+    };
+    let context = || format!("{doing} the run in {}", dir.display());
+    let cell_path = cell.as_ref().map(|(path, _, _)| *path);
+    match &cell {
+        None => {
+            let mut t = builder.on_sim().with_context(context)?;
+            go(&mut t, args, &dir, cell_path, &stop)
+        }
+        Some((_, cfg, geometry)) => {
+            let mut robot = crate::ur::connect(cfg)?;
+            robot.set_interrupt(stop.clone());
+            let env = PegInHoleEnv::new(robot, builder.config().env.clone(), *geometry)?;
+            let mut t = builder.on_cell(env).with_context(context)?;
+            go(&mut t, args, &dir, cell_path, &stop)
+        }
+    }
+}
+
+/// Trains with a built trainer: says it resumed, or keeps the cell file of a new run on a cell
+/// with it, then drives it to the end or a stop.
+fn go<C: tenon_task::Cell>(
+    trainer: &mut Trainer<C>,
+    args: &TrainArgs,
+    dir: &Path,
+    cell_path: Option<&Path>,
+    stop: &Arc<AtomicBool>,
+) -> Result<()>
+where
+    tenon_task::TaskError: From<C::Error>,
+{
+    match (&args.resume, cell_path) {
+        (Some(_), _) => say_resumed(dir, trainer.counters()),
+        (None, Some(path)) => {
             // Keep the cell file with the run, for the record.
-            let cell_text = tenon_core::input::read_input(
-                cell_path,
+            let text = tenon_core::input::read_input(
+                path,
                 "cell file",
                 tenon_core::input::MAX_CONFIG_BYTES,
             )?;
-            crate::files::write_output(&dir.join("cell.toml"), &cell_text)?;
-            (t, dir)
+            crate::files::write_output(&dir.join("cell.toml"), &text)?;
         }
+        (None, None) => {}
+    }
+    let resume = match cell_path {
+        Some(path) => format!(
+            "tenon train --cell {} --resume {}",
+            path.display(),
+            dir.display()
+        ),
+        None => format!("tenon train --resume {}", dir.display()),
     };
-    let resume = format!(
-        "tenon train --cell {} --resume {}",
-        cell_path.display(),
-        dir.display()
-    );
-    drive(&mut trainer, &dir, &stop, &resume)
+    drive(trainer, dir, stop, &resume)
 }
 
 /// The line a resume prints.

@@ -54,3 +54,52 @@ pub(crate) fn positive(field: &str, value: f64) -> Result<f64, CoreError> {
         reason: format!("must be in {}: {}", e.allowed, e.why),
     })
 }
+
+/// An error and its causes as one line, `outer: cause: its cause`, each said once. tenon's
+/// errors keep their cause as [`std::error::Error::source`] and do not print it themselves,
+/// so a line that shows an error to a person (the CLI, the Python package, a log) goes through
+/// here; a cause whose text the line already holds (an error from another crate that prints
+/// its source and returns it too) is not said again.
+pub fn chain(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut out = String::new();
+    let mut next = Some(e);
+    while let Some(cause) = next {
+        let text = cause.to_string();
+        let text = text.trim();
+        if !text.is_empty() && !out.contains(text) {
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(text);
+        }
+        next = cause.source();
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A cause kept as a source and not printed.
+    #[derive(Debug, Error)]
+    #[error("reading {0}")]
+    struct Reading(&'static str, #[source] std::io::Error);
+
+    /// A cause printed and returned as a source, as some crates do.
+    #[derive(Debug, Error)]
+    #[error("parsing: {0}")]
+    struct Both(#[source] std::io::Error);
+
+    #[test]
+    fn a_chain_says_every_cause_once() {
+        let io = || std::io::Error::other("Is a directory");
+        assert_eq!(
+            chain(&Reading("a.toml", io())),
+            "reading a.toml: Is a directory"
+        );
+        assert_eq!(chain(&Both(io())), "parsing: Is a directory");
+        let range = CoreError::BadActionIndex(40);
+        assert_eq!(chain(&range), range.to_string());
+    }
+}

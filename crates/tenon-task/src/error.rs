@@ -19,7 +19,7 @@ pub enum TaskError {
         reason: String,
     },
     /// A setting is outside its allowed range.
-    #[error("task config: {0}")]
+    #[error("task config")]
     Range(#[from] tenon_core::check::RangeError),
     /// A vector environment was built or stepped with the wrong sizes.
     #[error("vector environment: {0}")]
@@ -32,11 +32,14 @@ pub enum TaskError {
     #[error("policy: {0}")]
     Policy(String),
     /// A robot cell failed: a lost connection, a protective stop, a stale sensor.
-    #[error("cell: {0}")]
+    #[error("cell")]
     Cell(#[source] Box<dyn std::error::Error + Send + Sync>),
     /// An evaluation row that the protocol does not have.
     #[error("unknown evaluation row {0:?}; the rows are FNT, RT, FT, circular, rectangular")]
     UnknownRow(String),
+    /// A row whose peg is not the one in a robot cell's gripper (table 4's).
+    #[error("row {0}: a robot cell runs FT, RT or FNT (the peg is the one in the gripper)")]
+    RowNotOnCell(&'static str),
     /// Ctrl-C (or SIGTERM) stopped the work.
     #[error("interrupted")]
     Interrupted,

@@ -71,15 +71,29 @@ fn random_policy_rarely_succeeds() {
 
 #[test]
 fn the_paper_protocol_fills_both_tables() {
-    use tenon_task::eval::{format_table3, format_table4, paper_protocol};
-    let cfg = EnvConfig {
-        max_steps: 300,
-        ..Default::default()
+    use tenon_task::eval::{ProtocolRun, Row, SimBench, format_table3, format_table4};
+    let mut bench = SimBench {
+        env: EnvConfig {
+            max_steps: 300,
+            ..Default::default()
+        },
+        cell: SimCellConfig::default(),
     };
     let make = |g: &tenon_task::env::TaskGeometry| -> Box<dyn tenon_task::Policy> {
         Box::new(SpiralPolicy::with_plate_height(g.action.z_peg_m))
     };
-    let report = paper_protocol(&cfg, &SimCellConfig::default(), &make, 2, 5, true).unwrap();
+    let random = |_: &tenon_task::env::TaskGeometry| -> Box<dyn tenon_task::Policy> {
+        Box::new(RandomPolicy::default())
+    };
+    let run = ProtocolRun {
+        episodes: 2,
+        seed: 5,
+        with_traces: true,
+        jobs: 1,
+    };
+    let (report, ended) =
+        tenon_task::eval::run_protocol(&mut bench, (&make, &random), run, &Row::ALL, &mut |_| {});
+    ended.unwrap();
     // One trace row per step of every episode.
     let steps: u32 = report.records.iter().map(|r| r.steps).sum();
     assert_eq!(report.traces.len() as u32, steps);
@@ -116,9 +130,7 @@ fn a_protocol_run_on_several_threads_writes_what_a_serial_run_writes() {
 }
 
 fn protocol_runs_agree(cfg: &EnvConfig) {
-    use tenon_task::eval::{
-        ProtocolRun, ROWS, paper_protocol_with_progress, records_csv, traces_csv,
-    };
+    use tenon_task::eval::{ProtocolRun, Row, SimBench, records_csv, run_protocol, traces_csv};
     let make = |g: &tenon_task::env::TaskGeometry| -> Box<dyn tenon_task::Policy> {
         Box::new(SpiralPolicy::with_plate_height(g.action.z_peg_m))
     };
@@ -127,9 +139,12 @@ fn protocol_runs_agree(cfg: &EnvConfig) {
     };
     let run = |jobs: usize| {
         let mut seen = Vec::new();
-        let report = paper_protocol_with_progress(
-            cfg,
-            &SimCellConfig::default(),
+        let mut bench = SimBench {
+            env: cfg.clone(),
+            cell: SimCellConfig::default(),
+        };
+        let (report, ended) = run_protocol(
+            &mut bench,
             (&make, &random),
             ProtocolRun {
                 episodes: 5,
@@ -137,10 +152,10 @@ fn protocol_runs_agree(cfg: &EnvConfig) {
                 with_traces: true,
                 jobs,
             },
-            &ROWS,
+            &Row::ALL,
             &mut |r| seen.push((r.row.clone(), r.episode)),
-        )
-        .unwrap();
+        );
+        ended.unwrap();
         seen.sort();
         (
             records_csv(&report.records).unwrap(),

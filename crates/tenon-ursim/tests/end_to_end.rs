@@ -5,8 +5,8 @@
 mod common;
 
 use tenon_task::cell::SimCellConfig;
-use tenon_task::env::{EnvConfig, PegInHoleEnv, StartMode};
-use tenon_task::eval::{paper_protocol_rows, run_episodes, summarize};
+use tenon_task::env::EnvConfig;
+use tenon_task::eval::{CellBench, ProtocolRun, Row, SimBench, run_protocol};
 use tenon_task::{Policy, SpiralPolicy};
 use tenon_ur::{CameraKind, UrCell};
 use tenon_ursim::{UrSim, UrSimConfig};
@@ -27,28 +27,33 @@ fn spiral_through_the_emulator_matches_the_in_process_simulator() {
     let make = |g: &tenon_task::env::TaskGeometry| -> Box<dyn Policy> {
         Box::new(SpiralPolicy::with_plate_height(g.action.z_peg_m))
     };
-    // The in-process reference: `tenon eval --policy spiral --rows RT,FT`.
-    let reference = paper_protocol_rows(
-        &EnvConfig::default(),
-        &SimCellConfig::default(),
-        &make,
-        EPISODES,
-        0,
-        false,
-        &["RT", "FT"],
-    )
-    .unwrap();
-    let mut cell = Some(UrCell::connect(&cell_cfg).unwrap());
-    for (row, k, mode) in [("RT", 1u64, StartMode::Random), ("FT", 2, StartMode::Fixed)] {
-        let env_cfg = EnvConfig {
-            start_mode: mode,
-            ..EnvConfig::default()
-        };
-        let mut env = PegInHoleEnv::new(cell.take().unwrap(), env_cfg, geometry).unwrap();
-        let mut policy = make(&geometry);
-        let records = run_episodes(&mut env, policy.as_mut(), row, EPISODES, 1000 * k).unwrap();
-        let got = summarize(&records);
-        let want = reference.table3.iter().find(|r| r.row == row).unwrap();
+    // One protocol on both: the in-process simulator (`tenon eval --policy spiral --rows
+    // RT,FT`) and the emulator's cell (`tenon eval --cell ... --rows RT,FT`).
+    let random = |_: &tenon_task::env::TaskGeometry| -> Box<dyn Policy> {
+        Box::new(tenon_task::RandomPolicy::default())
+    };
+    let run = ProtocolRun {
+        episodes: EPISODES,
+        seed: 0,
+        with_traces: false,
+        jobs: 1,
+    };
+    let rows = [Row::Rt, Row::Ft];
+    let mut in_process = SimBench {
+        env: EnvConfig::default(),
+        cell: SimCellConfig::default(),
+    };
+    let (reference, ended) =
+        run_protocol(&mut in_process, (&make, &random), run, &rows, &mut |_| {});
+    ended.unwrap();
+    let cell = UrCell::connect(&cell_cfg).unwrap();
+    let mut emulated = CellBench::new(cell, EnvConfig::default(), geometry, None);
+    let (report, ended) = run_protocol(&mut emulated, (&make, &random), run, &rows, &mut |_| {});
+    ended.unwrap();
+    assert_eq!(report.table3.len(), 2);
+    for (got, want) in report.table3.iter().zip(&reference.table3) {
+        let row = &got.row;
+        assert_eq!(row, &want.row);
         eprintln!("{row}: emulator {got:?}\n{row}: in-process {want:?}");
         assert_eq!(got.successes, want.successes, "{row} successes");
         let (a, b) = (
@@ -59,7 +64,6 @@ fn spiral_through_the_emulator_matches_the_in_process_simulator() {
             (a - b).abs() <= 0.15 * b.max(1.0),
             "{row}: {a} completion steps through the emulator, {b} in process"
         );
-        cell = Some(env.into_cell());
     }
     assert_eq!(sim.snapshot().protective_stops, 0);
 }

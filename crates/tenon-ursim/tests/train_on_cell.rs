@@ -12,7 +12,7 @@ use std::sync::atomic::AtomicBool;
 use tenon_agent::checkpoint;
 use tenon_agent::network::{ConvLayer, NetworkConfig};
 use tenon_agent::trainer::CheckpointMeta;
-use tenon_agent::trainer::{SavedRun, Stop, TrainConfig, Trainer};
+use tenon_agent::trainer::{Stop, TrainConfig, TrainerBuilder};
 use tenon_task::env::PegInHoleEnv;
 use tenon_ur::{CameraKind, UrCell, UrCellConfig};
 use tenon_ursim::{UrSim, UrSimConfig};
@@ -81,14 +81,10 @@ fn training_on_the_emulator_stops_and_resumes_without_losing_experience() {
     let stop = Arc::new(AtomicBool::new(false));
 
     let cfg = tiny(40);
-    let mut t = Trainer::create_with(
-        &d,
-        cfg.clone(),
-        tenon_agent::backend::device_by_name("cpu").unwrap(),
-        env(&cell_cfg, &cfg),
-        None,
-    )
-    .unwrap();
+    let mut t = TrainerBuilder::new(&d, cfg.clone())
+        .device(tenon_agent::backend::device_by_name("cpu").unwrap())
+        .on_cell(env(&cell_cfg, &cfg))
+        .unwrap();
     assert_eq!(t.run(&stop, |_| {}).unwrap(), Stop::Finished);
     assert!(
         t.evaluate_and_keep_best().is_err(),
@@ -102,15 +98,9 @@ fn training_on_the_emulator_stops_and_resumes_without_losing_experience() {
     let log_before = std::fs::read(d.join("experience.log")).unwrap();
     assert_eq!(steps_logged(&d), 40);
 
-    let saved = SavedRun::open(&d, Some(70)).unwrap();
+    let saved = TrainerBuilder::resume(&d, Some(70)).unwrap();
     let resumed_env = env(&cell_cfg, saved.config());
-    let mut t = Trainer::resume_with(
-        saved,
-        tenon_agent::backend::device_by_name("cpu").unwrap(),
-        resumed_env,
-        None,
-    )
-    .unwrap();
+    let mut t = saved.on_cell(resumed_env).unwrap();
     assert_eq!(t.counters().env_steps, 40);
     assert_eq!(t.run(&stop, |_| {}).unwrap(), Stop::Finished);
     assert_eq!(t.counters().env_steps, 70);

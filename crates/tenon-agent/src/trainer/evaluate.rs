@@ -37,11 +37,11 @@ pub(crate) fn greedy_action<L: QLearner>(
     learner: &L,
     observation: &Observation,
 ) -> Result<Action, TaskError> {
-    let obs =
-        StoredObs::from_observation(observation).map_err(|e| TaskError::Policy(e.to_string()))?;
+    let obs = StoredObs::from_observation(observation)
+        .map_err(|e| TaskError::Policy(tenon_core::error::chain(&e)))?;
     let q = learner
         .q_values(&obs.to_batch())
-        .map_err(|e| TaskError::Policy(e.to_string()))?;
+        .map_err(|e| TaskError::Policy(tenon_core::error::chain(&e)))?;
     Ok(greedy(&q))
 }
 
@@ -126,15 +126,16 @@ where
 }
 
 /// The summary of an evaluation's episodes, at `at_step`, whose rewards sum to
-/// `total_reward`.
+/// `total_reward`: the success rate and completion steps of `tenon eval`'s report
+/// ([`tenon_task::eval::summarize`]); the mean reward is the sum of every step's reward in
+/// order over the episodes, as the trainer always added it (the same bits, so the same
+/// `best.ckpt`), where the report adds up whole episodes.
 fn summarize(at_step: u64, records: &[EpisodeRecord], total_reward: f64) -> EvalSummary {
-    let n = records.len().max(1) as f64;
-    let wins: Vec<&EpisodeRecord> = records.iter().filter(|r| r.success).collect();
-    let success_steps: u64 = wins.iter().map(|r| u64::from(r.steps)).sum();
+    let row = tenon_task::eval::summarize(records);
     EvalSummary {
         at_step,
-        success_rate: wins.len() as f64 / n,
-        mean_reward: total_reward / n,
-        mean_success_steps: (!wins.is_empty()).then(|| success_steps as f64 / wins.len() as f64),
+        success_rate: row.success_rate,
+        mean_reward: total_reward / f64::from(row.attempts.max(1)),
+        mean_success_steps: row.mean_completion_steps,
     }
 }

@@ -6,7 +6,7 @@
 //! - every reset and step goes to the append-only experience log before anything uses it;
 //! - the step counter behind epsilon lives in the checkpoint, with the RNG states, the optimizer
 //!   and the episode in progress;
-//! - a stop (SIGINT, or the step budget) saves a checkpoint; [`Trainer::resume`] then goes on
+//! - a stop (SIGINT, or the step budget) saves a checkpoint; [`TrainerBuilder::resume`] then goes on
 //!   bit for bit as if never stopped. On the simulator an episode depends on its seed alone, so
 //!   an episode interrupted mid-way is rebuilt by resetting with its seed and replaying its
 //!   logged actions, each observation checked against the log;
@@ -17,18 +17,21 @@
 //! `experience.log`, `checkpoint.ckpt`, `best.ckpt`, `metrics.csv`, `events.out.tfevents.*`.
 //!
 //! The loop's parts, one module each:
+//! - `build`: [`TrainerBuilder`], every way a run begins (new, warm, resumed; on the simulator
+//!   or a cell), its configuration validated once;
 //! - `config`: [`TrainConfig`], its presets and validation;
 //! - `state`: what a checkpoint holds ([`CheckpointMeta`], [`Counters`]) and the run's id;
 //! - `step`: one environment step in named phases (begin the episode, choose the action, act
 //!   and log, close the episode; then learn, copy the target, evaluate, checkpoint);
 //! - `evaluate`: the periodic greedy evaluation, through [`tenon_task::eval`] like
 //!   `tenon eval`;
-//! - `resume`: [`SavedRun`] and the checks and repairs of a resume;
+//! - `resume`: the saved run read and checked, and the repairs of a resume;
 //! - `warm`: [`WarmStart`], a new run from another run's weights (`tenon train --init`).
 //!
 //! The trainer is generic over the cell (the simulator by default, or a robot) and over the
-//! learner ([`QLearner`]; burn's by default).
+//! learner ([`QLearner`]; tenon's own CPU learner by default, burn's with `--device flex`).
 
+mod build;
 mod config;
 mod evaluate;
 mod resume;
@@ -46,7 +49,7 @@ use tenon_task::cell::{Cell, SimCellConfig};
 use tenon_task::env::{EnvConfig, StartMode};
 use tenon_task::{Observation, PegInHoleEnv, SimCell, SpiralPolicy, TaskError};
 
-use crate::backend::{Backend, Learner};
+use crate::backend::Learner;
 use crate::checkpoint;
 use crate::error::AgentError;
 use crate::explog::ExperienceLog;
@@ -55,10 +58,10 @@ use crate::metrics::MetricsSink;
 use crate::replay::{Experience, ReplayBuffer};
 
 pub use crate::learner::greedy;
+pub use build::TrainerBuilder;
 pub use config::{DemoPolicy, EpsilonConfig, TrainConfig};
 pub use evaluate::Greedy;
 pub(crate) use evaluate::greedy_action;
-pub use resume::SavedRun;
 pub use state::{CheckpointMeta, Counters, EpisodeProgress, EvalSummary, run_id};
 pub use warm::{InitSource, WarmStart};
 
@@ -214,8 +217,6 @@ fn clear_stepless_run(dir: &Path) -> Result<(), AgentError> {
     Ok(())
 }
 
-/// `init` records a warm start ([`Trainer::create_warm_with`]); a configuration that sets it
-/// by hand would claim weights the run does not have.
 /// Refuses a sighted teacher that would act on a cell without a calibrated camera: it would
 /// search blind, and the run would not be what its configuration says.
 fn check_teacher_sees<C: Cell>(cfg: &TrainConfig, cell: &C) -> Result<(), AgentError> {
@@ -231,7 +232,9 @@ fn check_teacher_sees<C: Cell>(cfg: &TrainConfig, cell: &C) -> Result<(), AgentE
     Ok(())
 }
 
-fn refuse_hand_set_init(cfg: &TrainConfig) -> Result<(), AgentError> {
+/// `init` records a warm start ([`TrainerBuilder::warm`]); a configuration that sets it by
+/// hand would claim weights the run does not have.
+pub(super) fn refuse_hand_set_init(cfg: &TrainConfig) -> Result<(), AgentError> {
     match &cfg.init {
         None => Ok(()),
         Some(_) => Err(AgentError::Config(
@@ -256,132 +259,20 @@ pub(crate) fn make_envs(
     Ok((env, eval_env))
 }
 
-impl Trainer<SimCell> {
-    /// Starts a new run in `dir` (created; an error if it already holds a run), on tenon's own
-    /// CPU kernels.
-    pub fn create(dir: &Path, cfg: TrainConfig) -> Result<Self, AgentError> {
-        Self::create_on(dir, cfg, Backend::Cpu)
-    }
-
-    /// [`Trainer::create`] with the networks on `device` (see [`crate::backend::device_by_name`]).
-    /// Results are bit-exact per backend, not across backends.
-    pub fn create_on(dir: &Path, cfg: TrainConfig, device: Backend) -> Result<Self, AgentError> {
-        cfg.validate()?;
-        let (env, eval_env) = make_envs(&cfg)?;
-        Self::create_with(dir, cfg, device, env, Some(eval_env))
-    }
-
-    /// [`Trainer::create_on`] with the networks starting from `warm`'s weights (see
-    /// [`Trainer::create_warm_with`]).
-    pub fn create_warm_on(
-        dir: &Path,
-        cfg: TrainConfig,
-        device: Backend,
-        warm: &WarmStart,
-    ) -> Result<Self, AgentError> {
-        cfg.validate()?;
-        let (env, eval_env) = make_envs(&cfg)?;
-        Self::create_warm_with(dir, cfg, device, env, Some(eval_env), warm)
-    }
-
-    /// Resumes the run in `dir` from its checkpoint and experience log. `total_steps`, when
-    /// given, replaces the budget (to train on).
-    pub fn resume(dir: &Path, total_steps: Option<u64>) -> Result<Self, AgentError> {
-        Self::resume_on(dir, total_steps, Backend::Cpu)
-    }
-
-    /// [`Trainer::resume`] with the networks on `device`.
-    pub fn resume_on(
-        dir: &Path,
-        total_steps: Option<u64>,
-        device: Backend,
-    ) -> Result<Self, AgentError> {
-        let saved = SavedRun::open(dir, total_steps)?;
-        let (env, eval_env) = make_envs(saved.config())?;
-        Self::resume_with(saved, device, env, Some(eval_env))
-    }
-}
-
-impl<C: Cell> Trainer<C, Learner>
-where
-    TaskError: From<C::Error>,
-{
-    /// Starts a new run in `dir` on the given environments (`eval_env`: where the periodic
-    /// greedy evaluation runs; `None` skips it), with the learner of `device`.
-    pub fn create_with(
-        dir: &Path,
-        cfg: TrainConfig,
-        device: Backend,
-        env: PegInHoleEnv<C>,
-        eval_env: Option<PegInHoleEnv<C>>,
-    ) -> Result<Self, AgentError> {
-        cfg.validate()?;
-        let learner = device.learner(cfg.learner.clone(), cfg.seed)?;
-        Self::create_with_learner(dir, cfg, learner, env, eval_env)
-    }
-
-    /// [`Trainer::create_with`] with the online and target networks starting from `warm`'s
-    /// weights: fresh counters, a fresh optimizer, an empty replay and log. `cfg`'s network
-    /// must be the weights' ([`WarmStart::network`]); `cfg.init` is set to where they came
-    /// from.
-    pub fn create_warm_with(
-        dir: &Path,
-        mut cfg: TrainConfig,
-        device: Backend,
-        env: PegInHoleEnv<C>,
-        eval_env: Option<PegInHoleEnv<C>>,
-        warm: &WarmStart,
-    ) -> Result<Self, AgentError> {
-        cfg.validate()?;
-        refuse_hand_set_init(&cfg)?;
-        warm.check_network(&cfg.learner.network)?;
-        cfg.init = Some(warm.source().clone());
-        let mut learner = device.learner(cfg.learner.clone(), cfg.seed)?;
-        warm.apply(&mut learner)?;
-        Self::create_unchecked(dir, cfg, learner, env, eval_env)
-    }
-
-    /// Resumes a run opened with [`SavedRun::open`] on the given environments (built from
-    /// [`SavedRun::config`], as the run's were), with the learner of `device`.
-    pub fn resume_with(
-        saved: SavedRun,
-        device: Backend,
-        env: PegInHoleEnv<C>,
-        eval_env: Option<PegInHoleEnv<C>>,
-    ) -> Result<Self, AgentError> {
-        let cfg = saved.config();
-        let learner = device.learner(cfg.learner.clone(), cfg.seed)?;
-        Self::resume_with_learner(saved, learner, env, eval_env)
-    }
-}
-
 impl<C: Cell, L: QLearner> Trainer<C, L>
 where
     TaskError: From<C::Error>,
 {
-    /// Starts a new run in `dir` with `learner` (freshly built from `cfg.learner` and
-    /// `cfg.seed`) on the given environments (`eval_env`: where the periodic greedy evaluation
-    /// runs; `None` skips it).
-    pub fn create_with_learner(
+    /// Starts a new run in `dir` with `learner` on the given environments (`eval_env`: where
+    /// the periodic greedy evaluation runs; `None` skips it), `cfg` validated by the
+    /// [`TrainerBuilder`].
+    pub(super) fn create_checked(
         dir: &Path,
         cfg: TrainConfig,
         learner: L,
         env: PegInHoleEnv<C>,
         eval_env: Option<PegInHoleEnv<C>>,
     ) -> Result<Self, AgentError> {
-        refuse_hand_set_init(&cfg)?;
-        Self::create_unchecked(dir, cfg, learner, env, eval_env)
-    }
-
-    /// [`Trainer::create_with_learner`], `cfg.init` as it is.
-    fn create_unchecked(
-        dir: &Path,
-        cfg: TrainConfig,
-        learner: L,
-        env: PegInHoleEnv<C>,
-        eval_env: Option<PegInHoleEnv<C>>,
-    ) -> Result<Self, AgentError> {
-        cfg.validate()?;
         check_teacher_sees(&cfg, env.cell())?;
         std::fs::create_dir_all(dir)
             .map_err(|e| AgentError::io(format!("creating {}", dir.display()), e))?;
@@ -582,7 +473,10 @@ where
                 // A robot cell stops its move on the same flag (stopL) and fails the step;
                 // nothing of it was logged, and a resume on a robot cuts that episode.
                 Err(e) if stop.load(Ordering::Relaxed) => {
-                    tracing::warn!("the step in progress was stopped: {e}");
+                    tracing::warn!(
+                        "the step in progress was stopped: {}",
+                        tenon_core::error::chain(&e)
+                    );
                     self.save()?;
                     return Ok(Stop::Interrupted);
                 }
@@ -778,8 +672,8 @@ mod tests {
             let err = TrainConfig::fast()
                 .with_overrides(bad)
                 .map(|_| ())
-                .unwrap_err()
-                .to_string();
+                .unwrap_err();
+            let err = tenon_core::error::chain(&err);
             assert!(err.contains(field), "{bad}: {err}");
         }
         // No evaluation: eval_episodes is not used and not checked.

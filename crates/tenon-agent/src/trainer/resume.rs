@@ -19,9 +19,9 @@ use crate::learner::QLearner;
 use crate::replay::{Experience, ReplayBuffer, StoredObs};
 
 /// A run's checkpoint, read once: its configuration tells how to build the environments to
-/// resume it on ([`Trainer::resume_with`]).
+/// resume it on ([`super::TrainerBuilder::resume`]).
 #[derive(Debug)]
-pub struct SavedRun {
+pub(crate) struct SavedRun {
     dir: PathBuf,
     meta: CheckpointMeta,
     pub(super) state: crate::learner::LearnerState,
@@ -31,7 +31,7 @@ pub struct SavedRun {
 impl SavedRun {
     /// Reads the checkpoint of the run in `dir`; `total_steps`, when given, replaces the
     /// budget (to train on).
-    pub fn open(dir: &Path, total_steps: Option<u64>) -> Result<Self, AgentError> {
+    pub(crate) fn open(dir: &Path, total_steps: Option<u64>) -> Result<Self, AgentError> {
         let path = dir.join(CHECKPOINT);
         if !path.exists() && super::is_stepless_run(dir) {
             return Err(AgentError::Checkpoint(format!(
@@ -103,7 +103,7 @@ impl SavedRun {
     }
 
     /// The run's resolved configuration, budget replaced.
-    pub fn config(&self) -> &TrainConfig {
+    pub(crate) fn config(&self) -> &TrainConfig {
         &self.config
     }
 }
@@ -115,7 +115,7 @@ where
     /// Resumes a run opened with [`SavedRun::open`] with `learner` (freshly built from the
     /// run's configuration; the checkpoint's weights and optimizer state are imported into it)
     /// on the given environments (built from [`SavedRun::config`], as the run's were).
-    pub fn resume_with_learner(
+    pub(super) fn resume_with_learner(
         saved: SavedRun,
         mut learner: L,
         mut env: PegInHoleEnv<C>,
