@@ -35,12 +35,14 @@ fn settings_from_json(json: &str) -> PyResult<TaskSettings> {
     TaskSettings::from_table(&table).map_err(value_error)
 }
 
+/// A task error as Python's `ValueError`, its causes on one line, each said once.
 fn value_error(e: TaskError) -> PyErr {
-    PyValueError::new_err(e.to_string())
+    PyValueError::new_err(tenon_core::error::chain(&e))
 }
 
+/// A task error as Python's `RuntimeError`, its causes on one line, each said once.
 fn runtime_error(e: TaskError) -> PyErr {
-    PyRuntimeError::new_err(e.to_string())
+    PyRuntimeError::new_err(tenon_core::error::chain(&e))
 }
 
 fn action(index: usize) -> PyResult<Action> {

@@ -27,7 +27,7 @@ pub enum AgentError {
     #[error(transparent)]
     Input(#[from] tenon_core::input::InputError),
     /// A file could not be read or written.
-    #[error("{context}: {source}")]
+    #[error("{context}")]
     Io {
         /// What was being done, with the path.
         context: String,

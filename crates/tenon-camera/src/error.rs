@@ -9,7 +9,7 @@ pub enum CameraError {
     #[error(transparent)]
     Input(#[from] tenon_core::input::InputError),
     /// A file or device could not be read.
-    #[error("{context}: {source}")]
+    #[error("{context}")]
     Io {
         /// What was being read.
         context: String,

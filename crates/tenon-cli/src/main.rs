@@ -180,23 +180,9 @@ fn render(args: &RenderArgs) -> Result<()> {
     Ok(())
 }
 
-/// An error and its causes on one line, each said once: an error type that both prints its
-/// source and returns it as `source()` would otherwise repeat it ("x is outside [0, 10]: x is
-/// outside [0, 10]").
+/// An error and its causes on one line, each said once ([`tenon_core::error::chain`]).
 fn one_line(e: &anyhow::Error) -> String {
-    let mut out = String::new();
-    for cause in e.chain() {
-        let text = cause.to_string();
-        let text = text.trim();
-        if text.is_empty() || out.contains(text) {
-            continue;
-        }
-        if !out.is_empty() {
-            out.push_str(": ");
-        }
-        out.push_str(text);
-    }
-    out
+    tenon_core::error::chain(e.as_ref())
 }
 
 /// What an interrupted probe says.

@@ -147,7 +147,11 @@ pub fn ft_check(args: &FtCheckArgs) -> Result<()> {
             Err(e) => {
                 faults += 1;
                 if last_print.elapsed() >= Duration::from_millis(100) {
-                    println!("{:7.3} s  fault: {e}", start.elapsed().as_secs_f64());
+                    println!(
+                        "{:7.3} s  fault: {}",
+                        start.elapsed().as_secs_f64(),
+                        tenon_core::error::chain(&e)
+                    );
                     last_print = Instant::now();
                 }
             }

@@ -23,7 +23,7 @@ pub const MAX_CHECKPOINT_BYTES: u64 = 1 << 30;
 #[derive(Debug, thiserror::Error)]
 pub enum InputError {
     /// The path could not be looked at or read.
-    #[error("{what} {path}: {source}")]
+    #[error("{what} {path}")]
     Io {
         /// What the file is to the reader ("checkpoint").
         what: String,
@@ -256,9 +256,15 @@ mod tests {
     #[test]
     fn a_missing_file_names_its_path() {
         let e = read_input(Path::new("/no/such/tenon/file"), "cell file", 10).unwrap_err();
+        assert_eq!(e.to_string(), "cell file /no/such/tenon/file");
+        let line = crate::error::chain(&e);
         assert!(
-            e.to_string().starts_with("cell file /no/such/tenon/file:"),
-            "{e}"
+            line.starts_with("cell file /no/such/tenon/file: "),
+            "{line}"
+        );
+        assert!(
+            line.len() > "cell file /no/such/tenon/file: ".len(),
+            "the cause: {line}"
         );
     }
 }

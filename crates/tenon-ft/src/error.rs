@@ -10,7 +10,7 @@ pub enum FtError {
     #[error(transparent)]
     Input(#[from] tenon_core::input::InputError),
     /// The serial port or socket failed.
-    #[error("{context}: {source}")]
+    #[error("{context}")]
     Io {
         /// What was being done, with the device.
         context: String,

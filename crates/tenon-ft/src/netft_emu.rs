@@ -173,7 +173,7 @@ fn serve_rdt(udp: &UdpSocket, shared: &Shared, cal: &Calibration) {
                     shared.biases.fetch_add(1, Ordering::Relaxed);
                 }
                 Ok((other, _)) => tracing::debug!("RDT command {other:#06x} ignored"),
-                Err(e) => tracing::debug!("bad RDT request: {e}"),
+                Err(e) => tracing::debug!("bad RDT request: {}", tenon_core::error::chain(&e)),
             },
             Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}
             Err(_) => std::thread::sleep(Duration::from_millis(1)),

@@ -52,7 +52,7 @@ pub enum CodecError {
 #[derive(Debug, Error)]
 pub enum UrError {
     /// The socket failed.
-    #[error("{context}: {source}")]
+    #[error("{context}")]
     Io {
         /// What was being done, with the address.
         context: String,
@@ -61,7 +61,7 @@ pub enum UrError {
         source: std::io::Error,
     },
     /// The peer sent bytes that are not RTDE.
-    #[error("from {peer}: {source}")]
+    #[error("from {peer}")]
     Codec {
         /// The peer's address.
         peer: String,

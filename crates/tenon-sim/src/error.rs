@@ -19,10 +19,10 @@ pub enum SimError {
         reason: String,
     },
     /// A setting is outside its allowed range.
-    #[error("config: {0}")]
+    #[error("config")]
     Range(#[from] tenon_core::check::RangeError),
     /// A TOML file failed to parse.
-    #[error("config file: {0}")]
+    #[error("config file")]
     Toml(#[from] toml::de::Error),
     /// A commanded pose has NaN or infinite components.
     #[error("commanded TCP pose is not finite: {0:?}")]

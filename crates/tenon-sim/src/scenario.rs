@@ -457,19 +457,19 @@ mod tests {
                 "peg.radius_m",
             ),
         ] {
-            let e = Scenario::from_toml(&format!("{bad}{path}"))
-                .unwrap_err()
-                .to_string();
+            let e = tenon_core::error::chain(
+                &Scenario::from_toml(&format!("{bad}{path}")).unwrap_err(),
+            );
             assert!(e.contains(field), "{bad}: {e}");
         }
         let far = "[[path]]\nby_mm = [1e12, 0.0, 0.0]\n";
-        let e = Scenario::from_toml(far).unwrap_err().to_string();
+        let e = tenon_core::error::chain(&Scenario::from_toml(far).unwrap_err());
         assert!(e.contains("path[0] tip_mm[0]"), "{e}");
         let long = "[[path]]\nby_mm = [0.0, 0.0, 0.001]\nrepeat = 4000000000\n";
-        let e = Scenario::from_toml(long).unwrap_err().to_string();
+        let e = tenon_core::error::chain(&Scenario::from_toml(long).unwrap_err());
         assert!(e.contains("repeat"), "{e}");
         let rows = "[sim.solver]\nmax_substep_mm = 0.0001\n[[path]]\nby_mm = [0.0, 0.0, 900.0]\n";
-        let e = Scenario::from_toml(rows).unwrap_err().to_string();
+        let e = tenon_core::error::chain(&Scenario::from_toml(rows).unwrap_err());
         assert!(e.contains("sub-steps"), "{e}");
     }
 }

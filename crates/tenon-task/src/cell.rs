@@ -306,7 +306,10 @@ impl Randomization {
             c.to_params().map_err(|e| SimError::Config {
                 field: format!("randomization.pegs ({}), largest size in mm", peg.label()),
                 value: peg.largest_mm(),
-                reason: format!("its hole does not fit the simulated cell: {e}"),
+                reason: format!(
+                    "its hole does not fit the simulated cell: {}",
+                    tenon_core::error::chain(&e)
+                ),
             })?;
         }
         Ok(())

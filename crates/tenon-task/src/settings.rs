@@ -105,7 +105,8 @@ impl TaskSettings {
                 let peg: PegVariant = toml::Value::Table(t.clone())
                     .try_into()
                     .map_err(|e: toml::de::Error| bad(format!("in peg: {e}")))?;
-                peg.validate("peg").map_err(|e| bad(e.to_string()))?;
+                peg.validate("peg")
+                    .map_err(|e| bad(tenon_core::error::chain(&e)))?;
                 peg.apply(&mut cell.sim.geometry, env.randomization.peg_clearance_mm);
             }
             Some(other) => {
@@ -185,7 +186,7 @@ mod tests {
             ("camera = 3\n", "camera"),
             ("random_radius_mm = -1.0\n", "random_radius_mm"),
         ] {
-            let e = settings(text).unwrap_err().to_string();
+            let e = tenon_core::error::chain(&settings(text).unwrap_err());
             assert!(e.contains(needle), "{text:?}: {e}");
         }
     }

@@ -195,7 +195,10 @@ mod tests {
             ("[sim.geometry]\npeg_radius_mm = 10.2\n", "peg"),
             ("[sim.contact\n", "TOML"),
         ] {
-            let err = apply(text).err().map(|e| e.to_string()).unwrap_or_default();
+            let err = apply(text)
+                .err()
+                .map(|e| tenon_core::error::chain(&e))
+                .unwrap_or_default();
             assert!(
                 err.to_lowercase().contains(&says.to_lowercase()),
                 "{text:?} gave {err:?}"

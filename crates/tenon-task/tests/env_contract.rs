@@ -426,7 +426,7 @@ fn a_success_depth_that_does_not_reach_into_the_hole_is_refused() {
         start_height_mm: 30.0,
         ..Default::default()
     };
-    let e = high.validate().unwrap_err().to_string();
+    let e = tenon_core::error::chain(&high.validate().unwrap_err());
     assert!(e.contains("env.success_depth_mm"), "{e}");
     assert!(PegInHoleEnv::simulated(high, &SimCellConfig::default(), 1).is_err());
     // 1 mm up and 10 mm down (the paper) puts the peg 9 mm into the hole: accepted.
@@ -464,7 +464,7 @@ fn nonsense_task_settings_are_named_errors() {
             "env.max_steps",
         ),
     ] {
-        let e = cfg.validate().unwrap_err().to_string();
+        let e = tenon_core::error::chain(&cfg.validate().unwrap_err());
         assert!(e.contains(field), "{e}");
     }
 }

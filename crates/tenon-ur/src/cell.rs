@@ -71,11 +71,12 @@ impl UrCell {
         let real_camera = open_camera(&cfg.camera)?;
         let mut robot = UrRobot::connect(&cfg.ur_config())?;
         let last = robot.state()?;
-        let tcp_from_sensor = cfg
-            .ft
-            .tcp_from_sensor
-            .to_pose()
-            .map_err(|e| CellError::Config(format!("ft.tcp_from_sensor: {e}")))?;
+        let tcp_from_sensor = cfg.ft.tcp_from_sensor.to_pose().map_err(|e| {
+            CellError::Config(format!(
+                "ft.tcp_from_sensor: {}",
+                tenon_core::error::chain(&e)
+            ))
+        })?;
         Ok(Self {
             robot,
             cfg: cfg.clone(),
@@ -108,18 +109,19 @@ impl UrCell {
             None => SimConfig::default(),
         };
         sim_cfg.hole_pose = cfg.task.hole_pose;
-        let params = sim_cfg
-            .to_params()
-            .map_err(|e| CellError::Config(format!("camera scene: {e}")))?;
+        let params = sim_cfg.to_params().map_err(|e| {
+            CellError::Config(format!("camera scene: {}", tenon_core::error::chain(&e)))
+        })?;
         let parked = params.base_from_hole
             * Pose::new(
                 Vector3::new(0.0, 0.0, 0.1),
                 nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
             );
-        let scene = ContactSim::new(params, parked)
-            .map_err(|e| CellError::Config(format!("camera scene: {e}")))?;
+        let scene = ContactSim::new(params, parked).map_err(|e| {
+            CellError::Config(format!("camera scene: {}", tenon_core::error::chain(&e)))
+        })?;
         let camera = Camera::new(&CameraConfig::default(), &scene, cfg.camera.seed)
-            .map_err(|e| CellError::Config(format!("camera: {e}")))?;
+            .map_err(|e| CellError::Config(format!("camera: {}", tenon_core::error::chain(&e))))?;
         Ok(SimCamera { scene, camera })
     }
 

@@ -266,8 +266,13 @@ impl UrCellConfig {
             "cell file",
             tenon_core::input::MAX_CONFIG_BYTES,
         )?;
-        let cfg: UrCellConfig = toml::from_str(&text)
-            .map_err(|e| CellError::Config(format!("{}: {e}", path.display())))?;
+        let cfg: UrCellConfig = toml::from_str(&text).map_err(|e| {
+            CellError::Config(format!(
+                "{}: {}",
+                path.display(),
+                tenon_core::error::chain(&e)
+            ))
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -364,11 +369,9 @@ impl UrCellConfig {
                 r.frequency_hz
             )));
         }
-        let hole = self
-            .task
-            .hole_pose
-            .to_pose()
-            .map_err(|e| CellError::Config(format!("task.hole_pose: {e}")))?;
+        let hole = self.task.hole_pose.to_pose().map_err(|e| {
+            CellError::Config(format!("task.hole_pose: {}", tenon_core::error::chain(&e)))
+        })?;
         let hole_mm = hole.translation_m.norm() * 1e3;
         if hole_mm + self.task.tcp_to_peg_bottom_mm > r.reach_mm {
             return Err(CellError::Config(format!(
@@ -394,15 +397,18 @@ impl UrCellConfig {
         if self.robot.host.trim().is_empty() {
             return Err(CellError::Config("robot.host is empty".into()));
         }
-        self.ft
-            .tcp_from_sensor
-            .to_pose()
-            .map_err(|e| CellError::Config(format!("ft.tcp_from_sensor: {e}")))?;
+        self.ft.tcp_from_sensor.to_pose().map_err(|e| {
+            CellError::Config(format!(
+                "ft.tcp_from_sensor: {}",
+                tenon_core::error::chain(&e)
+            ))
+        })?;
         let cam = &self.camera;
         if matches!(cam.kind, CameraKind::V4l | CameraKind::Files) {
             match &cam.roi_px {
-                Some(q) => tenon_core::image::check_quad(q)
-                    .map_err(|e| CellError::Config(format!("camera.roi_px: {e}")))?,
+                Some(q) => tenon_core::image::check_quad(q).map_err(|e| {
+                    CellError::Config(format!("camera.roi_px: {}", tenon_core::error::chain(&e)))
+                })?,
                 None => {
                     return Err(CellError::Config(
                         "camera.roi_px is required for a v4l or files camera: the four corners \
@@ -425,7 +431,7 @@ impl UrCellConfig {
         }
         self.env
             .validate()
-            .map_err(|e| CellError::Config(format!("env: {e}")))?;
+            .map_err(|e| CellError::Config(format!("env: {}", tenon_core::error::chain(&e))))?;
         Ok(())
     }
 
@@ -444,11 +450,9 @@ impl UrCellConfig {
     /// The task geometry: the estimated hole, the peg on the tool.
     pub fn geometry(&self) -> Result<TaskGeometry, CellError> {
         Ok(TaskGeometry {
-            base_from_hole: self
-                .task
-                .hole_pose
-                .to_pose()
-                .map_err(|e| CellError::Config(format!("task.hole_pose: {e}")))?,
+            base_from_hole: self.task.hole_pose.to_pose().map_err(|e| {
+                CellError::Config(format!("task.hole_pose: {}", tenon_core::error::chain(&e)))
+            })?,
             action: ActionGeometry {
                 z_peg_m: self.task.tcp_to_peg_bottom_mm * 1e-3,
             },
@@ -470,7 +474,7 @@ mod tests {
         edit(&mut c);
         match c.validate() {
             Ok(()) => panic!("accepted: {c:?}"),
-            Err(e) => e.to_string(),
+            Err(e) => tenon_core::error::chain(&e),
         }
     }
 

@@ -16,7 +16,7 @@ pub enum CellError {
     #[error(transparent)]
     Robot(#[from] UrError),
     /// A file could not be read.
-    #[error("{context}: {source}")]
+    #[error("{context}")]
     Io {
         /// What was being done, with the path.
         context: String,
@@ -28,17 +28,17 @@ pub enum CellError {
     #[error("cell file: {0}")]
     Config(String),
     /// A setting is outside its allowed range.
-    #[error("cell file: {0}")]
+    #[error("cell file")]
     Range(#[from] tenon_core::check::RangeError),
     /// A bad argument (a pose the camera scene cannot render, a non-finite target).
     #[error("invalid argument: {0}")]
     Argument(String),
     /// The external F/T sensor failed: a stale or missing sample, a lost stream. Guarded
     /// motion stops on it.
-    #[error("F/T sensor: {0}")]
+    #[error("F/T sensor")]
     Ft(#[from] tenon_ft::FtError),
     /// The camera failed: a missing device, a bad frame, a recording that ended.
-    #[error("camera: {0}")]
+    #[error("camera")]
     Camera(#[from] tenon_camera::CameraError),
 }
 

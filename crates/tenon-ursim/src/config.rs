@@ -106,7 +106,8 @@ impl UrSimConfig {
 impl UrSimConfig {
     /// Parses a TOML document.
     pub fn from_toml(text: &str) -> Result<Self, UrSimError> {
-        let cfg: Self = toml::from_str(text).map_err(|e| UrSimError::Config(e.to_string()))?;
+        let cfg: Self =
+            toml::from_str(text).map_err(|e| UrSimError::Config(tenon_core::error::chain(&e)))?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -163,7 +164,7 @@ impl UrSimConfig {
                 Limit::closed(0.1, 86_400.0, "s", "a silent connection's life"),
             ),
         ])
-        .map_err(|e| UrSimError::Config(e.to_string()))?;
+        .map_err(|e| UrSimError::Config(tenon_core::error::chain(&e)))?;
         if self.serial_number.is_empty() || !self.serial_number.bytes().all(|b| b.is_ascii_digit())
         {
             return Err(UrSimError::Config(format!(
@@ -171,14 +172,14 @@ impl UrSimConfig {
                 self.serial_number
             )));
         }
-        self.start_in_hole
-            .to_pose()
-            .map_err(|e| UrSimError::Config(format!("start_in_hole: {e}")))?;
+        self.start_in_hole.to_pose().map_err(|e| {
+            UrSimError::Config(format!("start_in_hole: {}", tenon_core::error::chain(&e)))
+        })?;
         self.sim
             .to_params()
-            .map_err(|e| UrSimError::Config(format!("sim: {e}")))?;
+            .map_err(|e| UrSimError::Config(format!("sim: {}", tenon_core::error::chain(&e))))?;
         tenon_sim::FtSensor::new(&self.sensor, 0)
-            .map_err(|e| UrSimError::Config(format!("sensor: {e}")))?;
+            .map_err(|e| UrSimError::Config(format!("sensor: {}", tenon_core::error::chain(&e))))?;
         Ok(())
     }
 }

@@ -10,7 +10,7 @@ pub enum UrSimError {
     #[error("emulator config: {0}")]
     Config(String),
     /// A port could not be bound (another emulator, or a robot driver, holds it).
-    #[error("binding the {what} server on {addr}: {source}")]
+    #[error("binding the {what} server on {addr}")]
     Bind {
         /// Which server.
         what: String,

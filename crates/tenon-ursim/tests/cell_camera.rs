@@ -49,21 +49,21 @@ fn camera_settings_are_checked_with_clear_errors() {
     let mut cfg = common::cell_config(&sim);
     cfg.camera.kind = CameraKind::Files;
     cfg.camera.path = Some("/no/such/frames".into());
-    let err = cfg.validate().unwrap_err().to_string();
+    let err = tenon_core::error::chain(&cfg.validate().unwrap_err());
     assert!(err.contains("roi_px"), "{err}");
     cfg.camera.roi_px = Some([[0.0, 0.0], [10.0, 10.0], [10.0, 0.0], [0.0, 10.0]]);
-    let err = cfg.validate().unwrap_err().to_string();
+    let err = tenon_core::error::chain(&cfg.validate().unwrap_err());
     assert!(err.contains("convex"), "{err}");
     cfg.camera.roi_px = Some([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]]);
     cfg.validate().unwrap();
-    let err = UrCell::connect(&cfg).unwrap_err().to_string();
+    let err = tenon_core::error::chain(&UrCell::connect(&cfg).unwrap_err());
     assert!(err.contains("/no/such/frames"), "{err}");
     assert_eq!(sim.snapshot().programs_loaded, 0, "failed before the robot");
     cfg.camera.kind = CameraKind::V4l;
-    let err = cfg.validate().unwrap_err().to_string();
+    let err = tenon_core::error::chain(&cfg.validate().unwrap_err());
     assert!(err.contains("camera.device"), "{err}");
     cfg.camera.device = Some("/dev/tenon-no-video".into());
-    let err = UrCell::connect(&cfg).unwrap_err().to_string();
+    let err = tenon_core::error::chain(&UrCell::connect(&cfg).unwrap_err());
     // Without the v4l feature: how to get it; with it: the missing device.
     assert!(
         err.contains("--features v4l") || err.contains("/dev/tenon-no-video"),

@@ -89,8 +89,8 @@ fn a_missing_sensor_device_fails_before_the_robot_moves() {
     let mut cfg = common::cell_config(&sim);
     cfg.ft.kind = FtKind::Ft300;
     cfg.ft.device = Some("/dev/tenon-no-such-tty".into());
-    let err = UrCell::connect(&cfg).unwrap_err();
-    assert!(err.to_string().contains("/dev/tenon-no-such-tty"), "{err}");
+    let err = tenon_core::error::chain(&UrCell::connect(&cfg).unwrap_err());
+    assert!(err.contains("/dev/tenon-no-such-tty"), "{err}");
     assert_eq!(sim.snapshot().programs_loaded, 0);
     cfg.ft.device = None;
     assert!(matches!(UrCell::connect(&cfg), Err(CellError::Config(_))));

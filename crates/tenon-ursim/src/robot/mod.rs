@@ -127,12 +127,11 @@ impl Robot {
         let params = cfg
             .sim
             .to_params()
-            .map_err(|e| UrSimError::Config(format!("sim: {e}")))?;
+            .map_err(|e| UrSimError::Config(format!("sim: {}", tenon_core::error::chain(&e))))?;
         let start = params.base_from_hole
-            * cfg
-                .start_in_hole
-                .to_pose()
-                .map_err(|e| UrSimError::Config(format!("start_in_hole: {e}")))?;
+            * cfg.start_in_hole.to_pose().map_err(|e| {
+                UrSimError::Config(format!("start_in_hole: {}", tenon_core::error::chain(&e)))
+            })?;
         let sim = ContactSim::new(params, start).map_err(UrSimError::Sim)?;
         let sensor = FtSensor::new(&cfg.sensor, cfg.seed).map_err(UrSimError::Sim)?;
         let mut r = Self {
@@ -405,7 +404,10 @@ impl Robot {
             if pose != self.sim.base_from_tcp()
                 && let Err(e) = self.sim.move_tcp(&pose)
             {
-                self.protective_stop(&format!("the contact model failed: {e}"));
+                self.protective_stop(&format!(
+                    "the contact model failed: {}",
+                    tenon_core::error::chain(&e)
+                ));
             }
         }
         self.time_s += dt_s;

@@ -93,7 +93,11 @@ pub(super) fn serve_rtde(
                 Ok(Some(n)) => n,
                 Ok(None) => break,
                 Err(e) => {
-                    tracing::warn!(conn = id, "closing an RTDE connection: {e}");
+                    tracing::warn!(
+                        conn = id,
+                        "closing an RTDE connection: {}",
+                        tenon_core::error::chain(&e)
+                    );
                     break 'outer;
                 }
             };
@@ -101,7 +105,11 @@ pub(super) fn serve_rtde(
             let pkg = match Package::decode(&frame, Sender::Client, conn.version) {
                 Ok(p) => p,
                 Err(e) => {
-                    tracing::warn!(conn = id, "closing an RTDE connection: {e}");
+                    tracing::warn!(
+                        conn = id,
+                        "closing an RTDE connection: {}",
+                        tenon_core::error::chain(&e)
+                    );
                     break 'outer;
                 }
             };
@@ -121,7 +129,7 @@ fn reply(conn: &RtdeConn, p: Package) -> bool {
     match p.encode(conn.version) {
         Ok(b) => write_all(&conn.writer, &b),
         Err(e) => {
-            tracing::warn!("cannot encode a reply: {e}");
+            tracing::warn!("cannot encode a reply: {}", tenon_core::error::chain(&e));
             false
         }
     }
@@ -298,7 +306,11 @@ fn handle_rtde(
                         rest = r;
                     }
                     Err(e) => {
-                        tracing::warn!(conn = conn.id, "bad input package: {e}");
+                        tracing::warn!(
+                            conn = conn.id,
+                            "bad input package: {}",
+                            tenon_core::error::chain(&e)
+                        );
                         return false;
                     }
                 }
