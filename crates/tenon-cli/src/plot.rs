@@ -290,10 +290,21 @@ pub fn plot(run: &Path, row: &str) -> Result<Vec<PathBuf>> {
     Ok(written)
 }
 
+/// fig11.png (reward and completion steps per episode of `row`) and, when the run has
+/// traces.csv, fig12.png (Fz and Mx of the row's first episode over the TCS zones).
 fn plot_evaluation(run: &Path, row: &str) -> Result<Vec<PathBuf>> {
     let eps = read_episodes(run, row)?;
+    let mut written = vec![fig11(run, row, &eps)?];
+    if let Some((fz, mx)) = first_episode_wrench(run, row)? {
+        written.push(fig12(run, row, &fz, &mx)?);
+    }
+    Ok(written)
+}
+
+/// fig11.png: each episode's reward, and the completion steps of the successful ones.
+fn fig11(run: &Path, row: &str, eps: &[EpisodePoint]) -> Result<PathBuf> {
     let n = eps.len() as f64;
-    let policy = eps[0].policy.clone();
+    let policy = eps.first().map(|e| e.policy.clone()).unwrap_or_default();
     let rewards: Vec<(f64, f64)> = eps
         .iter()
         .enumerate()
@@ -306,7 +317,6 @@ fn plot_evaluation(run: &Path, row: &str) -> Result<Vec<PathBuf>> {
         .map(|(i, e)| (i as f64 + 1.0, e.steps))
         .collect();
     let x = (0.5, n + 0.5);
-    let mut written = Vec::new();
     let path = run.join("fig11.png");
     draw_png(&path, |root| {
         let (l, r) = root.split_horizontally(W / 2);
@@ -337,11 +347,18 @@ fn plot_evaluation(run: &Path, row: &str) -> Result<Vec<PathBuf>> {
             span(steps.iter().map(|p| p.1).chain([0.0])),
         )
     })?;
-    written.push(path);
+    Ok(path)
+}
 
+/// Points of a curve, `(x, y)`.
+type Curve = Vec<(f64, f64)>;
+
+/// Fz and Mx against the step of `row`'s first episode in the run's traces.csv; `None` when
+/// the run has no traces, or none of that episode.
+fn first_episode_wrench(run: &Path, row: &str) -> Result<Option<(Curve, Curve)>> {
     let traces = run.join("traces.csv");
     if !traces.exists() {
-        return Ok(written);
+        return Ok(None);
     }
     let (header, rows) = read_csv(&traces)?;
     let c = |n| column(&header, n);
@@ -357,7 +374,7 @@ fn plot_evaluation(run: &Path, row: &str) -> Result<Vec<PathBuf>> {
         .filter(|r| r[t_row] == row && r[t_ep] == "0")
         .collect();
     if first.is_empty() {
-        return Ok(written);
+        return Ok(None);
     }
     let series = |col: usize| -> Result<Vec<(f64, f64)>> {
         first
@@ -365,85 +382,85 @@ fn plot_evaluation(run: &Path, row: &str) -> Result<Vec<PathBuf>> {
             .map(|r| Ok((num(&r[t_step])?, num(&r[col])?)))
             .collect()
     };
-    let (fz, mx) = (series(t_fz)?, series(t_mx)?);
+    Ok(Some((series(t_fz)?, series(t_mx)?)))
+}
+
+/// fig12.png: Fz and Mx over the steps of an episode, on the TCS zones of table 2.
+fn fig12(run: &Path, row: &str, fz: &[(f64, f64)], mx: &[(f64, f64)]) -> Result<PathBuf> {
     let t = TcsThresholds::default();
     let x = (0.5, fz.last().map_or(2.0, |p| p.0.max(2.0)) + 0.5);
     let path = run.join("fig12.png");
     draw_png(&path, |root| {
         let (l, r) = root.split_horizontally(W / 2);
-        for (area, data, warn, danger, title, unit) in [
-            (
-                &l,
-                &fz,
-                t.warning_force_n[2],
-                t.dangerous_force_n[2],
-                "Fz",
-                "Fz (N)",
-            ),
-            (
-                &r,
-                &mx,
-                t.warning_torque_nm[0],
-                t.dangerous_torque_nm[0],
-                "Mx",
-                "Mx (N m)",
-            ),
-        ] {
-            let lo = data.iter().map(|p| p.1).fold(-1.2 * danger, f64::min);
-            let hi = data.iter().map(|p| p.1).fold(1.2 * danger, f64::max);
-            let mut chart = ChartBuilder::on(area)
-                .caption(
-                    format!("{row}, episode 0: {title} in the TCS zones"),
-                    ("sans-serif", 20),
-                )
-                .margin(12)
-                .x_label_area_size(42)
-                .y_label_area_size(64)
-                .build_cartesian_2d(x.0..x.1, lo..hi)
-                .map_err(err)?;
-            // Table 2's zones, both signs: safe below the warning threshold, then warning,
-            // then dangerous.
-            let bands = [
-                (-warn, warn, SAFE, Some("safe")),
-                (warn, danger, WARNING, Some("warning")),
-                (-danger, -warn, WARNING, None),
-                (danger, hi, DANGEROUS, Some("dangerous")),
-                (lo, -danger, DANGEROUS, None),
-            ];
-            for (b_lo, b_hi, colour, label) in bands {
-                let (b_lo, b_hi) = (b_lo.max(lo), b_hi.min(hi));
-                if b_lo >= b_hi {
-                    continue;
-                }
-                let s = chart
-                    .draw_series(std::iter::once(Rectangle::new(
-                        [(x.0, b_lo), (x.1, b_hi)],
-                        colour.filled(),
-                    )))
-                    .map_err(err)?;
-                if let Some(label) = label {
-                    s.label(label).legend(move |(px, py)| {
-                        Rectangle::new([(px, py - 6), (px + 18, py + 6)], colour.filled())
-                    });
-                }
-            }
-            chart
-                .configure_mesh()
-                .x_desc("step")
-                .y_desc(unit)
-                .x_label_formatter(&|v| format!("{v:.0}"))
-                .label_style(("sans-serif", 14))
-                .axis_desc_style(("sans-serif", 16))
-                .light_line_style(RGBColor(235, 235, 235).mix(0.5))
-                .draw()
-                .map_err(err)?;
-            labelled_line(&mut chart, data, LINE, format!("{title} reading"))?;
-            legend(&mut chart)?;
-        }
-        Ok(())
+        let fz_zones = (t.warning_force_n[2], t.dangerous_force_n[2]);
+        zone_panel(&l, row, x, fz, fz_zones, ("Fz", "Fz (N)"))?;
+        let mx_zones = (t.warning_torque_nm[0], t.dangerous_torque_nm[0]);
+        zone_panel(&r, row, x, mx, mx_zones, ("Mx", "Mx (N m)"))
     })?;
-    written.push(path);
-    Ok(written)
+    Ok(path)
+}
+
+/// One panel of fig12: `data` over the step axis `x`, on the bands of its warning and
+/// dangerous thresholds `(warn, danger)`, titled `(title, unit)`.
+fn zone_panel(
+    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    row: &str,
+    x: (f64, f64),
+    data: &[(f64, f64)],
+    (warn, danger): (f64, f64),
+    (title, unit): (&str, &str),
+) -> Result<()> {
+    let lo = data.iter().map(|p| p.1).fold(-1.2 * danger, f64::min);
+    let hi = data.iter().map(|p| p.1).fold(1.2 * danger, f64::max);
+    let mut chart = ChartBuilder::on(area)
+        .caption(
+            format!("{row}, episode 0: {title} in the TCS zones"),
+            ("sans-serif", 20),
+        )
+        .margin(12)
+        .x_label_area_size(42)
+        .y_label_area_size(64)
+        .build_cartesian_2d(x.0..x.1, lo..hi)
+        .map_err(err)?;
+    // Table 2's zones, both signs: safe below the warning threshold, then warning,
+    // then dangerous.
+    let bands = [
+        (-warn, warn, SAFE, Some("safe")),
+        (warn, danger, WARNING, Some("warning")),
+        (-danger, -warn, WARNING, None),
+        (danger, hi, DANGEROUS, Some("dangerous")),
+        (lo, -danger, DANGEROUS, None),
+    ];
+    for (b_lo, b_hi, colour, label) in bands {
+        let (b_lo, b_hi) = (b_lo.max(lo), b_hi.min(hi));
+        if b_lo >= b_hi {
+            continue;
+        }
+        let s = chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(x.0, b_lo), (x.1, b_hi)],
+                colour.filled(),
+            )))
+            .map_err(err)?;
+        if let Some(label) = label {
+            s.label(label).legend(move |(px, py)| {
+                Rectangle::new([(px, py - 6), (px + 18, py + 6)], colour.filled())
+            });
+        }
+    }
+    chart
+        .configure_mesh()
+        .x_desc("step")
+        .y_desc(unit)
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 16))
+        .light_line_style(RGBColor(235, 235, 235).mix(0.5))
+        .draw()
+        .map_err(err)?;
+    labelled_line(&mut chart, data, LINE, format!("{title} reading"))?;
+    legend(&mut chart)?;
+    Ok(())
 }
 
 /// A moving mean over the last `k` values.

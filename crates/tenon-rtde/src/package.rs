@@ -272,20 +272,7 @@ impl Package {
     /// `sender` under protocol `version` (1 or 2; the version request itself is the same in
     /// both).
     pub fn decode(frame: &[u8], sender: Sender, version: u16) -> Result<Package, CodecError> {
-        if frame.len() < HEADER_LEN {
-            return Err(CodecError::Truncated {
-                what: "header",
-                need: HEADER_LEN,
-                have: frame.len(),
-            });
-        }
-        let declared = u16::from_be_bytes([frame[0], frame[1]]);
-        if usize::from(declared) != frame.len() {
-            return Err(CodecError::Recipe(format!(
-                "the header says {declared} bytes, the frame has {}",
-                frame.len()
-            )));
-        }
+        check_header(frame)?;
         let v2 = version >= 2;
         let mut p = &frame[HEADER_LEN..];
         let from_client = sender == Sender::Client;
@@ -315,28 +302,7 @@ impl Package {
                 empty(p, what)?;
                 v
             }
-            (kind::TEXT_MESSAGE, _) if v2 || from_client => {
-                let what = "text message";
-                let n = take_u8(&mut p, what)?;
-                let message = ascii_lossy(take(&mut p, usize::from(n), what)?);
-                let n = take_u8(&mut p, what)?;
-                let source = ascii_lossy(take(&mut p, usize::from(n), what)?);
-                let level = MessageLevel::from_byte(take_u8(&mut p, what)?);
-                empty(p, what)?;
-                Package::TextMessage {
-                    message,
-                    source,
-                    level,
-                }
-            }
-            (kind::TEXT_MESSAGE, _) => {
-                let level = MessageLevel::from_byte(take_u8(&mut p, "text message")?);
-                Package::TextMessage {
-                    message: ascii_lossy(p),
-                    source: String::new(),
-                    level,
-                }
-            }
+            (kind::TEXT_MESSAGE, _) => text_message(p, v2 || from_client)?,
             (kind::DATA_PACKAGE, _) => {
                 // v1 outputs have no recipe id; inputs always do.
                 let recipe_id = if v2 || from_client {
@@ -351,10 +317,7 @@ impl Package {
             }
             (kind::SETUP_OUTPUTS, true) => {
                 let frequency_hz = if v2 {
-                    let b = take(&mut p, 8, "setup outputs")?;
-                    let mut a = [0u8; 8];
-                    a.copy_from_slice(b);
-                    Some(f64::from_be_bytes(a))
+                    Some(take_f64(&mut p, "setup outputs")?)
                 } else {
                     None
                 };
@@ -473,6 +436,59 @@ fn ascii_lossy(b: &[u8]) -> String {
     b.iter()
         .map(|&c| if c.is_ascii() { char::from(c) } else { '?' })
         .collect()
+}
+
+/// Refuses a frame shorter than a header, or whose header gives another length.
+fn check_header(frame: &[u8]) -> Result<(), CodecError> {
+    if frame.len() < HEADER_LEN {
+        return Err(CodecError::Truncated {
+            what: "header",
+            need: HEADER_LEN,
+            have: frame.len(),
+        });
+    }
+    let declared = u16::from_be_bytes([frame[0], frame[1]]);
+    if usize::from(declared) != frame.len() {
+        return Err(CodecError::Recipe(format!(
+            "the header says {declared} bytes, the frame has {}",
+            frame.len()
+        )));
+    }
+    Ok(())
+}
+
+/// A text message's payload: `full` (protocol 2, or from a client) has the message and its
+/// source, each behind its length, then the level; protocol 1 from the controller has the level
+/// and the message to the end.
+fn text_message(mut p: &[u8], full: bool) -> Result<Package, CodecError> {
+    let what = "text message";
+    if !full {
+        let level = MessageLevel::from_byte(take_u8(&mut p, what)?);
+        return Ok(Package::TextMessage {
+            message: ascii_lossy(p),
+            source: String::new(),
+            level,
+        });
+    }
+    let n = take_u8(&mut p, what)?;
+    let message = ascii_lossy(take(&mut p, usize::from(n), what)?);
+    let n = take_u8(&mut p, what)?;
+    let source = ascii_lossy(take(&mut p, usize::from(n), what)?);
+    let level = MessageLevel::from_byte(take_u8(&mut p, what)?);
+    empty(p, what)?;
+    Ok(Package::TextMessage {
+        message,
+        source,
+        level,
+    })
+}
+
+/// A big-endian `f64` off the front of `p`.
+fn take_f64(p: &mut &[u8], what: &'static str) -> Result<f64, CodecError> {
+    let b = take(p, 8, what)?;
+    let mut a = [0u8; 8];
+    a.copy_from_slice(b);
+    Ok(f64::from_be_bytes(a))
 }
 
 #[cfg(test)]

@@ -432,81 +432,9 @@ impl SimConfig {
         check_each("grasp.offset_mm", &g.offset_mm, GRASP_OFFSET_LIMIT)?;
         check_each("grasp.tilt_rpy_deg", &g.tilt_rpy_deg, GRASP_TILT_LIMIT)?;
         let c = &self.compliance;
-        let stiffness = match c.matrix_si {
-            Some(m) => {
-                let k = Matrix6::from_fn(|i, j| m[i][j]);
-                for (i, row) in m.iter().enumerate() {
-                    check_each(
-                        &format!("compliance.matrix_si[{i}]"),
-                        row,
-                        Limit::finite("SI"),
-                    )?;
-                }
-                // The diagonal in the ranges of the per-axis stiffnesses, in SI: N/m for the
-                // three forces, N m/rad for the three moments.
-                for (i, row) in m.iter().enumerate() {
-                    let limit = if i < 3 {
-                        Limit::closed(100.0, 1e9, "N/m", STIFFNESS_WHY)
-                    } else {
-                        Limit::closed(0.1, 1e7, "N m/rad", STIFFNESS_WHY)
-                    };
-                    limit.check(&format!("compliance.matrix_si[{i}][{i}]"), row[i])?;
-                }
-                let (mut worst, mut at) = (0.0_f64, (0, 0));
-                for (i, row) in m.iter().enumerate() {
-                    for (j, &v) in row.iter().enumerate() {
-                        let d = (v - m[j][i]).abs();
-                        if d > worst {
-                            (worst, at) = (d, (i, j));
-                        }
-                    }
-                }
-                if worst > 1e-9 * k.abs().max() {
-                    return Err(SimError::Config {
-                        field: format!("compliance.matrix_si[{}][{}]", at.0, at.1),
-                        value: m[at.0][at.1],
-                        reason: format!(
-                            "must be symmetric: matrix_si[{}][{}] is {}",
-                            at.1,
-                            at.0,
-                            tenon_core::check::num(m[at.1][at.0])
-                        ),
-                    });
-                }
-                if k.cholesky().is_none() {
-                    let lowest = k.symmetric_eigenvalues().min();
-                    return Err(SimError::Config {
-                        field: "compliance.matrix_si (its lowest eigenvalue)".into(),
-                        value: lowest,
-                        reason: "must be positive definite".into(),
-                    });
-                }
-                k
-            }
-            None => {
-                let (lat, ax) = (c.lateral_n_per_mm * 1e3, c.axial_n_per_mm * 1e3);
-                let (tilt, twist) = (c.tilt_nm_per_rad, c.twist_nm_per_rad);
-                Matrix6::from_diagonal(&nalgebra::Vector6::new(lat, lat, ax, tilt, tilt, twist))
-            }
-        };
+        let stiffness = stiffness(c)?;
         let k = &self.contact;
-        // TCP z points down onto the work, the peg's z up along the peg: a half turn about x.
-        let flip = Pose::from_rotation(nalgebra::UnitQuaternion::from_axis_angle(
-            &Vector3::x_axis(),
-            std::f64::consts::PI,
-        ));
-        let [gr, gp, gy] = g.tilt_rpy_deg;
-        let tilt = Pose::from_rotation(rotation_from_rpy(
-            gr.to_radians(),
-            gp.to_radians(),
-            gy.to_radians(),
-        ));
-        let offset = Vector3::new(
-            g.offset_mm[0],
-            g.offset_mm[1],
-            g.tcp_to_tip_mm + g.offset_mm[2],
-        ) * 1e-3;
-        let tcp_from_peg = Pose::from_translation(offset) * tilt * flip;
+        let tcp_from_peg = tcp_from_peg(g);
         let s = &self.solver;
         let m = &self.motion;
         Ok(SimParams {
@@ -531,4 +459,89 @@ impl SimConfig {
             angular_speed_rad_s: m.angular_speed_deg_s.to_radians(),
         })
     }
+}
+
+/// The compliance's stiffness matrix, SI: the given `matrix_si` once it is checked (finite,
+/// its diagonal in the per-axis ranges, symmetric, positive definite), or the diagonal of the
+/// per-axis stiffnesses.
+fn stiffness(c: &ComplianceConfig) -> Result<Matrix6<f64>, SimError> {
+    Ok(match c.matrix_si {
+        Some(m) => {
+            let k = Matrix6::from_fn(|i, j| m[i][j]);
+            for (i, row) in m.iter().enumerate() {
+                check_each(
+                    &format!("compliance.matrix_si[{i}]"),
+                    row,
+                    Limit::finite("SI"),
+                )?;
+            }
+            // The diagonal in the ranges of the per-axis stiffnesses, in SI: N/m for the
+            // three forces, N m/rad for the three moments.
+            for (i, row) in m.iter().enumerate() {
+                let limit = if i < 3 {
+                    Limit::closed(100.0, 1e9, "N/m", STIFFNESS_WHY)
+                } else {
+                    Limit::closed(0.1, 1e7, "N m/rad", STIFFNESS_WHY)
+                };
+                limit.check(&format!("compliance.matrix_si[{i}][{i}]"), row[i])?;
+            }
+            let (mut worst, mut at) = (0.0_f64, (0, 0));
+            for (i, row) in m.iter().enumerate() {
+                for (j, &v) in row.iter().enumerate() {
+                    let d = (v - m[j][i]).abs();
+                    if d > worst {
+                        (worst, at) = (d, (i, j));
+                    }
+                }
+            }
+            if worst > 1e-9 * k.abs().max() {
+                return Err(SimError::Config {
+                    field: format!("compliance.matrix_si[{}][{}]", at.0, at.1),
+                    value: m[at.0][at.1],
+                    reason: format!(
+                        "must be symmetric: matrix_si[{}][{}] is {}",
+                        at.1,
+                        at.0,
+                        tenon_core::check::num(m[at.1][at.0])
+                    ),
+                });
+            }
+            if k.cholesky().is_none() {
+                let lowest = k.symmetric_eigenvalues().min();
+                return Err(SimError::Config {
+                    field: "compliance.matrix_si (its lowest eigenvalue)".into(),
+                    value: lowest,
+                    reason: "must be positive definite".into(),
+                });
+            }
+            k
+        }
+        None => {
+            let (lat, ax) = (c.lateral_n_per_mm * 1e3, c.axial_n_per_mm * 1e3);
+            let (tilt, twist) = (c.tilt_nm_per_rad, c.twist_nm_per_rad);
+            Matrix6::from_diagonal(&nalgebra::Vector6::new(lat, lat, ax, tilt, tilt, twist))
+        }
+    })
+}
+
+/// The peg in the TCP frame: its tip `tcp_to_tip_mm` down the tool, offset and tilted as the
+/// grasp says.
+fn tcp_from_peg(g: &GraspConfig) -> Pose {
+    // TCP z points down onto the work, the peg's z up along the peg: a half turn about x.
+    let flip = Pose::from_rotation(nalgebra::UnitQuaternion::from_axis_angle(
+        &Vector3::x_axis(),
+        std::f64::consts::PI,
+    ));
+    let [gr, gp, gy] = g.tilt_rpy_deg;
+    let tilt = Pose::from_rotation(rotation_from_rpy(
+        gr.to_radians(),
+        gp.to_radians(),
+        gy.to_radians(),
+    ));
+    let offset = Vector3::new(
+        g.offset_mm[0],
+        g.offset_mm[1],
+        g.tcp_to_tip_mm + g.offset_mm[2],
+    ) * 1e-3;
+    Pose::from_translation(offset) * tilt * flip
 }

@@ -122,17 +122,23 @@ fn rectangle(
     }
 }
 
-/// The sample points of a validated configuration.
+/// The sample points of a validated configuration: the peg's, then the hole's.
 pub(crate) fn sample_points(params: &SimParams) -> Vec<SamplePoint> {
+    let mut pts = Vec::new();
+    peg_points(params, &mut pts);
+    hole_points(params, &mut pts);
+    pts
+}
+
+/// The peg's tip rim and, for a rectangular peg, its four vertical edges.
+fn peg_points(params: &SimParams, pts: &mut Vec<SamplePoint>) {
     let k = params.normal_stiffness_n_per_m2;
     let h = params.point_spacing_m;
-    let mut pts = Vec::new();
     let peg = &params.geometry.peg;
-    let hole = &params.geometry.hole;
     match peg.shape {
-        PegShape::Round { radius_m } => circle(&mut pts, Feature::PegTipRim, radius_m, 0.0, h, k),
+        PegShape::Round { radius_m } => circle(pts, Feature::PegTipRim, radius_m, 0.0, h, k),
         PegShape::Rectangular { half_x_m, half_y_m } => {
-            rectangle(&mut pts, Feature::PegTipRim, half_x_m, half_y_m, 0.0, h, k);
+            rectangle(pts, Feature::PegTipRim, half_x_m, half_y_m, 0.0, h, k);
             let nz = ((peg.length_m / params.vertical_edge_spacing_m).ceil() as usize).max(1);
             let hz = peg.length_m / nz as f64;
             for j in 1..=nz {
@@ -146,33 +152,26 @@ pub(crate) fn sample_points(params: &SimParams) -> Vec<SamplePoint> {
             }
         }
     }
+}
+
+/// The hole's mouth edge, the bore edge under a chamfer, and the exit edge of a through hole.
+fn hole_points(params: &SimParams, pts: &mut Vec<SamplePoint>) {
+    let k = params.normal_stiffness_n_per_m2;
+    let h = params.point_spacing_m;
+    let hole = &params.geometry.hole;
     let through = matches!(hole.depth, HoleDepth::Through);
     let t = hole.plate_thickness_m;
     match hole.shape {
         HoleShape::Round { radius_m, chamfer } => {
             match chamfer {
                 Some(c) => {
-                    circle(
-                        &mut pts,
-                        Feature::HoleMouthEdge,
-                        radius_m + c.width_m,
-                        0.0,
-                        h,
-                        k,
-                    );
-                    circle(
-                        &mut pts,
-                        Feature::HoleBoreEdge,
-                        radius_m,
-                        -c.depth_m(),
-                        h,
-                        k,
-                    );
+                    circle(pts, Feature::HoleMouthEdge, radius_m + c.width_m, 0.0, h, k);
+                    circle(pts, Feature::HoleBoreEdge, radius_m, -c.depth_m(), h, k);
                 }
-                None => circle(&mut pts, Feature::HoleMouthEdge, radius_m, 0.0, h, k),
+                None => circle(pts, Feature::HoleMouthEdge, radius_m, 0.0, h, k),
             }
             if through {
-                circle(&mut pts, Feature::HoleExitEdge, radius_m, -t, h, k);
+                circle(pts, Feature::HoleExitEdge, radius_m, -t, h, k);
             }
         }
         HoleShape::Rectangular {
@@ -184,7 +183,7 @@ pub(crate) fn sample_points(params: &SimParams) -> Vec<SamplePoint> {
                 Some(c) => {
                     let w = c.width_m;
                     rectangle(
-                        &mut pts,
+                        pts,
                         Feature::HoleMouthEdge,
                         half_x_m + w,
                         half_y_m + w,
@@ -193,7 +192,7 @@ pub(crate) fn sample_points(params: &SimParams) -> Vec<SamplePoint> {
                         k,
                     );
                     rectangle(
-                        &mut pts,
+                        pts,
                         Feature::HoleBoreEdge,
                         half_x_m,
                         half_y_m,
@@ -202,30 +201,13 @@ pub(crate) fn sample_points(params: &SimParams) -> Vec<SamplePoint> {
                         k,
                     );
                 }
-                None => rectangle(
-                    &mut pts,
-                    Feature::HoleMouthEdge,
-                    half_x_m,
-                    half_y_m,
-                    0.0,
-                    h,
-                    k,
-                ),
+                None => rectangle(pts, Feature::HoleMouthEdge, half_x_m, half_y_m, 0.0, h, k),
             }
             if through {
-                rectangle(
-                    &mut pts,
-                    Feature::HoleExitEdge,
-                    half_x_m,
-                    half_y_m,
-                    -t,
-                    h,
-                    k,
-                );
+                rectangle(pts, Feature::HoleExitEdge, half_x_m, half_y_m, -t, h, k);
             }
         }
     }
-    pts
 }
 
 #[cfg(test)]

@@ -212,22 +212,7 @@ impl PlateKind {
                     };
                     z < 0.0 && z > -thickness_m && rho < *outer_radius_m && rho > hole_rho
                 };
-                let mut best = (f64::INFINITY, Vector2::zeros(), Vector2::zeros(), false);
-                for s in segments {
-                    let (d2, c, interior) = s.closest(&q);
-                    if d2 < best.0 {
-                        best = (d2, c, s.normal, interior);
-                    }
-                }
-                let (d2, c, seg_normal, interior) = best;
-                let dist = d2.sqrt();
-                let n2 = if interior || dist < 1e-15 {
-                    seg_normal
-                } else if inside {
-                    (c - q) / dist
-                } else {
-                    (q - c) / dist
-                };
+                let (dist, n2) = nearest_on_profile(segments, &q, inside);
                 let radial = if rho > 1e-15 {
                     Vector2::new(p.x / rho, p.y / rho)
                 } else {
@@ -251,50 +236,7 @@ impl PlateKind {
                     &Vector3::new(p.x, p.y, p.z + half_t),
                     &Vector3::new(*half_width_m, *half_width_m, half_t),
                 );
-                // The pocket: |x| <= a, |y| <= b, z >= -depth (or every z for a through hole).
-                let void = {
-                    let qx = p.x.abs() - half_x_m;
-                    let qy = p.y.abs() - half_y_m;
-                    let sx = sign(p.x);
-                    let sy = sign(p.y);
-                    let pocket = match blind_depth_m {
-                        None => region_sdf(&[
-                            (qx, Vector3::new(sx, 0.0, 0.0)),
-                            (qy, Vector3::new(0.0, sy, 0.0)),
-                        ]),
-                        Some(d) => region_sdf(&[
-                            (qx, Vector3::new(sx, 0.0, 0.0)),
-                            (qy, Vector3::new(0.0, sy, 0.0)),
-                            (-d - p.z, Vector3::new(0.0, 0.0, -1.0)),
-                        ]),
-                    };
-                    match chamfer {
-                        None => pocket,
-                        Some((w, h)) => {
-                            // The lead-in: a frustum whose four faces run from the pocket's
-                            // walls at depth h out to w wider at the top, |q| = w (1 + z / h)
-                            // for z in [-h, 0]; the void is the pocket and the frustum.
-                            let k = w / h;
-                            let norm = (1.0 + k * k).sqrt();
-                            let lead_in = lead_in_sdf(
-                                (
-                                    (qx - w - k * p.z) / norm,
-                                    Vector3::new(sx / norm, 0.0, -k / norm),
-                                ),
-                                (
-                                    (qy - w - k * p.z) / norm,
-                                    Vector3::new(0.0, sy / norm, -k / norm),
-                                ),
-                                -h - p.z,
-                            );
-                            if lead_in.distance_m < pocket.distance_m {
-                                lead_in
-                            } else {
-                                pocket
-                            }
-                        }
-                    }
-                };
+                let void = pocket_void(p, (*half_x_m, *half_y_m), *chamfer, *blind_depth_m);
                 if slab.distance_m >= -void.distance_m {
                     slab
                 } else {
@@ -303,6 +245,81 @@ impl PlateKind {
                         normal: -void.normal,
                     }
                 }
+            }
+        }
+    }
+}
+
+/// The nearest point of the round plate's profile (in the `(rho, z)` half plane) to `q`: its
+/// distance, and the outward normal there (into the solid's outside; `inside` says which side
+/// `q` is on).
+fn nearest_on_profile(segments: &[Segment], q: &Vector2<f64>, inside: bool) -> (f64, Vector2<f64>) {
+    let mut best = (f64::INFINITY, Vector2::zeros(), Vector2::zeros(), false);
+    for s in segments {
+        let (d2, c, interior) = s.closest(q);
+        if d2 < best.0 {
+            best = (d2, c, s.normal, interior);
+        }
+    }
+    let (d2, c, seg_normal, interior) = best;
+    let dist = d2.sqrt();
+    let n2 = if interior || dist < 1e-15 {
+        seg_normal
+    } else if inside {
+        (c - q) / dist
+    } else {
+        (q - c) / dist
+    };
+    (dist, n2)
+}
+
+/// The SDF of the rectangular plate's void at `p`: the pocket `|x| <= a`, `|y| <= b`,
+/// `z >= -depth` (every `z` for a through hole), with its lead-in chamfer `(w, h)` when it
+/// has one.
+fn pocket_void(
+    p: &Vector3<f64>,
+    (half_x_m, half_y_m): (f64, f64),
+    chamfer: Option<(f64, f64)>,
+    blind_depth_m: Option<f64>,
+) -> SdfSample {
+    let qx = p.x.abs() - half_x_m;
+    let qy = p.y.abs() - half_y_m;
+    let sx = sign(p.x);
+    let sy = sign(p.y);
+    let pocket = match blind_depth_m {
+        None => region_sdf(&[
+            (qx, Vector3::new(sx, 0.0, 0.0)),
+            (qy, Vector3::new(0.0, sy, 0.0)),
+        ]),
+        Some(d) => region_sdf(&[
+            (qx, Vector3::new(sx, 0.0, 0.0)),
+            (qy, Vector3::new(0.0, sy, 0.0)),
+            (-d - p.z, Vector3::new(0.0, 0.0, -1.0)),
+        ]),
+    };
+    match chamfer {
+        None => pocket,
+        Some((w, h)) => {
+            // The lead-in: a frustum whose four faces run from the pocket's
+            // walls at depth h out to w wider at the top, |q| = w (1 + z / h)
+            // for z in [-h, 0]; the void is the pocket and the frustum.
+            let k = w / h;
+            let norm = (1.0 + k * k).sqrt();
+            let lead_in = lead_in_sdf(
+                (
+                    (qx - w - k * p.z) / norm,
+                    Vector3::new(sx / norm, 0.0, -k / norm),
+                ),
+                (
+                    (qy - w - k * p.z) / norm,
+                    Vector3::new(0.0, sy / norm, -k / norm),
+                ),
+                -h - p.z,
+            );
+            if lead_in.distance_m < pocket.distance_m {
+                lead_in
+            } else {
+                pocket
             }
         }
     }

@@ -657,60 +657,13 @@ impl<C: Cell> PegInHoleEnv<C> {
             polls: Vec::new(),
         };
         let f_start = self.f_start.unwrap_or(Wrench::ZERO);
-        let mut retreat = false;
-        {
-            let tcs = &mut self.tcs;
-            let info = &mut info;
-            self.cell.move_guarded(&target, &mut |pose, w| {
-                let v = tcs.assess(&(*w - f_start), pose);
-                info.penalty += v.penalty;
-                info.tcs_level = v.level;
-                info.polls.push((v.level, false));
-                match v.decision {
-                    Decision::Continue => PollAction::Continue,
-                    Decision::Stop => {
-                        info.stopped = true;
-                        PollAction::Stop
-                    }
-                    Decision::Retreat => {
-                        retreat = true;
-                        PollAction::Stop
-                    }
-                    Decision::Abort => {
-                        info.aborted = true;
-                        PollAction::Stop
-                    }
-                }
-            })?;
-        }
+        let retreat = self.move_judged(&target, f_start, &mut info)?;
         if self.cell.protective_stop() {
             info.aborted = true;
             info.penalty += PROTECTIVE_STOP_PENALTY;
         }
-        // Back to the Latest Safe Pose, judged all the way; only an abort interrupts it.
-        while retreat && !info.aborted {
-            retreat = false;
-            info.retreats += 1;
-            let safe = self.tcs.latest_safe_pose();
-            let tcs = &mut self.tcs;
-            let info = &mut info;
-            self.cell.move_guarded(&safe, &mut |pose, w| {
-                let v = tcs.assess(&(*w - f_start), pose);
-                info.penalty += v.penalty;
-                info.tcs_level = v.level;
-                info.polls.push((v.level, true));
-                if v.decision == Decision::Abort {
-                    info.aborted = true;
-                    PollAction::Stop
-                } else {
-                    PollAction::Continue
-                }
-            })?;
-        }
-        if self.cell.protective_stop() && !info.aborted {
-            // It stopped during the retreat.
-            info.aborted = true;
-            info.penalty += PROTECTIVE_STOP_PENALTY;
+        if retreat {
+            self.retreat(f_start, &mut info)?;
         }
         self.steps += 1;
         info.steps = self.steps;
@@ -739,5 +692,73 @@ impl<C: Cell> PegInHoleEnv<C> {
             truncated,
             info,
         })
+    }
+
+    /// The step's move to `target` under the TCS, every reading judged against the tare
+    /// `f_start` into `info`: whether the TCS asked for a retreat.
+    fn move_judged(
+        &mut self,
+        target: &Pose,
+        f_start: Wrench,
+        info: &mut StepInfo,
+    ) -> Result<bool, TaskError>
+    where
+        TaskError: From<C::Error>,
+    {
+        let mut retreat = false;
+        let tcs = &mut self.tcs;
+        self.cell.move_guarded(target, &mut |pose, w| {
+            let v = tcs.assess(&(*w - f_start), pose);
+            info.penalty += v.penalty;
+            info.tcs_level = v.level;
+            info.polls.push((v.level, false));
+            match v.decision {
+                Decision::Continue => PollAction::Continue,
+                Decision::Stop => {
+                    info.stopped = true;
+                    PollAction::Stop
+                }
+                Decision::Retreat => {
+                    retreat = true;
+                    PollAction::Stop
+                }
+                Decision::Abort => {
+                    info.aborted = true;
+                    PollAction::Stop
+                }
+            }
+        })?;
+        Ok(retreat)
+    }
+
+    /// Back to the Latest Safe Pose, judged all the way; only an abort interrupts it (and an
+    /// abort before it, a protective stop included, skips it).
+    fn retreat(&mut self, f_start: Wrench, info: &mut StepInfo) -> Result<(), TaskError>
+    where
+        TaskError: From<C::Error>,
+    {
+        if !info.aborted {
+            info.retreats += 1;
+            let safe = self.tcs.latest_safe_pose();
+            let tcs = &mut self.tcs;
+            self.cell.move_guarded(&safe, &mut |pose, w| {
+                let v = tcs.assess(&(*w - f_start), pose);
+                info.penalty += v.penalty;
+                info.tcs_level = v.level;
+                info.polls.push((v.level, true));
+                if v.decision == Decision::Abort {
+                    info.aborted = true;
+                    PollAction::Stop
+                } else {
+                    PollAction::Continue
+                }
+            })?;
+        }
+        if self.cell.protective_stop() && !info.aborted {
+            // It stopped during the retreat.
+            info.aborted = true;
+            info.penalty += PROTECTIVE_STOP_PENALTY;
+        }
+        Ok(())
     }
 }

@@ -278,6 +278,70 @@ impl SpiralPolicy {
         }
     }
 
+    /// The sighted search's move, when it sees the hole in the crop (or the peg hides it):
+    /// over the hole, then down; `None` when it has nothing to go on (no image, no plate yet,
+    /// or it has been hidden or pressing too long), and the spiral takes over.
+    fn sighted_step(
+        &mut self,
+        obs: &Observation,
+        plate: Option<f64>,
+        touching: bool,
+    ) -> Option<Action> {
+        let [x, y, z] = [obs.pose[0], obs.pose[1], obs.pose[2]];
+        let Guidance::Sighted {
+            rays: Some(rays),
+            sight,
+        } = &self.guidance
+        else {
+            return None;
+        };
+        if self.state.hidden_steps >= self.hidden_steps_max
+            || self.state.pressed_steps >= self.pressed_steps_max
+        {
+            return None;
+        }
+        let (Some(image), Some(plate)) = (obs.image.as_deref(), plate) else {
+            return None;
+        };
+        // What it does depends on what it sees now (and the few counters below), not on
+        // where it started: moves an agent can learn from its own observations.
+        // The plate lies `z` down the tool (tilts are small), the peg's bottom at the
+        // height the TCP has when it touches the plate.
+        match sight_hole(image, rays, z, plate, sight) {
+            Some(seen) => {
+                // TCP axes to the action frame's: x along x, y against y.
+                let [cx, cy] = seen.centre_in_tcp_m;
+                let (dx, dy) = (cx, -cy);
+                // Remember it in the pose's frame: the spiral's centre if it comes to
+                // that.
+                let (ex, ey) = to_action_frame(dx, dy, -obs.pose[5]);
+                self.state.origin = Some([x + ex, y + ey]);
+                if let Some(a) = approach(dx, dy, self.aim_tolerance_m) {
+                    return Some(a);
+                }
+                // Over it: down, in the largest steps clear of the plate (a Warning
+                // stops one that meets it, after 0.25 mm of pressing at the default
+                // compliance), in the smallest on it. Pressing on the plate where it sees
+                // the hole, for long, means the sighting is off: then it spirals.
+                if touching {
+                    self.state.pressed_steps += 1;
+                    return Some(translate(DOWN, 0));
+                }
+                return Some(translate(DOWN, self.descent_size));
+            }
+            None if !touching => {
+                // Hidden: the peg stands between the hole and the camera. Step away
+                // from the camera (its side, in the action frame: x along x, y
+                // against y).
+                self.state.hidden_steps += 1;
+                let o = rays.origin_in_tcp();
+                return Some(toward(-o.x, o.y, 2));
+            }
+            None => {}
+        }
+        None
+    }
+
     fn spiral_step(&mut self, x: f64, y: f64, yaw: f64, origin: [f64; 2]) -> Action {
         // Next point of r = pitch * angle / (2 pi), one step of arc length ahead.
         let r_now = self.pitch_m * self.state.angle_rad / std::f64::consts::TAU;
@@ -377,50 +441,8 @@ impl Policy for SpiralPolicy {
                     .into(),
             ));
         }
-        if let Guidance::Sighted {
-            rays: Some(rays),
-            sight,
-        } = &self.guidance
-            && self.state.hidden_steps < self.hidden_steps_max
-            && self.state.pressed_steps < self.pressed_steps_max
-            && let (Some(image), Some(plate)) = (obs.image.as_deref(), plate)
-        {
-            // What it does depends on what it sees now (and the few counters below), not on
-            // where it started: moves an agent can learn from its own observations.
-            // The plate lies `z` down the tool (tilts are small), the peg's bottom at the
-            // height the TCP has when it touches the plate.
-            match sight_hole(image, rays, z, plate, sight) {
-                Some(seen) => {
-                    // TCP axes to the action frame's: x along x, y against y.
-                    let [cx, cy] = seen.centre_in_tcp_m;
-                    let (dx, dy) = (cx, -cy);
-                    // Remember it in the pose's frame: the spiral's centre if it comes to
-                    // that.
-                    let (ex, ey) = to_action_frame(dx, dy, -obs.pose[5]);
-                    self.state.origin = Some([x + ex, y + ey]);
-                    if let Some(a) = approach(dx, dy, self.aim_tolerance_m) {
-                        return Ok(a);
-                    }
-                    // Over it: down, in the largest steps clear of the plate (a Warning
-                    // stops one that meets it, after 0.25 mm of pressing at the default
-                    // compliance), in the smallest on it. Pressing on the plate where it sees
-                    // the hole, for long, means the sighting is off: then it spirals.
-                    if touching {
-                        self.state.pressed_steps += 1;
-                        return Ok(translate(DOWN, 0));
-                    }
-                    return Ok(translate(DOWN, self.descent_size));
-                }
-                None if !touching => {
-                    // Hidden: the peg stands between the hole and the camera. Step away
-                    // from the camera (its side, in the action frame: x along x, y
-                    // against y).
-                    self.state.hidden_steps += 1;
-                    let o = rays.origin_in_tcp();
-                    return Ok(toward(-o.x, o.y, 2));
-                }
-                None => {}
-            }
+        if let Some(action) = self.sighted_step(obs, plate, touching) {
+            return Ok(action);
         }
         if !touching {
             // Find (or keep) the plate in the smallest steps: 2 N apart at the default

@@ -18,62 +18,9 @@ pub(super) fn backward(
     (par, pool): (Par, &mut Pool),
 ) -> Vec<Vec<f32>> {
     let mut grads: Vec<Vec<f32>> = p.iter().map(|v| pool.take(v.len())).collect();
-    let (vi, ai) = (g.value_index(), g.advantage_index());
-    // Heads: dA_k = dQ_k - mean(dQ), dV = sum(dQ).
-    let actions = NUM_ACTIONS as f32;
-    let mut da = dq.to_vec();
-    let mut dv = vec![0.0_f32; n];
-    for (row, v) in da.chunks_exact_mut(NUM_ACTIONS).zip(dv.iter_mut()) {
-        let sum = row.iter().sum::<f32>();
-        *v = sum;
-        let mean = sum / actions;
-        row.iter_mut().for_each(|a| *a -= mean);
-    }
     let z = &cache.head_in;
-    dense_param_grads(
-        grads_pair(&mut grads, ai),
-        z,
-        &da,
-        (g.width, n, NUM_ACTIONS),
-        par,
-    );
-    dense_param_grads(grads_pair(&mut grads, vi), z, &dv, (g.width, n, 1), par);
-    let mut dz = vec![0.0_f32; n * g.width];
-    gemm(
-        &mut dz,
-        &da,
-        false,
-        &p[ai],
-        true,
-        (n, NUM_ACTIONS, g.width),
-        false,
-        par,
-    );
-    gemm(
-        &mut dz,
-        &dv,
-        false,
-        &p[vi],
-        true,
-        (n, 1, g.width),
-        true,
-        par,
-    );
-    // The MLP, last layer first; `dz` is the gradient of the layer's output.
-    for (j, &(i, o)) in g.hidden.iter().enumerate().rev() {
-        let w = g.hidden_index(j);
-        let output = if j + 1 < g.hidden.len() {
-            &cache.mlp_in[j + 1]
-        } else {
-            z
-        };
-        relu_mask(&mut dz, output);
-        let input = &cache.mlp_in[j];
-        dense_param_grads(grads_pair(&mut grads, w), input, &dz, (i, n, o), par);
-        let mut dx = vec![0.0_f32; n * i];
-        gemm(&mut dx, &dz, false, &p[w], true, (n, o, i), false, par);
-        dz = dx;
-    }
+    let dz = heads(g, p, z, dq, n, par, &mut grads);
+    let dz = mlp(g, p, cache, dz, n, par, &mut grads);
     // The concatenation: keep the image features' part, through the FC's ReLU.
     let concat = g.hidden.first().map_or(g.width, |h| h.0);
     let feats = g.image_features;
@@ -108,6 +55,104 @@ pub(super) fn backward(
         false,
         par,
     );
+    convs(g, p, (cols0, cache), dy, n, (par, pool), &mut grads);
+    grads
+}
+
+/// The dueling heads: the gradients of the advantage and value layers from `dq`, and the
+/// gradient of their input `z` (`[n, width]`), returned. `dA_k = dQ_k - mean(dQ)`,
+/// `dV = sum(dQ)`.
+fn heads(
+    g: &Geometry,
+    p: &[Vec<f32>],
+    z: &[f32],
+    dq: &[f32],
+    n: usize,
+    par: Par,
+    grads: &mut [Vec<f32>],
+) -> Vec<f32> {
+    let (vi, ai) = (g.value_index(), g.advantage_index());
+    let actions = NUM_ACTIONS as f32;
+    let mut da = dq.to_vec();
+    let mut dv = vec![0.0_f32; n];
+    for (row, v) in da.chunks_exact_mut(NUM_ACTIONS).zip(dv.iter_mut()) {
+        let sum = row.iter().sum::<f32>();
+        *v = sum;
+        let mean = sum / actions;
+        row.iter_mut().for_each(|a| *a -= mean);
+    }
+    dense_param_grads(
+        grads_pair(grads, ai),
+        z,
+        &da,
+        (g.width, n, NUM_ACTIONS),
+        par,
+    );
+    dense_param_grads(grads_pair(grads, vi), z, &dv, (g.width, n, 1), par);
+    let mut dz = vec![0.0_f32; n * g.width];
+    gemm(
+        &mut dz,
+        &da,
+        false,
+        &p[ai],
+        true,
+        (n, NUM_ACTIONS, g.width),
+        false,
+        par,
+    );
+    gemm(
+        &mut dz,
+        &dv,
+        false,
+        &p[vi],
+        true,
+        (n, 1, g.width),
+        true,
+        par,
+    );
+    dz
+}
+
+/// The MLP, last layer first, from `dz`, the gradient of its output: its layers' gradients,
+/// and the gradient of its input (the concatenation), returned.
+fn mlp(
+    g: &Geometry,
+    p: &[Vec<f32>],
+    cache: &Cache,
+    mut dz: Vec<f32>,
+    n: usize,
+    par: Par,
+    grads: &mut [Vec<f32>],
+) -> Vec<f32> {
+    let z = &cache.head_in;
+    for (j, &(i, o)) in g.hidden.iter().enumerate().rev() {
+        let w = g.hidden_index(j);
+        let output = if j + 1 < g.hidden.len() {
+            &cache.mlp_in[j + 1]
+        } else {
+            z
+        };
+        relu_mask(&mut dz, output);
+        let input = &cache.mlp_in[j];
+        dense_param_grads(grads_pair(grads, w), input, &dz, (i, n, o), par);
+        let mut dx = vec![0.0_f32; n * i];
+        gemm(&mut dx, &dz, false, &p[w], true, (n, o, i), false, par);
+        dz = dx;
+    }
+    dz
+}
+
+/// The convolutions, last first, from `dy`, the gradient of the last one's output
+/// (`[n, P, O]`): their weight and bias gradients.
+fn convs(
+    g: &Geometry,
+    p: &[Vec<f32>],
+    (cols0, cache): (&[f32], &Cache),
+    mut dy: Vec<f32>,
+    n: usize,
+    (par, pool): (Par, &mut Pool),
+    grads: &mut [Vec<f32>],
+) {
     for (l, s) in g.conv.iter().enumerate().rev() {
         relu_mask(&mut dy, &cache.conv_out[l]);
         let np = n * s.positions();
@@ -152,5 +197,4 @@ pub(super) fn backward(
         pool.give(std::mem::replace(&mut dy, dx));
     }
     pool.give(dy);
-    grads
 }

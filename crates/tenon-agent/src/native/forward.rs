@@ -74,31 +74,7 @@ pub(super) fn forward(
     (par, pool): (Par, &mut Pool),
     cache: Option<&mut Cache>,
 ) -> Vec<f32> {
-    let mut outs: Vec<Vec<f32>> = Vec::with_capacity(g.conv.len());
-    let mut all_cols: Vec<Vec<f32>> = Vec::with_capacity(g.conv.len());
-    for (l, s) in g.conv.iter().enumerate() {
-        let np = n * s.positions();
-        if l > 0 {
-            let mut cols = pool.take(np * s.patch());
-            im2col(&outs[l - 1], s, n, &mut cols);
-            all_cols.push(cols);
-        }
-        let input: &[f32] = if l == 0 { cols0 } else { &all_cols[l - 1] };
-        let mut y = pool.take(np * s.out_ch);
-        gemm(
-            &mut y,
-            input,
-            false,
-            &p[2 * l],
-            true,
-            (np, s.patch(), s.out_ch),
-            false,
-            par,
-        );
-        add_bias(&mut y, &p[2 * l + 1]);
-        relu(&mut y);
-        outs.push(y);
-    }
+    let (all_cols, outs) = convs(g, p, cols0, n, (par, pool));
     // Channels last, the last map is already `[n, flat]` (the learner's FC rows are in that
     // order).
     let flat: &[f32] = outs.last().map_or(&[], Vec::as_slice);
@@ -131,22 +107,68 @@ pub(super) fn forward(
         relu(&mut y);
         mlp_in.push(std::mem::replace(&mut z, y));
     }
+    let q = dueling_heads(g, p, &z, n, par);
+    match cache {
+        Some(c) => {
+            pool.give_all(c.cols.drain(..).chain(c.conv_out.drain(..)));
+            *c = Cache {
+                cols: all_cols,
+                conv_out: outs,
+                mlp_in,
+                head_in: z,
+            };
+        }
+        None => pool.give_all(all_cols.into_iter().chain(outs)),
+    }
+    q
+}
+
+/// The convolutions on the first one's im2col `cols0`: each later one's im2col, and every
+/// convolution's output (channels last, through its ReLU).
+fn convs(
+    g: &Geometry,
+    p: &[Vec<f32>],
+    cols0: &[f32],
+    n: usize,
+    (par, pool): (Par, &mut Pool),
+) -> (Vec<Vec<f32>>, Vec<Vec<f32>>) {
+    let mut outs: Vec<Vec<f32>> = Vec::with_capacity(g.conv.len());
+    let mut all_cols: Vec<Vec<f32>> = Vec::with_capacity(g.conv.len());
+    for (l, s) in g.conv.iter().enumerate() {
+        let np = n * s.positions();
+        if l > 0 {
+            let mut cols = pool.take(np * s.patch());
+            im2col(&outs[l - 1], s, n, &mut cols);
+            all_cols.push(cols);
+        }
+        let input: &[f32] = if l == 0 { cols0 } else { &all_cols[l - 1] };
+        let mut y = pool.take(np * s.out_ch);
+        gemm(
+            &mut y,
+            input,
+            false,
+            &p[2 * l],
+            true,
+            (np, s.patch(), s.out_ch),
+            false,
+            par,
+        );
+        add_bias(&mut y, &p[2 * l + 1]);
+        relu(&mut y);
+        outs.push(y);
+    }
+    (all_cols, outs)
+}
+
+/// The dueling heads on the MLP's output `z`: `Q = V + A - mean(A)` (eq. 8), `[n, 33]`.
+fn dueling_heads(g: &Geometry, p: &[Vec<f32>], z: &[f32], n: usize, par: Par) -> Vec<f32> {
     let (vi, ai) = (g.value_index(), g.advantage_index());
     let mut v = vec![0.0_f32; n];
-    gemm(
-        &mut v,
-        &z,
-        false,
-        &p[vi],
-        false,
-        (n, g.width, 1),
-        false,
-        par,
-    );
+    gemm(&mut v, z, false, &p[vi], false, (n, g.width, 1), false, par);
     let mut q = vec![0.0_f32; n * NUM_ACTIONS];
     gemm(
         &mut q,
-        &z,
+        z,
         false,
         &p[ai],
         false,
@@ -161,18 +183,6 @@ pub(super) fn forward(
         let mean = row.iter().sum::<f32>() / actions;
         let shift = *v + p[vi + 1][0] - mean;
         row.iter_mut().for_each(|a| *a += shift);
-    }
-    match cache {
-        Some(c) => {
-            pool.give_all(c.cols.drain(..).chain(c.conv_out.drain(..)));
-            *c = Cache {
-                cols: all_cols,
-                conv_out: outs,
-                mlp_in,
-                head_in: z,
-            };
-        }
-        None => pool.give_all(all_cols.into_iter().chain(outs)),
     }
     q
 }

@@ -133,38 +133,7 @@ where
         // cut, so a refused resume leaves the folder as it found it.
         let log_path = dir.join(LOG);
         let contents = ExperienceLog::read(&log_path)?;
-        let have = contents.records.len() as u64;
-        if have < meta.log_records {
-            return Err(AgentError::ExperienceLog(format!(
-                "the checkpoint covers {} records but {} holds {have}: the log is not the \
-                 one this checkpoint was written with",
-                meta.log_records,
-                log_path.display()
-            )));
-        }
-        let expected_id = run_id(&cfg)?;
-        for (what, id) in [
-            ("the checkpoint", meta.run_id),
-            ("the experience log", contents.run_id.unwrap_or(0)),
-        ] {
-            if id != 0 && id != expected_id {
-                return Err(AgentError::Checkpoint(format!(
-                    "{what} belongs to another run (id {id:016x}, this run is {expected_id:016x}): \
-                     a checkpoint resumes only the run that wrote it"
-                )));
-            }
-        }
-        if let Some(d) = meta.log_digest
-            && contents.digest(meta.log_records) != Some(d)
-        {
-            return Err(AgentError::Checkpoint(format!(
-                "the checkpoint's {} experience records differ from the first {} of {}: the \
-                 checkpoint and the log were not written together",
-                meta.log_records,
-                meta.log_records,
-                log_path.display()
-            )));
-        }
+        let expected_id = check_log(&meta, &cfg, &contents, &log_path)?;
         let log = ExperienceLog::open_for_append(&log_path, &contents)?;
         let records = contents.records;
         let mut replay = ReplayBuffer::new(cfg.replay)?;
@@ -203,19 +172,7 @@ where
         } else {
             // A crash after the checkpoint: keep and count what was experienced since; the
             // interrupted episode is cut there (the replay's windows stop at the break).
-            for r in extra {
-                if let Experience::Step {
-                    terminated,
-                    truncated,
-                    ..
-                } = r
-                {
-                    counters.env_steps += 1;
-                    if *terminated || *truncated {
-                        counters.episodes += 1;
-                    }
-                }
-            }
+            count_steps(extra, &mut counters);
             tracing::warn!(
                 records = extra.len(),
                 "resuming after a crash: {} experience records since the checkpoint were kept; \
@@ -243,6 +200,68 @@ where
             demo_policy,
         };
         Self::assemble(dir, meta, parts)
+    }
+}
+
+/// Checks the experience log against the checkpoint before anything is changed: it holds at
+/// least the records the checkpoint covers, both are this run's (the id of its configuration,
+/// returned), and the covered records are the ones the checkpoint was written with.
+fn check_log(
+    meta: &CheckpointMeta,
+    cfg: &TrainConfig,
+    contents: &crate::explog::LogContents,
+    log_path: &Path,
+) -> Result<u64, AgentError> {
+    let have = contents.records.len() as u64;
+    if have < meta.log_records {
+        return Err(AgentError::ExperienceLog(format!(
+            "the checkpoint covers {} records but {} holds {have}: the log is not the \
+             one this checkpoint was written with",
+            meta.log_records,
+            log_path.display()
+        )));
+    }
+    let expected_id = run_id(cfg)?;
+    for (what, id) in [
+        ("the checkpoint", meta.run_id),
+        ("the experience log", contents.run_id.unwrap_or(0)),
+    ] {
+        if id != 0 && id != expected_id {
+            return Err(AgentError::Checkpoint(format!(
+                "{what} belongs to another run (id {id:016x}, this run is {expected_id:016x}): \
+                 a checkpoint resumes only the run that wrote it"
+            )));
+        }
+    }
+    if let Some(d) = meta.log_digest
+        && contents.digest(meta.log_records) != Some(d)
+    {
+        return Err(AgentError::Checkpoint(format!(
+            "the checkpoint's {} experience records differ from the first {} of {}: the \
+             checkpoint and the log were not written together",
+            meta.log_records,
+            meta.log_records,
+            log_path.display()
+        )));
+    }
+    Ok(expected_id)
+}
+
+/// Counts the steps and the episodes that ended among `records` (logged after the last
+/// checkpoint, before a crash) into `counters`.
+fn count_steps(records: &[Experience], counters: &mut super::Counters) {
+    for r in records {
+        if let Experience::Step {
+            terminated,
+            truncated,
+            ..
+        } = r
+        {
+            counters.env_steps += 1;
+            if *terminated || *truncated {
+                counters.episodes += 1;
+            }
+        }
     }
 }
 

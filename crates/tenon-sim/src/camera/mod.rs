@@ -87,6 +87,85 @@ impl Default for CameraConfig {
     }
 }
 
+impl CameraConfig {
+    /// Refuses a setting out of its range (the sensor, the optics, the region of interest, the
+    /// camera's place on the gripper).
+    pub fn validate(&self) -> Result<(), SimError> {
+        let [w, h] = self.resolution_px;
+        check_all(&[
+            (
+                "camera.resolution_px[0]",
+                f64::from(w),
+                Limit::closed(16.0, 8192.0, "px", "a sensor of 16 to 8192 pixels a side"),
+            ),
+            (
+                "camera.resolution_px[1]",
+                f64::from(h),
+                Limit::closed(16.0, 8192.0, "px", "a sensor of 16 to 8192 pixels a side"),
+            ),
+            (
+                "camera.focal_px",
+                self.focal_px,
+                Limit::above(1.0, 1e6, "px", "a pinhole focal length in pixels"),
+            ),
+            (
+                "camera.exposure_gain",
+                self.exposure_gain,
+                Limit::above(0.0, 10.0, "", "a gain on the nominal exposure"),
+            ),
+            (
+                "camera.exposure_jitter",
+                self.exposure_jitter,
+                Limit {
+                    max_open: true,
+                    ..Limit::closed(0.0, 1.0, "", "a relative exposure change under 100%")
+                },
+            ),
+            (
+                "camera.noise",
+                self.noise,
+                Limit::closed(0.0, 10.0, "", "noise relative to the nominal"),
+            ),
+            (
+                "camera.blur_px",
+                self.blur_px,
+                Limit::closed(0.0, 10.0, "px", "a blur radius within the 100-pixel view"),
+            ),
+            (
+                "camera.roi_side_mm",
+                self.roi_side_mm,
+                Limit::above(
+                    0.0,
+                    200.0,
+                    "mm",
+                    "the side of the plate's square the view shows",
+                ),
+            ),
+            (
+                "camera.roi_plane_below_tip_mm",
+                self.roi_plane_below_tip_mm,
+                Limit::closed(
+                    -50.0,
+                    100.0,
+                    "mm",
+                    "the plate within reach of the peg's tip",
+                ),
+            ),
+        ])?;
+        check_each(
+            "camera.position_in_tcp_mm",
+            &self.position_in_tcp_mm,
+            Limit::closed(-1e3, 1e3, "mm", "a camera on the gripper"),
+        )?;
+        check_each(
+            "camera.look_at_in_tcp_mm",
+            &self.look_at_in_tcp_mm,
+            Limit::closed(-1e3, 1e3, "mm", "a point in front of the gripper"),
+        )?;
+        Ok(())
+    }
+}
+
 /// One finger of the three-finger gripper: a box in the TCP frame.
 #[derive(Debug, Clone, Copy)]
 struct Finger {
@@ -112,6 +191,56 @@ pub struct Camera {
     fill_plan: Vec<FillPass>,
 }
 
+/// The camera's pose in the TCP frame: at `position_in_tcp_mm`, looking at
+/// `look_at_in_tcp_mm`, image "up" toward the wrist (OpenCV axes: x right, y down, z ahead).
+fn camera_pose(cfg: &CameraConfig) -> Result<Pose, SimError> {
+    let bad = |field: &str, value: f64| SimError::Config {
+        field: format!("camera.{field}"),
+        value,
+        reason: "out of range".into(),
+    };
+    let eye = mm(cfg.position_in_tcp_mm);
+    let target = mm(cfg.look_at_in_tcp_mm);
+    let z = target - eye;
+    if !eye.iter().chain(target.iter()).all(|v| v.is_finite()) || z.norm() < 1e-6 {
+        return Err(bad("look_at_in_tcp_mm", z.norm()));
+    }
+    let z = z.normalize();
+    // Image "up" is toward the wrist (the TCP's -z).
+    let up = -Vector3::z();
+    let y = (-up + z * up.dot(&z))
+        .try_normalize(1e-9)
+        .ok_or_else(|| bad("look_at_in_tcp_mm", 0.0))?;
+    let x = y.cross(&z);
+    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
+    Ok(Pose::new(
+        eye,
+        nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
+    ))
+}
+
+/// The three fingers of the gripper, each clamping the top 12 mm of the simulator's peg and
+/// reaching 10 mm above it.
+fn gripper_fingers(sim: &ContactSim) -> [Finger; 3] {
+    let peg = &sim.params().geometry.peg;
+    let r = peg.max_radius_m();
+    let top_in_tcp =
+        sim.params()
+            .tcp_from_peg
+            .transform_point(&Vector3::new(0.0, 0.0, peg.length_m));
+    std::array::from_fn(|k| {
+        let a = std::f64::consts::FRAC_PI_2 + k as f64 * std::f64::consts::TAU / 3.0;
+        let radial = Vector3::new(a.cos(), a.sin(), 0.0);
+        let tangential = Vector3::new(-a.sin(), a.cos(), 0.0);
+        Finger {
+            // Each finger clamps the top 12 mm of the peg and reaches 10 mm above it.
+            centre_in_tcp: top_in_tcp + radial * (r + 3e-3) + Vector3::new(0.0, 0.0, 1e-3),
+            tcp_from_box: Matrix3::from_columns(&[radial, tangential, Vector3::z()]),
+            half: Vector3::new(3e-3, 5e-3, 11e-3),
+        }
+    })
+}
+
 fn mm(v: [f64; 3]) -> Vector3<f64> {
     Vector3::from(v) * 1e-3
 }
@@ -119,114 +248,9 @@ fn mm(v: [f64; 3]) -> Vector3<f64> {
 impl Camera {
     /// A camera for a simulator set-up, with its per-episode draws (exposure, noise) from `seed`.
     pub fn new(cfg: &CameraConfig, sim: &ContactSim, seed: u64) -> Result<Self, SimError> {
-        let bad = |field: &str, value: f64| SimError::Config {
-            field: format!("camera.{field}"),
-            value,
-            reason: "out of range".into(),
-        };
-        let [w, h] = cfg.resolution_px;
-        check_all(&[
-            (
-                "camera.resolution_px[0]",
-                f64::from(w),
-                Limit::closed(16.0, 8192.0, "px", "a sensor of 16 to 8192 pixels a side"),
-            ),
-            (
-                "camera.resolution_px[1]",
-                f64::from(h),
-                Limit::closed(16.0, 8192.0, "px", "a sensor of 16 to 8192 pixels a side"),
-            ),
-            (
-                "camera.focal_px",
-                cfg.focal_px,
-                Limit::above(1.0, 1e6, "px", "a pinhole focal length in pixels"),
-            ),
-            (
-                "camera.exposure_gain",
-                cfg.exposure_gain,
-                Limit::above(0.0, 10.0, "", "a gain on the nominal exposure"),
-            ),
-            (
-                "camera.exposure_jitter",
-                cfg.exposure_jitter,
-                Limit {
-                    max_open: true,
-                    ..Limit::closed(0.0, 1.0, "", "a relative exposure change under 100%")
-                },
-            ),
-            (
-                "camera.noise",
-                cfg.noise,
-                Limit::closed(0.0, 10.0, "", "noise relative to the nominal"),
-            ),
-            (
-                "camera.blur_px",
-                cfg.blur_px,
-                Limit::closed(0.0, 10.0, "px", "a blur radius within the 100-pixel view"),
-            ),
-            (
-                "camera.roi_side_mm",
-                cfg.roi_side_mm,
-                Limit::above(
-                    0.0,
-                    200.0,
-                    "mm",
-                    "the side of the plate's square the view shows",
-                ),
-            ),
-            (
-                "camera.roi_plane_below_tip_mm",
-                cfg.roi_plane_below_tip_mm,
-                Limit::closed(
-                    -50.0,
-                    100.0,
-                    "mm",
-                    "the plate within reach of the peg's tip",
-                ),
-            ),
-        ])?;
-        check_each(
-            "camera.position_in_tcp_mm",
-            &cfg.position_in_tcp_mm,
-            Limit::closed(-1e3, 1e3, "mm", "a camera on the gripper"),
-        )?;
-        check_each(
-            "camera.look_at_in_tcp_mm",
-            &cfg.look_at_in_tcp_mm,
-            Limit::closed(-1e3, 1e3, "mm", "a point in front of the gripper"),
-        )?;
-        let eye = mm(cfg.position_in_tcp_mm);
-        let target = mm(cfg.look_at_in_tcp_mm);
-        let z = target - eye;
-        if !eye.iter().chain(target.iter()).all(|v| v.is_finite()) || z.norm() < 1e-6 {
-            return Err(bad("look_at_in_tcp_mm", z.norm()));
-        }
-        let z = z.normalize();
-        // Image "up" is toward the wrist (the TCP's -z); OpenCV axes: x right, y down, z ahead.
-        let up = -Vector3::z();
-        let y = (-up + z * up.dot(&z))
-            .try_normalize(1e-9)
-            .ok_or_else(|| bad("look_at_in_tcp_mm", 0.0))?;
-        let x = y.cross(&z);
-        let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
-        let tcp_from_camera = Pose::new(eye, nalgebra::UnitQuaternion::from_rotation_matrix(&rot));
-        let peg = &sim.params().geometry.peg;
-        let r = peg.max_radius_m();
-        let top_in_tcp =
-            sim.params()
-                .tcp_from_peg
-                .transform_point(&Vector3::new(0.0, 0.0, peg.length_m));
-        let fingers = std::array::from_fn(|k| {
-            let a = std::f64::consts::FRAC_PI_2 + k as f64 * std::f64::consts::TAU / 3.0;
-            let radial = Vector3::new(a.cos(), a.sin(), 0.0);
-            let tangential = Vector3::new(-a.sin(), a.cos(), 0.0);
-            Finger {
-                // Each finger clamps the top 12 mm of the peg and reaches 10 mm above it.
-                centre_in_tcp: top_in_tcp + radial * (r + 3e-3) + Vector3::new(0.0, 0.0, 1e-3),
-                tcp_from_box: Matrix3::from_columns(&[radial, tangential, Vector3::z()]),
-                half: Vector3::new(3e-3, 5e-3, 11e-3),
-            }
-        });
+        cfg.validate()?;
+        let tcp_from_camera = camera_pose(cfg)?;
+        let fingers = gripper_fingers(sim);
         let mut cam = Self {
             cfg: cfg.clone(),
             tcp_from_camera,

@@ -277,9 +277,22 @@ impl<'a> Scene<'a> {
     }
 
     pub(super) fn trace_plate(&self, o: &Vector3<f64>, d: &Vector3<f64>, best: &mut Option<Hit>) {
-        let up = Vector3::z();
+        if self.trace_top_face(o, d, best) {
+            return;
+        }
         let floor = self.bottom.unwrap_or(f64::INFINITY);
-        // Top face.
+        match self.hole {
+            HoleShape::Round { radius_m, .. } => self.trace_round_hole(o, d, radius_m, floor, best),
+            HoleShape::Rectangular {
+                half_x_m, half_y_m, ..
+            } => self.trace_rect_hole(o, d, (half_x_m, half_y_m), floor, best),
+        }
+    }
+
+    /// The plate's top face outside the hole's mouth: whether the ray hits it (then nothing
+    /// below can be nearer).
+    fn trace_top_face(&self, o: &Vector3<f64>, d: &Vector3<f64>, best: &mut Option<Hit>) -> bool {
+        let up = Vector3::z();
         if d.z < 0.0 && o.z > 0.0 {
             let t = -o.z / d.z;
             let p = o + d * t;
@@ -306,101 +319,114 @@ impl<'a> Scene<'a> {
                         depth_m: 0.0,
                     },
                 );
-                return;
+                return true;
             }
         }
-        match self.hole {
-            HoleShape::Round { radius_m, .. } => {
-                let (w, h) = self.chamfer;
-                // Chamfer cone rho = a + k z for -h <= z <= 0.
-                if h > 0.0 {
-                    let (a, k) = (radius_m + w, w / h);
-                    let qa = d.x * d.x + d.y * d.y - k * k * d.z * d.z;
-                    let qb = o.x * d.x + o.y * d.y - k * (a + k * o.z) * d.z;
-                    let qc = o.x * o.x + o.y * o.y - (a + k * o.z).powi(2);
-                    if let Some((t0, t1)) = quadratic(qa, qb, qc) {
-                        for t in [t0, t1] {
-                            let p = o + d * t;
-                            if t > 1e-9 && p.z <= 0.0 && p.z >= -h && a + k * p.z >= 0.0 {
-                                let rho = (p.x * p.x + p.y * p.y).sqrt().max(1e-12);
-                                let n = Vector3::new(-p.x / rho, -p.y / rho, k).normalize();
-                                keep_bore(best, t, n, -p.z);
-                                break;
-                            }
-                        }
+        false
+    }
+
+    /// Inside a round hole: its chamfer cone, its bore wall and the floor of a blind one, at
+    /// most `floor` deep.
+    fn trace_round_hole(
+        &self,
+        o: &Vector3<f64>,
+        d: &Vector3<f64>,
+        radius_m: f64,
+        floor: f64,
+        best: &mut Option<Hit>,
+    ) {
+        let (w, h) = self.chamfer;
+        // Chamfer cone rho = a + k z for -h <= z <= 0.
+        if h > 0.0 {
+            let (a, k) = (radius_m + w, w / h);
+            let qa = d.x * d.x + d.y * d.y - k * k * d.z * d.z;
+            let qb = o.x * d.x + o.y * d.y - k * (a + k * o.z) * d.z;
+            let qc = o.x * o.x + o.y * o.y - (a + k * o.z).powi(2);
+            if let Some((t0, t1)) = quadratic(qa, qb, qc) {
+                for t in [t0, t1] {
+                    let p = o + d * t;
+                    if t > 1e-9 && p.z <= 0.0 && p.z >= -h && a + k * p.z >= 0.0 {
+                        let rho = (p.x * p.x + p.y * p.y).sqrt().max(1e-12);
+                        let n = Vector3::new(-p.x / rho, -p.y / rho, k).normalize();
+                        keep_bore(best, t, n, -p.z);
+                        break;
                     }
                 }
-                // Bore wall, seen from inside.
-                let qa = d.x * d.x + d.y * d.y;
-                let qb = o.x * d.x + o.y * d.y;
-                let qc = o.x * o.x + o.y * o.y - radius_m * radius_m;
-                if let Some((_, t1)) = quadratic(qa, qb, qc) {
-                    let p = o + d * t1;
-                    if t1 > 1e-9 && p.z <= -h && p.z >= -self.thickness.min(floor) {
-                        let n = Vector3::new(-p.x / radius_m, -p.y / radius_m, 0.0);
-                        keep_bore(best, t1, n, -p.z);
-                    }
-                }
-                self.floor_hit(o, d, |p| p.x * p.x + p.y * p.y <= radius_m * radius_m, best);
             }
-            HoleShape::Rectangular {
-                half_x_m, half_y_m, ..
-            } => {
-                let depth = self.thickness.min(floor);
-                let (w, h) = self.chamfer;
-                if h > 0.0 {
-                    // The lead-in's four faces, |q| = w + k z above the walls (z in [-h, 0]),
-                    // seen from inside.
-                    let k = w / h;
-                    for (axis, half, other_half) in
-                        [(0usize, half_x_m, half_y_m), (1, half_y_m, half_x_m)]
-                    {
-                        for s in [-1.0, 1.0] {
-                            // s p[axis] - k p.z = half + w along the ray.
-                            let den = s * d[axis] - k * d.z;
-                            if den.abs() < 1e-15 {
-                                continue;
-                            }
-                            let t = (half + w - s * o[axis] + k * o.z) / den;
-                            let p = o + d * t;
-                            if t > 1e-9
-                                && p.z <= 0.0
-                                && p.z >= -h
-                                && p[1 - axis].abs() <= other_half + w + k * p.z
-                            {
-                                let mut n = Vector3::new(0.0, 0.0, k);
-                                n[axis] = -s;
-                                keep_bore(best, t, n.normalize(), -p.z);
-                            }
-                        }
-                    }
-                }
-                // The four walls, seen from inside, and the floor of a blind hole.
-                for (axis, half, other_half) in
-                    [(0usize, half_x_m, half_y_m), (1, half_y_m, half_x_m)]
-                {
-                    if d[axis].abs() < 1e-15 {
+        }
+        // Bore wall, seen from inside.
+        let qa = d.x * d.x + d.y * d.y;
+        let qb = o.x * d.x + o.y * d.y;
+        let qc = o.x * o.x + o.y * o.y - radius_m * radius_m;
+        if let Some((_, t1)) = quadratic(qa, qb, qc) {
+            let p = o + d * t1;
+            if t1 > 1e-9 && p.z <= -h && p.z >= -self.thickness.min(floor) {
+                let n = Vector3::new(-p.x / radius_m, -p.y / radius_m, 0.0);
+                keep_bore(best, t1, n, -p.z);
+            }
+        }
+        self.floor_hit(o, d, |p| p.x * p.x + p.y * p.y <= radius_m * radius_m, best);
+    }
+
+    /// Inside a rectangular pocket: its lead-in's four faces, its four walls and the floor of a
+    /// blind one, at most `floor` deep.
+    fn trace_rect_hole(
+        &self,
+        o: &Vector3<f64>,
+        d: &Vector3<f64>,
+        (half_x_m, half_y_m): (f64, f64),
+        floor: f64,
+        best: &mut Option<Hit>,
+    ) {
+        let depth = self.thickness.min(floor);
+        let (w, h) = self.chamfer;
+        if h > 0.0 {
+            // The lead-in's four faces, |q| = w + k z above the walls (z in [-h, 0]),
+            // seen from inside.
+            let k = w / h;
+            for (axis, half, other_half) in [(0usize, half_x_m, half_y_m), (1, half_y_m, half_x_m)]
+            {
+                for s in [-1.0, 1.0] {
+                    // s p[axis] - k p.z = half + w along the ray.
+                    let den = s * d[axis] - k * d.z;
+                    if den.abs() < 1e-15 {
                         continue;
                     }
-                    for s in [-1.0, 1.0] {
-                        let t = (s * half - o[axis]) / d[axis];
-                        let p = o + d * t;
-                        if t > 1e-9 && p[1 - axis].abs() <= other_half && p.z <= -h && p.z >= -depth
-                        {
-                            let mut n = Vector3::zeros();
-                            n[axis] = -s;
-                            keep_bore(best, t, n, -p.z);
-                        }
+                    let t = (half + w - s * o[axis] + k * o.z) / den;
+                    let p = o + d * t;
+                    if t > 1e-9
+                        && p.z <= 0.0
+                        && p.z >= -h
+                        && p[1 - axis].abs() <= other_half + w + k * p.z
+                    {
+                        let mut n = Vector3::new(0.0, 0.0, k);
+                        n[axis] = -s;
+                        keep_bore(best, t, n.normalize(), -p.z);
                     }
                 }
-                self.floor_hit(
-                    o,
-                    d,
-                    |p| p.x.abs() <= half_x_m && p.y.abs() <= half_y_m,
-                    best,
-                );
             }
         }
+        // The four walls, seen from inside, and the floor of a blind hole.
+        for (axis, half, other_half) in [(0usize, half_x_m, half_y_m), (1, half_y_m, half_x_m)] {
+            if d[axis].abs() < 1e-15 {
+                continue;
+            }
+            for s in [-1.0, 1.0] {
+                let t = (s * half - o[axis]) / d[axis];
+                let p = o + d * t;
+                if t > 1e-9 && p[1 - axis].abs() <= other_half && p.z <= -h && p.z >= -depth {
+                    let mut n = Vector3::zeros();
+                    n[axis] = -s;
+                    keep_bore(best, t, n, -p.z);
+                }
+            }
+        }
+        self.floor_hit(
+            o,
+            d,
+            |p| p.x.abs() <= half_x_m && p.y.abs() <= half_y_m,
+            best,
+        );
     }
 
     /// The floor of a blind hole, where `inside` says a point of its plane is within the hole.

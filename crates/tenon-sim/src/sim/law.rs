@@ -9,6 +9,7 @@ use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 use tenon_core::pose::{Pose, rotation_from_rotvec};
 
 use super::ContactSim;
+use crate::features::SamplePoint;
 
 /// Length that converts moment residuals to force-like units in the line search, metres.
 pub(super) const MERIT_LENGTH_M: f64 = 0.01;
@@ -24,6 +25,20 @@ pub(super) struct PointState {
     /// The point was proved clear by the solve's [`DistanceCache`] without an SDF query:
     /// `penetration_m` is then minus a lower bound of its distance, not the distance.
     pub(super) cached: bool,
+}
+
+impl PointState {
+    /// A point that does not press: `penetration_m` (negative, or minus a bound when
+    /// `cached`), no force, its anchor kept.
+    fn clear(penetration_m: f64, anchor: Vector3<f64>, cached: bool) -> Self {
+        Self {
+            penetration_m,
+            normal_force_n: 0.0,
+            slipping: false,
+            anchor_after: anchor,
+            cached,
+        }
+    }
 }
 
 /// Margin by which a cached distance less the motion since it was measured must stay positive
@@ -180,19 +195,7 @@ impl ContactSim {
         // since, bounds its distance now: a point whose bound is positive cannot touch, and
         // needs no SDF query.
         let moved = self.motion_bound(&self.ws.start_placement, &pl);
-        let mut cache = self.ws.cache.borrow_mut();
-        let filling = matches!(cache.phase, CachePhase::Filling);
-        let moved_since_reference = match &cache.phase {
-            CachePhase::Ready(r) => self.motion_bound(r, &pl),
-            _ => f64::INFINITY,
-        };
-        if filling {
-            cache.phase = CachePhase::Ready(pl);
-            cache.dist.clear();
-            cache
-                .dist
-                .resize(self.ws.candidates.len(), f64::NEG_INFINITY);
-        }
+        let (mut cache, filling, moved_since_reference) = self.open_cache(&pl);
         for (j, &i) in self.ws.candidates.iter().enumerate() {
             let anchor = self.ws.trial_anchors[j];
             let bound = self.dist[i] - moved;
@@ -208,71 +211,32 @@ impl ContactSim {
                 .get(j)
                 .map_or(f64::NEG_INFINITY, |d| d - moved_since_reference);
             if cached_bound > CACHE_SLACK_M {
-                states[j] = PointState {
-                    penetration_m: -cached_bound,
-                    normal_force_n: 0.0,
-                    slipping: false,
-                    anchor_after: anchor,
-                    cached: true,
-                };
+                states[j] = PointState::clear(-cached_bound, anchor, true);
                 continue;
             }
             let sp = &self.points[i];
             let on_peg = sp.feature.on_peg();
-            // x: where the force acts; n: direction of the normal force on the peg; u: the
-            // peg material's displacement from its friction anchor.
-            let (x, sample_d, n, u) = if on_peg {
-                let x = pl.r_peg * sp.local_m + pl.t_peg;
-                let s = self.plate.sample(&x);
-                (x, s.distance_m, s.normal, x - anchor)
-            } else {
-                let e = sp.local_m;
-                let q = pl.r_peg.transpose() * (e - pl.t_peg);
-                let s = self.peg.sample(&q);
-                let xa = pl.r_peg * anchor + pl.t_peg;
-                (e, s.distance_m, -(pl.r_peg * s.normal), xa - e)
-            };
+            let (x, sample_d, n, u) = self.query(&pl, sp, anchor);
             if filling {
                 cache.dist[j] = sample_d;
             }
             let pen = -sample_d;
             if pen <= 0.0 {
-                states[j] = PointState {
-                    penetration_m: pen,
-                    normal_force_n: 0.0,
-                    slipping: false,
-                    anchor_after: anchor,
-                    cached: false,
-                };
+                states[j] = PointState::clear(pen, anchor, false);
                 continue;
             }
             let k = sp.stiffness_n_per_m;
             let (fnm, dfn) = penalty(pen, k, onset);
-            let kt = k * ratio;
-            let nn = n * n.transpose();
-            let proj = Matrix3::identity() - nn;
-            let ut = proj * u;
-            let limit = mu * fnm;
-            let trial_ft = -ut * kt;
-            let (ft, kc, slipping, anchor_after) = if mu == 0.0 {
-                (Vector3::zeros(), -nn * dfn, true, anchor)
-            } else if trial_ft.norm() <= limit {
-                // Stick: an elastic tangential spring to the anchor.
-                (trial_ft, -nn * dfn - proj * kt, false, anchor)
-            } else {
-                // Slip: friction at the Coulomb limit against the sliding direction, with the
-                // consistent tangent of the return mapping; the anchor follows.
-                let utn = ut.norm();
-                let uhat = ut / utn;
-                let kc = -nn * dfn + uhat * n.transpose() * (mu * dfn)
-                    - (Matrix3::identity() - uhat * uhat.transpose()) * proj * (limit / utn);
-                let back = uhat * (limit / kt);
-                let anchor_after = if on_peg {
-                    x - back
-                } else {
-                    pl.r_peg.transpose() * (x + back - pl.t_peg)
-                };
-                (-uhat * limit, kc, true, anchor_after)
+            let Traction {
+                ft,
+                kc,
+                slipping,
+                back,
+            } = traction(&n, &u, (fnm, dfn), k * ratio, mu);
+            let anchor_after = match back {
+                None => anchor,
+                Some(back) if on_peg => x - back,
+                Some(back) => pl.r_peg.transpose() * (x + back - pl.t_peg),
             };
             let f = n * fnm + ft;
             let r = x - pl.centre;
@@ -297,6 +261,63 @@ impl ContactSim {
                 cached: false,
             };
         }
+        self.equilibrium(&pl, delta, (force, moment), [ja, jb, jc, jd])
+    }
+
+    /// The solve's [`DistanceCache`] for an evaluation at `pl`: whether this evaluation fills
+    /// it (the solve's first; it then becomes the reference), and how far the peg has moved
+    /// since the reference (infinite without one).
+    fn open_cache(&self, pl: &Placement) -> (std::cell::RefMut<'_, DistanceCache>, bool, f64) {
+        let mut cache = self.ws.cache.borrow_mut();
+        let filling = matches!(cache.phase, CachePhase::Filling);
+        let moved_since_reference = match &cache.phase {
+            CachePhase::Ready(r) => self.motion_bound(r, pl),
+            _ => f64::INFINITY,
+        };
+        if filling {
+            cache.phase = CachePhase::Ready(*pl);
+            cache.dist.clear();
+            cache
+                .dist
+                .resize(self.ws.candidates.len(), f64::NEG_INFINITY);
+        }
+        (cache, filling, moved_since_reference)
+    }
+
+    /// One candidate point's SDF query at placement `pl`: where its force acts (`x`), its
+    /// signed distance, the direction of the normal force on the peg (`n`), and the peg
+    /// material's displacement from its friction anchor (`u`).
+    #[inline]
+    fn query(
+        &self,
+        pl: &Placement,
+        sp: &SamplePoint,
+        anchor: Vector3<f64>,
+    ) -> (Vector3<f64>, f64, Vector3<f64>, Vector3<f64>) {
+        if sp.feature.on_peg() {
+            let x = pl.r_peg * sp.local_m + pl.t_peg;
+            let s = self.plate.sample(&x);
+            (x, s.distance_m, s.normal, x - anchor)
+        } else {
+            let e = sp.local_m;
+            let q = pl.r_peg.transpose() * (e - pl.t_peg);
+            let s = self.peg.sample(&q);
+            let xa = pl.r_peg * anchor + pl.t_peg;
+            (e, s.distance_m, -(pl.r_peg * s.normal), xa - e)
+        }
+    }
+
+    /// The equilibrium's residual (the compliance spring plus the contact wrench, in the
+    /// nominal frame) and its Jacobian, from the contact `(force, moment)` about the centre and
+    /// the blocks `[ja, jb, jc, jd]` of its derivative in the peg's translation and rotation.
+    #[inline]
+    fn equilibrium(
+        &self,
+        pl: &Placement,
+        delta: &Vector6<f64>,
+        (force, moment): (Vector3<f64>, Vector3<f64>),
+        [ja, jb, jc, jd]: [Matrix3<f64>; 4],
+    ) -> Evaluation {
         let rn = pl.r_nominal;
         let rnt = rn.transpose();
         let spring = -(self.params.stiffness * delta);
@@ -328,6 +349,65 @@ impl ContactSim {
             force,
             moment_about_centre: moment,
             centre: pl.centre,
+        }
+    }
+}
+
+/// The tangential traction of one pressing point: its friction force, the derivative of its
+/// total force in the point's displacement, whether it slips, and, when it does, how far the
+/// anchor moves back towards the point.
+struct Traction {
+    ft: Vector3<f64>,
+    kc: Matrix3<f64>,
+    slipping: bool,
+    back: Option<Vector3<f64>>,
+}
+
+/// Coulomb friction at a point with normal `n` (on the peg), displaced `u` from its anchor,
+/// under the penalty normal force `(fnm, dfn)` (force and its derivative in the penetration):
+/// a tangential spring of stiffness `kt` to the anchor while it sticks, the Coulomb limit
+/// `mu fnm` against the sliding direction when it slips, with the consistent tangent of the
+/// return mapping. Without friction the point slips freely.
+#[inline]
+fn traction(
+    n: &Vector3<f64>,
+    u: &Vector3<f64>,
+    (fnm, dfn): (f64, f64),
+    kt: f64,
+    mu: f64,
+) -> Traction {
+    let nn = n * n.transpose();
+    let proj = Matrix3::identity() - nn;
+    let ut = proj * u;
+    let limit = mu * fnm;
+    let trial_ft = -ut * kt;
+    if mu == 0.0 {
+        Traction {
+            ft: Vector3::zeros(),
+            kc: -nn * dfn,
+            slipping: true,
+            back: None,
+        }
+    } else if trial_ft.norm() <= limit {
+        // Stick: an elastic tangential spring to the anchor.
+        Traction {
+            ft: trial_ft,
+            kc: -nn * dfn - proj * kt,
+            slipping: false,
+            back: None,
+        }
+    } else {
+        // Slip: friction at the Coulomb limit against the sliding direction; the anchor
+        // follows.
+        let utn = ut.norm();
+        let uhat = ut / utn;
+        let kc = -nn * dfn + uhat * n.transpose() * (mu * dfn)
+            - (Matrix3::identity() - uhat * uhat.transpose()) * proj * (limit / utn);
+        Traction {
+            ft: -uhat * limit,
+            kc,
+            slipping: true,
+            back: Some(uhat * (limit / kt)),
         }
     }
 }

@@ -138,26 +138,7 @@ impl ContactSim {
         self.ws.start_placement = prev;
         let nominal = self.hole_from_nominal(base_from_tcp);
         let margin = self.params.cull_margin_m;
-        for &i in &self.ws.candidates {
-            self.ws.is_candidate[i] = false;
-        }
-        self.ws.candidates.clear();
-        self.ws.trial_anchors.clear();
-        for f in 0..self.feature_ranges.len() {
-            self.ws.feature_active[f] = false;
-            if self.feature_min[f] - self.feature_slack[f] >= margin {
-                continue;
-            }
-            self.activate_feature(f);
-            for i in self.feature_ranges[f].clone() {
-                if self.dist[i] < margin {
-                    self.ws.is_candidate[i] = true;
-                    self.ws.candidates.push(i);
-                    let a = self.anchors[i].unwrap_or_else(|| self.anchor_at(&prev, i));
-                    self.ws.trial_anchors.push(a);
-                }
-            }
-        }
+        self.cull(&prev, margin);
         self.ws.cache.borrow_mut().phase = if self.ws.use_cache {
             CachePhase::Filling
         } else {
@@ -173,43 +154,8 @@ impl ContactSim {
         // Predictors: the peg carried along by the TCP (free or sliding); the deflection
         // extrapolated from the previous sub-step of this motion (exact for steady sliding and
         // for a steadily loaded, blocked peg); the peg held where it is. Start from the best.
-        let tol = self.params.residual_force_n.powi(2);
-        let (mut delta, mut eval) = match extrapolated {
-            Some(x) => {
-                let e = self.evaluate(&nominal, &x, &mut cur);
-                (x, e)
-            }
-            None => {
-                let e = self.evaluate(&nominal, &self.delta, &mut cur);
-                (self.delta, e)
-            }
-        };
-        // A good extrapolation is kept without a second look; a poor one is compared with the
-        // carried predictor (it misleads at the start of a reversal or a new contact).
-        if extrapolated.is_some() && eval.merit() > EXTRAPOLATION_GOOD_MERIT {
-            let e = self.evaluate(&nominal, &self.delta, &mut trial);
-            if e.merit() < eval.merit() {
-                (delta, eval) = (self.delta, e);
-                std::mem::swap(&mut cur, &mut trial);
-            }
-        }
-        if eval.merit() > tol {
-            let fixed = self.world_fixed_deflection(base_from_tcp);
-            // "Held" leaves the contact forces as they were and stretches the spring by the
-            // sub-step, so its residual is about K (fixed - delta); skip it when that cannot be
-            // ten times better than what we have. When the peg must slide, starting from "held"
-            // puts every point on the stick side of its friction cone, so it must win clearly.
-            let stretch = self.params.stiffness * (fixed - self.delta);
-            let estimate = stretch.fixed_rows::<3>(0).norm_squared()
-                + stretch.fixed_rows::<3>(3).norm_squared() / (MERIT_LENGTH_M * MERIT_LENGTH_M);
-            if 10.0 * estimate < eval.merit() {
-                let e = self.evaluate(&nominal, &fixed, &mut trial);
-                if 10.0 * e.merit() < eval.merit() {
-                    (delta, eval) = (fixed, e);
-                    std::mem::swap(&mut cur, &mut trial);
-                }
-            }
-        }
+        let (mut delta, mut eval) =
+            self.predict(&nominal, base_from_tcp, extrapolated, &mut cur, &mut trial);
         let mut iterations = 0;
         let mut rounds = 0;
         loop {
@@ -224,35 +170,7 @@ impl ContactSim {
             // below; only those whose bound reaches the margin are measured again.
             pl = self.placement(&nominal, &delta);
             moved = self.motion_bound(&prev, &pl);
-            let mut added = false;
-            for f in 0..self.feature_ranges.len() {
-                if !self.ws.feature_active[f] {
-                    // Still provably clear of the margin: nothing to look at.
-                    if self.feature_min[f] - self.feature_slack[f] - moved >= margin {
-                        continue;
-                    }
-                    self.activate_feature(f);
-                }
-                for i in self.feature_ranges[f].clone() {
-                    if self.ws.is_candidate[i] {
-                        continue;
-                    }
-                    let bound = self.dist[i] - moved;
-                    let d = if bound < margin {
-                        self.point_distance(&pl, i)
-                    } else {
-                        bound
-                    };
-                    self.ws.dist_scratch[i] = d;
-                    if d < 0.0 {
-                        self.ws.is_candidate[i] = true;
-                        self.ws.candidates.push(i);
-                        let a = self.anchors[i].unwrap_or_else(|| self.anchor_at(&prev, i));
-                        self.ws.trial_anchors.push(a);
-                        added = true;
-                    }
-                }
-            }
+            let added = self.add_crossed_points(&prev, &pl, moved, margin);
             if !added {
                 break;
             }
@@ -283,6 +201,126 @@ impl ContactSim {
             converged,
             moved_m: moved,
         }
+    }
+
+    /// The candidates of a solve: every point of each feature not provably clear of the cull
+    /// `margin`, with its friction anchor (its committed one, or where it sits at `prev`).
+    fn cull(&mut self, prev: &Placement, margin: f64) {
+        for &i in &self.ws.candidates {
+            self.ws.is_candidate[i] = false;
+        }
+        self.ws.candidates.clear();
+        self.ws.trial_anchors.clear();
+        for f in 0..self.feature_ranges.len() {
+            self.ws.feature_active[f] = false;
+            if self.feature_min[f] - self.feature_slack[f] >= margin {
+                continue;
+            }
+            self.activate_feature(f);
+            for i in self.feature_ranges[f].clone() {
+                if self.dist[i] < margin {
+                    self.ws.is_candidate[i] = true;
+                    self.ws.candidates.push(i);
+                    let a = self.anchors[i].unwrap_or_else(|| self.anchor_at(prev, i));
+                    self.ws.trial_anchors.push(a);
+                }
+            }
+        }
+    }
+
+    /// The predictor a solve starts from, evaluated into `cur` (with `trial` as scratch): the
+    /// deflection extrapolated from the previous sub-step when it is good, else the better of
+    /// it and the peg carried along by the TCP, and the peg held where it is when that wins
+    /// clearly.
+    fn predict(
+        &mut self,
+        nominal: &Pose,
+        base_from_tcp: &Pose,
+        extrapolated: Option<Vector6<f64>>,
+        cur: &mut Vec<PointState>,
+        trial: &mut Vec<PointState>,
+    ) -> (Vector6<f64>, Evaluation) {
+        let tol = self.params.residual_force_n.powi(2);
+        let (mut delta, mut eval) = match extrapolated {
+            Some(x) => {
+                let e = self.evaluate(nominal, &x, cur);
+                (x, e)
+            }
+            None => {
+                let e = self.evaluate(nominal, &self.delta, cur);
+                (self.delta, e)
+            }
+        };
+        // A good extrapolation is kept without a second look; a poor one is compared with the
+        // carried predictor (it misleads at the start of a reversal or a new contact).
+        if extrapolated.is_some() && eval.merit() > EXTRAPOLATION_GOOD_MERIT {
+            let e = self.evaluate(nominal, &self.delta, trial);
+            if e.merit() < eval.merit() {
+                (delta, eval) = (self.delta, e);
+                std::mem::swap(cur, trial);
+            }
+        }
+        if eval.merit() > tol {
+            let fixed = self.world_fixed_deflection(base_from_tcp);
+            // "Held" leaves the contact forces as they were and stretches the spring by the
+            // sub-step, so its residual is about K (fixed - delta); skip it when that cannot be
+            // ten times better than what we have. When the peg must slide, starting from "held"
+            // puts every point on the stick side of its friction cone, so it must win clearly.
+            let stretch = self.params.stiffness * (fixed - self.delta);
+            let estimate = stretch.fixed_rows::<3>(0).norm_squared()
+                + stretch.fixed_rows::<3>(3).norm_squared() / (MERIT_LENGTH_M * MERIT_LENGTH_M);
+            if 10.0 * estimate < eval.merit() {
+                let e = self.evaluate(nominal, &fixed, trial);
+                if 10.0 * e.merit() < eval.merit() {
+                    (delta, eval) = (fixed, e);
+                    std::mem::swap(cur, trial);
+                }
+            }
+        }
+        (delta, eval)
+    }
+
+    /// A contact round: the points outside the candidates whose committed distance, less the
+    /// motion `moved` since the sub-step's start (at `prev`), no longer proves them clear of
+    /// `margin` are measured at `pl`; those that crossed into contact join the candidates.
+    /// Whether any did.
+    fn add_crossed_points(
+        &mut self,
+        prev: &Placement,
+        pl: &Placement,
+        moved: f64,
+        margin: f64,
+    ) -> bool {
+        let mut added = false;
+        for f in 0..self.feature_ranges.len() {
+            if !self.ws.feature_active[f] {
+                // Still provably clear of the margin: nothing to look at.
+                if self.feature_min[f] - self.feature_slack[f] - moved >= margin {
+                    continue;
+                }
+                self.activate_feature(f);
+            }
+            for i in self.feature_ranges[f].clone() {
+                if self.ws.is_candidate[i] {
+                    continue;
+                }
+                let bound = self.dist[i] - moved;
+                let d = if bound < margin {
+                    self.point_distance(pl, i)
+                } else {
+                    bound
+                };
+                self.ws.dist_scratch[i] = d;
+                if d < 0.0 {
+                    self.ws.is_candidate[i] = true;
+                    self.ws.candidates.push(i);
+                    let a = self.anchors[i].unwrap_or_else(|| self.anchor_at(prev, i));
+                    self.ws.trial_anchors.push(a);
+                    added = true;
+                }
+            }
+        }
+        added
     }
 
     /// Ends a solve's [`DistanceCache`]: every point of `cur` (the states at placement `pl`,

@@ -140,6 +140,9 @@ impl Robot {
         true
     }
 
+    /// The TCP pose `dt` after the current one under the motion in progress (a linear move's
+    /// profile, a speed command's ramp, a servo target, or a stop's deceleration), with the
+    /// velocities it implies.
     pub(super) fn next_pose(&mut self, dt: f64) -> Pose {
         let now = self.sim.base_from_tcp();
         match self.motion.clone() {
@@ -154,114 +157,137 @@ impl Robot {
                 profile,
                 t,
                 asynchronous,
-            } => {
-                let t = t + dt;
-                let (s, ds) = profile.at(t);
-                let (lin, ang) = from.distance_to(&to);
-                let dir = to.translation_m - from.translation_m;
-                let rot = (to.rotation * from.rotation.inverse()).scaled_axis();
-                self.lin_vel = dir * ds;
-                self.ang_vel = rot * ds;
-                let _ = (lin, ang);
-                if t >= profile.total {
-                    self.motion = Motion::Idle;
-                    self.lin_vel = Vector3::zeros();
-                    self.ang_vel = Vector3::zeros();
-                    if asynchronous {
-                        self.set_progress(false);
-                    }
-                    to
-                } else {
-                    self.motion = Motion::Line {
-                        from,
-                        to,
-                        profile,
-                        t,
-                        asynchronous,
-                    };
-                    from.interpolate(&to, s)
-                }
-            }
+            } => self.line_step((from, to), profile, t + dt, asynchronous),
             Motion::Speed {
                 twist,
                 accel,
                 remaining_s,
-            } => {
-                let want_l = Vector3::new(twist[0], twist[1], twist[2]);
-                let want_a = Vector3::new(twist[3], twist[4], twist[5]);
-                let step = accel * dt;
-                let dl = want_l - self.lin_vel;
-                self.lin_vel += if dl.norm() > step {
-                    dl * (step / dl.norm())
-                } else {
-                    dl
-                };
-                let da = want_a - self.ang_vel;
-                self.ang_vel += if da.norm() > step {
-                    da * (step / da.norm())
-                } else {
-                    da
-                };
-                let remaining_s = remaining_s.map(|r| r - dt);
-                self.motion = match remaining_s {
-                    Some(r) if r <= 0.0 => Motion::Stop { decel: accel },
-                    _ => Motion::Speed {
-                        twist,
-                        accel,
-                        remaining_s,
-                    },
-                };
-                let p = integrate(&now, &self.lin_vel, &self.ang_vel, dt);
-                self.target = p;
-                p
-            }
+            } => self.speed_step(&now, twist, accel, remaining_s, dt),
             Motion::Servo {
                 target,
                 remaining_s,
-            } => {
-                let f = (dt / remaining_s).min(1.0);
-                let p = now.interpolate(&target, f);
-                self.lin_vel = (p.translation_m - now.translation_m) / dt;
-                self.ang_vel = (p.rotation * now.rotation.inverse()).scaled_axis() / dt;
-                self.motion = if f >= 1.0 {
-                    Motion::Servo {
-                        target,
-                        remaining_s: dt,
-                    }
-                } else {
-                    Motion::Servo {
-                        target,
-                        remaining_s: remaining_s - dt,
-                    }
-                };
-                p
-            }
-            Motion::Stop { decel } => {
-                let speed = self.lin_vel.norm();
-                let ang = self.ang_vel.norm();
-                let lin_ratio = if speed > 0.0 {
-                    ((speed - decel * dt) / speed).max(0.0)
-                } else {
-                    0.0
-                };
-                let ang_ratio = if ang > 0.0 {
-                    ((ang - decel * dt) / ang).max(0.0)
-                } else {
-                    0.0
-                };
-                // Both parts stop together: the slower-stopping one sets the pace.
-                let ratio = lin_ratio.max(ang_ratio).min(1.0);
-                self.lin_vel *= ratio;
-                self.ang_vel *= ratio;
-                if ratio == 0.0 {
-                    self.motion = Motion::Idle;
-                    self.target = now;
-                    return now;
-                }
-                let p = integrate(&now, &self.lin_vel, &self.ang_vel, dt);
-                self.target = p;
-                p
-            }
+            } => self.servo_step(&now, target, remaining_s, dt),
+            Motion::Stop { decel } => self.stop_step(&now, decel, dt),
         }
+    }
+
+    /// A linear move at time `t` of its profile; at its end the motion is done.
+    fn line_step(
+        &mut self,
+        (from, to): (Pose, Pose),
+        profile: Profile,
+        t: f64,
+        asynchronous: bool,
+    ) -> Pose {
+        let (s, ds) = profile.at(t);
+        let dir = to.translation_m - from.translation_m;
+        let rot = (to.rotation * from.rotation.inverse()).scaled_axis();
+        self.lin_vel = dir * ds;
+        self.ang_vel = rot * ds;
+        if t >= profile.total {
+            self.motion = Motion::Idle;
+            self.lin_vel = Vector3::zeros();
+            self.ang_vel = Vector3::zeros();
+            if asynchronous {
+                self.set_progress(false);
+            }
+            to
+        } else {
+            self.motion = Motion::Line {
+                from,
+                to,
+                profile,
+                t,
+                asynchronous,
+            };
+            from.interpolate(&to, s)
+        }
+    }
+
+    /// A speed command: the velocities ramp toward `twist` at `accel`; it stops when its time
+    /// runs out.
+    fn speed_step(
+        &mut self,
+        now: &Pose,
+        twist: [f64; 6],
+        accel: f64,
+        remaining_s: Option<f64>,
+        dt: f64,
+    ) -> Pose {
+        let want_l = Vector3::new(twist[0], twist[1], twist[2]);
+        let want_a = Vector3::new(twist[3], twist[4], twist[5]);
+        let step = accel * dt;
+        let dl = want_l - self.lin_vel;
+        self.lin_vel += if dl.norm() > step {
+            dl * (step / dl.norm())
+        } else {
+            dl
+        };
+        let da = want_a - self.ang_vel;
+        self.ang_vel += if da.norm() > step {
+            da * (step / da.norm())
+        } else {
+            da
+        };
+        let remaining_s = remaining_s.map(|r| r - dt);
+        self.motion = match remaining_s {
+            Some(r) if r <= 0.0 => Motion::Stop { decel: accel },
+            _ => Motion::Speed {
+                twist,
+                accel,
+                remaining_s,
+            },
+        };
+        let p = integrate(now, &self.lin_vel, &self.ang_vel, dt);
+        self.target = p;
+        p
+    }
+
+    /// A servo command: a share `dt / remaining_s` of the way to its target each tick.
+    fn servo_step(&mut self, now: &Pose, target: Pose, remaining_s: f64, dt: f64) -> Pose {
+        let f = (dt / remaining_s).min(1.0);
+        let p = now.interpolate(&target, f);
+        self.lin_vel = (p.translation_m - now.translation_m) / dt;
+        self.ang_vel = (p.rotation * now.rotation.inverse()).scaled_axis() / dt;
+        self.motion = if f >= 1.0 {
+            Motion::Servo {
+                target,
+                remaining_s: dt,
+            }
+        } else {
+            Motion::Servo {
+                target,
+                remaining_s: remaining_s - dt,
+            }
+        };
+        p
+    }
+
+    /// A stop: both velocities decelerate at `decel` together until the TCP stands.
+    fn stop_step(&mut self, now: &Pose, decel: f64, dt: f64) -> Pose {
+        let speed = self.lin_vel.norm();
+        let ang = self.ang_vel.norm();
+        let lin_ratio = if speed > 0.0 {
+            ((speed - decel * dt) / speed).max(0.0)
+        } else {
+            0.0
+        };
+        let ang_ratio = if ang > 0.0 {
+            ((ang - decel * dt) / ang).max(0.0)
+        } else {
+            0.0
+        };
+        // Both parts stop together: the slower-stopping one sets the pace.
+        let ratio = lin_ratio.max(ang_ratio).min(1.0);
+        self.lin_vel *= ratio;
+        self.ang_vel *= ratio;
+        if ratio == 0.0 {
+            self.motion = Motion::Idle;
+            self.target = *now;
+            return *now;
+        }
+        let p = integrate(now, &self.lin_vel, &self.ang_vel, dt);
+        self.target = p;
+        p
     }
 }

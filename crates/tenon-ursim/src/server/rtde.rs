@@ -165,122 +165,9 @@ fn handle_rtde(
         Package::SetupOutputs {
             frequency_hz,
             names,
-        } => {
-            let types: Vec<Option<RtdeType>> = names
-                .iter()
-                .map(|n| field_type(n, Direction::Output))
-                .collect();
-            let f = frequency_hz.unwrap_or(125.0);
-            // The controller streams at 1 Hz to its cycle rate; a slower stream cannot guard a
-            // motion, and a rate like 1e-300 would be a period of 1e300 s (NaN and the
-            // infinities are outside too).
-            let rate_ok = (1.0..=cfg.tick_hz).contains(&f);
-            // One data package holds the whole recipe: its length field is 16 bits.
-            let payload: usize = types.iter().flatten().map(|t| t.size()).sum();
-            let fits = payload + DATA_HEADER_LEN <= usize::from(u16::MAX);
-            let valid = types.iter().all(Option::is_some) && rate_ok && fits && !names.is_empty();
-            if !valid {
-                tracing::warn!(
-                    conn = conn.id,
-                    frequency_hz = f,
-                    payload,
-                    "refusing an output setup: {}",
-                    if !rate_ok {
-                        format!("a frequency outside [1, {}] Hz", cfg.tick_hz)
-                    } else if !fits {
-                        format!("{payload} bytes of fields do not fit one package")
-                    } else {
-                        "no fields, or a field that does not exist".into()
-                    }
-                );
-            }
-            conn.output = valid.then(|| OutputRecipe {
-                fields: names
-                    .iter()
-                    .cloned()
-                    .zip(types.iter().flatten().copied())
-                    .collect(),
-                period: Duration::from_secs_f64(1.0 / f),
-            });
-            let type_names = types
-                .iter()
-                .map(|t| t.map_or(NOT_FOUND, RtdeType::name).to_string())
-                .collect();
-            // Recipe id 0 is a failed setup, as for inputs; the types say which field was
-            // not found, if that was the reason.
-            reply(
-                conn,
-                Package::SetupOutputsReply {
-                    recipe_id: Some(u8::from(valid)),
-                    types: type_names,
-                },
-            )
-        }
-        Package::SetupInputs { names } => {
-            let types: Vec<Option<RtdeType>> = names
-                .iter()
-                .map(|n| field_type(n, Direction::Input))
-                .collect();
-            let mut type_names: Vec<String> = types
-                .iter()
-                .map(|t| t.map_or(NOT_FOUND, RtdeType::name).to_string())
-                .collect();
-            let mut valid = types.iter().all(Option::is_some) && !names.is_empty();
-            if valid {
-                let held = shared.robot().claim_inputs(conn.id, &names);
-                for (t, h) in type_names.iter_mut().zip(&held) {
-                    if h.is_some() {
-                        *t = IN_USE.to_string();
-                        valid = false;
-                    }
-                }
-            }
-            let recipe_id = if valid {
-                let id = u8::try_from(conn.inputs.len() + 1).unwrap_or(0);
-                if id != 0 {
-                    conn.inputs.push((
-                        id,
-                        names
-                            .iter()
-                            .cloned()
-                            .zip(types.iter().flatten().copied())
-                            .collect(),
-                    ));
-                }
-                id
-            } else {
-                0
-            };
-            reply(
-                conn,
-                Package::SetupInputsReply {
-                    recipe_id,
-                    types: type_names,
-                },
-            )
-        }
-        Package::Start => {
-            let ok = conn.output.is_some() || !conn.inputs.is_empty();
-            if ok
-                && let Some(out) = conn.output.clone()
-                && !conn.streaming.swap(true, Ordering::Relaxed)
-            {
-                let streaming = conn.streaming.clone();
-                let writer = conn.writer.clone();
-                let alive = alive.clone();
-                let version = conn.version;
-                let shared = shared.clone();
-                conn.streamer = Some(std::thread::spawn(move || {
-                    guarded(&shared, "RTDE output", || {
-                        if !stream_outputs(&shared, &out, version, &streaming, &alive, &writer) {
-                            // A write failed or timed out: the connection is done.
-                            alive.store(false, Ordering::Relaxed);
-                        }
-                    })
-                }));
-            }
-            reply(conn, Package::StartReply { accepted: ok })
-        }
+        } => setup_outputs(conn, frequency_hz, &names, cfg),
+        Package::SetupInputs { names } => setup_inputs(conn, &names, shared),
+        Package::Start => start(conn, shared, alive),
         Package::Pause => {
             conn.streaming.store(false, Ordering::Relaxed);
             if let Some(t) = conn.streamer.take() {
@@ -288,44 +175,7 @@ fn handle_rtde(
             }
             reply(conn, Package::PauseReply { accepted: true })
         }
-        Package::Data { recipe_id, payload } => {
-            let Some((_, fields)) = conn.inputs.iter().find(|(id, _)| Some(*id) == recipe_id)
-            else {
-                tracing::warn!(
-                    conn = conn.id,
-                    "data for unknown input recipe {recipe_id:?}"
-                );
-                return true;
-            };
-            let mut rest = payload.as_slice();
-            let mut values = Vec::with_capacity(fields.len());
-            for (name, ty) in fields {
-                match Value::decode(*ty, rest) {
-                    Ok((v, r)) => {
-                        values.push((name.clone(), v));
-                        rest = r;
-                    }
-                    Err(e) => {
-                        tracing::warn!(
-                            conn = conn.id,
-                            "bad input package: {}",
-                            tenon_core::error::chain(&e)
-                        );
-                        return false;
-                    }
-                }
-            }
-            if !rest.is_empty() {
-                tracing::warn!(
-                    conn = conn.id,
-                    "input package {} bytes too long",
-                    rest.len()
-                );
-                return false;
-            }
-            shared.robot().write_inputs(&values);
-            true
-        }
+        Package::Data { recipe_id, payload } => write_inputs(conn, recipe_id, &payload, shared),
         Package::TextMessage { message, .. } => {
             tracing::info!(conn = conn.id, "client says: {message}");
             true
@@ -338,6 +188,177 @@ fn handle_rtde(
             false
         }
     }
+}
+
+/// `SetupOutputs`: the recipe of the output stream, or a refusal (recipe id 0) naming why.
+fn setup_outputs(
+    conn: &mut RtdeConn,
+    frequency_hz: Option<f64>,
+    names: &[String],
+    cfg: &UrSimConfig,
+) -> bool {
+    let types: Vec<Option<RtdeType>> = names
+        .iter()
+        .map(|n| field_type(n, Direction::Output))
+        .collect();
+    let f = frequency_hz.unwrap_or(125.0);
+    // The controller streams at 1 Hz to its cycle rate; a slower stream cannot guard a
+    // motion, and a rate like 1e-300 would be a period of 1e300 s (NaN and the
+    // infinities are outside too).
+    let rate_ok = (1.0..=cfg.tick_hz).contains(&f);
+    // One data package holds the whole recipe: its length field is 16 bits.
+    let payload: usize = types.iter().flatten().map(|t| t.size()).sum();
+    let fits = payload + DATA_HEADER_LEN <= usize::from(u16::MAX);
+    let valid = types.iter().all(Option::is_some) && rate_ok && fits && !names.is_empty();
+    if !valid {
+        tracing::warn!(
+            conn = conn.id,
+            frequency_hz = f,
+            payload,
+            "refusing an output setup: {}",
+            if !rate_ok {
+                format!("a frequency outside [1, {}] Hz", cfg.tick_hz)
+            } else if !fits {
+                format!("{payload} bytes of fields do not fit one package")
+            } else {
+                "no fields, or a field that does not exist".into()
+            }
+        );
+    }
+    conn.output = valid.then(|| OutputRecipe {
+        fields: names
+            .iter()
+            .cloned()
+            .zip(types.iter().flatten().copied())
+            .collect(),
+        period: Duration::from_secs_f64(1.0 / f),
+    });
+    let type_names = types
+        .iter()
+        .map(|t| t.map_or(NOT_FOUND, RtdeType::name).to_string())
+        .collect();
+    // Recipe id 0 is a failed setup, as for inputs; the types say which field was
+    // not found, if that was the reason.
+    reply(
+        conn,
+        Package::SetupOutputsReply {
+            recipe_id: Some(u8::from(valid)),
+            types: type_names,
+        },
+    )
+}
+
+/// `SetupInputs`: an input recipe over registers no other connection holds, or a refusal.
+fn setup_inputs(conn: &mut RtdeConn, names: &[String], shared: &Arc<Shared>) -> bool {
+    let types: Vec<Option<RtdeType>> = names
+        .iter()
+        .map(|n| field_type(n, Direction::Input))
+        .collect();
+    let mut type_names: Vec<String> = types
+        .iter()
+        .map(|t| t.map_or(NOT_FOUND, RtdeType::name).to_string())
+        .collect();
+    let mut valid = types.iter().all(Option::is_some) && !names.is_empty();
+    if valid {
+        let held = shared.robot().claim_inputs(conn.id, names);
+        for (t, h) in type_names.iter_mut().zip(&held) {
+            if h.is_some() {
+                *t = IN_USE.to_string();
+                valid = false;
+            }
+        }
+    }
+    let recipe_id = if valid {
+        let id = u8::try_from(conn.inputs.len() + 1).unwrap_or(0);
+        if id != 0 {
+            conn.inputs.push((
+                id,
+                names
+                    .iter()
+                    .cloned()
+                    .zip(types.iter().flatten().copied())
+                    .collect(),
+            ));
+        }
+        id
+    } else {
+        0
+    };
+    reply(
+        conn,
+        Package::SetupInputsReply {
+            recipe_id,
+            types: type_names,
+        },
+    )
+}
+
+/// `Start`: the output stream's thread starts (when there is an output recipe).
+fn start(conn: &mut RtdeConn, shared: &Arc<Shared>, alive: &Arc<AtomicBool>) -> bool {
+    let ok = conn.output.is_some() || !conn.inputs.is_empty();
+    if ok
+        && let Some(out) = conn.output.clone()
+        && !conn.streaming.swap(true, Ordering::Relaxed)
+    {
+        let streaming = conn.streaming.clone();
+        let writer = conn.writer.clone();
+        let alive = alive.clone();
+        let version = conn.version;
+        let shared = shared.clone();
+        conn.streamer = Some(std::thread::spawn(move || {
+            guarded(&shared, "RTDE output", || {
+                if !stream_outputs(&shared, &out, version, &streaming, &alive, &writer) {
+                    // A write failed or timed out: the connection is done.
+                    alive.store(false, Ordering::Relaxed);
+                }
+            })
+        }));
+    }
+    reply(conn, Package::StartReply { accepted: ok })
+}
+
+/// `Data` from the client: its input recipe's values, written to the robot's registers.
+fn write_inputs(
+    conn: &mut RtdeConn,
+    recipe_id: Option<u8>,
+    payload: &[u8],
+    shared: &Arc<Shared>,
+) -> bool {
+    let Some((_, fields)) = conn.inputs.iter().find(|(id, _)| Some(*id) == recipe_id) else {
+        tracing::warn!(
+            conn = conn.id,
+            "data for unknown input recipe {recipe_id:?}"
+        );
+        return true;
+    };
+    let mut rest = payload;
+    let mut values = Vec::with_capacity(fields.len());
+    for (name, ty) in fields {
+        match Value::decode(*ty, rest) {
+            Ok((v, r)) => {
+                values.push((name.clone(), v));
+                rest = r;
+            }
+            Err(e) => {
+                tracing::warn!(
+                    conn = conn.id,
+                    "bad input package: {}",
+                    tenon_core::error::chain(&e)
+                );
+                return false;
+            }
+        }
+    }
+    if !rest.is_empty() {
+        tracing::warn!(
+            conn = conn.id,
+            "input package {} bytes too long",
+            rest.len()
+        );
+        return false;
+    }
+    shared.robot().write_inputs(&values);
+    true
 }
 
 /// Streams output packages at the recipe's rate while the connection is streaming; `false`
