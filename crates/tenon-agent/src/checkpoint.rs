@@ -65,7 +65,7 @@ fn put_params(out: &mut Vec<u8>, params: &Params) -> Result<(), AgentError> {
 /// Serialises a checkpoint.
 pub fn encode<M: Serialize>(meta: &M, learner: &LearnerState) -> Result<Vec<u8>, AgentError> {
     let meta = serde_json::to_vec(meta)
-        .map_err(|e| AgentError::Checkpoint(format!("encoding the metadata: {e}")))?;
+        .map_err(|e| AgentError::because("checkpoint: encoding the metadata", e))?;
     let mut payload = Vec::new();
     put_u32(&mut payload, meta.len())?;
     payload.extend_from_slice(&meta);
@@ -198,7 +198,7 @@ pub fn decode<M: DeserializeOwned>(bytes: &[u8]) -> Result<(M, LearnerState), Ag
     };
     let meta_len = c.u32()?;
     let meta: M = serde_json::from_slice(c.take(meta_len)?)
-        .map_err(|e| AgentError::Checkpoint(format!("metadata: {e}")))?;
+        .map_err(|e| AgentError::because("checkpoint: metadata", e))?;
     let online = c.params()?;
     let target = c.params()?;
     let step = c.u64()?;

@@ -26,6 +26,16 @@ pub enum AgentError {
     /// An input file is not a regular file, too large, or unreadable.
     #[error(transparent)]
     Input(#[from] tenon_core::input::InputError),
+    /// Something failed for another error, kept as its source: a file's contents that do
+    /// not encode or decode (TOML, JSON, safetensors).
+    #[error("{context}")]
+    Because {
+        /// What failed, with its kind (`checkpoint: ...`).
+        context: String,
+        /// The cause.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
     /// A file could not be read or written.
     #[error("{context}")]
     Io {
@@ -38,6 +48,17 @@ pub enum AgentError {
 }
 
 impl AgentError {
+    /// Wraps `source` with what failed (`context`, its kind first).
+    pub fn because(
+        context: impl Into<String>,
+        source: impl Into<Box<dyn std::error::Error + Send + Sync>>,
+    ) -> Self {
+        Self::Because {
+            context: context.into(),
+            source: source.into(),
+        }
+    }
+
     /// Wraps an I/O error with what was being done.
     pub fn io(context: impl Into<String>, source: std::io::Error) -> Self {
         Self::Io {

@@ -170,11 +170,11 @@ pub fn safetensors_bytes(warm: &WarmStart) -> Result<Vec<u8>, AgentError> {
         .map(|t| {
             TensorView::new(Dtype::F32, t.shape.clone(), &t.bytes)
                 .map(|v| (t.name.clone(), v))
-                .map_err(|e| AgentError::Checkpoint(format!("exporting {}: {e}", t.name)))
+                .map_err(|e| AgentError::because(format!("checkpoint: exporting {}", t.name), e))
         })
         .collect::<Result<Vec<_>, _>>()?;
     safetensors::tensor::serialize(views, Some(metadata))
-        .map_err(|e| AgentError::Checkpoint(format!("writing safetensors: {e}")))
+        .map_err(|e| AgentError::because("checkpoint: writing safetensors", e))
 }
 
 #[cfg(test)]

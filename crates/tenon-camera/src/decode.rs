@@ -44,12 +44,18 @@ pub fn decode_gray(bytes: &[u8], path: &Path) -> Result<GrayImage, CameraError> 
     }
 }
 
+/// A PNG decoder's error on `path`, kept as the source.
+fn png_err(path: &Path, source: png::DecodingError) -> CameraError {
+    CameraError::Png {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
 fn decode_png(bytes: &[u8], path: &Path) -> Result<GrayImage, CameraError> {
     let mut decoder = png::Decoder::new(std::io::Cursor::new(bytes));
     decoder.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
-    let mut reader = decoder
-        .read_info()
-        .map_err(|e| image_err(path, e.to_string()))?;
+    let mut reader = decoder.read_info().map_err(|e| png_err(path, e))?;
     // The header's size is checked before the buffer is allocated: a 100 000 x 100 000
     // header in a tiny file must be an error, not a 10 GB allocation.
     let (hw, hh) = (reader.info().width, reader.info().height);
@@ -64,9 +70,7 @@ fn decode_png(bytes: &[u8], path: &Path) -> Result<GrayImage, CameraError> {
         .filter(|&n| n <= MAX_FRAME_BYTES)
         .ok_or_else(|| image_err(path, "too large"))?;
     let mut buf = vec![0u8; size];
-    let info = reader
-        .next_frame(&mut buf)
-        .map_err(|e| image_err(path, e.to_string()))?;
+    let info = reader.next_frame(&mut buf).map_err(|e| png_err(path, e))?;
     let (w, h) = (info.width as usize, info.height as usize);
     let data = &buf[..info.buffer_size()];
     let channels = match info.color_type {

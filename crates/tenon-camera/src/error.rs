@@ -25,6 +25,15 @@ pub enum CameraError {
         /// What is wrong.
         reason: String,
     },
+    /// A PNG the decoder refuses.
+    #[error("image {path}")]
+    Png {
+        /// The file.
+        path: String,
+        /// The decoder's error.
+        #[source]
+        source: png::DecodingError,
+    },
     /// A folder with no image in it.
     #[error("no image (.png, .pgm, .ppm) in {0}")]
     NoImages(String),

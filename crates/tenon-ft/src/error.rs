@@ -18,6 +18,15 @@ pub enum FtError {
         #[source]
         source: std::io::Error,
     },
+    /// The serial port library failed on the port (opening, clearing, reading its state).
+    #[error("serial port {path}")]
+    SerialPort {
+        /// The port.
+        path: String,
+        /// The library's error.
+        #[source]
+        source: serialport::Error,
+    },
     /// The serial port could not be opened or set up.
     #[error("serial port {path}: {reason}")]
     Serial {

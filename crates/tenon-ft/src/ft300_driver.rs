@@ -115,9 +115,9 @@ impl Ft300 {
             .flow_control(serialport::FlowControl::None)
             .timeout(Duration::from_millis(10))
             .open()
-            .map_err(|e| FtError::Serial {
+            .map_err(|e| FtError::SerialPort {
                 path: path.into(),
-                reason: e.to_string(),
+                source: e,
             })?;
         Self::start(port, path, cfg)
     }
@@ -258,9 +258,9 @@ fn jam(port: &mut dyn SerialPort, path: &str) -> Result<(), FtError> {
     port.flush().map_err(io(path, "flushing"))?;
     std::thread::sleep(Duration::from_millis(100));
     port.clear(serialport::ClearBuffer::Input)
-        .map_err(|e| FtError::Serial {
+        .map_err(|e| FtError::SerialPort {
             path: path.into(),
-            reason: e.to_string(),
+            source: e,
         })?;
     Ok(())
 }
@@ -268,9 +268,9 @@ fn jam(port: &mut dyn SerialPort, path: &str) -> Result<(), FtError> {
 impl FtSource for Ft300 {
     fn poll(&mut self) -> Result<FtSample, FtError> {
         let path = self.path.clone();
-        let waiting = self.port.bytes_to_read().map_err(|e| FtError::Serial {
+        let waiting = self.port.bytes_to_read().map_err(|e| FtError::SerialPort {
             path: path.clone(),
-            reason: e.to_string(),
+            source: e,
         })?;
         if waiting > 0 {
             let mut buf = vec![0u8; waiting as usize];

@@ -57,9 +57,9 @@ const SERIAL: [u16; 4] = [0x462D, 0x3132, 0x3334, 0x3500]; // "F-12345"
 impl Ft300Emulator {
     /// Opens a pseudo-terminal pair and starts serving on its master side.
     pub fn start() -> Result<Self, FtError> {
-        let (mut master, slave) = TTYPort::pair().map_err(|e| FtError::Serial {
+        let (mut master, slave) = TTYPort::pair().map_err(|e| FtError::SerialPort {
             path: "pty pair".into(),
-            reason: e.to_string(),
+            source: e,
         })?;
         let path = slave.name().ok_or_else(|| FtError::Serial {
             path: "pty pair".into(),
@@ -67,9 +67,9 @@ impl Ft300Emulator {
         })?;
         master
             .set_timeout(Duration::from_millis(2))
-            .map_err(|e| FtError::Serial {
+            .map_err(|e| FtError::SerialPort {
                 path: path.clone(),
-                reason: e.to_string(),
+                source: e,
             })?;
         let shared = Arc::new(Shared::default());
         let s = shared.clone();

@@ -47,6 +47,9 @@ pub enum SimError {
     /// An image could not be encoded.
     #[error("image: {0}")]
     Image(String),
+    /// The PNG encoder failed.
+    #[error("image")]
+    Png(#[from] png::EncodingError),
     /// A scenario file is inconsistent.
     #[error("scenario: {0}")]
     Scenario(String),

@@ -42,10 +42,9 @@ pub fn encode(
     enc.set_color(colour);
     enc.set_depth(png::BitDepth::Eight);
     enc.set_compression(png::Compression::High);
-    let err = |e: png::EncodingError| SimError::Image(e.to_string());
-    let mut writer = enc.write_header().map_err(err)?;
-    writer.write_image_data(pixels).map_err(err)?;
-    writer.finish().map_err(err)?;
+    let mut writer = enc.write_header()?;
+    writer.write_image_data(pixels)?;
+    writer.finish()?;
     Ok(out)
 }
 

@@ -50,7 +50,30 @@ pub enum TaskError {
     /// value.
     #[error("settings: {0}")]
     Settings(String),
+    /// Something failed for another error, kept as its source (a policy's network, a
+    /// shift file that is not TOML, a CSV writer, a thread pool).
+    #[error("{context}")]
+    Because {
+        /// What failed, with its kind (`shift file`, `output: writing CSV`).
+        context: String,
+        /// The cause.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
     /// A result could not be formatted for output.
     #[error("output: {0}")]
     Output(String),
+}
+
+impl TaskError {
+    /// Wraps `source` with what failed (`context`, its kind first).
+    pub fn because(
+        context: impl Into<String>,
+        source: impl Into<Box<dyn std::error::Error + Send + Sync>>,
+    ) -> Self {
+        Self::Because {
+            context: context.into(),
+            source: source.into(),
+        }
+    }
 }

@@ -106,7 +106,7 @@ impl TaskSettings {
                     .try_into()
                     .map_err(|e: toml::de::Error| bad(format!("in peg: {e}")))?;
                 peg.validate("peg")
-                    .map_err(|e| bad(tenon_core::error::chain(&e)))?;
+                    .map_err(|e| TaskError::because("settings", e))?;
                 peg.apply(&mut cell.sim.geometry, env.randomization.peg_clearance_mm);
             }
             Some(other) => {

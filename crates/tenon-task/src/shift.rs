@@ -53,7 +53,8 @@ impl Shift {
     /// `env` and `cell` with the shift file `text` applied.
     pub fn apply(text: &str, env: &EnvConfig, cell: &SimCellConfig) -> Result<Self, TaskError> {
         let bad = |m: String| TaskError::Shift(m);
-        let file: toml::Table = toml::from_str(text).map_err(|e| bad(e.to_string()))?;
+        let file: toml::Table =
+            toml::from_str(text).map_err(|e| TaskError::because("shift file", e))?;
         let mut changes = Vec::new();
         flatten("", &file, &mut changes);
         changes.sort();

@@ -105,7 +105,9 @@ where
                 .num_threads(threads - 1)
                 .thread_name(|i| format!("tenon-vec-env-{i}"))
                 .build()
-                .map_err(|e| TaskError::VecEnv(format!("starting the thread pool: {e}")))?;
+                .map_err(|e| {
+                    TaskError::because("vector environment: starting the thread pool", e)
+                })?;
             Some(pool)
         };
         let n = envs.len();

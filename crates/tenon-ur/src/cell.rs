@@ -71,12 +71,11 @@ impl UrCell {
         let real_camera = open_camera(&cfg.camera)?;
         let mut robot = UrRobot::connect(&cfg.ur_config())?;
         let last = robot.state()?;
-        let tcp_from_sensor = cfg.ft.tcp_from_sensor.to_pose().map_err(|e| {
-            CellError::Config(format!(
-                "ft.tcp_from_sensor: {}",
-                tenon_core::error::chain(&e)
-            ))
-        })?;
+        let tcp_from_sensor = cfg
+            .ft
+            .tcp_from_sensor
+            .to_pose()
+            .map_err(|e| CellError::because("cell file: ft.tcp_from_sensor", e))?;
         Ok(Self {
             robot,
             cfg: cfg.clone(),
@@ -104,24 +103,23 @@ impl UrCell {
                     tenon_core::input::MAX_CONFIG_BYTES,
                 )?;
                 SimConfig::from_toml(&text)
-                    .map_err(|e| CellError::Config(format!("{}: {e}", p.display())))?
+                    .map_err(|e| CellError::because(format!("cell file: {}", p.display()), e))?
             }
             None => SimConfig::default(),
         };
         sim_cfg.hole_pose = cfg.task.hole_pose;
-        let params = sim_cfg.to_params().map_err(|e| {
-            CellError::Config(format!("camera scene: {}", tenon_core::error::chain(&e)))
-        })?;
+        let params = sim_cfg
+            .to_params()
+            .map_err(|e| CellError::because("cell file: camera scene", e))?;
         let parked = params.base_from_hole
             * Pose::new(
                 Vector3::new(0.0, 0.0, 0.1),
                 nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
             );
-        let scene = ContactSim::new(params, parked).map_err(|e| {
-            CellError::Config(format!("camera scene: {}", tenon_core::error::chain(&e)))
-        })?;
+        let scene = ContactSim::new(params, parked)
+            .map_err(|e| CellError::because("cell file: camera scene", e))?;
         let camera = Camera::new(&CameraConfig::default(), &scene, cfg.camera.seed)
-            .map_err(|e| CellError::Config(format!("camera: {}", tenon_core::error::chain(&e))))?;
+            .map_err(|e| CellError::because("cell file: camera", e))?;
         Ok(SimCamera { scene, camera })
     }
 
@@ -301,7 +299,7 @@ impl Cell for UrCell {
         // contact solve, so the peg sits where the contact puts it.
         if cam.scene.teleport(pose).is_err() {
             cam.scene.move_tcp(&pose).map_err(|e| {
-                CellError::Argument(format!("camera scene at the robot's pose: {e}"))
+                CellError::because("invalid argument: camera scene at the robot's pose", e)
             })?;
         }
         Ok(Some(cam.camera.render_roi(&cam.scene)))

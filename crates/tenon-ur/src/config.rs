@@ -266,13 +266,8 @@ impl UrCellConfig {
             "cell file",
             tenon_core::input::MAX_CONFIG_BYTES,
         )?;
-        let cfg: UrCellConfig = toml::from_str(&text).map_err(|e| {
-            CellError::Config(format!(
-                "{}: {}",
-                path.display(),
-                tenon_core::error::chain(&e)
-            ))
-        })?;
+        let cfg: UrCellConfig = toml::from_str(&text)
+            .map_err(|e| CellError::because(format!("cell file: {}", path.display()), e))?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -369,9 +364,11 @@ impl UrCellConfig {
                 r.frequency_hz
             )));
         }
-        let hole = self.task.hole_pose.to_pose().map_err(|e| {
-            CellError::Config(format!("task.hole_pose: {}", tenon_core::error::chain(&e)))
-        })?;
+        let hole = self
+            .task
+            .hole_pose
+            .to_pose()
+            .map_err(|e| CellError::because("cell file: task.hole_pose", e))?;
         let hole_mm = hole.translation_m.norm() * 1e3;
         if hole_mm + self.task.tcp_to_peg_bottom_mm > r.reach_mm {
             return Err(CellError::Config(format!(
@@ -397,18 +394,15 @@ impl UrCellConfig {
         if self.robot.host.trim().is_empty() {
             return Err(CellError::Config("robot.host is empty".into()));
         }
-        self.ft.tcp_from_sensor.to_pose().map_err(|e| {
-            CellError::Config(format!(
-                "ft.tcp_from_sensor: {}",
-                tenon_core::error::chain(&e)
-            ))
-        })?;
+        self.ft
+            .tcp_from_sensor
+            .to_pose()
+            .map_err(|e| CellError::because("cell file: ft.tcp_from_sensor", e))?;
         let cam = &self.camera;
         if matches!(cam.kind, CameraKind::V4l | CameraKind::Files) {
             match &cam.roi_px {
-                Some(q) => tenon_core::image::check_quad(q).map_err(|e| {
-                    CellError::Config(format!("camera.roi_px: {}", tenon_core::error::chain(&e)))
-                })?,
+                Some(q) => tenon_core::image::check_quad(q)
+                    .map_err(|e| CellError::because("cell file: camera.roi_px", e))?,
                 None => {
                     return Err(CellError::Config(
                         "camera.roi_px is required for a v4l or files camera: the four corners \
@@ -431,7 +425,7 @@ impl UrCellConfig {
         }
         self.env
             .validate()
-            .map_err(|e| CellError::Config(format!("env: {}", tenon_core::error::chain(&e))))?;
+            .map_err(|e| CellError::because("cell file: env", e))?;
         Ok(())
     }
 
@@ -450,9 +444,11 @@ impl UrCellConfig {
     /// The task geometry: the estimated hole, the peg on the tool.
     pub fn geometry(&self) -> Result<TaskGeometry, CellError> {
         Ok(TaskGeometry {
-            base_from_hole: self.task.hole_pose.to_pose().map_err(|e| {
-                CellError::Config(format!("task.hole_pose: {}", tenon_core::error::chain(&e)))
-            })?,
+            base_from_hole: self
+                .task
+                .hole_pose
+                .to_pose()
+                .map_err(|e| CellError::because("cell file: task.hole_pose", e))?,
             action: ActionGeometry {
                 z_peg_m: self.task.tcp_to_peg_bottom_mm * 1e-3,
             },

@@ -27,6 +27,16 @@ pub enum CellError {
     /// A bad cell file.
     #[error("cell file: {0}")]
     Config(String),
+    /// Something failed for another error, kept as its source (a part of the cell file that
+    /// does not parse or check, the simulated camera's scene).
+    #[error("{context}")]
+    Because {
+        /// What failed, with its kind (`cell file: env`).
+        context: String,
+        /// The cause.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
     /// A setting is outside its allowed range.
     #[error("cell file")]
     Range(#[from] tenon_core::check::RangeError),
@@ -43,6 +53,17 @@ pub enum CellError {
 }
 
 impl CellError {
+    /// Wraps `source` with what failed (`context`, its kind first).
+    pub fn because(
+        context: impl Into<String>,
+        source: impl Into<Box<dyn std::error::Error + Send + Sync>>,
+    ) -> Self {
+        Self::Because {
+            context: context.into(),
+            source: source.into(),
+        }
+    }
+
     /// Whether Ctrl-C stopped the robot (stopL was sent).
     pub fn is_interrupted(&self) -> bool {
         matches!(self, CellError::Robot(UrError::Interrupted))

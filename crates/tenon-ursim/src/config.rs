@@ -107,7 +107,7 @@ impl UrSimConfig {
     /// Parses a TOML document.
     pub fn from_toml(text: &str) -> Result<Self, UrSimError> {
         let cfg: Self =
-            toml::from_str(text).map_err(|e| UrSimError::Config(tenon_core::error::chain(&e)))?;
+            toml::from_str(text).map_err(|e| UrSimError::because("emulator config", e))?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -164,7 +164,7 @@ impl UrSimConfig {
                 Limit::closed(0.1, 86_400.0, "s", "a silent connection's life"),
             ),
         ])
-        .map_err(|e| UrSimError::Config(tenon_core::error::chain(&e)))?;
+        .map_err(|e| UrSimError::because("emulator config", e))?;
         if self.serial_number.is_empty() || !self.serial_number.bytes().all(|b| b.is_ascii_digit())
         {
             return Err(UrSimError::Config(format!(
@@ -172,14 +172,14 @@ impl UrSimConfig {
                 self.serial_number
             )));
         }
-        self.start_in_hole.to_pose().map_err(|e| {
-            UrSimError::Config(format!("start_in_hole: {}", tenon_core::error::chain(&e)))
-        })?;
+        self.start_in_hole
+            .to_pose()
+            .map_err(|e| UrSimError::because("emulator config: start_in_hole", e))?;
         self.sim
             .to_params()
-            .map_err(|e| UrSimError::Config(format!("sim: {}", tenon_core::error::chain(&e))))?;
+            .map_err(|e| UrSimError::because("emulator config: sim", e))?;
         tenon_sim::FtSensor::new(&self.sensor, 0)
-            .map_err(|e| UrSimError::Config(format!("sensor: {}", tenon_core::error::chain(&e))))?;
+            .map_err(|e| UrSimError::because("emulator config: sensor", e))?;
         Ok(())
     }
 }

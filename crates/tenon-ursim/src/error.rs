@@ -9,6 +9,15 @@ pub enum UrSimError {
     /// A bad setting.
     #[error("emulator config: {0}")]
     Config(String),
+    /// A setting that does not parse or check, kept as the source.
+    #[error("{context}")]
+    Because {
+        /// What failed (`emulator config: sim`).
+        context: String,
+        /// The cause.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
     /// A port could not be bound (another emulator, or a robot driver, holds it).
     #[error("binding the {what} server on {addr}")]
     Bind {
@@ -26,4 +35,17 @@ pub enum UrSimError {
     /// The simulator refused the scene.
     #[error(transparent)]
     Sim(#[from] tenon_sim::SimError),
+}
+
+impl UrSimError {
+    /// Wraps `source` with what failed (`context`, its kind first).
+    pub fn because(
+        context: impl Into<String>,
+        source: impl Into<Box<dyn std::error::Error + Send + Sync>>,
+    ) -> Self {
+        Self::Because {
+            context: context.into(),
+            source: source.into(),
+        }
+    }
 }

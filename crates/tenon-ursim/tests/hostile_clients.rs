@@ -139,7 +139,7 @@ fn absurd_emulator_settings_are_refused() {
         "max_connections = 0",
         "idle_timeout_s = nan",
     ] {
-        let e = UrSimConfig::from_toml(bad).unwrap_err().to_string();
+        let e = tenon_core::error::chain(&UrSimConfig::from_toml(bad).unwrap_err());
         assert!(e.contains(bad.split(' ').next().unwrap()), "{bad}: {e}");
     }
 }

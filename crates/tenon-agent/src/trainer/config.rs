@@ -313,8 +313,9 @@ impl TrainConfig {
     /// This configuration with the fields of the TOML text `overrides` replaced (tables merge
     /// key by key, so a file names only what it changes). Unknown keys are errors.
     pub fn with_overrides(&self, overrides: &str) -> Result<Self, AgentError> {
-        let over: toml::Table = toml::from_str(overrides)
-            .map_err(|e| AgentError::Config(format!("reading the configuration: {e}")))?;
+        let over: toml::Table = toml::from_str(overrides).map_err(|e| {
+            AgentError::because("invalid agent configuration: reading the configuration", e)
+        })?;
         let cfg = tenon_core::overrides::merged(self, &over)
             .map_err(|e| AgentError::Config(format!("in the configuration: {e}")))?;
         cfg.validate()?;

@@ -37,11 +37,11 @@ pub(crate) fn greedy_action<L: QLearner>(
     learner: &L,
     observation: &Observation,
 ) -> Result<Action, TaskError> {
-    let obs = StoredObs::from_observation(observation)
-        .map_err(|e| TaskError::Policy(tenon_core::error::chain(&e)))?;
+    let obs =
+        StoredObs::from_observation(observation).map_err(|e| TaskError::because("policy", e))?;
     let q = learner
         .q_values(&obs.to_batch())
-        .map_err(|e| TaskError::Policy(tenon_core::error::chain(&e)))?;
+        .map_err(|e| TaskError::because("policy", e))?;
     Ok(greedy(&q))
 }
 

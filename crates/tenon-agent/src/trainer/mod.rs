@@ -287,8 +287,9 @@ where
             )));
         }
         let id = run_id(&cfg)?;
-        let toml = toml::to_string_pretty(&cfg)
-            .map_err(|e| AgentError::Config(format!("writing the configuration: {e}")))?;
+        let toml = toml::to_string_pretty(&cfg).map_err(|e| {
+            AgentError::because("invalid agent configuration: writing the configuration", e)
+        })?;
         let replay = ReplayBuffer::new(cfg.replay)?;
         let log = ExperienceLog::create(&dir.join(LOG), id)?;
         checkpoint::write_atomic(&dir.join(CONFIG), toml.as_bytes())?;

@@ -70,8 +70,12 @@ impl SavedRun {
             "run configuration",
             tenon_core::input::MAX_CONFIG_BYTES,
         )?;
-        let mut written: TrainConfig = toml::from_str(&text)
-            .map_err(|e| AgentError::Config(format!("{}: {e}", on_disk.display())))?;
+        let mut written: TrainConfig = toml::from_str(&text).map_err(|e| {
+            AgentError::because(
+                format!("invalid agent configuration: {}", on_disk.display()),
+                e,
+            )
+        })?;
         written.total_steps = meta.config.total_steps;
         if written != meta.config {
             // Which of the two is the folder's own: the experience log was made with the

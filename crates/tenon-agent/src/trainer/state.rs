@@ -100,8 +100,9 @@ pub struct CheckpointMeta {
 pub fn run_id(cfg: &TrainConfig) -> Result<u64, AgentError> {
     let mut c = cfg.clone();
     c.total_steps = 0;
-    let text = toml::to_string(&c)
-        .map_err(|e| AgentError::Config(format!("encoding the configuration: {e}")))?;
+    let text = toml::to_string(&c).map_err(|e| {
+        AgentError::because("invalid agent configuration: encoding the configuration", e)
+    })?;
     let lo = crc32fast::hash(text.as_bytes());
     let hi = crc32fast::hash(format!("tenon run {text}").as_bytes());
     Ok((u64::from(hi) << 32) | u64::from(lo))

@@ -114,15 +114,15 @@ pub fn format_table4(rows: &[RowSummary]) -> String {
 /// policy's name, say) is quoted, so every row has the header's number of fields.
 fn csv_text(header: &[&str], rows: impl Iterator<Item = Vec<String>>) -> Result<String, TaskError> {
     let mut w = csv::Writer::from_writer(Vec::new());
-    let bad = |e: csv::Error| TaskError::Output(format!("writing CSV: {e}"));
+    let bad = |e: csv::Error| TaskError::because("output: writing CSV", e);
     w.write_record(header).map_err(bad)?;
     for r in rows {
         w.write_record(&r).map_err(bad)?;
     }
     let bytes = w
         .into_inner()
-        .map_err(|e| TaskError::Output(format!("writing CSV: {e}")))?;
-    String::from_utf8(bytes).map_err(|e| TaskError::Output(format!("writing CSV: {e}")))
+        .map_err(|e| TaskError::because("output: writing CSV", e.into_error()))?;
+    String::from_utf8(bytes).map_err(|e| TaskError::because("output: writing CSV", e))
 }
 
 /// The header of `traces.csv`.

@@ -127,11 +127,12 @@ impl Robot {
         let params = cfg
             .sim
             .to_params()
-            .map_err(|e| UrSimError::Config(format!("sim: {}", tenon_core::error::chain(&e))))?;
+            .map_err(|e| UrSimError::because("emulator config: sim", e))?;
         let start = params.base_from_hole
-            * cfg.start_in_hole.to_pose().map_err(|e| {
-                UrSimError::Config(format!("start_in_hole: {}", tenon_core::error::chain(&e)))
-            })?;
+            * cfg
+                .start_in_hole
+                .to_pose()
+                .map_err(|e| UrSimError::because("emulator config: start_in_hole", e))?;
         let sim = ContactSim::new(params, start).map_err(UrSimError::Sim)?;
         let sensor = FtSensor::new(&cfg.sensor, cfg.seed).map_err(UrSimError::Sim)?;
         let mut r = Self {
