@@ -28,14 +28,8 @@ pub enum AgentError {
     Input(#[from] tenon_core::input::InputError),
     /// Something failed for another error, kept as its source: a file's contents that do
     /// not encode or decode (TOML, JSON, safetensors).
-    #[error("{context}")]
-    Because {
-        /// What failed, with its kind (`checkpoint: ...`).
-        context: String,
-        /// The cause.
-        #[source]
-        source: Box<dyn std::error::Error + Send + Sync>,
-    },
+    #[error(transparent)]
+    Because(#[from] tenon_core::error::Because),
     /// A file could not be read or written.
     #[error("{context}")]
     Io {
@@ -53,10 +47,7 @@ impl AgentError {
         context: impl Into<String>,
         source: impl Into<Box<dyn std::error::Error + Send + Sync>>,
     ) -> Self {
-        Self::Because {
-            context: context.into(),
-            source: source.into(),
-        }
+        Self::Because(tenon_core::error::Because::new(context, source))
     }
 
     /// Wraps an I/O error with what was being done.

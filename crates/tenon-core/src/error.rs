@@ -55,6 +55,30 @@ pub(crate) fn positive(field: &str, value: f64) -> Result<f64, CoreError> {
     })
 }
 
+/// An error caused by another, kept as its source: what failed (`context`, its kind first,
+/// as `checkpoint: metadata`) and why. The crates' error types carry it as their `Because`
+/// variant.
+#[derive(Debug, Error)]
+#[error("{context}")]
+pub struct Because {
+    context: String,
+    #[source]
+    source: Box<dyn std::error::Error + Send + Sync>,
+}
+
+impl Because {
+    /// `source` with what failed.
+    pub fn new(
+        context: impl Into<String>,
+        source: impl Into<Box<dyn std::error::Error + Send + Sync>>,
+    ) -> Self {
+        Self {
+            context: context.into(),
+            source: source.into(),
+        }
+    }
+}
+
 /// An error and its causes as one line, `outer: cause: its cause`, each said once. tenon's
 /// errors keep their cause as [`std::error::Error::source`] and do not print it themselves,
 /// so a line that shows an error to a person (the CLI, the Python package, a log) goes through
@@ -101,5 +125,8 @@ mod tests {
         assert_eq!(chain(&Both(io())), "parsing: Is a directory");
         let range = CoreError::BadActionIndex(40);
         assert_eq!(chain(&range), range.to_string());
+        let because = Because::new("checkpoint: metadata", io());
+        assert_eq!(because.to_string(), "checkpoint: metadata");
+        assert_eq!(chain(&because), "checkpoint: metadata: Is a directory");
     }
 }

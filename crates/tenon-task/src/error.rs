@@ -52,14 +52,8 @@ pub enum TaskError {
     Settings(String),
     /// Something failed for another error, kept as its source (a policy's network, a
     /// shift file that is not TOML, a CSV writer, a thread pool).
-    #[error("{context}")]
-    Because {
-        /// What failed, with its kind (`shift file`, `output: writing CSV`).
-        context: String,
-        /// The cause.
-        #[source]
-        source: Box<dyn std::error::Error + Send + Sync>,
-    },
+    #[error(transparent)]
+    Because(#[from] tenon_core::error::Because),
     /// A result could not be formatted for output.
     #[error("output: {0}")]
     Output(String),
@@ -71,9 +65,6 @@ impl TaskError {
         context: impl Into<String>,
         source: impl Into<Box<dyn std::error::Error + Send + Sync>>,
     ) -> Self {
-        Self::Because {
-            context: context.into(),
-            source: source.into(),
-        }
+        Self::Because(tenon_core::error::Because::new(context, source))
     }
 }

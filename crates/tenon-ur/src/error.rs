@@ -29,14 +29,8 @@ pub enum CellError {
     Config(String),
     /// Something failed for another error, kept as its source (a part of the cell file that
     /// does not parse or check, the simulated camera's scene).
-    #[error("{context}")]
-    Because {
-        /// What failed, with its kind (`cell file: env`).
-        context: String,
-        /// The cause.
-        #[source]
-        source: Box<dyn std::error::Error + Send + Sync>,
-    },
+    #[error(transparent)]
+    Because(#[from] tenon_core::error::Because),
     /// A setting is outside its allowed range.
     #[error("cell file")]
     Range(#[from] tenon_core::check::RangeError),
@@ -58,10 +52,7 @@ impl CellError {
         context: impl Into<String>,
         source: impl Into<Box<dyn std::error::Error + Send + Sync>>,
     ) -> Self {
-        Self::Because {
-            context: context.into(),
-            source: source.into(),
-        }
+        Self::Because(tenon_core::error::Because::new(context, source))
     }
 
     /// Whether Ctrl-C stopped the robot (stopL was sent).

@@ -10,14 +10,8 @@ pub enum UrSimError {
     #[error("emulator config: {0}")]
     Config(String),
     /// A setting that does not parse or check, kept as the source.
-    #[error("{context}")]
-    Because {
-        /// What failed (`emulator config: sim`).
-        context: String,
-        /// The cause.
-        #[source]
-        source: Box<dyn std::error::Error + Send + Sync>,
-    },
+    #[error(transparent)]
+    Because(#[from] tenon_core::error::Because),
     /// A port could not be bound (another emulator, or a robot driver, holds it).
     #[error("binding the {what} server on {addr}")]
     Bind {
@@ -43,9 +37,6 @@ impl UrSimError {
         context: impl Into<String>,
         source: impl Into<Box<dyn std::error::Error + Send + Sync>>,
     ) -> Self {
-        Self::Because {
-            context: context.into(),
-            source: source.into(),
-        }
+        Self::Because(tenon_core::error::Because::new(context, source))
     }
 }
