@@ -97,6 +97,25 @@ def test_a_rectangular_peg_of_another_size_and_a_cell_without_camera():
     assert obs in env.observation_space
 
 
+def test_the_camera_appearance_is_a_keyword_too():
+    looks = {
+        "appearance": {
+            "texture": 0.5,
+            "texture_seed": 3,
+            "vignetting": 0.3,
+            "lights": [{"position_mm": [100.0, 50.0, 400.0], "intensity": 0.6}],
+        }
+    }
+    plain, _ = make().reset(seed=4)
+    metal, _ = make(camera=looks).reset(seed=4)
+    again, _ = make(camera=looks).reset(seed=4)
+    assert np.array_equal(metal["image"], again["image"])
+    changed = np.abs(metal["image"].astype(int) - plain["image"].astype(int)) > 2
+    assert changed.sum() > 1000
+    with pytest.raises(ValueError, match="appearance.texture"):
+        make(camera={"appearance": {"texture": 3.0}})
+
+
 @pytest.mark.parametrize(
     "kw, needle",
     [

@@ -119,6 +119,10 @@ struct RenderArgs {
     /// Seed of exposure and noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Render the cell changed by this file, as `tenon eval --shift` reads it: `[camera]` (its
+    /// `[camera.appearance]` too: texture, lights, vignetting, mount jitter) and `[sim.*]`.
+    #[arg(long)]
+    shift: Option<PathBuf>,
 }
 
 /// `tenon export`: the checkpoint read and checked whole before anything is written.
@@ -143,9 +147,28 @@ fn render(args: &RenderArgs) -> Result<()> {
     use tenon_sim::camera::{Camera, CameraConfig};
     use tenon_sim::{ContactSim, SimConfig};
     let [x, y, z] = [args.tip_mm[0], args.tip_mm[1], args.tip_mm[2]];
-    let params = SimConfig::default()
-        .to_params()
-        .context("the default simulator")?;
+    let (sim_cfg, camera_cfg) = match &args.shift {
+        None => (SimConfig::default(), CameraConfig::default()),
+        Some(path) => {
+            let text = tenon_core::input::read_input_text(
+                path,
+                "shift file",
+                tenon_core::input::MAX_CONFIG_BYTES,
+            )?;
+            let shift = tenon_task::shift::Shift::apply(
+                &text,
+                &tenon_task::EnvConfig::default(),
+                &tenon_task::cell::SimCellConfig::default(),
+            )
+            .with_context(|| format!("--shift {}", path.display()))?;
+            let camera = shift
+                .cell
+                .camera
+                .with_context(|| format!("--shift {}: it turns the camera off", path.display()))?;
+            (shift.cell.sim, camera)
+        }
+    };
+    let params = sim_cfg.to_params().context("the simulator")?;
     let z_peg = params.tcp_from_peg.translation_m.z;
     let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
         * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), args.wrist_deg.to_radians());
@@ -153,7 +176,7 @@ fn render(args: &RenderArgs) -> Result<()> {
         params.base_from_hole * Pose::new(Vector3::new(x * 1e-3, y * 1e-3, z * 1e-3 + z_peg), down);
     let sim =
         ContactSim::new(params, tcp).context("placing the peg (it must be clear of the plate)")?;
-    let mut cam = Camera::new(&CameraConfig::default(), &sim, args.seed).context("the camera")?;
+    let mut cam = Camera::new(&camera_cfg, &sim, args.seed).context("the camera")?;
     let roi = cam.render_roi(&sim);
     write_output(
         &args.out,

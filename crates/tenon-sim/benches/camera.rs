@@ -1,12 +1,13 @@
 //! `cargo bench -p tenon-sim --bench camera`: 100x100 agent frames per second, single thread,
-//! the best of 10 batches of 200 frames per pose.
+//! the best of 10 batches of 200 frames per pose; the last row with the appearance of
+//! examples/shift-metal-cell.toml (texture, two lights, vignetting, a loose mount).
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::Instant;
 
 use nalgebra::Vector3;
 use tenon_core::Pose;
-use tenon_sim::camera::{Camera, CameraConfig};
+use tenon_sim::camera::{Appearance, Camera, CameraConfig, Light};
 use tenon_sim::{ContactSim, SimConfig};
 
 fn main() {
@@ -14,17 +15,42 @@ fn main() {
         "| peg tip offset from the hole | frames/s (100x100, noise and blur on) | black pixels |"
     );
     println!("|---|---:|---:|");
-    for (name, x, y) in [
-        ("centred, 1 mm above", 0.0, 0.0),
-        ("3 mm aside", 3.0, 0.0),
-        ("4 mm toward the camera", 0.0, 4.0),
+    // The appearance of examples/shift-metal-cell.toml.
+    let metal = CameraConfig {
+        appearance: Appearance {
+            texture: 0.5,
+            texture_seed: 3,
+            roughness: 0.15,
+            vignetting: 0.3,
+            mount_jitter_mm: 0.5,
+            mount_jitter_deg: 0.5,
+            roi_jitter_px: 2.0,
+            lights: vec![
+                Light {
+                    position_mm: [120.0, 80.0, 400.0],
+                    intensity: 0.6,
+                },
+                Light {
+                    position_mm: [-200.0, -50.0, 150.0],
+                    intensity: 0.3,
+                },
+            ],
+        },
+        ..CameraConfig::default()
+    };
+    let plain = CameraConfig::default();
+    for (name, x, y, cfg) in [
+        ("centred, 1 mm above", 0.0, 0.0, &plain),
+        ("3 mm aside", 3.0, 0.0, &plain),
+        ("4 mm toward the camera", 0.0, 4.0, &plain),
+        ("3 mm aside, the metal cell's appearance", 3.0, 0.0, &metal),
     ] {
         let params = SimConfig::default().to_params().unwrap();
         let down =
             nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
         let sim =
             ContactSim::new(params, Pose::new(Vector3::new(x, y, 41.0) * 1e-3, down)).unwrap();
-        let mut cam = Camera::new(&CameraConfig::default(), &sim, 1).unwrap();
+        let mut cam = Camera::new(cfg, &sim, 1).unwrap();
         // The best of 10 batches of 200 frames: on a shared machine the slowest batches
         // measure the neighbours, the fastest the renderer.
         let mut best = f64::INFINITY;

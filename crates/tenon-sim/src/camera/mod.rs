@@ -23,9 +23,13 @@ use tenon_core::check::{Limit, check_all, check_each};
 use tenon_core::image::{GrayImage, ROI_SIZE, check_quad_in, pixel_centre};
 use trace::Scene;
 
+mod appearance;
 #[cfg(test)]
 mod tests;
 mod trace;
+
+pub use appearance::{Appearance, Light};
+use appearance::{Jitter, Texture};
 
 /// Largest radiance spread (full scale 1) among a pixel's four neighbours for which the
 /// adaptive renderer takes their mean instead of tracing it: about 8 grey levels (the mean of
@@ -66,7 +70,12 @@ pub struct CameraConfig {
     /// Standard deviation of per-pixel noise, in full-scale units. Default 0.01.
     pub noise: f64,
     /// Standard deviation of the Gaussian blur of the crop, pixels; 0 turns it off. Default 0.6.
+    /// It stands for the lens's defocus too.
     pub blur_px: f64,
+    /// How the cell looks beyond the smooth default (`[camera.appearance]`: machining texture,
+    /// extra lights, vignetting, mount jitter); all off by default.
+    #[serde(skip_serializing_if = "Appearance::is_off")]
+    pub appearance: Appearance,
 }
 
 impl Default for CameraConfig {
@@ -83,6 +92,7 @@ impl Default for CameraConfig {
             exposure_jitter: 0.15,
             noise: 0.01,
             blur_px: 0.6,
+            appearance: Appearance::default(),
         }
     }
 }
@@ -162,6 +172,7 @@ impl CameraConfig {
             &self.look_at_in_tcp_mm,
             Limit::closed(-1e3, 1e3, "mm", "a point in front of the gripper"),
         )?;
+        self.appearance.validate()?;
         Ok(())
     }
 }
@@ -185,8 +196,15 @@ pub struct Camera {
     gain: f64,
     rng: Rng,
     /// Unit ray directions (camera frame) through the ROI's output pixels: fixed, since the
-    /// ROI is fixed in the image.
+    /// ROI is fixed in the image. The calibration: what [`Camera::crop_rays`] gives.
     roi_rays: Vec<Vector3<f64>>,
+    /// The machining texture, when the appearance has one.
+    texture: Option<Texture>,
+    /// This episode's camera pose (TCP frame) and crop rays when the mount jitters: the
+    /// camera as it is, not as it was calibrated.
+    jittered: Option<(Pose, Vec<Vector3<f64>>)>,
+    /// The jitter's draws (a stream of their own: the exposure's and the noise's keep theirs).
+    mount_rng: Rng,
     /// The adaptive renderer's fill passes over the ROI.
     fill_plan: Vec<FillPass>,
 }
@@ -259,6 +277,9 @@ impl Camera {
             gain: 1.0,
             rng: Rng::derive(seed, "camera"),
             roi_rays: Vec::new(),
+            texture: Texture::new(&cfg.appearance),
+            jittered: None,
+            mount_rng: Rng::derive(seed, "camera-mount"),
             fill_plan: fill_plan(ROI_SIZE),
         };
         cam.roi_px = match cfg.roi_px {
@@ -298,11 +319,67 @@ impl Camera {
         tenon_core::image::CropRays::new(self.tcp_from_camera.translation_m, dirs)
     }
 
-    /// Draws this episode's exposure gain.
+    /// Draws this episode's exposure gain, and, when the appearance says so, where the camera
+    /// sits on its mount and where the crop falls in the frame.
     pub fn begin_episode(&mut self) {
         let j = self.cfg.exposure_jitter;
         // `exposure_gain` 1 (the default) leaves the draw's bits as they were.
         self.gain = self.cfg.exposure_gain * self.rng.uniform_range(1.0 - j, 1.0 + j);
+        if self.cfg.appearance.jitters() {
+            let draw = Jitter::draw(&self.cfg.appearance, &mut self.mount_rng);
+            let turn = tenon_core::pose::rotation_from_rotvec(&draw.turn_rad);
+            let pose = self.tcp_from_camera * Pose::new(draw.shift_m, turn);
+            let mut quad = self.roi_px;
+            for (c, d) in quad.iter_mut().zip(draw.corners_px) {
+                *c = [c[0] + d[0], c[1] + d[1]];
+            }
+            let rays = (0..ROI_SIZE * ROI_SIZE)
+                .map(|k| {
+                    let [px, py] = pixel_centre(&quad, k % ROI_SIZE, k / ROI_SIZE, ROI_SIZE);
+                    self.pixel_ray(px, py)
+                })
+                .collect();
+            self.jittered = Some((pose, rays));
+        }
+    }
+
+    /// The angle between neighbouring pixels of the crop, radians (at its centre).
+    fn crop_pixel_angle(&self) -> f64 {
+        let c = ROI_SIZE / 2;
+        let (a, b) = (
+            &self.roi_rays[c * ROI_SIZE + c],
+            &self.roi_rays[c * ROI_SIZE + c + 1],
+        );
+        a.angle(b)
+    }
+
+    /// The camera's pose in the TCP frame as it is this episode (the calibrated one unless the
+    /// mount jitters).
+    pub(super) fn view_pose(&self) -> Pose {
+        self.jittered
+            .as_ref()
+            .map_or(self.tcp_from_camera, |(pose, _)| *pose)
+    }
+
+    /// The crop's rays as the camera takes them this episode (camera frame).
+    fn view_rays(&self) -> &[Vector3<f64>] {
+        self.jittered
+            .as_ref()
+            .map_or(self.roi_rays.as_slice(), |(_, rays)| rays.as_slice())
+    }
+
+    /// The light a pixel keeps after the lens's vignetting, along camera-frame unit direction
+    /// `dir_cam`: 1 at the frame's centre, `1 - vignetting` at its corners.
+    pub(super) fn vignette(&self, dir_cam: &Vector3<f64>) -> f64 {
+        let v = self.cfg.appearance.vignetting;
+        if v <= 0.0 || dir_cam.z <= 0.0 {
+            return 1.0;
+        }
+        let [w, h] = self.cfg.resolution_px.map(f64::from);
+        let f = self.cfg.focal_px;
+        let r2 = f * f * (dir_cam.x * dir_cam.x + dir_cam.y * dir_cam.y) / (dir_cam.z * dir_cam.z);
+        let corner2 = 0.25 * (w * w + h * h);
+        1.0 - v * (r2 / corner2).min(1.5)
     }
 
     /// Projects a point given in the TCP frame to pixels, if in front of the camera.
@@ -362,7 +439,7 @@ impl Camera {
 
     /// The agent's 100x100 image of the simulator's current state.
     pub fn render_roi(&mut self, sim: &ContactSim) -> GrayImage {
-        let scene = Scene::new(self, sim);
+        let scene = Scene::new(self, sim).with_pixel_angle(self.crop_pixel_angle());
         let n = ROI_SIZE;
         // Adaptive subsampling, coarse to fine (see [`FillPass`]): trace the grid of stride
         // COARSE_STRIDE, then fill the passes of the plan in order. A pixel whose neighbours
@@ -372,10 +449,10 @@ impl Camera {
         // each pass first interpolates what it can, then traces the rest.
         let mut img = vec![0.0f64; n * n];
         let mut surface = vec![0u8; n * n];
+        let rays = self.view_rays();
         for j in (0..n).step_by(COARSE_STRIDE) {
             for i in (0..n).step_by(COARSE_STRIDE) {
-                (img[j * n + i], surface[j * n + i]) =
-                    scene.radiance_and_surface(&self.roi_rays[j * n + i]);
+                (img[j * n + i], surface[j * n + i]) = scene.radiance_and_surface(&rays[j * n + i]);
             }
         }
         let mut to_trace = Vec::with_capacity(n * n / 2);
@@ -398,7 +475,7 @@ impl Camera {
             }
             to_trace.extend(pass.always_traced.iter().map(|&k| k as usize));
             for &k in &to_trace {
-                (img[k], surface[k]) = scene.radiance_and_surface(&self.roi_rays[k]);
+                (img[k], surface[k]) = scene.radiance_and_surface(&rays[k]);
             }
         }
         self.finish(img, ROI_SIZE, ROI_SIZE)
@@ -407,9 +484,9 @@ impl Camera {
     /// The agent's view with every pixel traced (no interpolation), for tests.
     #[cfg(test)]
     fn render_roi_exact(&mut self, sim: &ContactSim) -> GrayImage {
-        let scene = Scene::new(self, sim);
+        let scene = Scene::new(self, sim).with_pixel_angle(self.crop_pixel_angle());
         let img = self
-            .roi_rays
+            .view_rays()
             .iter()
             .map(|d| scene.radiance_along(d))
             .collect();

@@ -39,7 +39,7 @@ fn the_hole_is_dark_and_the_plate_is_lit() {
         .trace(&Vector3::new(0.0, 0.0, 0.001), &slanted)
         .unwrap();
     assert_eq!(wall.material, Material::Bore);
-    assert!(shade(&slanted, &wall) < shade(&down, &beside));
+    assert!(shade(&slanted, &wall, None) < shade(&down, &beside, None));
     let sim = sim_with_tip_at(3.0, 0.0, 1.0);
     let mut cam = Camera::new(&quiet, &sim, 0).unwrap();
     let img = cam.render_roi(&sim);
@@ -154,7 +154,7 @@ fn a_blind_hole_shows_its_dark_floor() {
         .unwrap();
     assert_eq!(hit.material, Material::Bore);
     assert!((hit.t - 0.062).abs() < 1e-12 && (hit.depth_m - 0.012).abs() < 1e-12);
-    assert!(shade(&Vector3::new(0.0, 0.0, -1.0), &hit) < 0.01);
+    assert!(shade(&Vector3::new(0.0, 0.0, -1.0), &hit, None) < 0.01);
 }
 
 #[test]
@@ -272,4 +272,225 @@ fn the_exposure_gain_brightens_and_darkens_the_crop() {
     let (dark, nominal, bright) = (mean(0.6), mean(1.0), mean(1.4));
     assert!(dark < 0.7 * nominal, "{dark} {nominal}");
     assert!(bright > 1.2 * nominal, "{bright} {nominal}");
+}
+
+/// The quiet camera with `appearance`.
+fn looking(appearance: Appearance) -> CameraConfig {
+    CameraConfig {
+        appearance,
+        ..quiet()
+    }
+}
+
+/// Pixels of two images that differ by more than `levels` grey levels.
+fn differing(a: &GrayImage, b: &GrayImage, levels: u8) -> usize {
+    a.pixels
+        .iter()
+        .zip(&b.pixels)
+        .filter(|(x, y)| x.abs_diff(**y) > levels)
+        .count()
+}
+
+fn mean(img: &GrayImage) -> f64 {
+    img.pixels.iter().map(|&p| f64::from(p)).sum::<f64>() / img.pixels.len() as f64
+}
+
+#[test]
+fn the_default_appearance_is_off_and_is_not_written() {
+    let cfg = CameraConfig::default();
+    assert!(cfg.appearance.is_off());
+    let text = toml::to_string(&cfg).unwrap();
+    assert!(!text.contains("appearance"), "{text}");
+    // A table naming it reads back.
+    let back: CameraConfig =
+        toml::from_str("[appearance]\ntexture = 0.5\nvignetting = 0.2\n").unwrap();
+    assert_eq!(back.appearance.texture, 0.5);
+    assert!(!back.appearance.is_off());
+}
+
+#[test]
+fn the_texture_marks_the_metal_from_its_seed() {
+    let sim = sim_with_tip_at(3.0, 0.0, 1.0);
+    let render = |a: Appearance| Camera::new(&looking(a), &sim, 0).unwrap().render_roi(&sim);
+    let plain = render(Appearance::default());
+    let textured = |seed| {
+        render(Appearance {
+            texture: 0.6,
+            texture_seed: seed,
+            ..Appearance::default()
+        })
+    };
+    let (a, b, c) = (textured(1), textured(1), textured(2));
+    assert_eq!(a, b, "the same seed, the same marks");
+    assert!(differing(&a, &c, 2) > 500, "another seed, other marks");
+    // Grain, rings, scratches and stains change the plate almost everywhere, a little.
+    let changed = differing(&plain, &a, 2);
+    assert!(changed > 3000, "{changed} pixels changed");
+    assert!(
+        (mean(&plain) - mean(&a)).abs() < 25.0,
+        "{} {}",
+        mean(&plain),
+        mean(&a)
+    );
+}
+
+#[test]
+fn an_extra_light_brightens_the_plate_and_adds_a_highlight() {
+    let sim = sim_with_tip_at(3.0, 0.0, 1.0);
+    let plain = Camera::new(&quiet(), &sim, 0).unwrap().render_roi(&sim);
+    let lit = Camera::new(
+        &looking(Appearance {
+            lights: vec![Light {
+                position_mm: [0.0, 60.0, 300.0],
+                intensity: 0.8,
+            }],
+            roughness: 0.1,
+            ..Appearance::default()
+        }),
+        &sim,
+        0,
+    )
+    .unwrap()
+    .render_roi(&sim);
+    assert!(
+        mean(&lit) > mean(&plain) + 5.0,
+        "{} {}",
+        mean(&lit),
+        mean(&plain)
+    );
+    // Nothing gets darker.
+    assert!(
+        lit.pixels
+            .iter()
+            .zip(&plain.pixels)
+            .all(|(l, p)| *l + 1 >= *p)
+    );
+}
+
+#[test]
+fn vignetting_darkens_the_corners_not_the_centre() {
+    let sim = sim_with_tip_at(3.0, 0.0, 1.0);
+    let frame = |v| {
+        let cfg = looking(Appearance {
+            vignetting: v,
+            ..Appearance::default()
+        });
+        Camera::new(&cfg, &sim, 0).unwrap().render_full(&sim)
+    };
+    let (plain, dim) = (frame(0.0), frame(0.5));
+    // The light kept, over the lit pixels, near the centre and near the corners (the last
+    // tenth of the way out).
+    let (w, h) = (plain.width as f64, plain.height as f64);
+    let corner = 0.5 * w.hypot(h);
+    let (mut centre, mut rim) = (Vec::new(), Vec::new());
+    for (k, (p, d)) in plain.pixels.iter().zip(&dim.pixels).enumerate() {
+        if *p < 20 {
+            continue;
+        }
+        let (x, y) = (
+            (k % plain.width) as f64 + 0.5,
+            (k / plain.width) as f64 + 0.5,
+        );
+        let r = (x - 0.5 * w).hypot(y - 0.5 * h) / corner;
+        let kept = f64::from(*d) / f64::from(*p);
+        if r < 0.1 {
+            centre.push(kept);
+        } else if r > 0.9 {
+            rim.push(kept);
+        }
+    }
+    let avg = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    assert!(
+        centre.len() > 100 && rim.len() > 100,
+        "{} {}",
+        centre.len(),
+        rim.len()
+    );
+    assert!(avg(&centre) > 0.97, "centre keeps {}", avg(&centre));
+    assert!(avg(&rim) < 0.7, "corners keep {}", avg(&rim));
+}
+
+#[test]
+fn a_loose_mount_moves_the_view_and_not_the_calibration() {
+    let sim = sim_with_tip_at(3.0, 0.0, 1.0);
+    let loose = looking(Appearance {
+        mount_jitter_mm: 1.0,
+        mount_jitter_deg: 1.0,
+        roi_jitter_px: 3.0,
+        ..Appearance::default()
+    });
+    let calibrated = Camera::new(&quiet(), &sim, 7).unwrap();
+    let mut cam = Camera::new(&loose, &sim, 7).unwrap();
+    // A policy reads the calibration, which is the nominal camera's.
+    assert_eq!(cam.crop_rays(), calibrated.crop_rays());
+    let first = cam.render_roi(&sim);
+    cam.begin_episode();
+    let second = cam.render_roi(&sim);
+    assert!(
+        differing(&first, &second, 3) > 200,
+        "each episode the camera sits elsewhere"
+    );
+    assert_eq!(cam.crop_rays(), calibrated.crop_rays());
+    // The same seed draws the same mounts.
+    let mut again = Camera::new(&loose, &sim, 7).unwrap();
+    assert_eq!(again.render_roi(&sim), first);
+    again.begin_episode();
+    assert_eq!(again.render_roi(&sim), second);
+}
+
+#[test]
+fn bad_appearances_are_refused_with_the_field_named() {
+    let sim = sim_with_tip_at(3.0, 0.0, 1.0);
+    let light = |intensity| Light {
+        position_mm: [0.0, 0.0, 300.0],
+        intensity,
+    };
+    for (a, field) in [
+        (
+            Appearance {
+                texture: 2.0,
+                ..Appearance::default()
+            },
+            "appearance.texture",
+        ),
+        (
+            Appearance {
+                roughness: 0.001,
+                ..Appearance::default()
+            },
+            "appearance.roughness",
+        ),
+        (
+            Appearance {
+                vignetting: f64::NAN,
+                ..Appearance::default()
+            },
+            "appearance.vignetting",
+        ),
+        (
+            Appearance {
+                mount_jitter_mm: 50.0,
+                ..Appearance::default()
+            },
+            "mount_jitter_mm",
+        ),
+        (
+            Appearance {
+                lights: vec![light(1.0); 9],
+                ..Appearance::default()
+            },
+            "lights",
+        ),
+        (
+            Appearance {
+                lights: vec![light(-1.0)],
+                ..Appearance::default()
+            },
+            "lights[0].intensity",
+        ),
+    ] {
+        let e = Camera::new(&looking(a), &sim, 0).err();
+        let e = e.map(|e| tenon_core::error::chain(&e)).unwrap_or_default();
+        assert!(e.contains(field), "{field}: {e}");
+    }
 }

@@ -167,12 +167,30 @@ pub(super) struct Scene<'a> {
     half_width: f64,
     /// The hole's chamfer width and depth (zero without one), metres.
     chamfer: (f64, f64),
+    /// The appearance is the smooth default: shading as it always was.
+    plain: bool,
+    /// The extra lights: position in the hole frame (metres) and intensity.
+    lights: Vec<(Vector3<f64>, f64)>,
+    /// The extra lights' Blinn-Phong exponent.
+    shininess: f64,
+    /// The angle one pixel of the image being rendered spans, radians.
+    pixel_angle: f64,
+}
+
+/// What the appearance adds to one hit's shading.
+pub(super) struct Looks<'a> {
+    /// The texture's factor on the surface's albedo.
+    albedo: f64,
+    /// The hit point, hole frame.
+    point: Vector3<f64>,
+    lights: &'a [(Vector3<f64>, f64)],
+    shininess: f64,
 }
 
 impl<'a> Scene<'a> {
     pub(super) fn new(cam: &'a Camera, sim: &ContactSim) -> Self {
         let hole_from_tcp = sim.base_from_hole().inverse() * sim.base_from_tcp();
-        let hole_from_camera = hole_from_tcp * cam.tcp_from_camera;
+        let hole_from_camera = hole_from_tcp * cam.view_pose();
         let g = &sim.params().geometry;
         let hole_from_peg = sim.hole_from_peg();
         let peg_from_hole = hole_from_peg.inverse();
@@ -218,7 +236,24 @@ impl<'a> Scene<'a> {
                 } => (c.width_m, c.depth_m()),
                 _ => (0.0, 0.0),
             },
+            plain: cam.cfg.appearance.is_off(),
+            lights: cam
+                .cfg
+                .appearance
+                .lights
+                .iter()
+                .map(|l| (Vector3::from(l.position_mm) * 1e-3, l.intensity))
+                .collect(),
+            shininess: cam.cfg.appearance.shininess(),
+            pixel_angle: 1.0 / cam.cfg.focal_px,
         }
+    }
+
+    /// The scene for an image whose pixels span `pixel_angle` radians each (the crop's are
+    /// coarser than the frame's).
+    pub(super) fn with_pixel_angle(mut self, pixel_angle: f64) -> Self {
+        self.pixel_angle = pixel_angle;
+        self
     }
 
     /// Radiance (full scale 1) seen through full-frame pixel `(px, py)`.
@@ -235,10 +270,53 @@ impl<'a> Scene<'a> {
     /// none).
     pub(super) fn radiance_and_surface(&self, dir_cam: &Vector3<f64>) -> (f64, u8) {
         let d = self.hole_from_camera * dir_cam;
-        match self.trace(&self.eye, &d) {
-            Some(hit) => (shade(&d, &hit), hit.material as u8),
+        let hit = self.trace(&self.eye, &d);
+        if !self.plain {
+            return self.radiance_with_looks(dir_cam, &d, hit);
+        }
+        match hit {
+            Some(hit) => (shade(&d, &hit, None), hit.material as u8),
             // Down the through hole, or off the plate onto the dark table.
             None => (0.02, u8::MAX),
+        }
+    }
+
+    /// [`Scene::radiance_and_surface`] with the appearance: the texture and the extra lights
+    /// at the hit, then the vignetting.
+    #[inline(never)]
+    fn radiance_with_looks(
+        &self,
+        dir_cam: &Vector3<f64>,
+        d: &Vector3<f64>,
+        hit: Option<Hit>,
+    ) -> (f64, u8) {
+        let (radiance, surface) = match hit {
+            Some(hit) => (
+                shade(d, &hit, Some(&self.looks(d, &hit))),
+                hit.material as u8,
+            ),
+            None => (0.02, u8::MAX),
+        };
+        (radiance * self.cam.vignette(dir_cam), surface)
+    }
+
+    /// What the appearance adds at `hit`: the texture's albedo there, and the extra lights.
+    fn looks(&self, d: &Vector3<f64>, hit: &Hit) -> Looks<'_> {
+        let p = self.eye + d * hit.t;
+        // What one pixel sees of the surface: its angle times the distance, stretched where
+        // the surface is seen edge on.
+        let slant = hit.normal.dot(d).abs().max(0.2);
+        let footprint = self.pixel_angle * hit.t / slant;
+        let albedo = match (&self.cam.texture, hit.material) {
+            (Some(t), Material::Plate | Material::Bore) => t.plate(&p, footprint),
+            (Some(t), Material::Peg) => t.peg(&(self.peg_rot * p + self.peg_trans), footprint),
+            _ => 1.0,
+        };
+        Looks {
+            albedo,
+            point: p,
+            lights: &self.lights,
+            shininess: self.shininess,
         }
     }
 
@@ -516,8 +594,35 @@ impl<'a> Scene<'a> {
     }
 }
 
-/// Metal under a ring light at the lens, reflecting a room lit from above.
-pub(super) fn shade(d: &Vector3<f64>, hit: &Hit) -> f64 {
+/// The extra lights' diffuse light and highlights at a hit of normal `n` (toward the camera),
+/// seen from `to_camera`, of (textured) `albedo` and `specular`.
+#[inline(never)]
+fn extra_lights(
+    n: &Vector3<f64>,
+    to_camera: &Vector3<f64>,
+    albedo: f64,
+    specular: f64,
+    l: &Looks<'_>,
+) -> f64 {
+    let mut lit = 0.0;
+    for (position, intensity) in l.lights {
+        let Some(to) = (position - l.point).try_normalize(1e-12) else {
+            continue;
+        };
+        let n_l = n.dot(&to);
+        if n_l <= 0.0 {
+            continue;
+        }
+        let half = (to + to_camera).normalize();
+        let highlight = n.dot(&half).max(0.0).powf(l.shininess);
+        lit += intensity * (albedo * 0.9 * n_l + specular * highlight);
+    }
+    lit
+}
+
+/// Metal under a ring light at the lens, reflecting a room lit from above; with `looks`, its
+/// albedo textured and the extra lights' diffuse light and highlights added (no shadows).
+pub(super) fn shade(d: &Vector3<f64>, hit: &Hit, looks: Option<&Looks<'_>>) -> f64 {
     let mut n = hit.normal;
     if n.dot(d) > 0.0 {
         n = -n;
@@ -540,7 +645,16 @@ pub(super) fn shade(d: &Vector3<f64>, hit: &Hit) -> f64 {
         0.0
     };
     let room = 0.15 + 0.7 * reflected.z.max(0.0).powi(3);
-    let lit = albedo * (0.08 + 0.9 * diffuse) + specular * glint + mirror * room;
+    let lit = match looks {
+        None => albedo * (0.08 + 0.9 * diffuse) + specular * glint + mirror * room,
+        Some(l) => {
+            let albedo = albedo * l.albedo;
+            albedo * (0.08 + 0.9 * diffuse)
+                + specular * glint
+                + mirror * room
+                + extra_lights(&n, &to_light, albedo, specular, l)
+        }
+    };
     // Light reaching into the hole falls off with depth.
     let occlusion = if hit.material == Material::Bore {
         (-hit.depth_m / 1.5e-3).exp()
