@@ -1,6 +1,7 @@
 //! `cargo bench -p tenon-sim --bench camera`: 100x100 agent frames per second, single thread,
-//! the best of 10 batches of 200 frames per pose; the last row with the appearance of
-//! examples/shift-metal-cell.toml (texture, two lights, vignetting, a loose mount).
+//! the best of 10 batches of 200 frames per pose; the last rows with the appearance of
+//! examples/shift-metal-cell.toml (texture, two lights, vignetting, a loose mount), whole and
+//! part by part.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::Instant;
@@ -39,11 +40,39 @@ fn main() {
         ..CameraConfig::default()
     };
     let plain = CameraConfig::default();
+    let part = |a: Appearance| CameraConfig {
+        appearance: a,
+        ..CameraConfig::default()
+    };
+    let tex = part(Appearance {
+        texture: 0.5,
+        texture_seed: 3,
+        ..Appearance::default()
+    });
+    let lights = part(Appearance {
+        lights: metal.appearance.lights.clone(),
+        roughness: 0.15,
+        ..Appearance::default()
+    });
+    let vig = part(Appearance {
+        vignetting: 0.3,
+        ..Appearance::default()
+    });
+    let jit = part(Appearance {
+        mount_jitter_mm: 0.5,
+        mount_jitter_deg: 0.5,
+        roi_jitter_px: 2.0,
+        ..Appearance::default()
+    });
     for (name, x, y, cfg) in [
         ("centred, 1 mm above", 0.0, 0.0, &plain),
         ("3 mm aside", 3.0, 0.0, &plain),
         ("4 mm toward the camera", 0.0, 4.0, &plain),
         ("3 mm aside, the metal cell's appearance", 3.0, 0.0, &metal),
+        ("3 mm aside, its texture alone", 3.0, 0.0, &tex),
+        ("3 mm aside, its two lights alone", 3.0, 0.0, &lights),
+        ("3 mm aside, its vignetting alone", 3.0, 0.0, &vig),
+        ("3 mm aside, its loose mount alone", 3.0, 0.0, &jit),
     ] {
         let params = SimConfig::default().to_params().unwrap();
         let down =
