@@ -254,11 +254,19 @@ impl Texture {
         for sc in &self.scratches {
             // A scratch narrower than the pixel darkens it by the share it covers.
             let half = sc.half_width.max(0.5 * footprint);
-            let depth = sc.depth * sc.half_width / half;
-            let d = segment_distance([p.x, p.y], sc.a, sc.b);
-            if d < 2.0 * half {
-                let x = d / half;
-                pattern -= depth * (-x * x).exp();
+            let reach = 2.0 * half;
+            // Most points are far from every scratch: its box rejects them cheaply.
+            if p.x < sc.a[0].min(sc.b[0]) - reach
+                || p.x > sc.a[0].max(sc.b[0]) + reach
+                || p.y < sc.a[1].min(sc.b[1]) - reach
+                || p.y > sc.a[1].max(sc.b[1]) + reach
+            {
+                continue;
+            }
+            let d2 = segment_distance2([p.x, p.y], sc.a, sc.b);
+            if d2 < reach * reach {
+                let depth = sc.depth * sc.half_width / half;
+                pattern -= depth * (-d2 / (half * half)).exp();
             }
         }
         for st in &self.stains {
@@ -287,8 +295,8 @@ impl Texture {
     }
 }
 
-/// Distance from `p` to the segment from `a` to `b`, in the plane.
-fn segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+/// Squared distance from `p` to the segment from `a` to `b`, in the plane.
+fn segment_distance2(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     let (abx, aby) = (b[0] - a[0], b[1] - a[1]);
     let (apx, apy) = (p[0] - a[0], p[1] - a[1]);
     let len2 = abx * abx + aby * aby;
@@ -297,7 +305,8 @@ fn segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     } else {
         0.0
     };
-    (apx - t * abx).hypot(apy - t * aby)
+    let (dx, dy) = (apx - t * abx, apy - t * aby);
+    dx * dx + dy * dy
 }
 
 /// One episode's draw of the mount and crop jitter: a shift and a turn of the camera (TCP
