@@ -118,7 +118,11 @@ impl UrCell {
             );
         let scene = ContactSim::new(params, parked)
             .map_err(|e| CellError::because("cell file: camera scene", e))?;
-        let camera = Camera::new(&CameraConfig::default(), &scene, cfg.camera.seed)
+        let camera_cfg = CameraConfig {
+            appearance: cfg.camera.appearance.clone(),
+            ..CameraConfig::default()
+        };
+        let camera = Camera::new(&camera_cfg, &scene, cfg.camera.seed)
             .map_err(|e| CellError::because("cell file: camera", e))?;
         Ok(SimCamera { scene, camera })
     }

@@ -191,6 +191,10 @@ pub struct CameraSection {
     pub sim_config: Option<std::path::PathBuf>,
     /// For `sim`: seed of the renderer's noise. Default 0.
     pub seed: u64,
+    /// For `sim`: how the simulated cell looks beyond the smooth default (machining
+    /// texture, extra lights, vignetting, a loose mount: docs/simulator.md); off by default.
+    #[serde(skip_serializing_if = "tenon_sim::camera::Appearance::is_off")]
+    pub appearance: tenon_sim::camera::Appearance,
     /// For `v4l`: the device, e.g. `/dev/video0`.
     pub device: Option<String>,
     /// For `v4l`: the frame size asked for, pixels. Default `[640, 480]`.
@@ -211,6 +215,7 @@ impl Default for CameraSection {
             kind: CameraKind::None,
             sim_config: None,
             seed: 0,
+            appearance: tenon_sim::camera::Appearance::default(),
             device: None,
             resolution_px: [640, 480],
             path: None,
@@ -399,6 +404,16 @@ impl UrCellConfig {
             .to_pose()
             .map_err(|e| CellError::because("cell file: ft.tcp_from_sensor", e))?;
         let cam = &self.camera;
+        cam.appearance
+            .validate()
+            .map_err(|e| CellError::because("cell file: camera.appearance", e))?;
+        if !cam.appearance.is_off() && cam.kind != CameraKind::Sim {
+            return Err(CellError::Config(
+                "camera.appearance is the simulated camera's (camera.kind = \"sim\"): a real \
+                 camera shows the cell as it is"
+                    .into(),
+            ));
+        }
         if matches!(cam.kind, CameraKind::V4l | CameraKind::Files) {
             match &cam.roi_px {
                 Some(q) => tenon_core::image::check_quad(q)
@@ -497,5 +512,27 @@ mod tests {
         assert!(e.contains("below 1 Hz"), "{e}");
         let e = refused(|c| c.env.start_height_mm = 30.0);
         assert!(e.contains("success_depth_mm"), "{e}");
+    }
+
+    #[test]
+    fn the_simulated_cameras_appearance_is_checked_with_the_file() {
+        let ok: UrCellConfig = toml::from_str(
+            "[camera]\nkind = \"sim\"\n[camera.appearance]\ntexture = 0.4\nvignetting = 0.2\n",
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        ok.validate().unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(ok.camera.appearance.texture, 0.4);
+        let bad = refused(|c| {
+            c.camera.kind = CameraKind::Sim;
+            c.camera.appearance.texture = 7.0;
+        });
+        assert!(bad.contains("camera.appearance.texture"), "{bad}");
+        let real = refused(|c| {
+            c.camera.kind = CameraKind::Files;
+            c.camera.path = Some("frames".into());
+            c.camera.roi_px = Some([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]]);
+            c.camera.appearance.vignetting = 0.3;
+        });
+        assert!(real.contains("simulated camera"), "{real}");
     }
 }
