@@ -265,7 +265,7 @@ fn on_sim(
             "shift file",
             tenon_core::input::MAX_CONFIG_BYTES,
         )?;
-        let shift = Shift::apply(&text, &env, &cell)
+        let shift = Shift::apply_in(&text, &env, &cell, path.parent())
             .with_context(|| format!("--shift {}", path.display()))?;
         println!("Under the shift of {}:", path.display());
         for (key, value) in &shift.changes {

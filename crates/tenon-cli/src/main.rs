@@ -155,17 +155,18 @@ fn render(args: &RenderArgs) -> Result<()> {
                 "shift file",
                 tenon_core::input::MAX_CONFIG_BYTES,
             )?;
-            let shift = tenon_task::shift::Shift::apply(
+            let shift = tenon_task::shift::Shift::apply_in(
                 &text,
                 &tenon_task::EnvConfig::default(),
                 &tenon_task::cell::SimCellConfig::default(),
+                path.parent(),
             )
             .with_context(|| format!("--shift {}", path.display()))?;
-            let camera = shift
-                .cell
+            let cell = shift.cell;
+            let camera = cell
                 .camera
                 .with_context(|| format!("--shift {}: it turns the camera off", path.display()))?;
-            (shift.cell.sim, camera)
+            (cell.sim, camera)
         }
     };
     let params = sim_cfg.to_params().context("the simulator")?;

@@ -57,6 +57,63 @@ fn eval_prints_both_tables_and_writes_the_episodes() {
     assert!(String::from_utf8_lossy(&none.stderr).contains("no episodes of row XX"));
 }
 
+/// Issue 29: `tenon render --shift` shows `[camera.appearance]`, and a plate photograph named by
+/// a relative path is taken from the shift file's folder, whatever the working folder.
+#[test]
+fn render_shows_a_shift_files_appearance_with_its_photograph() {
+    let dir = std::env::temp_dir().join(format!("tenon-render-look-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let pixels: Vec<u8> = (0..64 * 64)
+        .map(|k| if k % 64 < 32 { 220 } else { 40 })
+        .collect();
+    let png = tenon_sim::png::encode(64, 64, 1, &pixels).unwrap();
+    std::fs::write(dir.join("plate.png"), png).unwrap();
+    let shift = dir.join("metal.toml");
+    std::fs::write(
+        &shift,
+        "[camera.appearance]\ntexture = 0.4\nvignetting = 0.2\nplate_texture = \"plate.png\"\n\
+         plate_texture_mm = 20\n",
+    )
+    .unwrap();
+    let render = |args: &[&str], out: &std::path::Path| {
+        tenon()
+            .current_dir(std::env::temp_dir())
+            .args(["render"])
+            .args(args)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+    let (plain, metal) = (dir.join("plain.png"), dir.join("metal.png"));
+    assert!(render(&[], &plain).status.success());
+    let run = render(&["--shift", shift.to_str().unwrap()], &metal);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert_ne!(
+        std::fs::read(&plain).unwrap(),
+        std::fs::read(&metal).unwrap()
+    );
+    // A photograph that is not there is refused with its path, and nothing is written.
+    std::fs::write(
+        &shift,
+        "[camera.appearance]\nplate_texture = \"gone.png\"\n",
+    )
+    .unwrap();
+    let gone = dir.join("gone-view.png");
+    let run = render(&["--shift", shift.to_str().unwrap()], &gone);
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        err.contains(&dir.join("gone.png").display().to_string()),
+        "{err}"
+    );
+    assert!(!gone.exists());
+}
+
 #[test]
 fn eval_refuses_zero_episodes() {
     let run = tenon().args(["eval", "--episodes", "0"]).output().unwrap();

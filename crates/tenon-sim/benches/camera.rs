@@ -36,6 +36,7 @@ fn main() {
                     intensity: 0.3,
                 },
             ],
+            ..Appearance::default()
         },
         ..CameraConfig::default()
     };

@@ -47,6 +47,15 @@ pub enum SimError {
     /// An image could not be encoded.
     #[error("image: {0}")]
     Image(String),
+    /// The plate's photograph (`camera.appearance.plate_texture`) could not be read.
+    #[error("camera.appearance.plate_texture {path}")]
+    Photo {
+        /// The file.
+        path: String,
+        /// Why.
+        #[source]
+        source: tenon_camera::CameraError,
+    },
     /// The PNG encoder failed.
     #[error("image")]
     Png(#[from] png::EncodingError),

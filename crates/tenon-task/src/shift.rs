@@ -50,8 +50,20 @@ pub struct Shift {
 }
 
 impl Shift {
-    /// `env` and `cell` with the shift file `text` applied.
+    /// `env` and `cell` with the shift file `text` applied; a relative path in it (the plate's
+    /// photograph) is taken from the working folder.
     pub fn apply(text: &str, env: &EnvConfig, cell: &SimCellConfig) -> Result<Self, TaskError> {
+        Self::apply_in(text, env, cell, None)
+    }
+
+    /// [`Shift::apply`] for a shift file in folder `dir`: a relative path in it is taken from
+    /// there.
+    pub fn apply_in(
+        text: &str,
+        env: &EnvConfig,
+        cell: &SimCellConfig,
+        dir: Option<&std::path::Path>,
+    ) -> Result<Self, TaskError> {
         let bad = |m: String| TaskError::Shift(m);
         let file: toml::Table =
             toml::from_str(text).map_err(|e| TaskError::because("shift file", e))?;
@@ -85,6 +97,9 @@ impl Shift {
                     )));
                 }
             }
+        }
+        if let (Some(dir), Some(camera)) = (dir, out_cell.camera.as_mut()) {
+            camera.appearance.resolve_relative_to(dir);
         }
         // The whole shifted cell, for both pegs: refused now, not at the first episode.
         for shape in [

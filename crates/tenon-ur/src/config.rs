@@ -271,8 +271,12 @@ impl UrCellConfig {
             "cell file",
             tenon_core::input::MAX_CONFIG_BYTES,
         )?;
-        let cfg: UrCellConfig = toml::from_str(&text)
+        let mut cfg: UrCellConfig = toml::from_str(&text)
             .map_err(|e| CellError::because(format!("cell file: {}", path.display()), e))?;
+        // A file the cell file names is taken from the cell file's folder.
+        cfg.camera
+            .appearance
+            .resolve_relative_to(path.parent().unwrap_or_else(|| Path::new("")));
         cfg.validate()?;
         Ok(cfg)
     }
@@ -406,6 +410,7 @@ impl UrCellConfig {
         let cam = &self.camera;
         cam.appearance
             .validate()
+            .and_then(|()| cam.appearance.check_files())
             .map_err(|e| CellError::because("cell file: camera.appearance", e))?;
         if !cam.appearance.is_off() && cam.kind != CameraKind::Sim {
             return Err(CellError::Config(

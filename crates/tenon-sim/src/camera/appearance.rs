@@ -8,6 +8,10 @@
 //! Written by hand: the patterns are a few sums of sines, segments and Gaussian blobs
 //! evaluated at a hit point, which no image crate does for a ray caster.
 
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, OnceLock};
+
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use tenon_core::Rng;
@@ -50,6 +54,15 @@ pub struct Appearance {
     pub mount_jitter_deg: f64,
     /// Half-range of each episode's shift of the crop's four corners, full-frame pixels.
     pub roi_jitter_px: f64,
+    /// A photograph of the plate (PNG, binary PGM or PPM; 8-bit grey or RGB, any size): its
+    /// luminance, over its mean, scales the plate's albedo, on top of `texture`'s pattern. A
+    /// relative path is taken from the folder of the file that names it (a shift file, a cell
+    /// file); elsewhere (Python) from the working folder.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plate_texture: Option<PathBuf>,
+    /// The width of plate the photograph covers, mm, centred on the hole and tiled beyond.
+    /// 0 (the default) takes 50.
+    pub plate_texture_mm: f64,
 }
 
 impl Appearance {
@@ -63,10 +76,47 @@ impl Appearance {
         self.mount_jitter_mm > 0.0 || self.mount_jitter_deg > 0.0 || self.roi_jitter_px > 0.0
     }
 
+    /// A relative `plate_texture` taken from `dir` (the folder of the file that names it).
+    pub fn resolve_relative_to(&mut self, dir: &Path) {
+        if let Some(p) = &mut self.plate_texture
+            && p.is_relative()
+        {
+            *p = dir.join(&*p);
+        }
+    }
+
+    /// Reads the plate's photograph, when there is one, so that a bad file is refused before
+    /// anything runs (it is read once a process; the camera takes it from there).
+    pub fn check_files(&self) -> Result<(), SimError> {
+        match &self.plate_texture {
+            Some(path) => photo(path).map(drop),
+            None => Ok(()),
+        }
+    }
+
+    /// The width of plate the photograph covers, metres.
+    fn photo_width_m(&self) -> f64 {
+        if self.plate_texture_mm > 0.0 {
+            self.plate_texture_mm * 1e-3
+        } else {
+            50e-3
+        }
+    }
+
     /// Refuses a value out of its range.
     pub fn validate(&self) -> Result<(), SimError> {
         let a = "camera.appearance";
         check_all(&[
+            (
+                &format!("{a}.plate_texture_mm"),
+                self.plate_texture_mm,
+                Limit::closed(
+                    0.0,
+                    2000.0,
+                    "mm",
+                    "0 (the default 50), or the plate the photograph covers",
+                ),
+            ),
             (
                 &format!("{a}.texture"),
                 self.texture,
@@ -151,10 +201,82 @@ struct Stain {
     strength: f64,
 }
 
-/// The machining texture of one cell, drawn once from `texture_seed`.
+/// A plate's photograph as luminance over its mean, row-major.
+#[derive(Debug)]
+pub(super) struct Photo {
+    width: usize,
+    height: usize,
+    relative: Vec<f32>,
+}
+
+/// The photographs read in this process, by path: each is read and decoded once, however many
+/// cameras (one per simulated cell, so per episode) use it.
+fn photo(path: &Path) -> Result<Arc<Photo>, SimError> {
+    static PHOTOS: OnceLock<Mutex<HashMap<PathBuf, Arc<Photo>>>> = OnceLock::new();
+    let cache = PHOTOS.get_or_init(Mutex::default);
+    if let Some(p) = cache.lock().ok().and_then(|c| c.get(path).cloned()) {
+        return Ok(p);
+    }
+    let bad = |source| SimError::Photo {
+        path: path.display().to_string(),
+        source,
+    };
+    let img = tenon_camera::decode::read_gray(path).map_err(bad)?;
+    let n = img.pixels.len().max(1) as f64;
+    let mean = img.pixels.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
+    if mean < 1.0 {
+        return Err(SimError::Config {
+            field: "camera.appearance.plate_texture".into(),
+            value: mean,
+            reason: format!(
+                "{} is black: no luminance to modulate the albedo with",
+                path.display()
+            ),
+        });
+    }
+    let relative = img
+        .pixels
+        .iter()
+        .map(|&v| (f64::from(v) / mean) as f32)
+        .collect();
+    let photo = Arc::new(Photo {
+        width: img.width,
+        height: img.height,
+        relative,
+    });
+    if let Ok(mut c) = cache.lock() {
+        c.insert(path.to_owned(), photo.clone());
+    }
+    Ok(photo)
+}
+
+impl Photo {
+    /// The relative luminance at plate point `(x, y)` (metres from the hole's centre), the
+    /// photograph covering `width_m` and tiled beyond, sampled bilinearly.
+    fn at(&self, x: f64, y: f64, width_m: f64) -> f64 {
+        let (w, h) = (self.width as f64, self.height as f64);
+        // The image's scale is the same in both directions: `width_m` across its width.
+        let scale = w / width_m;
+        let u = (x * scale + 0.5 * w - 0.5).rem_euclid(w);
+        let v = (-y * scale + 0.5 * h - 0.5).rem_euclid(h);
+        let (u0, v0) = (u.floor(), v.floor());
+        let (fu, fv) = (u - u0, v - v0);
+        let (i0, j0) = (u0 as usize % self.width, v0 as usize % self.height);
+        let (i1, j1) = ((i0 + 1) % self.width, (j0 + 1) % self.height);
+        let p = |i: usize, j: usize| f64::from(self.relative[j * self.width + i]);
+        let top = p(i0, j0) * (1.0 - fu) + p(i1, j0) * fu;
+        let bottom = p(i0, j1) * (1.0 - fu) + p(i1, j1) * fu;
+        top * (1.0 - fv) + bottom * fv
+    }
+}
+
+/// The machining texture of one cell, drawn once from `texture_seed`, and the plate's
+/// photograph when there is one.
 #[derive(Debug, Clone)]
 pub(super) struct Texture {
     strength: f64,
+    /// The plate's photograph and the width of plate it covers, metres.
+    photo: Option<(Arc<Photo>, f64)>,
     /// Direction of the plate's brushing (the grain runs along it), radians.
     grain_angle: f64,
     /// The grain's three wavelengths (metres), amplitudes and phases.
@@ -180,10 +302,14 @@ fn band(l: f64, footprint: f64) -> f64 {
 }
 
 impl Texture {
-    /// The texture of `appearance`, `None` when it has none.
-    pub(super) fn new(appearance: &Appearance) -> Option<Self> {
-        if appearance.texture <= 0.0 {
-            return None;
+    /// The texture of `appearance`, `None` when it has none (no pattern, no photograph).
+    pub(super) fn new(appearance: &Appearance) -> Result<Option<Self>, SimError> {
+        let photo = match &appearance.plate_texture {
+            Some(path) => Some((photo(path)?, appearance.photo_width_m())),
+            None => None,
+        };
+        if appearance.texture <= 0.0 && photo.is_none() {
+            return Ok(None);
         }
         let mut rng = Rng::derive(appearance.texture_seed, "camera-texture");
         let grain_angle = rng.uniform_range(0.0, std::f64::consts::PI);
@@ -224,14 +350,15 @@ impl Texture {
                 strength: rng.uniform_range(-0.5, 0.3),
             })
             .collect();
-        Some(Self {
+        Ok(Some(Self {
             strength: appearance.texture,
+            photo,
             grain_angle,
             grain,
             ring_phase,
             scratches,
             stains,
-        })
+        }))
     }
 
     /// The plate's albedo factor at `p` (hole frame, metres), seen by a pixel of `footprint`
@@ -276,7 +403,10 @@ impl Texture {
                 pattern += st.strength * (-r2).exp();
             }
         }
-        self.factor(pattern)
+        match &self.photo {
+            Some((photo, width)) => self.factor(pattern) * photo.at(p.x, p.y, *width).max(0.05),
+            None => self.factor(pattern),
+        }
     }
 
     /// The peg's albedo factor at `p` (peg frame, metres), seen by a pixel of `footprint`

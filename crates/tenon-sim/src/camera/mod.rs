@@ -277,7 +277,7 @@ impl Camera {
             gain: 1.0,
             rng: Rng::derive(seed, "camera"),
             roi_rays: Vec::new(),
-            texture: Texture::new(&cfg.appearance),
+            texture: Texture::new(&cfg.appearance)?,
             jittered: None,
             mount_rng: Rng::derive(seed, "camera-mount"),
             fill_plan: fill_plan(ROI_SIZE),

@@ -494,3 +494,71 @@ fn bad_appearances_are_refused_with_the_field_named() {
         assert!(e.contains(field), "{field}: {e}");
     }
 }
+
+/// A photograph of stripes 2 mm wide on a 40 mm plate, written to a temporary file.
+fn striped_photo(name: &str, dark: u8) -> std::path::PathBuf {
+    let (w, h) = (200usize, 200usize);
+    let pixels: Vec<u8> = (0..w * h)
+        .map(|k| if (k % w / 10) % 2 == 0 { 200 } else { dark })
+        .collect();
+    let bytes = crate::png::encode(w, h, 1, &pixels).unwrap();
+    let path = std::env::temp_dir().join(format!("tenon-photo-{}-{name}.png", std::process::id()));
+    std::fs::write(&path, bytes).unwrap();
+    path
+}
+
+#[test]
+fn a_photograph_of_the_plate_modulates_its_albedo() {
+    let sim = sim_with_tip_at(3.0, 0.0, 1.0);
+    let path = striped_photo("stripes", 60);
+    let photo = |p: std::path::PathBuf| Appearance {
+        plate_texture: Some(p),
+        plate_texture_mm: 40.0,
+        ..Appearance::default()
+    };
+    let plain = Camera::new(&quiet(), &sim, 0).unwrap().render_roi(&sim);
+    let a = Camera::new(&looking(photo(path.clone())), &sim, 0)
+        .unwrap()
+        .render_roi(&sim);
+    let b = Camera::new(&looking(photo(path.clone())), &sim, 0)
+        .unwrap()
+        .render_roi(&sim);
+    assert_eq!(a, b);
+    assert!(
+        differing(&plain, &a, 5) > 2000,
+        "{}",
+        differing(&plain, &a, 5)
+    );
+    // The albedo's mean is kept: the stripes brighten as much as they darken.
+    assert!(
+        (mean(&plain) - mean(&a)).abs() < 20.0,
+        "{} {}",
+        mean(&plain),
+        mean(&a)
+    );
+    // A relative path is the naming file's folder's.
+    let mut rel = photo(path.file_name().unwrap().into());
+    rel.resolve_relative_to(&std::env::temp_dir());
+    assert_eq!(rel.plate_texture.as_deref(), Some(path.as_path()));
+    rel.check_files().unwrap();
+}
+
+#[test]
+fn a_missing_or_black_photograph_is_refused_with_its_path() {
+    let sim = sim_with_tip_at(3.0, 0.0, 1.0);
+    let missing = std::env::temp_dir().join("tenon-no-such-photo.png");
+    let black = striped_photo("black", 0);
+    std::fs::write(&black, crate::png::encode(4, 4, 1, &[0; 16]).unwrap()).unwrap();
+    for (path, says) in [
+        (missing, "tenon-no-such-photo.png"),
+        (black.clone(), "black"),
+    ] {
+        let a = Appearance {
+            plate_texture: Some(path),
+            ..Appearance::default()
+        };
+        let e = a.check_files().err().map(|e| tenon_core::error::chain(&e));
+        assert!(e.as_deref().unwrap_or("").contains(says), "{e:?}");
+        assert!(Camera::new(&looking(a), &sim, 0).is_err());
+    }
+}
