@@ -364,6 +364,14 @@ impl Texture {
     /// The plate's albedo factor at `p` (hole frame, metres), seen by a pixel of `footprint`
     /// metres: grain, facing marks around the hole, scratches and stains.
     pub(super) fn plate(&self, p: &Vector3<f64>, footprint: f64) -> f64 {
+        let photo = self
+            .photo
+            .as_ref()
+            .map_or(1.0, |(photo, width)| photo.at(p.x, p.y, *width).max(0.05));
+        if self.strength <= 0.0 {
+            // A photograph alone: no pattern to evaluate.
+            return photo;
+        }
         let (s, c) = self.grain_angle.sin_cos();
         let (along, across) = (p.x * c + p.y * s, -p.x * s + p.y * c);
         let swell = 1.0 + 0.5 * (std::f64::consts::TAU * along / GRAIN_SWELL_M).sin();
@@ -403,10 +411,7 @@ impl Texture {
                 pattern += st.strength * (-r2).exp();
             }
         }
-        match &self.photo {
-            Some((photo, width)) => self.factor(pattern) * photo.at(p.x, p.y, *width).max(0.05),
-            None => self.factor(pattern),
-        }
+        self.factor(pattern) * photo
     }
 
     /// The peg's albedo factor at `p` (peg frame, metres), seen by a pixel of `footprint`

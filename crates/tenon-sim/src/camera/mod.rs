@@ -200,6 +200,8 @@ pub struct Camera {
     roi_rays: Vec<Vector3<f64>>,
     /// The machining texture, when the appearance has one.
     texture: Option<Texture>,
+    /// The appearance is the smooth default: the renderer shades as it always has.
+    plain: bool,
     /// This episode's camera pose (TCP frame) and crop rays when the mount jitters: the
     /// camera as it is, not as it was calibrated.
     jittered: Option<(Pose, Vec<Vector3<f64>>)>,
@@ -278,6 +280,7 @@ impl Camera {
             rng: Rng::derive(seed, "camera"),
             roi_rays: Vec::new(),
             texture: Texture::new(&cfg.appearance)?,
+            plain: cfg.appearance.is_off(),
             jittered: None,
             mount_rng: Rng::derive(seed, "camera-mount"),
             fill_plan: fill_plan(ROI_SIZE),

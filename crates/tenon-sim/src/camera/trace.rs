@@ -236,7 +236,7 @@ impl<'a> Scene<'a> {
                 } => (c.width_m, c.depth_m()),
                 _ => (0.0, 0.0),
             },
-            plain: cam.cfg.appearance.is_off(),
+            plain: cam.plain,
             lights: cam
                 .cfg
                 .appearance
