@@ -50,6 +50,12 @@ pub struct TrainArgs {
     /// over: set `[epsilon]` for fine-tuning (examples/finetune.toml).
     #[arg(long, conflicts_with = "resume")]
     init: Option<PathBuf>,
+    /// Train on the simulator changed by this shift file (the format of `tenon eval --shift`:
+    /// `[env]`, `[sim.*]`, `[sensor]`, `[camera]`), standing in for a real cell: with `--init`,
+    /// fine-tuning measured before robot time is spent. The run keeps the change in its
+    /// config.toml (`[cell]`), so `--resume` trains on the same cell.
+    #[arg(long, conflicts_with_all = ["resume", "cell"])]
+    shift: Option<PathBuf>,
     /// Learner backend: `cpu` (tenon's own kernels), `flex` (burn's pure-Rust CPU backend) or
     /// `cuda` (burn on a GPU; a build with `--features cuda`).
     #[arg(long, default_value = "cpu")]
@@ -88,6 +94,10 @@ pub fn train(args: &TrainArgs) -> Result<()> {
             let mut cfg = resolve_config(args)?;
             if let Some((_, c, _)) = &cell {
                 cfg.env = c.env.clone();
+            }
+            if let Some(path) = &args.shift {
+                apply_shift(path, &mut cfg)
+                    .with_context(|| format!("--shift {}", path.display()))?;
             }
             let warm = warm_start(args, &mut cfg)?;
             let default = if cell.is_some() {
@@ -198,6 +208,43 @@ fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
         );
     }
     Ok(cfg)
+}
+
+/// `--shift`'s file, checked as an evaluation's (both pegs built on the shifted cell), onto
+/// `cfg`: its `[env]` into the task settings, the rest into `cell` with a relative
+/// photograph's path made absolute, so that the run's config.toml names the same file from
+/// any working folder.
+fn apply_shift(path: &Path, cfg: &mut TrainConfig) -> Result<()> {
+    let text = tenon_core::input::read_input_text(
+        path,
+        "shift file",
+        tenon_core::input::MAX_CONFIG_BYTES,
+    )?;
+    let dir = path.parent();
+    let shift = tenon_task::shift::Shift::apply_in(
+        &text,
+        &cfg.env,
+        &tenon_task::cell::SimCellConfig::default(),
+        dir,
+    )?;
+    let mut table: toml::Table = toml::from_str(&text)?;
+    table.remove("env");
+    if let Some(toml::Value::String(photo)) = table
+        .get_mut("camera")
+        .and_then(|c| c.get_mut("appearance"))
+        .and_then(|a| a.get_mut("plate_texture"))
+    {
+        let p = dir.unwrap_or(Path::new("")).join(&*photo);
+        let p = std::path::absolute(&p).with_context(|| format!("the path {}", p.display()))?;
+        *photo = p.display().to_string();
+    }
+    eprintln!("training on the cell changed by {}:", path.display());
+    for (key, value) in &shift.changes {
+        eprintln!("  {key} = {value}");
+    }
+    cfg.env = shift.env;
+    cfg.cell = table;
+    Ok(())
 }
 
 /// `--init`'s checkpoint, read and checked before anything runs; the run takes its network

@@ -94,6 +94,7 @@ fn readers(out: &Path) -> Vec<Vec<String>> {
             "1",
         ],
         vec!["train", "--init", "FILE", "--steps", "1"],
+        vec!["train", "--shift", "FILE", "--steps", "1"],
         vec!["train", "--config", "FILE", "--steps", "1"],
         vec!["train", "--cell", "FILE", "--steps", "1"],
         vec!["export", "--checkpoint", "FILE"],

@@ -235,3 +235,103 @@ fn a_bad_config_file_is_a_clear_error_and_a_run_is_never_overwritten() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("already holds a run"));
 }
+
+#[test]
+fn a_run_trains_on_the_cell_of_its_shift_file_and_resumes_on_it() {
+    let d = fresh("shift");
+    let shifts = d.join("shifts");
+    std::fs::create_dir_all(&shifts).unwrap_or_else(|e| panic!("{e}"));
+    // A photograph named relative to the shift file's folder, 4x4 grey (binary PGM).
+    let mut photo = b"P5\n4 4\n255\n".to_vec();
+    photo.extend((0..16u8).map(|k| 90 + 4 * k));
+    std::fs::write(shifts.join("plate.pgm"), photo).unwrap_or_else(|e| panic!("{e}"));
+    let shift = "[env]\nhole_estimate_error_mm = [1.0, 2.0]\n\n[sim.contact]\nfriction = 0.45\n\n\
+                 [camera]\nexposure_gain = 1.2\n\n[camera.appearance]\ntexture = 0.4\n\
+                 plate_texture = \"plate.pgm\"\n";
+    std::fs::write(shifts.join("cell.toml"), shift).unwrap_or_else(|e| panic!("{e}"));
+    let out = run_ok(
+        tenon()
+            .args(["train", "--preset", "fast", "--steps", "20", "--config"])
+            .arg(d.join("tiny.toml"))
+            .arg("--shift")
+            .arg(shifts.join("cell.toml"))
+            .arg("--out")
+            .arg(d.join("run")),
+    );
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(said.contains("sim.contact.friction = 0.45"), "{said}");
+    let cfg: toml::Table = toml::from_str(
+        &std::fs::read_to_string(d.join("run/config.toml")).unwrap_or_else(|e| panic!("{e}")),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    // The task keys went into [env], the cell's into [cell], the photograph's path absolute.
+    assert_eq!(
+        cfg["env"]["hole_estimate_error_mm"]
+            .as_array()
+            .map(Vec::len),
+        Some(2)
+    );
+    assert_eq!(
+        cfg["env"]["hole_estimate_error_mm"][1].as_float(),
+        Some(2.0)
+    );
+    assert_eq!(
+        cfg["cell"]["sim"]["contact"]["friction"].as_float(),
+        Some(0.45)
+    );
+    assert_eq!(cfg["cell"]["camera"]["exposure_gain"].as_float(), Some(1.2));
+    let kept = cfg["cell"]["camera"]["appearance"]["plate_texture"]
+        .as_str()
+        .map(PathBuf::from)
+        .unwrap_or_default();
+    assert!(kept.is_absolute(), "{}", kept.display());
+    assert!(kept.ends_with("shifts/plate.pgm"), "{}", kept.display());
+    // Resumed from another working folder: the same cell, photograph and all.
+    let out = run_ok(
+        tenon()
+            .current_dir(std::env::temp_dir())
+            .args(["train", "--steps", "40", "--resume"])
+            .arg(d.join("run")),
+    );
+    assert!(out.status.success());
+    let after =
+        std::fs::read_to_string(d.join("run/config.toml")).unwrap_or_else(|e| panic!("{e}"));
+    assert!(after.contains("[cell.sim.contact]"), "{after}");
+
+    // A shift file that is not one, or changes what a run sets itself, is refused before
+    // anything is written.
+    for (name, text, says) in [
+        (
+            "unknown.toml",
+            "[robot]\nspeed = 1\n",
+            "unknown section [robot]",
+        ),
+        (
+            "shape.toml",
+            "[sim.geometry]\nshape = \"rectangular\"\n",
+            "sim.geometry.shape",
+        ),
+        (
+            "nophoto.toml",
+            "[camera.appearance]\nplate_texture = \"none.png\"\n",
+            "none.png",
+        ),
+        ("range.toml", "[sim.contact]\nfriction = -1.0\n", "friction"),
+    ] {
+        std::fs::write(shifts.join(name), text).unwrap_or_else(|e| panic!("{e}"));
+        let run = d.join(format!("run-{name}"));
+        let out = tenon()
+            .args(["train", "--preset", "fast", "--steps", "5", "--config"])
+            .arg(d.join("tiny.toml"))
+            .arg("--shift")
+            .arg(shifts.join(name))
+            .arg("--out")
+            .arg(&run)
+            .output()
+            .unwrap_or_else(|e| panic!("{e}"));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{name}");
+        assert!(err.contains(says), "{name}: {err}");
+        assert!(!run.exists(), "{name}: {} was made", run.display());
+    }
+}

@@ -10,7 +10,7 @@ use tenon_core::check::Limit;
 use tenon_core::geometry::{PegHoleConfig, ShapeKind};
 use tenon_core::image::{CropRays, GrayImage};
 use tenon_core::{PegSymmetry, Pose, Rng, Wrench};
-use tenon_sim::camera::{Camera, CameraConfig};
+use tenon_sim::camera::{Camera, CameraConfig, CameraRandomization};
 use tenon_sim::{ContactSim, FtSensor, FtSensorConfig, SimConfig, SimError};
 
 /// What a poll callback tells the moving robot.
@@ -121,6 +121,11 @@ pub struct Randomization {
     /// clearance), mm. Default 0.05.
     #[serde(skip_serializing_if = "is_default_clearance")]
     pub peg_clearance_mm: f64,
+    /// How the simulated camera sees the cell, drawn per episode (`[env.randomization.camera]`:
+    /// texture, lights, roughness, vignetting, exposure, noise, blur, a loose mount). Default
+    /// off, and written out only when on. A real camera is what it is: a cell ignores it.
+    #[serde(skip_serializing_if = "CameraRandomization::is_off")]
+    pub camera: CameraRandomization,
 }
 
 const DEFAULT_PEG_CLEARANCE_MM: f64 = 0.05;
@@ -217,6 +222,7 @@ impl Default for Randomization {
             grasp_tilt_deg: 0.0,
             pegs: Vec::new(),
             peg_clearance_mm: DEFAULT_PEG_CLEARANCE_MM,
+            camera: CameraRandomization::default(),
         }
     }
 }
@@ -294,6 +300,9 @@ impl Randomization {
         for (field, v, limit) in &rows {
             limit.check(field, *v)?;
         }
+        if !self.camera.is_off() {
+            self.camera.validate(&CameraConfig::default())?;
+        }
         Ok(())
     }
 
@@ -352,6 +361,12 @@ impl Randomization {
             // Drawn last, so that configurations without pegs draw as they always did.
             let k = rng.below(self.pegs.len() as u64) as usize;
             self.pegs[k].apply(&mut cfg.sim.geometry, self.peg_clearance_mm);
+        }
+        if let Some(camera) = cfg.camera.as_mut()
+            && !self.camera.is_off()
+        {
+            // Drawn after the pegs, for the same reason.
+            *camera = self.camera.draw(camera, rng);
         }
         cfg
     }

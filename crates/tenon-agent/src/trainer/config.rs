@@ -145,6 +145,12 @@ pub struct TrainConfig {
     pub eval_episodes: u32,
     /// Step limit of an evaluation episode (a greedy policy can stall).
     pub eval_max_steps: u32,
+    /// The simulated cell changed from the default one, as a shift file's `[sim.*]`,
+    /// `[sensor]` and `[camera]` tables: `tenon train --shift FILE` writes it (the file's
+    /// `[env]` merged into `env`, a relative photograph's path made absolute), standing in for
+    /// a real cell to fine-tune on. Empty (the default, not written out) for the default cell.
+    #[serde(default, skip_serializing_if = "toml::Table::is_empty")]
+    pub cell: toml::Table,
 }
 
 impl TrainConfig {
@@ -190,6 +196,7 @@ impl TrainConfig {
             eval_every_steps: 5_000,
             eval_episodes: 20,
             eval_max_steps: 300,
+            cell: toml::Table::new(),
         }
     }
 
@@ -258,6 +265,7 @@ impl TrainConfig {
                 sides_mm: [16.0, 10.0],
             },
         ];
+        c.env.randomization.camera = tenon_sim::camera::CameraRandomization::training();
         c
     }
 
@@ -328,6 +336,16 @@ impl TrainConfig {
         self.learner.network.validate()?;
         self.learner.nadam.validate()?;
         self.env.validate()?;
+        if let Some(k) = self
+            .cell
+            .keys()
+            .find(|k| !matches!(k.as_str(), "sim" | "sensor" | "camera"))
+        {
+            return Err(AgentError::Config(format!(
+                "cell: [{k}] is not a section of the simulated cell (it has [sim], [sensor] \
+                 and [camera]; task keys go in [env])"
+            )));
+        }
         let (e, l) = (&self.epsilon, &self.learner);
         let count = |max: f64, why: &'static str| Limit::closed(1.0, max, "", why);
         let mut rows = vec![

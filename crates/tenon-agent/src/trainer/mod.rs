@@ -249,6 +249,12 @@ pub(crate) fn make_envs(
     cfg: &TrainConfig,
 ) -> Result<(PegInHoleEnv<SimCell>, PegInHoleEnv<SimCell>), AgentError> {
     let mut cell = SimCellConfig::default();
+    if !cfg.cell.is_empty() {
+        // The same merge and checks as an evaluation's shift file (`tenon eval --shift`).
+        let text = toml::to_string(&cfg.cell)
+            .map_err(|e| AgentError::because("invalid agent configuration: writing `cell`", e))?;
+        cell = tenon_task::shift::Shift::apply(&text, &cfg.env, &cell)?.cell;
+    }
     cell.sim.geometry.shape = cfg.peg_shape;
     let env = PegInHoleEnv::simulated(cfg.env.clone(), &cell, cfg.seed)?;
     let eval_cfg = EnvConfig {
@@ -611,6 +617,49 @@ mod tests {
                 .with_overrides("peg_shape = \"oval\"")
                 .is_err()
         );
+    }
+
+    #[test]
+    fn training_runs_on_the_cell_its_configuration_names() {
+        use tenon_task::Cell;
+        let origin = |c: &TrainConfig| {
+            let (env, eval_env) = make_envs(c).unwrap_or_else(|e| panic!("{e}"));
+            let rays = |e: &PegInHoleEnv<SimCell>| {
+                e.cell()
+                    .crop_rays()
+                    .map(|r| r.origin_in_tcp())
+                    .unwrap_or_else(|| panic!("no camera"))
+            };
+            // The evaluation runs on the same cell as the training.
+            assert_eq!(rays(&env), rays(&eval_env));
+            rays(&env)
+        };
+        let plain = TrainConfig::fast();
+        let moved = plain
+            .with_overrides("[cell.camera]\nposition_in_tcp_mm = [5.0, -60.0, 5.0]\n")
+            .unwrap_or_else(|e| panic!("{e}"));
+        moved.validate().unwrap_or_else(|e| panic!("{e}"));
+        let (a, b) = (origin(&plain), origin(&moved));
+        assert!(
+            (a[0] - 0.0).abs() < 1e-12 && (b[0] - 5e-3).abs() < 1e-12,
+            "{a:?} {b:?}"
+        );
+        // It is kept in the configuration a run writes, and read back the same.
+        let text = toml::to_string_pretty(&moved).unwrap_or_else(|e| panic!("{e}"));
+        let back: TrainConfig = toml::from_str(&text).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(back, moved);
+        // The default cell writes nothing, as before `cell` existed.
+        let text = toml::to_string_pretty(&plain).unwrap_or_else(|e| panic!("{e}"));
+        assert!(!text.contains("[cell"), "{text}");
+        // A section that is not the cell's, and a bad value, are refused.
+        let err = plain
+            .with_overrides("[cell.env]\nmax_steps = 3\n")
+            .unwrap_err();
+        assert!(tenon_core::error::chain(&err).contains("[env]"), "{err}");
+        let c = plain
+            .with_overrides("[cell.sim.contact]\nfriction = -1.0\n")
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(make_envs(&c).is_err());
     }
 
     #[test]

@@ -24,12 +24,14 @@ use tenon_core::image::{GrayImage, ROI_SIZE, check_quad_in, pixel_centre};
 use trace::Scene;
 
 mod appearance;
+mod randomize;
 #[cfg(test)]
 mod tests;
 mod trace;
 
 pub use appearance::{Appearance, Light};
 use appearance::{Jitter, Texture};
+pub use randomize::CameraRandomization;
 
 /// Largest radiance spread (full scale 1) among a pixel's four neighbours for which the
 /// adaptive renderer takes their mean instead of tracing it: about 8 grey levels (the mean of

@@ -562,3 +562,155 @@ fn a_missing_or_black_photograph_is_refused_with_its_path() {
         assert!(Camera::new(&looking(a), &sim, 0).is_err());
     }
 }
+
+/// Ranges over every part the randomisation draws.
+fn every_range() -> CameraRandomization {
+    CameraRandomization {
+        texture: Some([0.1, 0.7]),
+        lights: Some([1, 3]),
+        roughness: Some([0.05, 0.5]),
+        vignetting: Some([0.0, 0.4]),
+        exposure_gain: Some([0.75, 1.35]),
+        noise: Some([0.005, 0.03]),
+        blur_px: Some([0.4, 1.2]),
+        mount_jitter_mm: Some(0.5),
+        mount_jitter_deg: Some(0.5),
+        roi_jitter_px: Some(2.0),
+        ..CameraRandomization::default()
+    }
+}
+
+#[test]
+fn the_randomisation_off_draws_nothing_and_changes_nothing() {
+    let base = quiet();
+    let off = CameraRandomization::default();
+    assert!(off.is_off());
+    let mut rng = Rng::seed_from_u64(5);
+    assert_eq!(off.draw(&base, &mut rng), base);
+    // Not a draw was taken from the stream.
+    assert_eq!(rng.next_u64(), Rng::seed_from_u64(5).next_u64());
+    off.validate(&base).unwrap();
+}
+
+#[test]
+fn the_randomisation_draws_each_part_within_its_range_from_the_seed() {
+    let base = CameraConfig::default();
+    let r = every_range();
+    r.validate(&base).unwrap();
+    let mut rng = Rng::seed_from_u64(11);
+    let draws: Vec<CameraConfig> = (0..200).map(|_| r.draw(&base, &mut rng)).collect();
+    let mut again = Rng::seed_from_u64(11);
+    for d in &draws {
+        assert_eq!(
+            *d,
+            r.draw(&base, &mut again),
+            "the same seed draws the same cameras"
+        );
+        d.validate().unwrap();
+        let a = &d.appearance;
+        assert!((0.1..=0.7).contains(&a.texture));
+        assert!((1..=3).contains(&a.lights.len()));
+        for l in &a.lights {
+            assert!((0.1..=0.8).contains(&l.intensity));
+            assert!((-300.0..=300.0).contains(&l.position_mm[0]));
+            assert!((150.0..=600.0).contains(&l.position_mm[2]));
+        }
+        assert!((0.05..=0.5).contains(&a.roughness));
+        assert!((0.0..=0.4).contains(&a.vignetting));
+        assert!((0.75..=1.35).contains(&d.exposure_gain));
+        assert!((0.005..=0.03).contains(&d.noise));
+        assert!((0.4..=1.2).contains(&d.blur_px));
+        assert_eq!(
+            [a.mount_jitter_mm, a.mount_jitter_deg, a.roi_jitter_px],
+            [0.5, 0.5, 2.0]
+        );
+        // What the ranges leave alone stays the configured camera's.
+        assert_eq!(d.position_in_tcp_mm, base.position_in_tcp_mm);
+        assert_eq!(d.exposure_jitter, base.exposure_jitter);
+    }
+    // Every episode another plate, and every count of lights between the ends.
+    let seeds: std::collections::HashSet<u64> =
+        draws.iter().map(|d| d.appearance.texture_seed).collect();
+    assert_eq!(seeds.len(), draws.len());
+    for n in 1..=3 {
+        assert!(
+            draws.iter().any(|d| d.appearance.lights.len() == n),
+            "{n} lights"
+        );
+    }
+    // Two draws render two different crops.
+    let sim = sim_with_tip_at(2.0, 1.0, 1.0);
+    let a = Camera::new(&draws[0], &sim, 3).unwrap().render_roi(&sim);
+    let b = Camera::new(&draws[1], &sim, 3).unwrap().render_roi(&sim);
+    assert!(differing(&a, &b, 4) > 1000);
+}
+
+#[test]
+fn bad_randomisation_ranges_are_refused_with_the_field_named() {
+    let base = CameraConfig::default();
+    for (r, says) in [
+        (
+            CameraRandomization {
+                texture: Some([0.6, 0.2]),
+                ..Default::default()
+            },
+            "randomization.camera.texture",
+        ),
+        (
+            CameraRandomization {
+                noise: Some([f64::NAN, 0.1]),
+                ..Default::default()
+            },
+            "randomization.camera.noise",
+        ),
+        (
+            CameraRandomization {
+                lights: Some([3, 1]),
+                ..Default::default()
+            },
+            "randomization.camera.lights",
+        ),
+        (
+            CameraRandomization {
+                light_box_mm: [[0.0, 0.0, 500.0], [0.0, 0.0, 100.0]],
+                lights: Some([1, 1]),
+                ..Default::default()
+            },
+            "light_box_mm",
+        ),
+        // In order, but beyond what the camera takes: at the high end.
+        (
+            CameraRandomization {
+                texture: Some([0.5, 1.5]),
+                ..Default::default()
+            },
+            "camera.appearance.texture",
+        ),
+        (
+            CameraRandomization {
+                lights: Some([0, 9]),
+                ..Default::default()
+            },
+            "lights (count)",
+        ),
+        (
+            CameraRandomization {
+                mount_jitter_mm: Some(-1.0),
+                ..Default::default()
+            },
+            "mount_jitter_mm",
+        ),
+        (
+            CameraRandomization {
+                lights: Some([1, 2]),
+                light_box_mm: [[0.0, 0.0, 100.0], [0.0, 0.0, 5000.0]],
+                ..Default::default()
+            },
+            "position_mm",
+        ),
+    ] {
+        let err = r.validate(&base).unwrap_err();
+        let text = tenon_core::error::chain(&err);
+        assert!(text.contains(says), "{says}: {text}");
+    }
+}
