@@ -6,9 +6,10 @@ exporting it as a Minari dataset (Farama's offline-RL format).
     log.image.shape, log.pose.shape, log.action[:10]
     for ep in log.episodes(): ...
 
-The format is ``tenon_agent::explog``'s (versions 1 to 4): a header, then records of a length,
+The format is ``tenon_agent::explog``'s (versions 1 to 5): a header, then records of a length,
 a CRC-32 and a payload, each a reset (its first observation) or a step (action, flags,
-reward, the teacher's label when flag 8 says there is one, the observation after it). Reading never changes the file. As tenon does, a torn last
+reward, the teacher's label when flag 8 says there is one, the observation after it; flag
+16, from version 5, marks the step that ended its episode in success). Reading never changes the file. As tenon does, a torn last
 record (a crash while writing it) is left out and reported in ``torn_tail_bytes``; a bad
 record with more data after it is damage, and an error.
 """
@@ -37,6 +38,8 @@ STEP_LEN = 7 + OBS_LEN
 TAUGHT_STEP_LEN = STEP_LEN + 1
 OLD = OBS_LEN - OBS_LEN_NO_MZ
 TAUGHT = 8
+#: The flag of the step that ended its episode in success (version 5; only with flag 1).
+SUCCESS = 16
 
 
 class ExperienceLogError(ValueError):
@@ -48,7 +51,9 @@ class ExperienceLog:
     """Every whole record of a log, one row per record, in order.
 
     ``kind`` is 0 for a reset (the first observation of an episode) and 1 for a step; for a
-    step, ``action``, ``reward``, ``terminated``, ``truncated``, ``demo`` (a
+    step, ``action``, ``reward``, ``terminated``, ``truncated``, ``success`` (the step
+    ended its episode with the peg in the hole; always false in a log older than version 5),
+    ``demo`` (a
     demonstration's step) and ``taught`` (the teacher's action in the step's state, when the
     agent acted and the teacher labelled it; -1 otherwise) are the step's and the observation
     is the one after it; a reset has action -1 and reward 0. Observations: ``image`` ``[n, 1, 100, 100]`` uint8, ``pose``
@@ -63,6 +68,7 @@ class ExperienceLog:
     reward: np.ndarray
     terminated: np.ndarray
     truncated: np.ndarray
+    success: np.ndarray
     demo: np.ndarray
     taught: np.ndarray
     image: np.ndarray
@@ -76,8 +82,8 @@ class ExperienceLog:
     def episodes(self) -> Iterator[dict]:
         """The episodes, each from its reset to the record before the next reset (or the end):
         ``observations`` (a dict of ``image``, ``pose``, ``wrench``, one more than the steps),
-        ``actions``, ``rewards``, ``terminations``, ``truncations``, ``demo``, ``taught`` and
-        ``ended``
+        ``actions``, ``rewards``, ``terminations``, ``truncations``, ``success``, ``demo``,
+        ``taught`` and ``ended``
         (whether its last step terminated or truncated it; an episode that a stopped training
         left open has not). Steps before the log's first reset are skipped."""
         starts = np.flatnonzero(self.kind == 0)
@@ -94,6 +100,7 @@ class ExperienceLog:
                 "rewards": self.reward[steps],
                 "terminations": self.terminated[steps],
                 "truncations": self.truncated[steps],
+                "success": self.success[steps],
                 "demo": self.demo[steps],
                 "taught": self.taught[steps].astype(np.int64),
                 "ended": bool(e - s > 1 and (self.terminated[e - 1] or self.truncated[e - 1])),
@@ -107,14 +114,14 @@ def _records(buf, name: str) -> tuple[int, int | None, list[tuple[int, int]], in
     (version,) = struct.unpack_from("<I", buf, 8)
     if version == 1:
         at, run_id = 12, None
-    elif version in (2, 3, 4):
+    elif version in (2, 3, 4, 5):
         if len(buf) < 20:
             raise ExperienceLogError(f"{name}: the header is cut short")
         (run_id,) = struct.unpack_from("<Q", buf, 12)
         at = 20
     else:
         raise ExperienceLogError(
-            f"{name} has format version {version}; this reads versions 1 to 4"
+            f"{name} has format version {version}; this reads versions 1 to 5"
         )
     out = []
     n = len(buf)
@@ -133,11 +140,13 @@ def _records(buf, name: str) -> tuple[int, int | None, list[tuple[int, int]], in
                         flags = payload[2]
                         labelled = flags & TAUGHT != 0
                         # The flag and the length agree, a label is an action, and a
-                        # demonstration's step has none (its label is its action).
+                        # demonstration's step has none (its label is its action);
+                        # success ends an episode.
                         ok = (
                             length in (STEP_LEN, STEP_LEN - OLD, TAUGHT_STEP_LEN)
                             and payload[1] < 33
-                            and flags <= 15
+                            and flags <= 31
+                            and not (flags & SUCCESS and not flags & 1)
                             and labelled == (length == TAUGHT_STEP_LEN)
                             and not (labelled and (flags & 4 or payload[7] >= 33))
                         )
@@ -195,6 +204,7 @@ def read(path: str) -> ExperienceLog:
         reward=reward,
         terminated=(flags & 1) != 0,
         truncated=(flags & 2) != 0,
+        success=(flags & SUCCESS) != 0,
         demo=(flags & 4) != 0,
         taught=taught,
         image=image,

@@ -74,6 +74,45 @@ def test_damage_with_data_after_it_is_an_error(tmp_path):
         read(str(path))
 
 
+def _with_flag(data: bytearray, record: int, flag: int) -> bytearray:
+    """``data`` with ``flag`` set on step record ``record`` (counted from 0), its CRC redone."""
+    import struct
+    import zlib
+
+    at = 20
+    for _ in range(record):
+        (length,) = struct.unpack_from("<I", data, at)
+        at += 8 + length
+    (length,) = struct.unpack_from("<I", data, at)
+    payload = at + 8
+    assert data[payload] == 1, "not a step"
+    data[payload + 2] |= flag
+    struct.pack_into("<I", data, at + 4, zlib.crc32(bytes(data[payload : payload + length])))
+    return data
+
+
+def test_a_version_5_log_says_which_step_succeeded(tmp_path):
+    log = read(str(LOG))
+    assert not log.success.any()
+    # The fixture's episodes are cut, not ended: make its 4th step the one that ends the
+    # first episode in success (flags 1 and 16) in a version-5 log.
+    step = 4
+    assert log.kind[step] == 1 and not log.terminated[step] and not log.truncated[step]
+    path = tmp_path / "experience.log"
+    data = bytearray(LOG.read_bytes())
+    data[8:12] = (5).to_bytes(4, "little")
+    path.write_bytes(bytes(_with_flag(data.copy(), step, 1 | 16)))
+    got = read(str(path))
+    assert got.version == 5
+    assert list(np.flatnonzero(got.success)) == [step]
+    assert got.terminated[step]
+    assert got.episodes().__next__()["success"][step - 1]
+    # Success on a step that did not end its episode is damage.
+    path.write_bytes(bytes(_with_flag(data.copy(), step, 16)))
+    with pytest.raises(ExperienceLogError, match="corrupt"):
+        read(str(path))
+
+
 def test_the_log_exports_to_minari_and_reads_back(tmp_path, monkeypatch):
     from conftest import need
 

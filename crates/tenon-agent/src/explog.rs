@@ -7,19 +7,21 @@
 //! (Power loss needs `fsync`: [`ExperienceLog::sync`] runs at every checkpoint.)
 //!
 //! ```text
-//! file   = magic "TENONXP1" | version u32 LE (4) | run id u64 LE | record*
-//!          (version 3, still read and appended to: no taught steps;
+//! file   = magic "TENONXP1" | version u32 LE (5) | run id u64 LE | record*
+//!          (version 4, still read and appended to: no success flag;
+//!           version 3, still read and appended to: no taught steps either;
 //!           version 2, still read and appended to: obs of 11 floats, no Mz;
 //!           version 1, still read: no run id either)
 //! record = payload length u32 LE | CRC-32 of payload u32 LE | payload
 //! payload (reset) = 0u8 | obs
-//! payload (step)  = 1u8 | action u8 | flags u8 (1 terminated, 2 truncated, 4 demo, 8 taught)
+//! payload (step)  = 1u8 | action u8 | flags u8 (1 terminated, 2 truncated, 4 demo, 8 taught,
+//!                   16 success: only with 1)
 //!                   | reward f32 LE | [taught action u8, when flag 8] | obs
 //! obs    = 12 x f32 LE (pose, wrench with Mz; SI) | 10 000 pixels u8
 //!          (11 x f32 in a record of an older tenon: no Mz, read as 0; the length says which)
 //! ```
 //!
-//! Appending to a version-2 or -3 log writes version 4 into its header first (the header's
+//! Appending to a version-2, -3 or -4 log writes version 5 into its header first (the header's
 //! length is the same), so that an older tenon refuses the file instead of calling its new
 //! records corrupt. A run that old never takes `Mz` (its network configuration has no `mz_scale`), so
 //! the 0 it reads back is never used.
@@ -44,7 +46,7 @@ use crate::replay::{Experience, StoredObs};
 const MAGIC: &[u8; 8] = b"TENONXP1";
 /// Bound on the size of a log read whole: 16 GiB, about 1.6 million steps of 100x100 images.
 const MAX_LOG_BYTES: u64 = 16 << 30;
-const VERSION: u32 = 4;
+const VERSION: u32 = 5;
 const HEADER_LEN_V1: usize = 12;
 const HEADER_LEN_V2: usize = 20;
 const OBS_LEN: usize = VECTOR_LEN * 4 + IMAGE_PIXELS;
@@ -56,6 +58,8 @@ const STEP_LEN: usize = 1 + 1 + 1 + 4 + OBS_LEN;
 const TAUGHT_STEP_LEN: usize = STEP_LEN + 1;
 /// The flag of a step with the teacher's label.
 const TAUGHT: u8 = 8;
+/// The flag of the step that ended its episode in success (version 5; only with flag 1).
+const SUCCESS: u8 = 16;
 
 /// Encodes one record's payload.
 pub fn encode(record: &Experience) -> Vec<u8> {
@@ -70,6 +74,7 @@ pub fn encode(record: &Experience) -> Vec<u8> {
             reward,
             terminated,
             truncated,
+            success,
             demo,
             taught,
             next,
@@ -80,7 +85,8 @@ pub fn encode(record: &Experience) -> Vec<u8> {
                 u8::from(*terminated)
                     | (u8::from(*truncated) << 1)
                     | (u8::from(*demo) << 2)
-                    | (u8::from(taught.is_some()) * TAUGHT),
+                    | (u8::from(taught.is_some()) * TAUGHT)
+                    | (u8::from(*success) * SUCCESS),
             );
             out.extend_from_slice(&reward.to_le_bytes());
             if let Some(t) = taught {
@@ -128,8 +134,12 @@ pub fn decode(payload: &[u8]) -> Option<Experience> {
             let flags = *payload.get(2)?;
             let has_label = flags & TAUGHT != 0;
             // The flags say whether the label is there, and the length must agree; a label
-            // is the teacher's, never on a step the teacher took.
-            if flags > 15 || has_label != (n == TAUGHT_STEP_LEN) || (has_label && flags & 4 != 0) {
+            // is the teacher's, never on a step the teacher took; success ends an episode.
+            if flags > 31
+                || has_label != (n == TAUGHT_STEP_LEN)
+                || (has_label && flags & 4 != 0)
+                || (flags & SUCCESS != 0 && flags & 1 == 0)
+            {
                 return None;
             }
             let taught = if has_label {
@@ -141,6 +151,7 @@ pub fn decode(payload: &[u8]) -> Option<Experience> {
                 action: Action::new(usize::from(*payload.get(1)?)).ok()?,
                 terminated: flags & 1 != 0,
                 truncated: flags & 2 != 0,
+                success: flags & SUCCESS != 0,
                 demo: flags & 4 != 0,
                 taught,
                 reward: f32_at(payload, 3)?,
@@ -209,7 +220,7 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<(usize, Option<u64>), Agent
     let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
     match version {
         1 => Ok((HEADER_LEN_V1, None)),
-        2..=4 => match bytes.get(12..HEADER_LEN_V2) {
+        2..=5 => match bytes.get(12..HEADER_LEN_V2) {
             Some(b) => Ok((
                 HEADER_LEN_V2,
                 Some(u64::from_le_bytes(b.try_into().unwrap_or([0; 8]))),
@@ -219,7 +230,7 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<(usize, Option<u64>), Agent
             ))),
         },
         _ => Err(AgentError::ExperienceLog(format!(
-            "{name} has format version {version}; this tenon reads versions 1 to 4"
+            "{name} has format version {version}; this tenon reads versions 1 to 5"
         ))),
     }
 }
@@ -329,7 +340,7 @@ impl ExperienceLog {
                 .and_then(|()| file.sync_all())
                 .map_err(|e| AgentError::io(format!("truncating {}", path.display()), e))?;
         }
-        if contents.version == 2 || contents.version == 3 {
+        if (2..VERSION).contains(&contents.version) {
             file.seek(SeekFrom::Start(8))
                 .and_then(|_| file.write_all(&VERSION.to_le_bytes()))
                 .and_then(|()| file.sync_all())
@@ -405,6 +416,7 @@ mod tests {
                 reward: -0.25,
                 terminated: false,
                 truncated: true,
+                success: false,
                 demo: true,
                 taught: None,
                 next: obs(2),
@@ -414,6 +426,7 @@ mod tests {
                 reward: 1.5,
                 terminated: true,
                 truncated: false,
+                success: true,
                 demo: false,
                 taught: Some(Action::wrapping(20)),
                 next: obs(3),
@@ -433,6 +446,29 @@ mod tests {
         for r in records() {
             assert_eq!(decode(&encode(&r)), Some(r));
         }
+    }
+
+    #[test]
+    fn success_decodes_only_on_a_step_that_ends_its_episode() {
+        let done = encode(&records()[2]);
+        assert_eq!(done[2] & SUCCESS, SUCCESS);
+        let mut not_ended = done.clone();
+        not_ended[2] &= !1;
+        assert_eq!(decode(&not_ended), None);
+        let mut unknown = done.clone();
+        unknown[2] |= 32;
+        assert_eq!(decode(&unknown), None);
+        // A step of an older log, without the flag, is no success.
+        let mut older = done;
+        older[2] &= !SUCCESS;
+        assert!(matches!(
+            decode(&older),
+            Some(Experience::Step {
+                success: false,
+                terminated: true,
+                ..
+            })
+        ));
     }
 
     #[test]

@@ -84,6 +84,9 @@ pub enum Experience {
         terminated: bool,
         /// The episode was cut (step limit, or an interruption).
         truncated: bool,
+        /// The episode ended in success (the peg in the hole; only on a terminated step): what
+        /// a cell knows from the TCP's depth, and what self-imitation reads.
+        success: bool,
         /// The action came from the teacher (`TrainConfig::demo_policy`): a demonstration
         /// episode, or a teacher step inside the agent's own (`teacher_step_fraction`).
         demo: bool,
@@ -107,6 +110,13 @@ pub struct ReplayConfig {
     pub n_step: usize,
     /// Discount `g`. Default 0.95 (table 1).
     pub gamma: f64,
+    /// Self-imitation: when an episode ends in success, the agent's own actions in it become
+    /// their steps' labels for the large-margin loss, as a teacher's would (a step the
+    /// teacher took or labelled keeps the teacher's). What a run without a teacher, on a
+    /// cell, learns its greedy policy from besides the returns. Default off (and then not
+    /// written out).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub self_imitation: bool,
 }
 
 impl Default for ReplayConfig {
@@ -115,6 +125,7 @@ impl Default for ReplayConfig {
             capacity: 100_000,
             n_step: 4,
             gamma: 0.95,
+            self_imitation: false,
         }
     }
 }
@@ -176,6 +187,8 @@ pub struct ReplayBuffer {
     oldest: u64,
     /// The state the open episode is in.
     current: Option<u64>,
+    /// Id of the open episode's first transition (self-imitation labels the episode from it).
+    episode_first: u64,
 }
 
 fn slot(id: u64, cap: usize) -> usize {
@@ -202,6 +215,7 @@ impl ReplayBuffer {
             transitions_written: 0,
             oldest: 0,
             current: None,
+            episode_first: 0,
         })
     }
 
@@ -291,12 +305,14 @@ impl ReplayBuffer {
                 check_obs(obs)?;
                 let id = self.push_state(obs);
                 self.current = Some(id);
+                self.episode_first = self.transitions_written;
             }
             Experience::Step {
                 action,
                 reward,
                 terminated,
                 truncated,
+                success,
                 demo,
                 taught,
                 next,
@@ -344,9 +360,23 @@ impl ReplayBuffer {
                 } else {
                     Some(next_id)
                 };
+                if *success && self.cfg.self_imitation {
+                    self.imitate_episode();
+                }
             }
         }
         Ok(())
+    }
+
+    /// Self-imitation of the episode that just succeeded: each of its transitions still
+    /// held, neither the teacher's nor labelled by it, takes its own action as its label.
+    fn imitate_episode(&mut self) {
+        for g in self.episode_first.max(self.oldest)..self.transitions_written {
+            let t = slot(g, self.cfg.capacity);
+            if self.t_flags[t] & DEMO == 0 && self.t_taught[t] == UNTAUGHT {
+                self.t_taught[t] = self.t_action[t];
+            }
+        }
     }
 
     /// The n-step window from transition `g`: (return, bootstrap discount, bootstrap state).
@@ -437,6 +467,7 @@ mod tests {
             reward,
             terminated,
             truncated,
+            success: false,
             demo: tag.is_multiple_of(2),
             taught: None,
             next: obs(tag),
@@ -448,6 +479,7 @@ mod tests {
             capacity,
             n_step,
             gamma,
+            self_imitation: false,
         })
         .unwrap_or_else(|e| panic!("{e}"))
     }
@@ -583,6 +615,58 @@ mod tests {
             let n = b.state(b.t_next[t]).image[0];
             assert_eq!(s, n, "state and next of one episode");
         }
+    }
+
+    #[test]
+    fn self_imitation_labels_a_successful_episode_with_its_own_actions() {
+        // Episode A fails (terminated, no success); episode B succeeds: an agent's step, a
+        // teacher's step, a step the teacher labelled with action 32, and the last step.
+        let own = |tag: u8, terminated: bool, success: bool, taught: Option<usize>| {
+            let mut r = step(tag, 0.0, terminated, false);
+            if let Experience::Step {
+                demo,
+                success: s,
+                taught: t,
+                ..
+            } = &mut r
+            {
+                *demo = false;
+                *s = success;
+                *t = taught.map(Action::wrapping);
+            }
+            r
+        };
+        let teacher = step(4, 0.0, false, false);
+        let records = vec![
+            Experience::Reset(obs(1)),
+            own(3, false, false, None),
+            own(5, true, false, None),
+            Experience::Reset(obs(7)),
+            own(9, false, false, None),
+            teacher,
+            own(11, false, false, Some(32)),
+            own(13, true, true, None),
+        ];
+        let labels = |on: bool| {
+            let mut b = buffer(16, 3, 0.9);
+            b.cfg.self_imitation = on;
+            feed(&mut b, &records);
+            (0..b.len()).map(|t| b.t_taught[t]).collect::<Vec<u8>>()
+        };
+        let u = UNTAUGHT;
+        assert_eq!(labels(false), vec![u, u, u, u, 32, u]);
+        // The failed episode stays unlabelled; the successful one's own steps take their
+        // actions, the teacher's step keeps its flag and the teacher's label stays.
+        assert_eq!(labels(true), vec![u, u, 9, u, 32, 13]);
+        // A wrapped buffer labels only what it still holds.
+        let mut b = buffer(2, 1, 0.9);
+        b.cfg.self_imitation = true;
+        feed(&mut b, &records);
+        assert_eq!(b.len(), 2);
+        let held: Vec<u8> = (b.oldest..b.transitions_written)
+            .map(|g| b.t_taught[slot(g, 2)])
+            .collect();
+        assert_eq!(held, vec![32, 13]);
     }
 
     #[test]

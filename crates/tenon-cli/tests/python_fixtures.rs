@@ -188,6 +188,8 @@ fn the_experience_log_fixture_reads_as_its_json_says() {
                 demo,
                 taught,
                 next,
+                // A version-4 log: no success flag (it reads as false).
+                ..
             } => serde_json::json!({
                 "kind": 1, "action": action.index(), "reward": reward,
                 "terminated": terminated, "truncated": truncated, "demo": demo,

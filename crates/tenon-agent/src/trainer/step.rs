@@ -300,6 +300,7 @@ where
             reward,
             terminated: result.terminated,
             truncated: result.truncated,
+            success: result.info.success,
             demo: choice.demo,
             taught: choice.taught,
             next,
