@@ -431,3 +431,46 @@ fn the_sighted_search_is_told_nothing() {
     let e = uncalibrated.act(&obs).unwrap_err().to_string();
     assert!(e.contains("calibration"), "{e}");
 }
+
+#[test]
+fn the_sighted_search_sees_through_the_training_appearances_and_the_bits_repeat() {
+    // The versatile preset's camera randomisation: another plate, lights, exposure, noise,
+    // blur and a loose mount every episode. The teacher that reads the image must still find
+    // the hole (it back-projects through the nominal calibration, which the loose mount
+    // leaves as it was).
+    let randomization = Randomization {
+        camera: tenon_sim::camera::CameraRandomization::training(),
+        ..Randomization::default()
+    };
+    let cfg = EnvConfig {
+        max_steps: 600,
+        randomization,
+        ..random_starts()
+    };
+    for (peg, need) in [
+        (PegVariant::Round { diameter_mm: 20.0 }, 7),
+        (
+            PegVariant::Rectangular {
+                sides_mm: [20.0, 12.0],
+            },
+            6,
+        ),
+    ] {
+        let mut env = PegInHoleEnv::simulated(cfg.clone(), &cell_of(peg), 5).unwrap();
+        let z = env.geometry().action.z_peg_m;
+        let mut sighted = SpiralPolicy::sighted(z);
+        let seen = run_episodes(&mut env, &mut sighted, "RT", 8, 300).unwrap();
+        let ok = seen.iter().filter(|r| r.success).count();
+        println!(
+            "{}: sighted {ok}/8 under the training appearances",
+            peg.label()
+        );
+        assert!(ok >= need, "{}: {seen:?}", peg.label());
+    }
+    // The same seed, the same images, appearance draws and all.
+    let frames = |seed: u64| {
+        let mut env = PegInHoleEnv::simulated(cfg.clone(), &SimCellConfig::default(), 9).unwrap();
+        env.reset(seed).unwrap().image.unwrap()
+    };
+    assert_eq!(frames(1), frames(1));
+}
