@@ -474,3 +474,17 @@ fn the_sighted_search_sees_through_the_training_appearances_and_the_bits_repeat(
     };
     assert_eq!(frames(1), frames(1));
 }
+
+#[test]
+fn a_camera_randomisation_the_cell_cannot_take_is_refused_before_any_episode() {
+    // A range the camera takes builds; one whose high end no camera takes is refused when the
+    // environment is built, naming the field, not at the episode that would draw it.
+    let mut cfg = random_starts();
+    cfg.randomization.camera.exposure_gain = Some([1.0, 1.5]);
+    let cell = SimCellConfig::default();
+    PegInHoleEnv::simulated(cfg.clone(), &cell, 1).unwrap();
+    cfg.randomization.camera.exposure_gain = Some([1.0, 12.0]);
+    let err = PegInHoleEnv::simulated(cfg, &cell, 1).unwrap_err();
+    let text = tenon_core::error::chain(&err);
+    assert!(text.contains("exposure_gain"), "{text}");
+}
