@@ -143,16 +143,24 @@ impl CameraRandomization {
             order("lights", f64::from(lo), f64::from(hi))?;
         }
         for (end, at) in [("low", 0), ("high", 1)] {
-            self.at_end(base, at)
-                .validate()
-                .map_err(|e| SimError::Config {
-                    field: field("*"),
-                    value: f64::from(at as u8),
-                    reason: format!(
-                        "the camera at the {end} end of every range is refused: {}",
-                        tenon_core::error::chain(&e)
-                    ),
-                })?;
+            // The camera's own check names its field; say it is this range's end.
+            let at_end = |field: String| format!("randomization.camera at its {end} end: {field}");
+            self.at_end(base, at).validate().map_err(|e| match e {
+                SimError::Range(mut r) => {
+                    r.field = at_end(r.field);
+                    SimError::Range(r)
+                }
+                SimError::Config {
+                    field,
+                    value,
+                    reason,
+                } => SimError::Config {
+                    field: at_end(field),
+                    value,
+                    reason,
+                },
+                other => other,
+            })?;
         }
         Ok(())
     }
