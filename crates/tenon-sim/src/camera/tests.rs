@@ -568,14 +568,14 @@ fn every_range() -> CameraRandomization {
     CameraRandomization {
         texture: Some([0.1, 0.7]),
         lights: Some([1, 3]),
-        roughness: Some([0.05, 0.5]),
-        vignetting: Some([0.0, 0.4]),
-        exposure_gain: Some([0.75, 1.35]),
-        noise: Some([0.005, 0.03]),
-        blur_px: Some([0.4, 1.2]),
-        mount_jitter_mm: Some(0.5),
-        mount_jitter_deg: Some(0.5),
-        roi_jitter_px: Some(2.0),
+        roughness: Some([0.1, 0.4]),
+        vignetting: Some([0.1, 0.3]),
+        exposure_gain: Some([0.8, 1.2]),
+        noise: Some([0.01, 0.02]),
+        blur_px: Some([0.5, 1.0]),
+        mount_jitter_mm: Some(0.4),
+        mount_jitter_deg: Some(0.3),
+        roi_jitter_px: Some(1.5),
         ..CameraRandomization::default()
     }
 }
@@ -615,14 +615,14 @@ fn the_randomisation_draws_each_part_within_its_range_from_the_seed() {
             assert!((-300.0..=300.0).contains(&l.position_mm[0]));
             assert!((150.0..=600.0).contains(&l.position_mm[2]));
         }
-        assert!((0.05..=0.5).contains(&a.roughness));
-        assert!((0.0..=0.4).contains(&a.vignetting));
-        assert!((0.75..=1.35).contains(&d.exposure_gain));
-        assert!((0.005..=0.03).contains(&d.noise));
-        assert!((0.4..=1.2).contains(&d.blur_px));
+        assert!((0.1..=0.4).contains(&a.roughness));
+        assert!((0.1..=0.3).contains(&a.vignetting));
+        assert!((0.8..=1.2).contains(&d.exposure_gain));
+        assert!((0.01..=0.02).contains(&d.noise));
+        assert!((0.5..=1.0).contains(&d.blur_px));
         assert_eq!(
             [a.mount_jitter_mm, a.mount_jitter_deg, a.roi_jitter_px],
-            [0.5, 0.5, 2.0]
+            [0.4, 0.3, 1.5]
         );
         // What the ranges leave alone stays the configured camera's.
         assert_eq!(d.position_in_tcp_mm, base.position_in_tcp_mm);
