@@ -221,13 +221,14 @@ fn apply_shift(path: &Path, cfg: &mut TrainConfig) -> Result<()> {
         tenon_core::input::MAX_CONFIG_BYTES,
     )?;
     let dir = path.parent();
-    let shift = tenon_task::shift::Shift::apply_in(
-        &text,
+    let mut table: toml::Table =
+        toml::from_str(&text).map_err(|e| tenon_task::TaskError::because("shift file", e))?;
+    let shift = tenon_task::shift::Shift::apply_table(
+        &table,
         &cfg.env,
         &tenon_task::cell::SimCellConfig::default(),
         dir,
     )?;
-    let mut table: toml::Table = toml::from_str(&text)?;
     table.remove("env");
     if let Some(toml::Value::String(photo)) = table
         .get_mut("camera")

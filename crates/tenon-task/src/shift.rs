@@ -64,11 +64,22 @@ impl Shift {
         cell: &SimCellConfig,
         dir: Option<&std::path::Path>,
     ) -> Result<Self, TaskError> {
-        let bad = |m: String| TaskError::Shift(m);
         let file: toml::Table =
             toml::from_str(text).map_err(|e| TaskError::because("shift file", e))?;
+        Self::apply_table(&file, env, cell, dir)
+    }
+
+    /// [`Shift::apply_in`] for a shift file already parsed (`tenon train --shift` keeps the
+    /// table in the run's configuration and applies it from there).
+    pub fn apply_table(
+        file: &toml::Table,
+        env: &EnvConfig,
+        cell: &SimCellConfig,
+        dir: Option<&std::path::Path>,
+    ) -> Result<Self, TaskError> {
+        let bad = |m: String| TaskError::Shift(m);
         let mut changes = Vec::new();
-        flatten("", &file, &mut changes);
+        flatten("", file, &mut changes);
         changes.sort();
         if let Some((key, why)) = REFUSED.iter().find(|(k, _)| {
             changes
@@ -79,7 +90,7 @@ impl Shift {
         }
         let mut out_env = env.clone();
         let mut out_cell = cell.clone();
-        for (section, value) in &file {
+        for (section, value) in file {
             let toml::Value::Table(table) = value else {
                 return Err(bad(format!(
                     "`{section}` must be a table; a shift file has {SECTIONS}"

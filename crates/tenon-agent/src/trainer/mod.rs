@@ -251,9 +251,7 @@ pub(crate) fn make_envs(
     let mut cell = SimCellConfig::default();
     if !cfg.cell.is_empty() {
         // The same merge and checks as an evaluation's shift file (`tenon eval --shift`).
-        let text = toml::to_string(&cfg.cell)
-            .map_err(|e| AgentError::because("invalid agent configuration: writing `cell`", e))?;
-        cell = tenon_task::shift::Shift::apply(&text, &cfg.env, &cell)?.cell;
+        cell = tenon_task::shift::Shift::apply_table(&cfg.cell, &cfg.env, &cell, None)?.cell;
     }
     cell.sim.geometry.shape = cfg.peg_shape;
     let env = PegInHoleEnv::simulated(cfg.env.clone(), &cell, cfg.seed)?;
