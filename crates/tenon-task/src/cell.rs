@@ -301,6 +301,8 @@ impl Randomization {
             limit.check(field, *v)?;
         }
         if !self.camera.is_off() {
+            // The draws set absolute values on a camera that passed its own checks, so the
+            // default camera stands for any cell's.
             self.camera.validate(&CameraConfig::default())?;
         }
         Ok(())

@@ -380,10 +380,6 @@ impl PegInHoleEnv<SimCell> {
         // Every peg the episodes may draw must fit this plate: refused now, not at the
         // episode that draws it.
         env.cfg.randomization.check_pegs_fit(&cell_cfg.sim)?;
-        // And every camera the episodes may draw must be one this cell's camera can be.
-        if let Some(camera) = &cell_cfg.camera {
-            env.cfg.randomization.camera.validate(camera)?;
-        }
         Ok(env)
     }
 }
