@@ -32,6 +32,9 @@ if [ ! -x .venv-peers/bin/python ]; then
 fi
 .venv-peers/bin/pip install --quiet --disable-pip-version-check tensorboard==2.22.0 ur-rtde==1.6.5 minimalmodbus==2.1.1 pyserial==3.5 netft==2.0.1
 export TENON_PEER_PYTHON="$PWD/.venv-peers/bin/python"
+# A clean checkout gains nothing from incremental compilation, which doubled the build's
+# disk use (7 GB of 31 GB); set CARGO_INCREMENTAL=1 to keep it for repeated local runs.
+export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
 cargo fmt --all -- --check
 python3 scripts/check_module_cycles.py --self-test
 python3 scripts/check_module_cycles.py
