@@ -35,6 +35,11 @@ export TENON_PEER_PYTHON="$PWD/.venv-peers/bin/python"
 # A clean checkout gains nothing from incremental compilation, which doubled the build's
 # disk use (7 GB of 31 GB); set CARGO_INCREMENTAL=1 to keep it for repeated local runs.
 export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
+# The tests' scratch folders go under one temporary folder of this run, removed at the end
+# whatever the outcome (many tests name theirs by process id, and a run left ~2 000 in /tmp).
+TENON_TEST_TMP="$(mktemp -d "${TMPDIR:-/tmp}/tenon-test.XXXXXX")"
+trap 'rm -rf "$TENON_TEST_TMP"' EXIT
+export TMPDIR="$TENON_TEST_TMP"
 cargo fmt --all -- --check
 python3 scripts/check_module_cycles.py --self-test
 python3 scripts/check_module_cycles.py

@@ -38,6 +38,13 @@ pub struct NadamConfig {
     pub epsilon: f64,
     /// Momentum decay `psi` of the mu schedule. Default 0.004.
     pub momentum_decay: f64,
+    /// Half-life of the learning rate, in optimizer steps: step `t` (from 1) takes
+    /// `learning_rate * 0.5^((t - 1) / half_life)`. What fine-tuning keeps what it learned
+    /// with: on a shifted cell the agent recovers within a few hundred updates and then, at a
+    /// constant rate, drifts away again (docs/training.md, "Fine-tuning measured"). Default
+    /// none, a constant rate (and then not written out).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learning_rate_half_life_steps: Option<f64>,
 }
 
 impl Default for NadamConfig {
@@ -48,6 +55,7 @@ impl Default for NadamConfig {
             beta2: 0.999,
             epsilon: 1e-8,
             momentum_decay: 0.004,
+            learning_rate_half_life_steps: None,
         }
     }
 }
@@ -86,7 +94,25 @@ impl NadamConfig {
                 Limit::closed(0.0, 1.0, "", "Nadam's psi"),
             ),
         ])
-        .map_err(|e| AgentError::Config(e.to_string()))
+        .map_err(|e| AgentError::Config(e.to_string()))?;
+        if let Some(h) = self.learning_rate_half_life_steps {
+            tenon_core::check::check_all(&[(
+                "learner.nadam.learning_rate_half_life_steps",
+                h,
+                Limit::closed(1.0, 1e9, "steps", "a half-life of at least one update"),
+            )])
+            .map_err(|e| AgentError::Config(e.to_string()))?;
+        }
+        Ok(())
+    }
+
+    /// The learning rate of optimizer step `t` (from 1).
+    pub fn learning_rate_at(&self, t: u64) -> f64 {
+        match self.learning_rate_half_life_steps {
+            // t stays far below 2^53.
+            Some(h) => self.learning_rate * 0.5_f64.powf(t.saturating_sub(1) as f64 / h),
+            None => self.learning_rate,
+        }
     }
 }
 
@@ -112,7 +138,7 @@ impl StepCoefficients {
         };
         let (mu_t, mu_next) = (mu(t), mu(t + 1));
         *mu_product *= mu_t;
-        let lr = config.learning_rate;
+        let lr = config.learning_rate_at(t);
         let bias2 = 1.0 - config.beta2.powi(i32::try_from(t).unwrap_or(i32::MAX));
         Self {
             inv_bias2: 1.0 / bias2,
@@ -484,9 +510,56 @@ mod tests {
                 epsilon: f64::NAN,
                 ..NadamConfig::default()
             },
+            NadamConfig {
+                learning_rate_half_life_steps: Some(0.5),
+                ..NadamConfig::default()
+            },
+            NadamConfig {
+                learning_rate_half_life_steps: Some(f64::INFINITY),
+                ..NadamConfig::default()
+            },
         ] {
             assert!(Nadam::new(cfg).is_err(), "{cfg:?}");
         }
+    }
+
+    #[test]
+    fn a_half_life_halves_the_rate_and_the_step() {
+        let cfg = NadamConfig {
+            learning_rate: 0.01,
+            learning_rate_half_life_steps: Some(2.0),
+            ..NadamConfig::default()
+        };
+        for (t, lr) in [
+            (1, 0.01),
+            (3, 0.005),
+            (5, 0.0025),
+            (2, 0.01 * 0.5_f64.sqrt()),
+        ] {
+            assert!((cfg.learning_rate_at(t) - lr).abs() < 1e-15, "{t}");
+        }
+        // Step 3's coefficients are half a constant rate's, whose moments are the same.
+        let constant = NadamConfig {
+            learning_rate_half_life_steps: None,
+            ..cfg
+        };
+        let (mut p, mut q) = (1.0, 1.0);
+        for t in 1..=3 {
+            let (a, b) = (
+                StepCoefficients::advance(&cfg, t, &mut p),
+                StepCoefficients::advance(&constant, t, &mut q),
+            );
+            let ratio = cfg.learning_rate_at(t) / 0.01;
+            assert!((a.grad_coeff - ratio * b.grad_coeff).abs() < 1e-15, "{t}");
+            assert!(
+                (a.moment_coeff - ratio * b.moment_coeff).abs() < 1e-15,
+                "{t}"
+            );
+            assert_eq!(a.inv_bias2, b.inv_bias2);
+        }
+        // Off, it is not written out: older configurations keep their text and run id.
+        let text = toml::to_string(&constant).unwrap_or_else(|e| panic!("{e}"));
+        assert!(!text.contains("half_life"), "{text}");
     }
 
     #[test]

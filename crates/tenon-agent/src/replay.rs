@@ -117,6 +117,16 @@ pub struct ReplayConfig {
     /// written out).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub self_imitation: bool,
+    /// Hindsight aim, millimetres: when an episode ends in success, where its peg went in is
+    /// where the hole was (the pose of the step that inserted it, in the frame every pose of
+    /// the episode is in), and each of its steps that was farther from there than this along
+    /// either axis takes the move over that place as its label ([`tenon_task::policy::aim_at`],
+    /// the guided search's move). The cell learns it by inserting, so a run without a teacher
+    /// can use it; what a shifted camera makes the agent misjudge is the aim, and this labels
+    /// exactly that. Steps within it fall to `self_imitation`, if on. Default off (and then not
+    /// written out).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hindsight_aim_mm: Option<f64>,
 }
 
 impl Default for ReplayConfig {
@@ -126,6 +136,7 @@ impl Default for ReplayConfig {
             n_step: 4,
             gamma: 0.95,
             self_imitation: false,
+            hindsight_aim_mm: None,
         }
     }
 }
@@ -155,7 +166,21 @@ impl ReplayConfig {
                 Limit::closed(0.0, 1.0, "", "a discount"),
             ),
         ])
-        .map_err(|e| AgentError::Config(e.to_string()))
+        .map_err(|e| AgentError::Config(e.to_string()))?;
+        if let Some(aim) = self.hindsight_aim_mm {
+            tenon_core::check::check_all(&[(
+                "replay.hindsight_aim_mm",
+                aim,
+                Limit::closed(
+                    0.05,
+                    5.0,
+                    "mm",
+                    "an aim tolerance between the smallest step and the start disc",
+                ),
+            )])
+            .map_err(|e| AgentError::Config(e.to_string()))?;
+        }
+        Ok(())
     }
 }
 
@@ -360,21 +385,41 @@ impl ReplayBuffer {
                 } else {
                     Some(next_id)
                 };
-                if *success && self.cfg.self_imitation {
-                    self.imitate_episode();
+                if *success && (self.cfg.self_imitation || self.cfg.hindsight_aim_mm.is_some()) {
+                    self.label_successful_episode(next_id);
                 }
             }
         }
         Ok(())
     }
 
-    /// Self-imitation of the episode that just succeeded: each of its transitions still
-    /// held, neither the teacher's nor labelled by it, takes its own action as its label.
-    fn imitate_episode(&mut self) {
+    /// Labels the episode that just succeeded, in state `inserted`: each of its transitions
+    /// still held, neither the teacher's nor labelled by it, takes the move over where the peg
+    /// went in (hindsight aim) when it was off by more than the tolerance, and otherwise its
+    /// own action (self-imitation), as configured.
+    fn label_successful_episode(&mut self, inserted: u64) {
+        let s = slot(inserted, self.state_capacity);
+        let hole = [
+            f64::from(self.vectors[s * VECTOR_LEN]),
+            f64::from(self.vectors[s * VECTOR_LEN + 1]),
+        ];
         for g in self.episode_first.max(self.oldest)..self.transitions_written {
             let t = slot(g, self.cfg.capacity);
-            if self.t_flags[t] & DEMO == 0 && self.t_taught[t] == UNTAUGHT {
-                self.t_taught[t] = self.t_action[t];
+            if self.t_flags[t] & DEMO != 0 || self.t_taught[t] != UNTAUGHT {
+                continue;
+            }
+            let aim = self.cfg.hindsight_aim_mm.and_then(|tolerance_mm| {
+                let v = slot(self.t_state[t], self.state_capacity) * VECTOR_LEN;
+                let mut pose = [0.0; 6];
+                for (p, x) in pose.iter_mut().zip(&self.vectors[v..v + 6]) {
+                    *p = f64::from(*x);
+                }
+                tenon_task::policy::aim_at(&pose, hole, tolerance_mm * 1e-3)
+            });
+            match aim {
+                Some(a) => self.t_taught[t] = u8::from(a),
+                None if self.cfg.self_imitation => self.t_taught[t] = self.t_action[t],
+                None => {}
             }
         }
     }
@@ -479,7 +524,7 @@ mod tests {
             capacity,
             n_step,
             gamma,
-            self_imitation: false,
+            ..ReplayConfig::default()
         })
         .unwrap_or_else(|e| panic!("{e}"))
     }
@@ -667,6 +712,61 @@ mod tests {
             .map(|g| b.t_taught[slot(g, 2)])
             .collect();
         assert_eq!(held, vec![32, 13]);
+    }
+
+    #[test]
+    fn hindsight_aim_labels_the_moves_over_where_the_peg_went_in() {
+        // The agent's steps at x = 3, 2.2, 0.8 mm then over the hole at 0.1 mm, inserted at
+        // (0, 0): the first three take the move toward it that does not overshoot (-x 1 mm,
+        // -x 1 mm, -x 0.5 mm); the one within 0.5 mm keeps no label, or its own action with
+        // self-imitation. A failed episode is never labelled.
+        let at = |x_mm: f32, y_mm: f32| {
+            let mut o = obs(1);
+            o.vector = [0.0; VECTOR_LEN];
+            o.vector[0] = x_mm * 1e-3;
+            o.vector[1] = y_mm * 1e-3;
+            o
+        };
+        let own =
+            |action: usize, next: StoredObs, terminated: bool, success: bool| Experience::Step {
+                action: Action::wrapping(action),
+                reward: 0.0,
+                terminated,
+                truncated: false,
+                success,
+                demo: false,
+                taught: None,
+                next,
+            };
+        let episode = |success: bool| {
+            vec![
+                Experience::Reset(at(3.0, 0.2)),
+                own(14, at(2.2, 0.2), false, false),
+                own(14, at(0.8, -0.1), false, false),
+                own(14, at(0.1, 0.0), false, false),
+                own(13, at(0.0, 0.0), true, success),
+            ]
+        };
+        let labels = |records: &[Experience], sil: bool| {
+            let mut b = buffer(16, 1, 0.9);
+            b.cfg.hindsight_aim_mm = Some(0.5);
+            b.cfg.self_imitation = sil;
+            feed(&mut b, records);
+            (0..b.len()).map(|t| b.t_taught[t]).collect::<Vec<u8>>()
+        };
+        // -x (direction 1) in the large and the medium step: indices 5 and 4.
+        let (u, big, mid) = (UNTAUGHT, 5, 4);
+        assert_eq!(labels(&episode(true), false), vec![big, big, mid, u]);
+        assert_eq!(labels(&episode(true), true), vec![big, big, mid, 13]);
+        assert_eq!(labels(&episode(false), true), vec![u, u, u, u]);
+        // Out of range: refused.
+        for bad in [0.0, 0.01, 6.0, f64::NAN] {
+            let cfg = ReplayConfig {
+                hindsight_aim_mm: Some(bad),
+                ..ReplayConfig::default()
+            };
+            assert!(cfg.validate().is_err(), "{bad}");
+        }
     }
 
     #[test]

@@ -381,3 +381,48 @@ fn shift_refusals_say_the_real_value_once_in_the_right_section() {
         assert!(!err.contains("NaN"), "{says}: {err}");
     }
 }
+
+/// Every shift file in `examples/` is one `tenon eval --shift` takes, and it says what it
+/// changes.
+#[test]
+fn the_example_shift_files_run() {
+    let examples = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../examples");
+    let mut shifts: Vec<_> = std::fs::read_dir(&examples)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("shift-") && n.ends_with(".toml"))
+        })
+        .collect();
+    shifts.sort();
+    assert!(shifts.len() >= 3, "{shifts:?}");
+    for shift in &shifts {
+        let out = tenon()
+            .args([
+                "eval",
+                "--policy",
+                "random",
+                "--episodes",
+                "1",
+                "--rows",
+                "RT",
+            ])
+            .args(["--max-steps", "3", "--shift"])
+            .arg(shift)
+            .output()
+            .unwrap();
+        let (stdout, stderr) = (
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr),
+        );
+        assert!(out.status.success(), "{}: {stderr}", shift.display());
+        assert!(
+            stdout.contains("Under the shift of") && stdout.contains("| RT |"),
+            "{}: {stdout}",
+            shift.display()
+        );
+    }
+}

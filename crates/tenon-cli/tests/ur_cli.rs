@@ -354,10 +354,10 @@ fn a_simulator_trained_agent_fine_tuned_on_the_emulator_keeps_its_success() {
 
     // The example's fine-tuning settings, with a warm-up short enough to learn in 60 steps.
     let example = std::fs::read_to_string(manifest.join("../../examples/finetune.toml")).unwrap();
-    assert!(example.contains("learning_starts = 200"), "{example}");
+    assert!(example.contains("learning_starts = 1000"), "{example}");
     let settings = write(
         "finetune.toml",
-        &example.replace("learning_starts = 200", "learning_starts = 20"),
+        &example.replace("learning_starts = 1000", "learning_starts = 20"),
     );
     let run = std::env::temp_dir().join(format!("tenon-ur-cli-{}-finetune", std::process::id()));
     let _ = std::fs::remove_dir_all(&run);

@@ -238,6 +238,17 @@ fn to_action_frame(dx: f64, dy: f64, yaw: f64) -> (f64, f64) {
     (dx * c - dy * s, dx * s + dy * c)
 }
 
+/// The move over a hole at `hole_m` (x, y in the pose's frame, metres) from `pose` (an
+/// [`Observation::pose`]): the guided search's, the largest step along the larger component
+/// that does not overshoot; `None` within `tolerance_m` of it along both axes of the action
+/// frame. Hindsight labelling uses it with the place where an episode's peg went in
+/// (`tenon_agent`'s `replay.hindsight_aim_mm`): what the cell learned by inserting, not what
+/// the simulator knows.
+pub fn aim_at(pose: &[f64; 6], hole_m: [f64; 2], tolerance_m: f64) -> Option<Action> {
+    let (dx, dy) = to_action_frame(hole_m[0] - pose[0], hole_m[1] - pose[1], pose[5]);
+    approach(dx, dy, tolerance_m)
+}
+
 impl SpiralPolicy {
     /// A spiral search that knows where the plate is: the TCP height above the plate at which
     /// the peg's bottom touches it.
@@ -429,8 +440,7 @@ impl Policy for SpiralPolicy {
         if self.guidance == Guidance::Told && !touching && !self.state.inserting {
             // Clear of the plate: over the hole. The wrist's turn (a rectangular peg's yaw)
             // is left to the twist the pocket gives, above.
-            let (dx, dy) = to_action_frame(origin[0] - x, origin[1] - y, obs.pose[5]);
-            if let Some(a) = approach(dx, dy, self.aim_tolerance_m) {
+            if let Some(a) = aim_at(&obs.pose, origin, self.aim_tolerance_m) {
                 return Ok(a);
             }
         }
