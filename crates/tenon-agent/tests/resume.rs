@@ -22,6 +22,11 @@ fn dir(name: &str) -> PathBuf {
     d
 }
 
+/// The folder of `name` as a test left it.
+fn dir_kept(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("tenon-resume-{}-{name}", std::process::id()))
+}
+
 fn run(t: &mut Trainer) -> Stop {
     t.run(&Arc::new(AtomicBool::new(false)), |_| {})
         .unwrap_or_else(|e| panic!("{e}"))
@@ -143,6 +148,41 @@ fn a_resume_with_the_teacher_inside_the_agents_episodes_is_bit_exact_too() {
         }
     }
     assert!(taught > 10 && own > 10, "taught {taught}, own {own}");
+}
+
+/// Fine-tuning's options: hindsight aim and self-imitation label the successful episodes of the
+/// agent (here with the guided teacher acting on half its steps, so that some succeed), and
+/// the learning rate halves every 20 updates. Stopped mid-episode and resumed: the labels are
+/// rebuilt from the log's success flags, the rate from the optimizer's step count, bit for bit.
+#[test]
+fn a_resume_with_hindsight_aim_and_a_decaying_rate_is_bit_exact_too() {
+    let cfg = |steps| {
+        let mut c = TrainConfig {
+            demo_episodes: 1,
+            demo_policy: DemoPolicy::Guided,
+            teacher_step_fraction: 0.5,
+            ..tiny(steps)
+        };
+        c.replay.self_imitation = true;
+        c.replay.hindsight_aim_mm = Some(0.5);
+        c.learner.nadam.learning_rate_half_life_steps = Some(20.0);
+        c
+    };
+    straight_equals_resumed_with("hindsight", false, cfg);
+    // The agent's own episodes did succeed, so there was something to label.
+    let (_, contents) = tenon_agent::explog::ExperienceLog::open(
+        &dir_kept("hindsight-straight").join("experience.log"),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let (mut episodes, mut own_successes) = (0, 0);
+    for r in &contents.records {
+        match r {
+            Experience::Reset(_) => episodes += 1,
+            Experience::Step { success: true, .. } if episodes >= 2 => own_successes += 1,
+            Experience::Step { .. } => {}
+        }
+    }
+    assert!(own_successes >= 1, "no agent episode succeeded");
 }
 
 /// The sighted teacher labelling every step the agent takes (DAgger), and acting on some:
