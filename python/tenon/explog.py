@@ -6,10 +6,12 @@ exporting it as a Minari dataset (Farama's offline-RL format).
     log.image.shape, log.pose.shape, log.action[:10]
     for ep in log.episodes(): ...
 
-The format is ``tenon_agent::explog``'s (versions 1 to 5): a header, then records of a length,
+The format is ``tenon_agent::explog``'s (versions 1 to 6): a header, then records of a length,
 a CRC-32 and a payload, each a reset (its first observation) or a step (action, flags,
 reward, the teacher's label when flag 8 says there is one, the observation after it; flag
-16, from version 5, marks the step that ended its episode in success). Reading never changes the file. As tenon does, a torn last
+16, from version 5, marks the step that ended its episode in success). From version 6 a
+record may be compact (kind 2 or 3 instead of 0 or 1): its image is a zlib stream of the
+rows less the rows above them, which this reader inflates back to the same pixels. Reading never changes the file. As tenon does, a torn last
 record (a crash while writing it) is left out and reported in ``torn_tail_bytes``; a bad
 record with more data after it is damage, and an error.
 """
@@ -40,6 +42,8 @@ OLD = OBS_LEN - OBS_LEN_NO_MZ
 TAUGHT = 8
 #: The flag of the step that ended its episode in success (version 5; only with flag 1).
 SUCCESS = 16
+#: Added to a record's kind in its compact form (version 6).
+COMPACT = 2
 
 
 class ExperienceLogError(ValueError):
@@ -114,52 +118,103 @@ def _records(buf, name: str) -> tuple[int, int | None, list[tuple[int, int]], in
     (version,) = struct.unpack_from("<I", buf, 8)
     if version == 1:
         at, run_id = 12, None
-    elif version in (2, 3, 4, 5):
+    elif version in (2, 3, 4, 5, 6):
         if len(buf) < 20:
             raise ExperienceLogError(f"{name}: the header is cut short")
         (run_id,) = struct.unpack_from("<Q", buf, 12)
         at = 20
     else:
         raise ExperienceLogError(
-            f"{name} has format version {version}; this reads versions 1 to 5"
+            f"{name} has format version {version}; this reads versions 1 to 6"
         )
     out = []
     n = len(buf)
     while at < n:
-        ok = False
-        if at + 8 <= n:
-            length, crc = struct.unpack_from("<II", buf, at)
-            end = at + 8 + length
-            lengths = (RESET_LEN, RESET_LEN - OLD, STEP_LEN, STEP_LEN - OLD, TAUGHT_STEP_LEN)
-            if end <= n and length in lengths:
-                payload = buf[at + 8 : end]
-                if zlib.crc32(payload) == crc:
-                    if payload[0] == 0:
-                        ok = length in (RESET_LEN, RESET_LEN - OLD)
-                    elif payload[0] == 1:
-                        flags = payload[2]
-                        labelled = flags & TAUGHT != 0
-                        # The flag and the length agree, a label is an action, and a
-                        # demonstration's step has none (its label is its action);
-                        # success ends an episode.
-                        ok = (
-                            length in (STEP_LEN, STEP_LEN - OLD, TAUGHT_STEP_LEN)
-                            and payload[1] < 33
-                            and flags <= 31
-                            and not (flags & SUCCESS and not flags & 1)
-                            and labelled == (length == TAUGHT_STEP_LEN)
-                            and not (labelled and (flags & 4 or payload[7] >= 33))
-                        )
-        if not ok:
+        whole = _record_at(buf, at)
+        if whole is None:
+            # Only the last record can be torn; damage is more than a whole record after it,
+            # or a whole good record right after where it says it ends.
             tail = n - at
-            if tail > 8 + TAUGHT_STEP_LEN:
+            good_after = False
+            if at + 4 <= n:
+                (declared,) = struct.unpack_from("<I", buf, at)
+                after = at + 8 + declared
+                good_after = declared > 0 and after < n and _record_at(buf, after) is not None
+            if tail > 8 + TAUGHT_STEP_LEN or good_after:
                 raise ExperienceLogError(
                     f"{name}: record {len(out)} at byte {at} is corrupt, with {tail} bytes after it"
                 )
             return version, run_id, out, tail
-        out.append((at + 8, length))
-        at = end
+        out.append(whole[:2])
+        at = whole[0] + whole[1]
     return version, run_id, out, 0
+
+
+def _inflate(stream) -> bytes | None:
+    """The pixels of a compact record's stream, or None unless it is one whole zlib stream of
+    exactly one image."""
+    d = zlib.decompressobj()
+    try:
+        filtered = d.decompress(bytes(stream), IMAGE_PIXELS + 1)
+    except zlib.error:
+        return None
+    if len(filtered) != IMAGE_PIXELS or not d.eof or d.unused_data or d.unconsumed_tail:
+        return None
+    rows = np.frombuffer(filtered, np.uint8).reshape(100, 100)
+    return np.cumsum(rows, axis=0, dtype=np.uint8).tobytes()
+
+
+def _full(payload) -> bytes | None:
+    """A record's payload in its full form (a compact one's image inflated), or None when it
+    is not a well-formed record."""
+    kind = payload[0]
+    if kind < COMPACT:
+        return bytes(payload)
+    if kind > 1 + COMPACT or len(payload) < 2:
+        return None
+    head = (1 if kind == COMPACT else 7 + (1 if payload[2] & TAUGHT else 0)) + 4 * VECTOR_LEN
+    if len(payload) <= head or len(payload) - head >= IMAGE_PIXELS:
+        return None
+    image = _inflate(payload[head:])
+    if image is None:
+        return None
+    return bytes([kind - COMPACT]) + bytes(payload[1:head]) + image
+
+
+def _record_at(buf, at: int):
+    """(payload offset, payload length, the payload in full form) of the whole, well-formed
+    record at byte ``at``, or None."""
+    n = len(buf)
+    if at + 8 > n:
+        return None
+    length, crc = struct.unpack_from("<II", buf, at)
+    end = at + 8 + length
+    if end > n or length == 0 or length > TAUGHT_STEP_LEN:
+        return None
+    payload = buf[at + 8 : end]
+    if zlib.crc32(payload) != crc:
+        return None
+    full = _full(payload)
+    if full is None:
+        return None
+    length = len(full)
+    ok = False
+    if full[0] == 0:
+        ok = length in (RESET_LEN, RESET_LEN - OLD)
+    elif full[0] == 1:
+        flags = full[2]
+        labelled = flags & TAUGHT != 0
+        # The flag and the length agree, a label is an action, and a demonstration's step
+        # has none (its label is its action); success ends an episode.
+        ok = (
+            length in (STEP_LEN, STEP_LEN - OLD, TAUGHT_STEP_LEN)
+            and full[1] < 33
+            and flags <= 31
+            and not (flags & SUCCESS and not flags & 1)
+            and labelled == (length == TAUGHT_STEP_LEN)
+            and not (labelled and (flags & 4 or full[7] >= 33))
+        )
+    return (at + 8, end - at - 8, full) if ok else None
 
 
 def read(path: str) -> ExperienceLog:
@@ -179,22 +234,25 @@ def read(path: str) -> ExperienceLog:
             vector = np.zeros((n, VECTOR_LEN), np.float32)
             image = np.zeros((n, 1, 100, 100), np.uint8)
             for i, (at, length) in enumerate(recs):
-                k = buf[at]
+                # Checked whole by _records; a compact record's image is inflated again here.
+                rec = _full(buf[at : at + length])
+                length = len(rec)
+                k = rec[0]
                 kind[i] = k
-                obs_at = at + 1
+                obs_at = 1
                 if k == 1:
-                    action[i] = buf[at + 1]
-                    flags[i] = buf[at + 2]
-                    (reward[i],) = struct.unpack_from("<f", buf, at + 3)
-                    obs_at = at + 7
+                    action[i] = rec[1]
+                    flags[i] = rec[2]
+                    (reward[i],) = struct.unpack_from("<f", rec, 3)
+                    obs_at = 7
                     if length == TAUGHT_STEP_LEN:
-                        taught[i] = buf[at + 7]
-                        obs_at = at + 8
+                        taught[i] = rec[7]
+                        obs_at = 8
                 full = (RESET_LEN, STEP_LEN, TAUGHT_STEP_LEN)
                 floats = VECTOR_LEN if length in full else VECTOR_LEN - 1
-                vector[i, :floats] = np.frombuffer(buf, "<f4", floats, obs_at)
+                vector[i, :floats] = np.frombuffer(rec, "<f4", floats, obs_at)
                 image[i, 0] = np.frombuffer(
-                    buf, np.uint8, IMAGE_PIXELS, obs_at + 4 * floats
+                    rec, np.uint8, IMAGE_PIXELS, obs_at + 4 * floats
                 ).reshape(100, 100)
     return ExperienceLog(
         version=version,

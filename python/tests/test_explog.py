@@ -147,3 +147,33 @@ def test_a_device_a_folder_or_a_fifo_is_refused_before_it_is_read(tmp_path):
         os.mkfifo(fifo)
         with pytest.raises(ValueError, match="is a FIFO"):
             read(str(fifo))
+
+
+LOG_V6 = FIXTURES / "tiny-run-experience-v6.log"
+
+
+def test_a_version_6_log_of_compact_records_reads_as_the_same_records(tmp_path):
+    old, new = read(str(LOG)), read(str(LOG_V6))
+    assert new.version == 6 and new.run_id == old.run_id
+    assert LOG_V6.stat().st_size * 2 < LOG.stat().st_size
+    for field in ("kind", "action", "reward", "terminated", "truncated", "demo", "taught",
+                  "image", "pose", "wrench"):
+        assert np.array_equal(getattr(new, field), getattr(old, field)), field
+    # Torn in its last record, it reads the rest; damaged inside a compact record's stream
+    # (its CRC redone, so only the inflate can tell) with records after it, it is an error.
+    data = LOG_V6.read_bytes()
+    path = tmp_path / "experience.log"
+    path.write_bytes(data[:-100])
+    torn = read(str(path))
+    assert len(torn) == len(old) - 1 and torn.torn_tail_bytes > 0
+    import struct
+    import zlib
+
+    damaged = bytearray(data)
+    (length,) = struct.unpack_from("<I", damaged, 20)
+    assert damaged[28] == 2, "the first record is a compact reset"
+    damaged[28 + 1 + 48 + 10] ^= 0x5A
+    struct.pack_into("<I", damaged, 24, zlib.crc32(bytes(damaged[28 : 28 + length])))
+    path.write_bytes(bytes(damaged))
+    with pytest.raises(ExperienceLogError, match="corrupt"):
+        read(str(path))

@@ -7,21 +7,34 @@
 //! (Power loss needs `fsync`: [`ExperienceLog::sync`] runs at every checkpoint.)
 //!
 //! ```text
-//! file   = magic "TENONXP1" | version u32 LE (5) | run id u64 LE | record*
-//!          (version 4, still read and appended to: no success flag;
+//! file   = magic "TENONXP1" | version u32 LE (6) | run id u64 LE | record*
+//!          (version 5, still read and appended to: no compact records;
+//!           version 4, still read and appended to: no success flag either;
 //!           version 3, still read and appended to: no taught steps either;
 //!           version 2, still read and appended to: obs of 11 floats, no Mz;
 //!           version 1, still read: no run id either)
 //! record = payload length u32 LE | CRC-32 of payload u32 LE | payload
-//! payload (reset) = 0u8 | obs
+//! payload (reset) = 0u8 | obs            (compact, version 6: 2u8 | cobs)
 //! payload (step)  = 1u8 | action u8 | flags u8 (1 terminated, 2 truncated, 4 demo, 8 taught,
 //!                   16 success: only with 1)
 //!                   | reward f32 LE | [taught action u8, when flag 8] | obs
+//!                                        (compact, version 6: 3u8 | the same | cobs)
 //! obs    = 12 x f32 LE (pose, wrench with Mz; SI) | 10 000 pixels u8
 //!          (11 x f32 in a record of an older tenon: no Mz, read as 0; the length says which)
+//! cobs   = 12 x f32 LE | zlib stream of the 10 000 pixels, each row less the row above it
+//!          (the first row as it is; bytes wrap)
 //! ```
 //!
-//! Appending to a version-2, -3 or -4 log writes version 5 into its header first (the header's
+//! **Compact records.** The image is 10 kB of a record's 10.06; it is stored losslessly as a
+//! zlib stream (the `flate2` crate, level 6) of the rows' differences, PNG's "up" filter, which
+//! measured smaller than the raw pixels or the difference from the previous frame on the main
+//! job's images (4.5 kB against 5.6 and 5.1: docs/benchmarks.md). A record whose image does not
+//! get smaller is written in the full form, so no record is longer than a full one, the bound
+//! the torn-tail rule relies on. The pixels read back are the pixels written, so resume stays
+//! bit-exact. A pixel's own camera noise is what is left: it is incompressible, and it bounds
+//! what any lossless codec can do.
+//!
+//! Appending to a version-2 to -5 log writes version 6 into its header first (the header's
 //! length is the same), so that an older tenon refuses the file instead of calling its new
 //! records corrupt. A run that old never takes `Mz` (its network configuration has no `mz_scale`), so
 //! the 0 it reads back is never used.
@@ -44,9 +57,10 @@ use crate::network::{IMAGE_PIXELS, VECTOR_LEN};
 use crate::replay::{Experience, StoredObs};
 
 const MAGIC: &[u8; 8] = b"TENONXP1";
-/// Bound on the size of a log read whole: 16 GiB, about 1.6 million steps of 100x100 images.
+/// Bound on the size of a log read whole: 16 GiB, about 1.6 million steps of full records (3.5
+/// million compact ones).
 const MAX_LOG_BYTES: u64 = 16 << 30;
-const VERSION: u32 = 5;
+const VERSION: u32 = 6;
 const HEADER_LEN_V1: usize = 12;
 const HEADER_LEN_V2: usize = 20;
 const OBS_LEN: usize = VECTOR_LEN * 4 + IMAGE_PIXELS;
@@ -61,8 +75,71 @@ const TAUGHT: u8 = 8;
 /// The flag of the step that ended its episode in success (version 5; only with flag 1).
 const SUCCESS: u8 = 16;
 
-/// Encodes one record's payload.
+/// The kind byte of a compact record: the full form's plus this.
+const COMPACT: u8 = 2;
+
+/// The image's rows less the rows above them, as a zlib stream (the module doc's `cobs`).
+fn compress_image(image: &[u8]) -> Vec<u8> {
+    let mut filtered = Vec::with_capacity(image.len());
+    filtered.extend_from_slice(&image[..image.len().min(IMAGE_ROW)]);
+    for (px, above) in image.iter().skip(IMAGE_ROW).zip(image) {
+        filtered.push(px.wrapping_sub(*above));
+    }
+    let mut z = flate2::write::ZlibEncoder::new(
+        Vec::with_capacity(image.len() / 2),
+        flate2::Compression::new(6),
+    );
+    // Writing into a Vec cannot fail; were it to, the empty stream makes `encode` write the
+    // full form.
+    z.write_all(&filtered)
+        .and_then(|()| z.finish())
+        .unwrap_or_default()
+}
+
+/// The image of a `cobs` stream; `None` unless it is a whole zlib stream of exactly
+/// [`IMAGE_PIXELS`] bytes.
+fn decompress_image(stream: &[u8]) -> Option<Vec<u8>> {
+    let mut filtered = Vec::with_capacity(IMAGE_PIXELS);
+    // At most one byte more than an image: a longer stream is refused without inflating it.
+    let mut z = flate2::read::ZlibDecoder::new(stream).take(IMAGE_PIXELS as u64 + 1);
+    z.read_to_end(&mut filtered).ok()?;
+    if filtered.len() != IMAGE_PIXELS || z.into_inner().total_in() != stream.len() as u64 {
+        return None;
+    }
+    let mut image = filtered;
+    for i in IMAGE_ROW..IMAGE_PIXELS {
+        image[i] = image[i].wrapping_add(image[i - IMAGE_ROW]);
+    }
+    Some(image)
+}
+
+/// Pixels in a row of the image.
+const IMAGE_ROW: usize = 100;
+
+/// Encodes one record's payload, in its compact form when that is shorter (the module doc).
 pub fn encode(record: &Experience) -> Vec<u8> {
+    let full = encode_full(record);
+    let obs = match record {
+        Experience::Reset(obs) => obs,
+        Experience::Step { next, .. } => next,
+    };
+    if obs.image.len() != IMAGE_PIXELS {
+        return full;
+    }
+    let stream = compress_image(&obs.image);
+    let head = full.len() - IMAGE_PIXELS;
+    if stream.is_empty() || head + stream.len() >= full.len() {
+        return full;
+    }
+    let mut out = Vec::with_capacity(head + stream.len());
+    out.extend_from_slice(&full[..head]);
+    out[0] += COMPACT;
+    out.extend_from_slice(&stream);
+    out
+}
+
+/// Encodes one record's payload in the full form (version 5's).
+pub fn encode_full(record: &Experience) -> Vec<u8> {
     let mut out = Vec::with_capacity(STEP_LEN);
     let obs = match record {
         Experience::Reset(obs) => {
@@ -123,8 +200,36 @@ fn decode_obs(bytes: &[u8]) -> Option<StoredObs> {
     })
 }
 
-/// Decodes one record's payload; `None` when it is not a well-formed record.
+/// Decodes one record's payload, full or compact; `None` when it is not a well-formed record.
 pub fn decode(payload: &[u8]) -> Option<Experience> {
+    let kind = *payload.first()?;
+    if kind < COMPACT {
+        return decode_full(payload);
+    }
+    if kind > 1 + COMPACT {
+        return None;
+    }
+    // The fixed part of the record, then the 12 floats, then the image's stream: rebuilt
+    // into the full form, which then checks the fields as it always has.
+    let head = if kind == COMPACT {
+        1
+    } else {
+        7 + usize::from(payload.get(2)? & TAUGHT != 0)
+    } + VECTOR_LEN * 4;
+    let stream = payload.get(head..)?;
+    if stream.len() >= IMAGE_PIXELS {
+        // Never written: a compact record is shorter than its full form.
+        return None;
+    }
+    let image = decompress_image(stream)?;
+    let mut full = Vec::with_capacity(head + IMAGE_PIXELS);
+    full.extend_from_slice(payload.get(..head)?);
+    full[0] -= COMPACT;
+    full.extend_from_slice(&image);
+    decode_full(&full)
+}
+
+fn decode_full(payload: &[u8]) -> Option<Experience> {
     let old = OBS_LEN - OBS_LEN_NO_MZ;
     match (payload.first()?, payload.len()) {
         (0, n) if n == RESET_LEN || n == RESET_LEN - old => {
@@ -197,6 +302,21 @@ pub fn digest_of(crcs: &[u32]) -> u32 {
     h.finalize()
 }
 
+/// The whole, well-formed record at byte `at` of a log: (payload length, CRC, record).
+fn record_at(bytes: &[u8], at: usize) -> Option<(usize, u32, Experience)> {
+    let h = bytes.get(at..at + 8)?;
+    let len = u32::from_le_bytes([h[0], h[1], h[2], h[3]]) as usize;
+    let crc = u32::from_le_bytes([h[4], h[5], h[6], h[7]]);
+    if len > TAUGHT_STEP_LEN {
+        return None;
+    }
+    let payload = bytes.get(at + 8..at + 8 + len)?;
+    if crc32fast::hash(payload) != crc {
+        return None;
+    }
+    decode(payload).map(|r| (len, crc, r))
+}
+
 /// An open log, appending.
 #[derive(Debug)]
 pub struct ExperienceLog {
@@ -220,7 +340,7 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<(usize, Option<u64>), Agent
     let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
     match version {
         1 => Ok((HEADER_LEN_V1, None)),
-        2..=5 => match bytes.get(12..HEADER_LEN_V2) {
+        2..=6 => match bytes.get(12..HEADER_LEN_V2) {
             Some(b) => Ok((
                 HEADER_LEN_V2,
                 Some(u64::from_le_bytes(b.try_into().unwrap_or([0; 8]))),
@@ -230,7 +350,7 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<(usize, Option<u64>), Agent
             ))),
         },
         _ => Err(AgentError::ExperienceLog(format!(
-            "{name} has format version {version}; this tenon reads versions 1 to 5"
+            "{name} has format version {version}; this tenon reads versions 1 to 6"
         ))),
     }
 }
@@ -279,14 +399,7 @@ impl ExperienceLog {
         let mut records = Vec::new();
         let mut record_crcs = Vec::new();
         while at < bytes.len() {
-            let whole = bytes.get(at..at + 8).and_then(|h| {
-                let len = u32::from_le_bytes([h[0], h[1], h[2], h[3]]) as usize;
-                let crc = u32::from_le_bytes([h[4], h[5], h[6], h[7]]);
-                let payload = bytes.get(at + 8..at + 8 + len)?;
-                (crc32fast::hash(payload) == crc).then_some((len, crc, payload))
-            });
-            let decoded = whole.and_then(|(len, crc, p)| decode(p).map(|r| (len, crc, r)));
-            match decoded {
+            match record_at(&bytes, at) {
                 Some((len, crc, record)) => {
                     records.push(record);
                     record_crcs.push(crc);
@@ -294,9 +407,20 @@ impl ExperienceLog {
                 }
                 None => {
                     // Only the last record can be torn: a record a crash cut short is followed
-                    // by nothing. Anything else is damage, and refusing it loses nothing.
+                    // by nothing. Anything else is damage, and refusing it loses nothing:
+                    // more than a whole record after it, or a whole good record right after
+                    // where it says it ends (compact records are short, so a damaged one can
+                    // have a good one inside the bound).
                     let tail = bytes.len() - at;
-                    if tail > 8 + TAUGHT_STEP_LEN {
+                    let declared = bytes
+                        .get(at..at + 4)
+                        .map(|h| u32::from_le_bytes([h[0], h[1], h[2], h[3]]) as usize);
+                    let good_after = declared.is_some_and(|len| {
+                        len > 0
+                            && at + 8 + len < bytes.len()
+                            && record_at(&bytes, at + 8 + len).is_some()
+                    });
+                    if tail > 8 + TAUGHT_STEP_LEN || good_after {
                         return Err(AgentError::ExperienceLog(format!(
                             "{name}: record {} at byte {at} is corrupt, with {tail} bytes after it",
                             records.len()
@@ -449,6 +573,51 @@ mod tests {
     }
 
     #[test]
+    fn compact_records_hold_the_same_pixels_and_are_refused_when_damaged() {
+        // A smooth image is written compact; camera noise with nothing to predict it, in the
+        // full form; both read back bit for bit.
+        let mut noise = obs(9);
+        let mut rng = tenon_core::Rng::seed_from_u64(3);
+        for p in &mut noise.image {
+            *p = rng.below(256) as u8;
+        }
+        let smooth = records()[2].clone();
+        let noisy = Experience::Reset(noise);
+        let (c, f) = (encode(&smooth), encode(&noisy));
+        assert_eq!(c[0], 1 + COMPACT);
+        assert!(c.len() < 2_000, "{}", c.len());
+        assert_eq!(f[0], 0);
+        assert_eq!(f, encode_full(&noisy));
+        assert_eq!(decode(&c), Some(smooth.clone()));
+        assert_eq!(decode(&f), Some(noisy));
+        // A damaged stream, a stream of more or fewer pixels, bytes after the stream, an
+        // unknown kind: none decodes.
+        let head = 8 + VECTOR_LEN * 4;
+        let mut damaged = c.clone();
+        damaged[head + 3] ^= 0x55;
+        let mut trailing = c.clone();
+        trailing.push(0);
+        let mut kind = c.clone();
+        kind[0] = 4;
+        let image = |n: usize| {
+            let mut bytes = c[..head].to_vec();
+            bytes.extend_from_slice(&compress_image(&vec![7; n]));
+            bytes
+        };
+        for (what, b) in [
+            ("damaged", damaged),
+            ("trailing", trailing),
+            ("kind", kind),
+            ("short", image(IMAGE_PIXELS - 1)),
+            ("long", image(IMAGE_PIXELS + 1)),
+            ("bomb", image(50 * IMAGE_PIXELS)),
+        ] {
+            assert_eq!(decode(&b), None, "{what}");
+        }
+        assert!(decode(&image(IMAGE_PIXELS)).is_some());
+    }
+
+    #[test]
     fn success_decodes_only_on_a_step_that_ends_its_episode() {
         let done = encode(&records()[2]);
         assert_eq!(done[2] & SUCCESS, SUCCESS);
@@ -481,7 +650,7 @@ mod tests {
 
     #[test]
     fn a_label_decodes_only_where_its_flag_and_the_length_agree() {
-        let taught = encode(&records()[2]);
+        let taught = encode_full(&records()[2]);
         assert_eq!(taught.len(), TAUGHT_STEP_LEN);
         assert_eq!(taught[7], 20);
         // The flag without the byte, the byte without the flag, a label on a demonstration,
@@ -498,7 +667,7 @@ mod tests {
             assert_eq!(decode(&b), None);
         }
         // An unlabelled step is the size it always was.
-        assert_eq!(encode(&records()[1]).len(), STEP_LEN);
+        assert_eq!(encode_full(&records()[1]).len(), STEP_LEN);
     }
 
     #[test]
@@ -531,8 +700,9 @@ mod tests {
         }
         drop(log);
         let full = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+        let last = 8 + encode(&records()[2]).len() as u64;
         // Cut the last record at every kind of place: in its header, in its payload.
-        for cut in [1_u64, 7, 9, 500, 10_000] {
+        for cut in [1_u64, 7, 9, last / 2, last - 9, last - 1] {
             let f = OpenOptions::new()
                 .write(true)
                 .open(&path)
@@ -578,7 +748,7 @@ mod tests {
 
     /// A record as a tenon before `Mz` wrote it: the observation's 11 floats.
     fn encode_without_mz(record: &Experience) -> Vec<u8> {
-        let mut bytes = encode(record);
+        let mut bytes = encode_full(record);
         let obs_at = bytes.len() - OBS_LEN;
         bytes.drain(obs_at + 4 * (VECTOR_LEN - 1)..obs_at + 4 * VECTOR_LEN);
         bytes

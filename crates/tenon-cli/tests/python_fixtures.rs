@@ -165,6 +165,37 @@ fn fixtures() -> PathBuf {
     repo().join("python/tests/fixtures")
 }
 
+/// `tiny-run-experience-v6.log` holds the same records as `tiny-run-experience.log`, appended
+/// by today's writer (format version 6, compact records), for the Python reader's test of
+/// compact records. Written again with `TENON_WRITE_FIXTURES=1`.
+#[test]
+fn the_compact_log_fixture_holds_the_same_records() {
+    let old = tenon_agent::explog::ExperienceLog::read(&fixtures().join("tiny-run-experience.log"))
+        .unwrap();
+    let path = fixtures().join("tiny-run-experience-v6.log");
+    if std::env::var_os("TENON_WRITE_FIXTURES").is_some() {
+        let _ = std::fs::remove_file(&path);
+        let mut log =
+            tenon_agent::explog::ExperienceLog::create(&path, old.run_id.unwrap()).unwrap();
+        for r in &old.records {
+            log.append(r).unwrap();
+        }
+        log.sync().unwrap();
+    }
+    let new = tenon_agent::explog::ExperienceLog::read(&path).unwrap();
+    assert_eq!(new.version, 6);
+    assert_eq!(new.run_id, old.run_id);
+    assert_eq!(new.records, old.records);
+    assert_eq!(new.torn_tail_bytes, 0);
+    // Compact: the images of the tiny run's render shrink to well under half.
+    assert!(
+        new.good_len * 2 < old.good_len,
+        "{} vs {}",
+        new.good_len,
+        old.good_len
+    );
+}
+
 #[test]
 fn the_experience_log_fixture_reads_as_its_json_says() {
     use tenon_agent::replay::{Experience, StoredObs};
