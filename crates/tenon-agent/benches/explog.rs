@@ -2,12 +2,14 @@
 //! and in encoding time, full records (version 5) against compact ones (version 6). The images
 //! are the main job's: the `versatile` preset's task and camera randomisation, stepped by a
 //! random policy (mostly downward, so that some steps press), or the records of a log given
-//! with `--log PATH`. Prints a table; no timing is asserted anywhere.
+//! with `--log PATH`. Then the replay's memory at capacity, for the `paper` and `versatile`
+//! capacities: the process's resident set before and after filling a buffer, against
+//! `ReplayBuffer::bytes_for`. Prints tables; no timing is asserted anywhere.
 
 use std::time::Instant;
 
 use tenon_agent::explog::{ExperienceLog, decode, encode, encode_full};
-use tenon_agent::replay::{Experience, StoredObs};
+use tenon_agent::replay::{Experience, ReplayBuffer, ReplayConfig, StoredObs};
 use tenon_agent::trainer::TrainConfig;
 use tenon_core::{Action, Rng};
 use tenon_task::PegInHoleEnv;
@@ -61,6 +63,78 @@ fn rendered(steps: usize) -> Vec<Experience> {
         }
     }
     out
+}
+
+/// The resident set of this process, bytes (Linux's `/proc/self/status`), or 0.
+fn rss_bytes() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok())
+        })
+        .map_or(0, |kb| kb * 1024)
+}
+
+/// Fills a buffer of `capacity` with `records` over and over (25-step episodes) and prints its
+/// row.
+fn replay_row(name: &str, capacity: usize, records: &[Experience]) {
+    let cfg = ReplayConfig {
+        capacity,
+        ..TrainConfig::paper().replay
+    };
+    let Ok(mut buffer) = ReplayBuffer::new(cfg) else {
+        return;
+    };
+    let before = rss_bytes();
+    let steps: Vec<&Experience> = records
+        .iter()
+        .filter(|r| matches!(r, Experience::Step { .. }))
+        .collect();
+    let resets: Vec<&Experience> = records
+        .iter()
+        .filter(|r| matches!(r, Experience::Reset(_)))
+        .collect();
+    let (Some(first_reset), false) = (resets.first(), steps.is_empty()) else {
+        return;
+    };
+    let mut k = 0;
+    while buffer.len() < capacity {
+        let _ = buffer.push(resets.get(k % resets.len()).unwrap_or(first_reset));
+        for j in 0..25 {
+            let step = steps[(k * 25 + j) % steps.len()];
+            let Experience::Step {
+                next,
+                action,
+                reward,
+                ..
+            } = step
+            else {
+                continue;
+            };
+            let last = j == 24;
+            let _ = buffer.push(&Experience::Step {
+                action: *action,
+                reward: *reward,
+                terminated: last,
+                truncated: false,
+                success: false,
+                demo: false,
+                taught: None,
+                next: next.clone(),
+            });
+        }
+        k += 1;
+    }
+    let grown = rss_bytes().saturating_sub(before);
+    println!(
+        "| {name} | {capacity} | {:.0} | {:.0} | {:.2} |",
+        grown as f64 / capacity as f64,
+        ReplayBuffer::bytes_for(capacity) as f64 / capacity as f64,
+        grown as f64 / 1e9
+    );
+    drop(buffer);
 }
 
 fn main() {
@@ -117,4 +191,19 @@ fn main() {
             bytes as f64 / records.len() as f64
         );
     }
+    if args.iter().any(|a| a == "--no-replay") {
+        return;
+    }
+    println!("\nThe replay at capacity (25-step episodes; each state is stored once, shared by");
+    println!("the transition it ends and the one it starts):\n");
+    println!("| preset | capacity | RSS bytes a transition | bytes_for a transition | RSS GB |");
+    println!("|---|---:|---:|---:|---:|");
+    let versatile = TrainConfig::versatile().replay.capacity;
+    let paper = TrainConfig::paper().replay.capacity;
+    replay_row(
+        "versatile",
+        if quick { versatile / 10 } else { versatile },
+        &records,
+    );
+    replay_row("paper", if quick { paper / 10 } else { paper }, &records);
 }
