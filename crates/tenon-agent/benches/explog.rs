@@ -15,24 +15,23 @@ use tenon_core::{Action, Rng};
 use tenon_task::PegInHoleEnv;
 use tenon_task::cell::SimCellConfig;
 
+/// Says what failed and stops the bench: a table from part of its input would mislead.
+fn fail(e: impl std::fmt::Display) -> ! {
+    eprintln!("{e}");
+    std::process::exit(1);
+}
+
 fn rendered(steps: usize) -> Vec<Experience> {
     let cfg = TrainConfig::versatile();
-    let mut env = match PegInHoleEnv::simulated(cfg.env.clone(), &SimCellConfig::default(), 0) {
-        Ok(e) => e,
-        Err(e) => {
-            eprintln!("{e}");
-            std::process::exit(1);
-        }
-    };
+    let mut env = PegInHoleEnv::simulated(cfg.env.clone(), &SimCellConfig::default(), 0)
+        .unwrap_or_else(|e| fail(e));
     let mut rng = Rng::seed_from_u64(11);
     let mut out = Vec::new();
     let mut seed = 0;
     while out.len() < steps {
-        let Ok(obs) = env.reset(seed) else { break };
+        let obs = env.reset(seed).unwrap_or_else(|e| fail(e));
         seed += 1;
-        let Ok(first) = StoredObs::from_observation(&obs) else {
-            break;
-        };
+        let first = StoredObs::from_observation(&obs).unwrap_or_else(|e| fail(e));
         out.push(Experience::Reset(first));
         for _ in 0..60 {
             let a = if rng.below(3) == 0 {
@@ -40,12 +39,10 @@ fn rendered(steps: usize) -> Vec<Experience> {
             } else {
                 12 + rng.below(3)
             };
-            let Ok(r) = env.step(Action::wrapping(a as usize)) else {
-                break;
-            };
-            let Ok(next) = StoredObs::from_observation(&r.observation) else {
-                break;
-            };
+            let r = env
+                .step(Action::wrapping(a as usize))
+                .unwrap_or_else(|e| fail(e));
+            let next = StoredObs::from_observation(&r.observation).unwrap_or_else(|e| fail(e));
             let ended = r.terminated || r.truncated;
             out.push(Experience::Step {
                 action: Action::wrapping(a as usize),
@@ -84,9 +81,7 @@ fn replay_row(name: &str, capacity: usize, records: &[Experience]) {
         capacity,
         ..TrainConfig::paper().replay
     };
-    let Ok(mut buffer) = ReplayBuffer::new(cfg) else {
-        return;
-    };
+    let mut buffer = ReplayBuffer::new(cfg).unwrap_or_else(|e| fail(e));
     let before = rss_bytes();
     let steps: Vec<&Experience> = records
         .iter()
@@ -101,7 +96,10 @@ fn replay_row(name: &str, capacity: usize, records: &[Experience]) {
     };
     let mut k = 0;
     while buffer.len() < capacity {
-        let _ = buffer.push(resets.get(k % resets.len()).unwrap_or(first_reset));
+        // A refused record would leave the buffer short of capacity for ever: stop instead.
+        buffer
+            .push(resets.get(k % resets.len()).unwrap_or(first_reset))
+            .unwrap_or_else(|e| fail(e));
         for j in 0..25 {
             let step = steps[(k * 25 + j) % steps.len()];
             let Experience::Step {
@@ -114,16 +112,18 @@ fn replay_row(name: &str, capacity: usize, records: &[Experience]) {
                 continue;
             };
             let last = j == 24;
-            let _ = buffer.push(&Experience::Step {
-                action: *action,
-                reward: *reward,
-                terminated: last,
-                truncated: false,
-                success: false,
-                demo: false,
-                taught: None,
-                next: next.clone(),
-            });
+            buffer
+                .push(&Experience::Step {
+                    action: *action,
+                    reward: *reward,
+                    terminated: last,
+                    truncated: false,
+                    success: false,
+                    demo: false,
+                    taught: None,
+                    next: next.clone(),
+                })
+                .unwrap_or_else(|e| fail(e));
         }
         k += 1;
     }
@@ -151,10 +151,7 @@ fn main() {
                 .into_iter()
                 .take(if quick { 500 } else { 5_000 })
                 .collect(),
-            Err(e) => {
-                eprintln!("{e}");
-                std::process::exit(1);
-            }
+            Err(e) => fail(e),
         },
         None => rendered(if quick { 300 } else { 2_000 }),
     };
