@@ -32,8 +32,9 @@ if [ ! -x .venv-peers/bin/python ]; then
 fi
 .venv-peers/bin/pip install --quiet --disable-pip-version-check tensorboard==2.22.0 ur-rtde==1.6.5 minimalmodbus==2.1.1 pyserial==3.5 netft==2.0.1
 export TENON_PEER_PYTHON="$PWD/.venv-peers/bin/python"
-# A clean checkout gains nothing from incremental compilation, which took 7 GB of a clean
-# run's 24 GB; set CARGO_INCREMENTAL=1 to keep it for repeated local runs.
+# A clean checkout gains nothing from incremental compilation, which took 7 GB of a target
+# folder that repeated runs had grown to 24 GB; set CARGO_INCREMENTAL=1 to keep it for
+# repeated local runs.
 export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
 # The tests' scratch folders go under one temporary folder of this run, removed at the end
 # whatever the outcome (many tests name theirs by process id and never remove them: each run
