@@ -9,9 +9,15 @@
 //! hole shows in it, its dark run ends toward the camera at the hole's front edge and away
 //! from it where the peg's bottom edge hides the rest. So, in the plate's plane:
 //! - across the view (perpendicular to the direction toward the camera), the hole's centre
-//!   is the middle of its front edge: the mean of the columns whose dark run reaches within
-//!   `front_band_m` of the front-most one (a round hole's front is symmetric about its centre,
-//!   a rectangle's front edge is flat);
+//!   is the middle of its front edge. Its front is the block of neighbouring dark columns that
+//!   holds the front-most one. A rectangle's front edge is straight and spans its whole
+//!   width wherever it lies ahead of the peg: the middle of the block, which does not move
+//!   when the edge is tilted in the view (a pocket off the tool's yaw, a camera turned on its
+//!   mount). A round hole's front is an arc, symmetric about its centre, whose sides the peg
+//!   may hide: the mean of the columns whose front lies within `front_band_m` of the
+//!   front-most one. The block tells which by how far its fronts depart from a straight line
+//!   (`flat_front_rms_m`). The mean near the front-most point alone is off by up to 5 mm on a
+//!   tilted flat edge, whose front-most point is a corner;
 //! - along it, the hole's front edge lies as far beyond the peg's front edge as the hole's
 //!   centre beyond the peg's axis (peg and hole are the same size but for the clearance):
 //!   the front-most point of the dark region minus the front-most point of the peg's edge.
@@ -32,9 +38,16 @@ pub struct SightConfig {
     pub dark_fraction: f64,
     /// Fewest dark pixels that count as the hole in view. Default 12.
     pub min_dark_pixels: usize,
-    /// Columns whose front lies within this of the front-most one mark the front edge's
+    /// Columns whose front lies within this of the front-most one mark a round front's
     /// middle, metres. Default 0.6 mm.
     pub front_band_m: f64,
+    /// A front whose columns depart from their straight line by less than this (root mean
+    /// square, metres) is a flat edge. Default 0.25 mm (a pixel is about 0.3 mm of the plate;
+    /// a 12 mm round hole's front departs by 1.4 mm).
+    pub flat_front_rms_m: f64,
+    /// Crop columns without a dark pixel that may interrupt the hole's block of dark columns
+    /// (noise, a highlight across the hole). Default 2.
+    pub column_gap_max: usize,
     /// Columns nearest the tool axis that the peg's front edge is read from. Default 7
     /// (about 2 mm of the plate).
     pub axis_columns: usize,
@@ -54,6 +67,8 @@ impl Default for SightConfig {
             dark_fraction: 0.35,
             min_dark_pixels: 12,
             front_band_m: 0.6e-3,
+            flat_front_rms_m: 0.25e-3,
+            column_gap_max: 2,
             axis_columns: 7,
             axis_half_width_m: 1.5e-3,
             lead_in_m: 1e-3,
@@ -86,6 +101,28 @@ fn median(pixels: &[u8]) -> u8 {
         }
     }
     255
+}
+
+/// How far the fronts of `block` (across, front along the view) depart from their least-squares
+/// straight line: the root mean square of the residuals, metres (infinite for fewer than three
+/// columns, which say nothing of the front's shape).
+fn departure_from_line(block: &[(usize, f64, f64, f64)]) -> f64 {
+    if block.len() < 3 {
+        return f64::INFINITY;
+    }
+    let n = block.len() as f64;
+    let (mv, mf) = (
+        block.iter().map(|c| c.1).sum::<f64>() / n,
+        block.iter().map(|c| c.2).sum::<f64>() / n,
+    );
+    let svv: f64 = block.iter().map(|c| (c.1 - mv).powi(2)).sum();
+    let svf: f64 = block.iter().map(|c| (c.1 - mv) * (c.2 - mf)).sum();
+    let slope = if svv > 0.0 { svf / svv } else { 0.0 };
+    let sse: f64 = block
+        .iter()
+        .map(|c| (c.2 - mf - slope * (c.1 - mv)).powi(2))
+        .sum();
+    (sse / n).sqrt()
 }
 
 /// Where the hole is in `image` (the crop, row-major `ROI_SIZE^2`), seen through `rays`, with
@@ -132,8 +169,8 @@ pub fn sight_hole(
     };
     // Row index `s` steps from the front of a column (0 the front-most row).
     let row = |s: usize| if front_is_last { n - 1 - s } else { s };
-    // Per column: (across, front along u, peg edge along u).
-    let mut columns: Vec<(f64, f64, f64)> = Vec::with_capacity(n);
+    // Per column with a dark run: (crop column, across, front along u, peg edge along u).
+    let mut columns: Vec<(usize, f64, f64, f64)> = Vec::with_capacity(n);
     for i in 0..n {
         let Some(first) = (0..n).find(|&s| dark(i, row(s))) else {
             continue;
@@ -146,20 +183,41 @@ pub fn sight_hole(
         // camera); at the crop's border, the pixel's own ray.
         let front = boundary(i, row(first), row(first.saturating_sub(1)), plate_z_m)?;
         let inner = boundary(i, row(last), row((last + 1).min(n - 1)), edge_z)?;
-        columns.push((dot(front, v), dot(front, u), dot(inner, u)));
+        columns.push((i, dot(front, v), dot(front, u), dot(inner, u)));
     }
-    let front_max = columns.iter().map(|c| c.1).fold(f64::MIN, f64::max);
-    let band: Vec<f64> = columns
-        .iter()
-        .filter(|c| c.1 >= front_max - cfg.front_band_m)
-        .map(|c| c.0)
-        .collect();
-    let across = band.iter().sum::<f64>() / band.len().max(1) as f64;
+    // The front-most column, and the block of dark columns around it (in crop order, gaps
+    // of up to `column_gap_max` bridged): the hole's span across the view.
+    let front = (0..columns.len()).max_by(|&a, &b| columns[a].2.total_cmp(&columns[b].2))?;
+    let front_max = columns[front].2;
+    let bridged = |a: usize, b: usize| columns[b].0 - columns[a].0 <= cfg.column_gap_max + 1;
+    let mut first = front;
+    while first > 0 && bridged(first - 1, first) {
+        first -= 1;
+    }
+    let mut last = front;
+    while last + 1 < columns.len() && bridged(last, last + 1) {
+        last += 1;
+    }
+    let block = &columns[first..=last];
+    // The shape is read from the block's inner three quarters: at its ends a turned
+    // rectangle's front runs down its short sides.
+    let trim = block.len() / 8;
+    let inner = &block[trim..block.len() - trim];
+    let across = if departure_from_line(inner) < cfg.flat_front_rms_m {
+        0.5 * (block[0].1 + block[block.len() - 1].1)
+    } else {
+        let band: Vec<f64> = block
+            .iter()
+            .filter(|c| c.2 >= front_max - cfg.front_band_m)
+            .map(|c| c.1)
+            .collect();
+        band.iter().sum::<f64>() / band.len().max(1) as f64
+    };
     // The peg's front edge, from the columns nearest its axis (a column beside the peg ends
     // its run at the hole's own far edge, not at the peg's): the median of the nearest few.
     // Where no column near the axis shows the hole, its front is behind the peg's and only
     // its sides show: that says which side, not where.
-    let mut near: Vec<(f64, f64)> = columns.iter().map(|c| (c.0.abs(), c.2)).collect();
+    let mut near: Vec<(f64, f64)> = columns.iter().map(|c| (c.1.abs(), c.3)).collect();
     near.sort_by(|a, b| a.0.total_cmp(&b.0));
     if near.first().is_none_or(|c| c.0 > cfg.axis_half_width_m) {
         return None;
@@ -221,6 +279,69 @@ mod tests {
         let [x, y] = s.centre_in_tcp_m;
         assert!((x - c[0]).abs() < 0.3e-3, "{x}");
         assert!((y - c[1]).abs() < 0.3e-3, "{y}");
+    }
+
+    #[test]
+    fn a_rectangular_hole_turned_in_the_view_is_found_at_its_centre() {
+        // A 20 x 12 mm pocket turned 3 deg (a yaw error, or a camera turned on its mount),
+        // centred 1 mm across and 8 mm ahead of the axis; the same peg, square to the view,
+        // hides what lies behind its front edge (6 mm ahead). Its tilted front edge puts
+        // the front-most point at one corner, 0.5 mm ahead of the middle: the hole is still
+        // where the middle of its span says.
+        let (c, turn) = ([1.0e-3, 8.0e-3], 3f64.to_radians());
+        let img: Vec<u8> = (0..ROI_SIZE * ROI_SIZE)
+            .map(|k| {
+                let x = ((k % ROI_SIZE) as f64 + 0.5 - 50.0) * 0.3e-3;
+                let y = ((k / ROI_SIZE) as f64 + 0.5 - 50.0) * 0.3e-3;
+                let (dx, dy) = (x - c[0], y - c[1]);
+                let (hx, hy) = (
+                    dx * turn.cos() + dy * turn.sin(),
+                    -dx * turn.sin() + dy * turn.cos(),
+                );
+                let in_hole = hx.abs() < 10e-3 && hy.abs() < 6e-3;
+                let hidden = x.abs() < 10e-3 && y < 6e-3;
+                if in_hole && !hidden { 5 } else { 80 }
+            })
+            .collect();
+        let cfg = SightConfig {
+            lead_in_m: 0.0,
+            ..SightConfig::default()
+        };
+        let s =
+            sight_hole(&img, &overhead(), 40e-3, 40e-3, &cfg).unwrap_or_else(|| panic!("in view"));
+        let [x, y] = s.centre_in_tcp_m;
+        assert!((x - c[0]).abs() < 0.3e-3, "{x}");
+        assert!((y - c[1]).abs() < 0.8e-3, "{y}");
+    }
+
+    #[test]
+    fn a_dark_stain_apart_from_the_hole_does_not_move_it() {
+        // The round hole of the first test, and a dark stain 3 mm wide ahead of it and well
+        // to one side: the hole's span is the block of dark columns that holds the
+        // front-most one, and the stain lies apart from it.
+        let r = 6e-3;
+        let c = [-3.0e-3, 2.0e-3];
+        let img: Vec<u8> = (0..ROI_SIZE * ROI_SIZE)
+            .map(|k| {
+                let x = ((k % ROI_SIZE) as f64 + 0.5 - 50.0) * 0.3e-3;
+                let y = ((k / ROI_SIZE) as f64 + 0.5 - 50.0) * 0.3e-3;
+                let in_hole = (x - c[0]).hypot(y - c[1]) < r;
+                let hidden = x.abs() < r && y < (r * r - x * x).sqrt();
+                let stain = (x - 9e-3).abs() < 1.5e-3 && (y - 5e-3).abs() < 1.5e-3;
+                if (in_hole && !hidden) || stain { 5 } else { 80 }
+            })
+            .collect();
+        let cfg = SightConfig {
+            lead_in_m: 0.0,
+            ..SightConfig::default()
+        };
+        let s =
+            sight_hole(&img, &overhead(), 40e-3, 40e-3, &cfg).unwrap_or_else(|| panic!("in view"));
+        assert!(
+            (s.centre_in_tcp_m[0] - c[0]).abs() < 0.3e-3,
+            "{:?}",
+            s.centre_in_tcp_m
+        );
     }
 
     #[test]
