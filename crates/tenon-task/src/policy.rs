@@ -132,6 +132,17 @@ pub struct SpiralPolicy {
     /// Steps a sighted search presses on the plate over where it sees the hole, without the
     /// peg dropping, before it spirals around that place instead. Default 8.
     pub pressed_steps_max: u32,
+    /// Steps pressed into the hole without the peg going 0.05 mm deeper, after which it counts
+    /// as jammed: resting on the bore's edge at the foot of the chamfer, pushed aside by less
+    /// than `edge_force_n`. Default 4.
+    pub jammed_steps: u32,
+    /// Lateral force that a jammed peg follows, N, for `easing_steps` of 0.1 mm in the
+    /// direction it read. Default 0.3 (the sensor's noise is a tenth of that).
+    pub jammed_force_n: f64,
+    /// Steps a jammed peg follows one reading of the push. Default 3: one 0.1 mm step flips
+    /// the push as often as it frees the peg, and a search that read it anew every step
+    /// went back and forth for the whole episode.
+    pub easing_steps: u32,
     state: SpiralState,
 }
 
@@ -147,6 +158,13 @@ struct SpiralState {
     last_twist: i8,
     /// Times a followed twist turned back the way the one before came.
     twist_reversals: u32,
+    /// The peg's deepest point so far (the TCP's height less the tool's sinking), once
+    /// inserting.
+    deepest_z: Option<f64>,
+    /// Steps pressed into the hole without going deeper.
+    stuck_steps: u32,
+    /// The push a jammed peg is following (action frame), and the steps left of it.
+    easing: Option<([f64; 2], u32)>,
 }
 
 const FRESH: SpiralState = SpiralState {
@@ -158,6 +176,9 @@ const FRESH: SpiralState = SpiralState {
     pressed_steps: 0,
     last_twist: 0,
     twist_reversals: 0,
+    deepest_z: None,
+    stuck_steps: 0,
+    easing: None,
 };
 
 impl Default for SpiralPolicy {
@@ -176,6 +197,9 @@ impl Default for SpiralPolicy {
             hidden_steps_max: 4,
             pressed_steps_max: 8,
             descent_size: 1,
+            jammed_steps: 4,
+            jammed_force_n: 0.3,
+            easing_steps: 3,
             state: FRESH,
         }
     }
@@ -353,6 +377,45 @@ impl SpiralPolicy {
         None
     }
 
+    /// The move that frees a peg jammed at the foot of the chamfer, on the bore's edge: once
+    /// pressed for `jammed_steps` without going deeper, it follows the lateral push that a
+    /// free descent ignores (below `edge_force_n`), as a compliant wrist would, for
+    /// `easing_steps` of 0.1 mm; then presses again. `None` while the peg goes deeper, and
+    /// when nothing pushes it aside. It reads only the wrench and the TCP's height.
+    fn ease_jam(&mut self, obs: &Observation, depth_z: f64, touching: bool) -> Option<Action> {
+        if self.state.deepest_z.is_none_or(|d| depth_z < d - 0.05e-3) {
+            self.state.deepest_z = Some(depth_z);
+            self.state.stuck_steps = 0;
+            self.state.easing = None;
+            return None;
+        }
+        if let Some((push, left)) = self.state.easing {
+            self.state.easing = (left > 1).then_some((push, left - 1));
+            return Some(toward(push[0], push[1], 0));
+        }
+        if !touching {
+            return None;
+        }
+        self.state.stuck_steps += 1;
+        if self.state.stuck_steps < self.jammed_steps {
+            return None;
+        }
+        // A peg off its yaw jams on the bore's corners however it is pushed aside: turn it
+        // as the twist says first (the twist rule above stops after its reversals).
+        if obs.wrench[5].abs() >= self.twist_moment_nm {
+            self.state.stuck_steps = 0;
+            return Some(follow_twist(obs.wrench[5]));
+        }
+        // Sensor to action frame: x along x, y against y.
+        let push = [obs.wrench[0], -obs.wrench[1]];
+        if push[0].hypot(push[1]) < self.jammed_force_n {
+            return None;
+        }
+        self.state.stuck_steps = 0;
+        self.state.easing = (self.easing_steps > 1).then_some((push, self.easing_steps - 1));
+        Some(toward(push[0], push[1], 0))
+    }
+
     fn spiral_step(&mut self, x: f64, y: f64, yaw: f64, origin: [f64; 2]) -> Action {
         // Next point of r = pitch * angle / (2 pi), one step of arc length ahead.
         let r_now = self.pitch_m * self.state.angle_rad / std::f64::consts::TAU;
@@ -435,6 +498,9 @@ impl Policy for SpiralPolicy {
             return Ok(toward(fx, fy, 0));
         }
         if self.state.inserting {
+            if let Some(action) = self.ease_jam(obs, z + sunk, touching) {
+                return Ok(action);
+            }
             return Ok(translate(DOWN, if touching { 0 } else { 2 }));
         }
         if self.guidance == Guidance::Told && !touching && !self.state.inserting {
