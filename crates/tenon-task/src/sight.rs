@@ -251,6 +251,30 @@ mod tests {
         CropRays::new(origin, dirs).unwrap_or_else(|| panic!("finite rays"))
     }
 
+    /// The crop of [`overhead`] with the plate points `(x, y)` (metres) for which `dark`
+    /// holds dark and the rest lit metal.
+    fn overhead_image(dark: impl Fn(f64, f64) -> bool) -> Vec<u8> {
+        (0..ROI_SIZE * ROI_SIZE)
+            .map(|k| {
+                let x = ((k % ROI_SIZE) as f64 + 0.5 - 50.0) * 0.3e-3;
+                let y = ((k / ROI_SIZE) as f64 + 0.5 - 50.0) * 0.3e-3;
+                if dark(x, y) { 5 } else { 80 }
+            })
+            .collect()
+    }
+
+    /// Where the sighting puts the hole of `img` through [`overhead`], the peg's bottom on
+    /// the plate, a hole without a lead-in.
+    fn sight_overhead(img: &[u8]) -> [f64; 2] {
+        let cfg = SightConfig {
+            lead_in_m: 0.0,
+            ..SightConfig::default()
+        };
+        sight_hole(img, &overhead(), 40e-3, 40e-3, &cfg)
+            .unwrap_or_else(|| panic!("in view"))
+            .centre_in_tcp_m
+    }
+
     #[test]
     fn a_hole_beside_the_peg_is_found_at_its_centre() {
         // Overhead, the peg's bottom on the plate: a dark hole of radius 6 mm centred at
@@ -259,24 +283,14 @@ mod tests {
         // peg's at 6 mm: 4.2 mm apart, as the centres.
         let r = 6e-3;
         let c = [2.1e-3, 4.2e-3];
-        let img: Vec<u8> = (0..ROI_SIZE * ROI_SIZE)
-            .map(|k| {
-                let x = ((k % ROI_SIZE) as f64 + 0.5 - 50.0) * 0.3e-3;
-                let y = ((k / ROI_SIZE) as f64 + 0.5 - 50.0) * 0.3e-3;
-                let in_hole = (x - c[0]).hypot(y - c[1]) < r;
-                // The peg hides everything behind its front edge (y below the peg's
-                // front at this x).
-                let hidden = x.abs() < r && y < (r * r - x * x).sqrt();
-                if in_hole && !hidden { 5 } else { 80 }
-            })
-            .collect();
-        let cfg = SightConfig {
-            lead_in_m: 0.0,
-            ..SightConfig::default()
-        };
-        let s =
-            sight_hole(&img, &overhead(), 40e-3, 40e-3, &cfg).unwrap_or_else(|| panic!("in view"));
-        let [x, y] = s.centre_in_tcp_m;
+        let img = overhead_image(|x, y| {
+            let in_hole = (x - c[0]).hypot(y - c[1]) < r;
+            // The peg hides everything behind its front edge (y below the peg's
+            // front at this x).
+            let hidden = x.abs() < r && y < (r * r - x * x).sqrt();
+            in_hole && !hidden
+        });
+        let [x, y] = sight_overhead(&img);
         assert!((x - c[0]).abs() < 0.3e-3, "{x}");
         assert!((y - c[1]).abs() < 0.3e-3, "{y}");
     }
@@ -289,27 +303,17 @@ mod tests {
         // the front-most point at one corner, 0.5 mm ahead of the middle: the hole is still
         // where the middle of its span says.
         let (c, turn) = ([1.0e-3, 8.0e-3], 3f64.to_radians());
-        let img: Vec<u8> = (0..ROI_SIZE * ROI_SIZE)
-            .map(|k| {
-                let x = ((k % ROI_SIZE) as f64 + 0.5 - 50.0) * 0.3e-3;
-                let y = ((k / ROI_SIZE) as f64 + 0.5 - 50.0) * 0.3e-3;
-                let (dx, dy) = (x - c[0], y - c[1]);
-                let (hx, hy) = (
-                    dx * turn.cos() + dy * turn.sin(),
-                    -dx * turn.sin() + dy * turn.cos(),
-                );
-                let in_hole = hx.abs() < 10e-3 && hy.abs() < 6e-3;
-                let hidden = x.abs() < 10e-3 && y < 6e-3;
-                if in_hole && !hidden { 5 } else { 80 }
-            })
-            .collect();
-        let cfg = SightConfig {
-            lead_in_m: 0.0,
-            ..SightConfig::default()
-        };
-        let s =
-            sight_hole(&img, &overhead(), 40e-3, 40e-3, &cfg).unwrap_or_else(|| panic!("in view"));
-        let [x, y] = s.centre_in_tcp_m;
+        let img = overhead_image(|x, y| {
+            let (dx, dy) = (x - c[0], y - c[1]);
+            let (hx, hy) = (
+                dx * turn.cos() + dy * turn.sin(),
+                -dx * turn.sin() + dy * turn.cos(),
+            );
+            let in_hole = hx.abs() < 10e-3 && hy.abs() < 6e-3;
+            let hidden = x.abs() < 10e-3 && y < 6e-3;
+            in_hole && !hidden
+        });
+        let [x, y] = sight_overhead(&img);
         assert!((x - c[0]).abs() < 0.3e-3, "{x}");
         assert!((y - c[1]).abs() < 0.8e-3, "{y}");
     }
@@ -317,31 +321,18 @@ mod tests {
     #[test]
     fn a_dark_stain_apart_from_the_hole_does_not_move_it() {
         // The round hole of the first test, and a dark stain 3 mm wide ahead of it and well
-        // to one side: the hole's span is the block of dark columns that holds the
+        // to one side: the front is read from the block of dark columns that holds the
         // front-most one, and the stain lies apart from it.
         let r = 6e-3;
         let c = [-3.0e-3, 2.0e-3];
-        let img: Vec<u8> = (0..ROI_SIZE * ROI_SIZE)
-            .map(|k| {
-                let x = ((k % ROI_SIZE) as f64 + 0.5 - 50.0) * 0.3e-3;
-                let y = ((k / ROI_SIZE) as f64 + 0.5 - 50.0) * 0.3e-3;
-                let in_hole = (x - c[0]).hypot(y - c[1]) < r;
-                let hidden = x.abs() < r && y < (r * r - x * x).sqrt();
-                let stain = (x - 9e-3).abs() < 1.5e-3 && (y - 5e-3).abs() < 1.5e-3;
-                if (in_hole && !hidden) || stain { 5 } else { 80 }
-            })
-            .collect();
-        let cfg = SightConfig {
-            lead_in_m: 0.0,
-            ..SightConfig::default()
-        };
-        let s =
-            sight_hole(&img, &overhead(), 40e-3, 40e-3, &cfg).unwrap_or_else(|| panic!("in view"));
-        assert!(
-            (s.centre_in_tcp_m[0] - c[0]).abs() < 0.3e-3,
-            "{:?}",
-            s.centre_in_tcp_m
-        );
+        let img = overhead_image(|x, y| {
+            let in_hole = (x - c[0]).hypot(y - c[1]) < r;
+            let hidden = x.abs() < r && y < (r * r - x * x).sqrt();
+            let stain = (x - 9e-3).abs() < 1.5e-3 && (y - 5e-3).abs() < 1.5e-3;
+            (in_hole && !hidden) || stain
+        });
+        let seen = sight_overhead(&img);
+        assert!((seen[0] - c[0]).abs() < 0.3e-3, "{seen:?}");
     }
 
     #[test]

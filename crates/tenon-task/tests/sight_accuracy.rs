@@ -55,10 +55,11 @@ const RECT: PegVariant = PegVariant::Rectangular {
 };
 const ROUND: PegVariant = PegVariant::Round { diameter_mm: 20.0 };
 
-#[test]
-fn on_the_nominal_camera_the_hole_is_seen_within_a_few_tenths_of_a_millimetre() {
+/// Both pegs, 24 starts each under a mount loose by `mount_mm` and `mount_deg`: at least 20
+/// sightings, and the worst of them within `across_max` and `along_max` of the truth, mm.
+fn sees_within(mount_mm: f64, mount_deg: f64, across_max: f64, along_max: f64) {
     for peg in [ROUND, RECT] {
-        let e = errors_mm(peg, 0.0, 0.0, 24);
+        let e = errors_mm(peg, mount_mm, mount_deg, 24);
         let seen = e.iter().flatten().count();
         let (across, along) = (worst(&e, 0), worst(&e, 1));
         println!(
@@ -66,13 +67,17 @@ fn on_the_nominal_camera_the_hole_is_seen_within_a_few_tenths_of_a_millimetre() 
             peg.label()
         );
         assert!(seen >= 20, "{e:?}");
-        // Across the view, a pixel is about 0.3 mm of the plate. (Before the sighting took
-        // the middle of a flat front's span, a rectangular pocket off the tool's yaw was put
-        // 2 mm to one side.)
-        assert!(across < 0.35, "{}: {e:?}", peg.label());
-        // Along it, the chamfer's dark far slope is read as 1 mm of lead-in.
-        assert!(along < 0.8, "{}: {e:?}", peg.label());
+        assert!(across < across_max, "{}: {e:?}", peg.label());
+        assert!(along < along_max, "{}: {e:?}", peg.label());
     }
+}
+
+#[test]
+fn on_the_nominal_camera_the_hole_is_seen_within_a_few_tenths_of_a_millimetre() {
+    // Across the view, a pixel is about 0.3 mm of the plate. (Before the sighting took the
+    // middle of a flat front's span, a rectangular pocket off the tool's yaw was put 2 mm to
+    // one side.) Along it, the chamfer's dark far slope is read as 1 mm of lead-in.
+    sees_within(0.0, 0.0, 0.35, 0.8);
 }
 
 #[test]
@@ -81,16 +86,5 @@ fn on_a_camera_loose_on_its_mount_the_error_is_the_mounts_not_the_shapes() {
     // per degree at its 55 mm from the axis, and up to 1 mm of shift, which the calibration
     // cannot know. Along the view the peg's own edge, seen through the same turn, takes most
     // of it out.
-    for peg in [ROUND, RECT] {
-        let e = errors_mm(peg, 1.0, 1.0, 24);
-        let seen = e.iter().flatten().count();
-        let (across, along) = (worst(&e, 0), worst(&e, 1));
-        println!(
-            "{}: seen {seen}/24, worst across {across:.2} mm, along {along:.2} mm",
-            peg.label()
-        );
-        assert!(seen >= 20, "{e:?}");
-        assert!(across < 2.2, "{}: {e:?}", peg.label());
-        assert!(along < 2.0, "{}: {e:?}", peg.label());
-    }
+    sees_within(1.0, 1.0, 2.2, 2.0);
 }
