@@ -382,7 +382,15 @@ impl SpiralPolicy {
     /// free descent ignores (below `edge_force_n`), as a compliant wrist would, for
     /// `easing_steps` of 0.1 mm; then presses again. `None` while the peg goes deeper, and
     /// when nothing pushes it aside. It reads only the wrench and the TCP's height.
-    fn ease_jam(&mut self, obs: &Observation, depth_z: f64, touching: bool) -> Option<Action> {
+    /// `push` is the lateral force in the action frame, `mz` the sensor's moment about the
+    /// tool axis.
+    fn ease_jam(
+        &mut self,
+        push: [f64; 2],
+        mz: f64,
+        depth_z: f64,
+        touching: bool,
+    ) -> Option<Action> {
         if self.state.deepest_z.is_none_or(|d| depth_z < d - 0.05e-3) {
             self.state.deepest_z = Some(depth_z);
             self.state.stuck_steps = 0;
@@ -402,12 +410,10 @@ impl SpiralPolicy {
         }
         // A peg off its yaw jams on the bore's corners however it is pushed aside: turn it
         // as the twist says first (the twist rule above stops after its reversals).
-        if obs.wrench[5].abs() >= self.twist_moment_nm {
+        if mz.abs() >= self.twist_moment_nm {
             self.state.stuck_steps = 0;
-            return Some(follow_twist(obs.wrench[5]));
+            return Some(follow_twist(mz));
         }
-        // Sensor to action frame: x along x, y against y.
-        let push = [obs.wrench[0], -obs.wrench[1]];
         if push[0].hypot(push[1]) < self.jammed_force_n {
             return None;
         }
@@ -498,7 +504,7 @@ impl Policy for SpiralPolicy {
             return Ok(toward(fx, fy, 0));
         }
         if self.state.inserting {
-            if let Some(action) = self.ease_jam(obs, z + sunk, touching) {
+            if let Some(action) = self.ease_jam([fx, fy], obs.wrench[5], z + sunk, touching) {
                 return Ok(action);
             }
             return Ok(translate(DOWN, if touching { 0 } else { 2 }));
