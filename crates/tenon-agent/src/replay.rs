@@ -142,6 +142,11 @@ impl Default for ReplayConfig {
 }
 
 impl ReplayConfig {
+    /// States the buffer holds: an episode of `T` steps takes `T + 1` (the module doc).
+    pub fn states(&self) -> usize {
+        self.capacity + self.capacity / 8 + 1
+    }
+
     /// Checks the values.
     pub fn validate(&self) -> Result<(), AgentError> {
         tenon_core::check::check_all(&[
@@ -227,7 +232,7 @@ impl ReplayBuffer {
         cfg.validate()?;
         Ok(Self {
             cfg,
-            state_capacity: cfg.capacity + cfg.capacity / 8 + 1,
+            state_capacity: cfg.states(),
             images: Vec::new(),
             vectors: Vec::new(),
             states_written: 0,
@@ -242,6 +247,41 @@ impl ReplayBuffer {
             current: None,
             episode_first: 0,
         })
+    }
+
+    /// The buffer as it is after `states` states (records) and `transitions` steps were
+    /// pushed, holding none of them: pushing the records that follow, from an episode's reset
+    /// on, leaves it as pushing every record would have, in everything it samples and labels,
+    /// once the states before that reset are gone from it. What a resume reads the log's tail
+    /// into ([`crate::explog::LogSurvey::restore_window`]). The slots the records before would
+    /// have filled are zero, as long as a full history's would be.
+    pub fn starting_at(
+        cfg: ReplayConfig,
+        states: u64,
+        transitions: u64,
+    ) -> Result<Self, AgentError> {
+        let mut b = Self::new(cfg)?;
+        if transitions > states {
+            return Err(AgentError::ExperienceLog(format!(
+                "{transitions} steps among {states} records"
+            )));
+        }
+        let held_states =
+            usize::try_from(states).map_or(b.state_capacity, |s| s.min(b.state_capacity));
+        let held = usize::try_from(transitions).map_or(cfg.capacity, |t| t.min(cfg.capacity));
+        b.images = vec![0; held_states * IMAGE_PIXELS];
+        b.vectors = vec![0.0; held_states * VECTOR_LEN];
+        b.t_state = vec![0; held];
+        b.t_next = vec![0; held];
+        b.t_action = vec![0; held];
+        b.t_reward = vec![0.0; held];
+        b.t_flags = vec![0; held];
+        b.t_taught = vec![UNTAUGHT; held];
+        b.states_written = states;
+        b.transitions_written = transitions;
+        b.oldest = transitions;
+        b.episode_first = transitions;
+        Ok(b)
     }
 
     /// Bytes a full buffer of `capacity` transitions takes.
@@ -485,6 +525,50 @@ impl ReplayBuffer {
     }
 }
 
+/// What a buffer holds, in the terms it samples and labels in: the counters, the open
+/// episode, and each transition still whole with its states, label and n-step window. Two
+/// buffers that agree on it sample the same batches from the same draws, now and after any
+/// further pushes.
+#[cfg(test)]
+#[derive(Debug, PartialEq)]
+pub(crate) struct HeldView {
+    counters: (u64, u64, u64),
+    open: Option<(StoredObs, u64)>,
+    transitions: Vec<HeldTransition>,
+}
+
+/// A transition as [`HeldView`] has it: state, next state, action, reward bits, flags, label,
+/// and its window's return and discount bits with the state it bootstraps from.
+#[cfg(test)]
+type HeldTransition = (StoredObs, StoredObs, u8, u32, u8, u8, (u64, u64, StoredObs));
+
+#[cfg(test)]
+impl ReplayBuffer {
+    /// The buffer's [`HeldView`].
+    pub(crate) fn held_view(&self) -> HeldView {
+        let transitions = (self.oldest..self.transitions_written)
+            .map(|g| {
+                let t = slot(g, self.cfg.capacity);
+                let (ret, discount, next) = self.window(g);
+                (
+                    self.state(self.t_state[t]),
+                    self.state(self.t_next[t]),
+                    self.t_action[t],
+                    self.t_reward[t].to_bits(),
+                    self.t_flags[t],
+                    self.t_taught[t],
+                    (ret.to_bits(), discount.to_bits(), self.state(next)),
+                )
+            })
+            .collect();
+        HeldView {
+            counters: (self.states_written, self.transitions_written, self.oldest),
+            open: self.current.map(|s| (self.state(s), self.episode_first)),
+            transitions,
+        }
+    }
+}
+
 fn check_obs(obs: &StoredObs) -> Result<(), AgentError> {
     if obs.image.len() != IMAGE_PIXELS || obs.vector.iter().any(|v| !v.is_finite()) {
         return Err(AgentError::Observation(format!(
@@ -553,6 +637,95 @@ mod tests {
                 "{a:?} vs {b:?}"
             );
         }
+    }
+
+    /// Episodes of 1 to 12 steps, some ending in success, some cut by the time limit, the
+    /// last left open; distinct observations; every label kind.
+    fn history(records: usize, seed: u64) -> Vec<Experience> {
+        let mut rng = Rng::seed_from_u64(seed);
+        let mut out = Vec::new();
+        let mut tag = 0u8;
+        let mut next_obs = |rng: &mut Rng| {
+            tag = tag.wrapping_add(1);
+            StoredObs {
+                image: vec![tag; IMAGE_PIXELS],
+                vector: [rng.uniform() as f32; VECTOR_LEN],
+            }
+        };
+        while out.len() < records {
+            out.push(Experience::Reset(next_obs(&mut rng)));
+            let len = 1 + rng.below(12);
+            for k in 0..len {
+                if out.len() >= records {
+                    break;
+                }
+                let last = k + 1 == len;
+                let terminated = last && rng.below(2) == 0;
+                let demo = rng.below(4) == 0;
+                out.push(Experience::Step {
+                    action: Action::wrapping(rng.below(33) as usize),
+                    reward: rng.uniform_range(-1.0, 1.0) as f32,
+                    terminated,
+                    truncated: last && !terminated,
+                    success: terminated && rng.below(3) > 0,
+                    demo,
+                    taught: (!demo && rng.below(5) == 0)
+                        .then(|| Action::wrapping(rng.below(33) as usize)),
+                    next: next_obs(&mut rng),
+                });
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn a_buffer_started_at_a_reset_past_its_oldest_state_is_the_one_every_record_makes() {
+        for (capacity, self_imitation, hindsight) in
+            [(40, true, Some(0.5)), (40, false, None), (7, true, None)]
+        {
+            let cfg = ReplayConfig {
+                capacity,
+                n_step: 3,
+                gamma: 0.9,
+                self_imitation,
+                hindsight_aim_mm: hindsight,
+            };
+            for records in [30, 150, 401] {
+                let h = history(records, records as u64);
+                let mut whole = ReplayBuffer::new(cfg).unwrap_or_else(|e| panic!("{e}"));
+                feed(&mut whole, &h);
+                let oldest_state = records.saturating_sub(cfg.states());
+                let mut steps = 0;
+                let mut starts = 0;
+                for (r, rec) in h.iter().enumerate() {
+                    if r > oldest_state {
+                        break;
+                    }
+                    if matches!(rec, Experience::Reset(_)) {
+                        let mut tail = ReplayBuffer::starting_at(cfg, r as u64, steps)
+                            .unwrap_or_else(|e| panic!("{e}"));
+                        feed(&mut tail, &h[r..]);
+                        assert_eq!(
+                            tail.held_view(),
+                            whole.held_view(),
+                            "capacity {capacity}, {records} records, from record {r}"
+                        );
+                        let mut rng_a = Rng::seed_from_u64(3);
+                        let mut rng_b = Rng::seed_from_u64(3);
+                        assert_eq!(
+                            tail.sample(16, &mut rng_a).ok(),
+                            whole.sample(16, &mut rng_b).ok()
+                        );
+                        starts += 1;
+                    } else {
+                        steps += 1;
+                    }
+                }
+                assert!(starts > 0);
+            }
+        }
+        // Steps cannot outnumber the records they are among.
+        assert!(ReplayBuffer::starting_at(ReplayConfig::default(), 3, 4).is_err());
     }
 
     #[test]

@@ -62,6 +62,17 @@ fn straight_equals_resumed(name: &str, demo_episodes: u32) {
 /// `cfg(total_steps)` trained 160 steps in one go, and 40 + a stop mid-episode (a
 /// demonstration one if `stops_in_demo`) + a resume to 160: the same bits.
 fn straight_equals_resumed_with(name: &str, stops_in_demo: bool, cfg: impl Fn(u64) -> TrainConfig) {
+    straight_equals_resumed_after(name, stops_in_demo, cfg, |_| {});
+}
+
+/// [`straight_equals_resumed_with`], with `between` done to the stopped run's folder before
+/// the resume.
+fn straight_equals_resumed_after(
+    name: &str,
+    stops_in_demo: bool,
+    cfg: impl Fn(u64) -> TrainConfig,
+    between: impl Fn(&Path),
+) {
     let a = dir(&format!("{name}-straight"));
     let mut straight = TrainerBuilder::new(&a, cfg(160))
         .on_sim()
@@ -83,6 +94,7 @@ fn straight_equals_resumed_with(name: &str, stops_in_demo: bool, cfg: impl Fn(u6
         ep.demo, stops_in_demo,
         "stopped in the wrong kind of episode"
     );
+    between(&b);
     let mut second = TrainerBuilder::resume(&b, Some(160))
         .and_then(TrainerBuilder::on_sim)
         .unwrap_or_else(|e| panic!("{e}"));
@@ -93,6 +105,25 @@ fn straight_equals_resumed_with(name: &str, stops_in_demo: bool, cfg: impl Fn(u6
     assert!(straight.counters().updates > 0);
     assert_eq!(weights_bits(&straight), weights_bits(&second));
     assert_eq!(log_bytes(&a), log_bytes(&b));
+    let index = |d: &Path| std::fs::read(d.join("experience.log.idx")).unwrap_or_default();
+    assert!(!index(&a).is_empty());
+    assert_eq!(index(&a), index(&b), "the log's seek points");
+}
+
+/// The log's index is derived: a resume without it, or with a damaged one, rebuilds it from
+/// the log and goes on bit for bit.
+#[test]
+fn a_resume_without_its_index_or_with_a_damaged_one_is_bit_exact_too() {
+    let idx = |d: &Path| d.join("experience.log.idx");
+    straight_equals_resumed_after("no-index", false, common::tiny, |d| {
+        std::fs::remove_file(idx(d)).unwrap_or_else(|e| panic!("{e}"));
+    });
+    straight_equals_resumed_after("bad-index", false, common::tiny, |d| {
+        let mut b = std::fs::read(idx(d)).unwrap_or_default();
+        let n = b.len();
+        b[n - 3] ^= 0xff;
+        std::fs::write(idx(d), b).unwrap_or_else(|e| panic!("{e}"));
+    });
 }
 
 #[test]

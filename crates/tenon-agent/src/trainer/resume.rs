@@ -14,9 +14,9 @@ use super::{
 };
 use crate::checkpoint;
 use crate::error::AgentError;
-use crate::explog::ExperienceLog;
+use crate::explog::{ExperienceLog, LogSurvey, Window};
 use crate::learner::QLearner;
-use crate::replay::{Experience, ReplayBuffer, StoredObs};
+use crate::replay::{Experience, StoredObs};
 
 /// A run's checkpoint, read once: its configuration tells how to build the environments to
 /// resume it on ([`super::TrainerBuilder::resume`]).
@@ -134,34 +134,32 @@ where
         let dir = dir.as_path();
         learner.import(&state)?;
         // Read and check everything before anything is changed: only then is a torn tail
-        // cut, so a refused resume leaves the folder as it found it.
+        // cut, so a refused resume leaves the folder as it found it. The survey reads the log
+        // from the index's last seek point before the checkpoint's records end; the window,
+        // from the one before the oldest state the replay holds.
         let log_path = dir.join(LOG);
-        let contents = ExperienceLog::read(&log_path)?;
-        let expected_id = check_log(&meta, &cfg, &contents, &log_path)?;
-        let log = ExperienceLog::open_for_append(&log_path, &contents)?;
-        let records = contents.records;
-        let mut replay = ReplayBuffer::new(cfg.replay)?;
-        for r in &records {
-            replay.push(r)?;
-        }
+        let (survey, window) = restore_log(&meta, &cfg, &log_path)?;
+        let expected_id = run_id(&cfg)?;
+        let log = ExperienceLog::open_for_append(&log_path, &survey)?;
+        let replay = window.replay;
         let mut counters = meta.counters.clone();
         let mut episode = meta.episode.clone();
         let mut demo_policy = cfg.demo_policy.teacher(env.geometry().action.z_peg_m);
         super::check_teacher_sees(&cfg, env.cell())?;
         let mut task_obs = None;
-        let extra = &records[usize::try_from(meta.log_records).unwrap_or(usize::MAX)..];
-        if extra.is_empty() && env.cell().replays_episodes() {
+        let crashed = survey.records > meta.log_records;
+        if !crashed && env.cell().replays_episodes() {
             // A clean stop: rebuild the episode in progress exactly.
             if let Some(ep) = &episode {
                 task_obs = Some(replay_episode(
                     &mut env,
                     ep,
-                    &records,
+                    (&window.tail, window.tail_start),
                     &mut demo_policy,
                     cfg.teacher_in_agent_episodes(),
                 )?);
             }
-        } else if extra.is_empty() {
+        } else if !crashed {
             // A clean stop on a robot: the episode in progress cannot be played again. Its
             // steps are kept; the episode is cut there, as after a crash.
             if let Some(ep) = &episode {
@@ -176,12 +174,13 @@ where
         } else {
             // A crash after the checkpoint: keep and count what was experienced since; the
             // interrupted episode is cut there (the replay's windows stop at the break).
-            count_steps(extra, &mut counters);
+            let extra = survey.records - meta.log_records;
+            counters.env_steps += window.steps_after;
+            counters.episodes += window.episodes_after;
             tracing::warn!(
-                records = extra.len(),
-                "resuming after a crash: {} experience records since the checkpoint were kept; \
-                 the episode in progress is cut",
-                extra.len()
+                records = extra,
+                "resuming after a crash: {extra} experience records since the checkpoint were \
+                 kept; the episode in progress is cut"
             );
             episode = None;
             // The steps since went on past any phase the checkpoint left open.
@@ -207,16 +206,46 @@ where
     }
 }
 
+/// Surveys the experience log, checks it against the checkpoint ([`check_log`]) and rebuilds
+/// the replay from the records it holds: from the index's seek points, or from the whole log
+/// when they do not chain into the records (a stale or damaged index costs time, not data).
+fn restore_log(
+    meta: &CheckpointMeta,
+    cfg: &TrainConfig,
+    log_path: &Path,
+) -> Result<(LogSurvey, Window), AgentError> {
+    let survey = LogSurvey::checked(log_path, meta.log_records, meta.log_digest)?;
+    check_log(meta, cfg, &survey, log_path)?;
+    if let Some(window) = survey.restore_window(log_path, cfg.replay, meta.log_records)? {
+        return Ok((survey, window));
+    }
+    if !survey.read_whole_log() {
+        tracing::warn!(
+            "the index of {} does not agree with the log: reading the whole log",
+            log_path.display()
+        );
+        let survey = LogSurvey::new(log_path, meta.log_records, false)?;
+        check_log(meta, cfg, &survey, log_path)?;
+        if let Some(window) = survey.restore_window(log_path, cfg.replay, meta.log_records)? {
+            return Ok((survey, window));
+        }
+    }
+    Err(AgentError::ExperienceLog(format!(
+        "{} does not start with a reset record",
+        log_path.display()
+    )))
+}
+
 /// Checks the experience log against the checkpoint before anything is changed: it holds at
-/// least the records the checkpoint covers, both are this run's (the id of its configuration,
-/// returned), and the covered records are the ones the checkpoint was written with.
+/// least the records the checkpoint covers, both are this run's (the id of its configuration),
+/// and the covered records are the ones the checkpoint was written with.
 fn check_log(
     meta: &CheckpointMeta,
     cfg: &TrainConfig,
-    contents: &crate::explog::LogContents,
+    survey: &LogSurvey,
     log_path: &Path,
-) -> Result<u64, AgentError> {
-    let have = contents.records.len() as u64;
+) -> Result<(), AgentError> {
+    let have = survey.records;
     if have < meta.log_records {
         return Err(AgentError::ExperienceLog(format!(
             "the checkpoint covers {} records but {} holds {have}: the log is not the \
@@ -228,7 +257,7 @@ fn check_log(
     let expected_id = run_id(cfg)?;
     for (what, id) in [
         ("the checkpoint", meta.run_id),
-        ("the experience log", contents.run_id.unwrap_or(0)),
+        ("the experience log", survey.run_id.unwrap_or(0)),
     ] {
         if id != 0 && id != expected_id {
             return Err(AgentError::Checkpoint(format!(
@@ -238,7 +267,7 @@ fn check_log(
         }
     }
     if let Some(d) = meta.log_digest
-        && contents.digest(meta.log_records) != Some(d)
+        && survey.digest_at != Some(d)
     {
         return Err(AgentError::Checkpoint(format!(
             "the checkpoint's {} experience records differ from the first {} of {}: the \
@@ -248,25 +277,7 @@ fn check_log(
             log_path.display()
         )));
     }
-    Ok(expected_id)
-}
-
-/// Counts the steps and the episodes that ended among `records` (logged after the last
-/// checkpoint, before a crash) into `counters`.
-fn count_steps(records: &[Experience], counters: &mut super::Counters) {
-    for r in records {
-        if let Experience::Step {
-            terminated,
-            truncated,
-            ..
-        } = r
-        {
-            counters.env_steps += 1;
-            if *terminated || *truncated {
-                counters.episodes += 1;
-            }
-        }
-    }
+    Ok(())
 }
 
 /// Rebuilds the episode in progress on a deterministic environment: reset with its seed, then
@@ -277,17 +288,23 @@ fn count_steps(records: &[Experience], counters: &mut super::Counters) {
 fn replay_episode<C: Cell>(
     env: &mut PegInHoleEnv<C>,
     ep: &EpisodeProgress,
-    records: &[Experience],
+    (records, first): (&[Experience], u64),
     demo_policy: &mut SpiralPolicy,
     teacher_every_episode: bool,
 ) -> Result<Observation, AgentError>
 where
     TaskError: From<C::Error>,
 {
-    let start = usize::try_from(ep.log_start).unwrap_or(usize::MAX);
+    // `records` are the log's last, from its last reset (numbered `first`) on.
+    let start = ep
+        .log_start
+        .checked_sub(first)
+        .and_then(|s| usize::try_from(s).ok())
+        .unwrap_or(usize::MAX);
     let Some(Experience::Reset(first)) = records.get(start) else {
         return Err(AgentError::ExperienceLog(format!(
-            "the checkpoint's episode starts at record {start}, which is not a reset"
+            "the checkpoint's episode starts at record {}, which is not the log's last reset",
+            ep.log_start
         )));
     };
     let mismatch = |k: usize| {

@@ -39,6 +39,14 @@
 //! records corrupt. A run that old never takes `Mz` (its network configuration has no `mz_scale`), so
 //! the 0 it reads back is never used.
 //!
+//! **Seek points.** Beside the log, `experience.log.idx` names a reset record every
+//! [`SEEK_INTERVAL`] records or so, with what precedes it ([`SeekPoint`]). A resume surveys the log
+//! from the last point before the checkpoint's records end ([`LogSurvey`]) and rebuilds the
+//! replay from the last point before the oldest state the replay still holds
+//! ([`LogSurvey::restore_window`]), streaming: its time and memory are the replay's, whatever
+//! the log's length. [`ExperienceLog::read`] still reads a whole log into memory, for tools
+//! and tests.
+//!
 //! The run id ties the log to its run's checkpoints (a checkpoint of another run is refused),
 //! and a checkpoint also holds the digest of the records it covers ([`LogContents::digest`]),
 //! so a checkpoint and a log that were not written together never resume. Reading never
@@ -55,6 +63,10 @@ use tenon_core::input::read_input;
 use crate::error::AgentError;
 use crate::network::{IMAGE_PIXELS, VECTOR_LEN};
 use crate::replay::{Experience, StoredObs};
+
+mod seek;
+use seek::{IndexWriter, due};
+pub use seek::{LogSurvey, SEEK_INTERVAL, SeekPoint, Window, index_path};
 
 const MAGIC: &[u8; 8] = b"TENONXP1";
 /// Bound on the size of a log read whole: 16 GiB, about 1.6 million steps of full records (3.5
@@ -323,8 +335,14 @@ pub struct ExperienceLog {
     path: PathBuf,
     file: File,
     records: u64,
+    /// Step records among them.
+    steps: u64,
+    /// The byte the next record starts at.
+    offset: u64,
     /// The running digest of every record appended or read.
     digest: crc32fast::Hasher,
+    /// The seek points' side file.
+    index: IndexWriter,
 }
 
 /// The header of a log (its first bytes, at least the header's): where the records start and
@@ -374,7 +392,10 @@ impl ExperienceLog {
             path: path.to_owned(),
             file,
             records: 0,
+            steps: 0,
+            offset: HEADER_LEN_V2 as u64,
             digest: crc32fast::Hasher::new(),
+            index: IndexWriter::create(path, Some(run_id), &[])?,
         })
     }
 
@@ -440,16 +461,19 @@ impl ExperienceLog {
         })
     }
 
-    /// Opens an existing log to append, cutting a torn tail; returns its records too.
+    /// Opens an existing log to append, cutting a torn tail; returns its records too (all of
+    /// them in memory: a resume reads only what it needs, through [`LogSurvey`]).
     pub fn open(path: &Path) -> Result<(Self, LogContents), AgentError> {
         let contents = Self::read(path)?;
-        let log = Self::open_for_append(path, &contents)?;
+        let survey = LogSurvey::new(path, u64::MAX, true)?;
+        let log = Self::open_for_append(path, &survey)?;
         Ok((log, contents))
     }
 
-    /// Opens the log that [`read`](Self::read) gave `contents` of, to append after its last
-    /// whole record: only here is a torn tail cut off. Call it once everything else checked.
-    pub fn open_for_append(path: &Path, contents: &LogContents) -> Result<Self, AgentError> {
+    /// Opens the log of which `survey` was made, to append after its last whole record: only
+    /// here is a torn tail cut off, and the index rewritten when it was not the log's. Call it
+    /// once everything else checked.
+    pub fn open_for_append(path: &Path, contents: &LogSurvey) -> Result<Self, AgentError> {
         let mut file = OpenOptions::new()
             .write(true)
             .open(path)
@@ -472,15 +496,19 @@ impl ExperienceLog {
         }
         file.seek(SeekFrom::Start(contents.good_len))
             .map_err(|e| AgentError::io(format!("seeking {}", path.display()), e))?;
-        let mut digest = crc32fast::Hasher::new();
-        for c in &contents.record_crcs {
-            digest.update(&c.to_le_bytes());
-        }
+        let index = if contents.index_current {
+            IndexWriter::open(path, contents.points.last().copied())?
+        } else {
+            IndexWriter::create(path, contents.run_id, &contents.points)?
+        };
         Ok(Self {
             path: path.to_owned(),
             file,
-            records: contents.records.len() as u64,
-            digest,
+            records: contents.records,
+            steps: contents.steps,
+            offset: contents.good_len,
+            digest: crc32fast::Hasher::new_with_initial(contents.digest),
+            index,
         })
     }
 
@@ -496,7 +524,19 @@ impl ExperienceLog {
         self.file
             .write_all(&buf)
             .map_err(|e| AgentError::io(format!("appending to {}", self.path.display()), e))?;
+        let reset = matches!(record, Experience::Reset(_));
+        if reset && due(self.index.last(), self.records) {
+            // After the record: a point never names a byte the log does not have yet.
+            self.index.add(SeekPoint {
+                record: self.records,
+                steps: self.steps,
+                offset: self.offset,
+                digest: self.digest(),
+            })?;
+        }
         self.records += 1;
+        self.steps += u64::from(!reset);
+        self.offset += buf.len() as u64;
         self.digest.update(&crc.to_le_bytes());
         Ok(())
     }
@@ -510,7 +550,8 @@ impl ExperienceLog {
     pub fn sync(&mut self) -> Result<(), AgentError> {
         self.file
             .sync_data()
-            .map_err(|e| AgentError::io(format!("syncing {}", self.path.display()), e))
+            .map_err(|e| AgentError::io(format!("syncing {}", self.path.display()), e))?;
+        self.index.sync()
     }
 
     /// Records in the log.
