@@ -284,6 +284,18 @@ impl ReplayBuffer {
         Ok(b)
     }
 
+    /// Bytes the buffer's states and transitions take now ([`ReplayBuffer::bytes_for`] once
+    /// it is full).
+    pub fn bytes(&self) -> usize {
+        self.images.len()
+            + self.vectors.len() * 4
+            + (self.t_state.len() + self.t_next.len()) * 8
+            + self.t_reward.len() * 4
+            + self.t_action.len()
+            + self.t_flags.len()
+            + self.t_taught.len()
+    }
+
     /// Bytes a full buffer of `capacity` transitions takes.
     pub fn bytes_for(capacity: usize) -> usize {
         let states = capacity + capacity / 8 + 1;
