@@ -581,6 +581,46 @@ impl ReplayBuffer {
     }
 }
 
+/// Episodes of 1 to `max_len` steps, some ending in success, some cut by the time limit, the
+/// last left open; distinct observations; every label kind.
+#[cfg(test)]
+pub(crate) fn test_history(records: usize, seed: u64, max_len: u64) -> Vec<Experience> {
+    let mut rng = Rng::seed_from_u64(seed);
+    let mut out = Vec::new();
+    let mut tag = 0u8;
+    let mut next_obs = |rng: &mut Rng| {
+        tag = tag.wrapping_add(1);
+        StoredObs {
+            image: vec![tag; IMAGE_PIXELS],
+            vector: [rng.uniform() as f32; VECTOR_LEN],
+        }
+    };
+    while out.len() < records {
+        out.push(Experience::Reset(next_obs(&mut rng)));
+        let len = 1 + rng.below(max_len);
+        for k in 0..len {
+            if out.len() >= records {
+                break;
+            }
+            let last = k + 1 == len;
+            let terminated = last && rng.below(2) == 0;
+            let demo = rng.below(4) == 0;
+            out.push(Experience::Step {
+                action: Action::wrapping(rng.below(33) as usize),
+                reward: rng.uniform_range(-1.0, 1.0) as f32,
+                terminated,
+                truncated: last && !terminated,
+                success: terminated && rng.below(3) > 0,
+                demo,
+                taught: (!demo && rng.below(5) == 0)
+                    .then(|| Action::wrapping(rng.below(33) as usize)),
+                next: next_obs(&mut rng),
+            });
+        }
+    }
+    out
+}
+
 fn check_obs(obs: &StoredObs) -> Result<(), AgentError> {
     if obs.image.len() != IMAGE_PIXELS || obs.vector.iter().any(|v| !v.is_finite()) {
         return Err(AgentError::Observation(format!(
@@ -651,45 +691,6 @@ mod tests {
         }
     }
 
-    /// Episodes of 1 to 12 steps, some ending in success, some cut by the time limit, the
-    /// last left open; distinct observations; every label kind.
-    fn history(records: usize, seed: u64) -> Vec<Experience> {
-        let mut rng = Rng::seed_from_u64(seed);
-        let mut out = Vec::new();
-        let mut tag = 0u8;
-        let mut next_obs = |rng: &mut Rng| {
-            tag = tag.wrapping_add(1);
-            StoredObs {
-                image: vec![tag; IMAGE_PIXELS],
-                vector: [rng.uniform() as f32; VECTOR_LEN],
-            }
-        };
-        while out.len() < records {
-            out.push(Experience::Reset(next_obs(&mut rng)));
-            let len = 1 + rng.below(12);
-            for k in 0..len {
-                if out.len() >= records {
-                    break;
-                }
-                let last = k + 1 == len;
-                let terminated = last && rng.below(2) == 0;
-                let demo = rng.below(4) == 0;
-                out.push(Experience::Step {
-                    action: Action::wrapping(rng.below(33) as usize),
-                    reward: rng.uniform_range(-1.0, 1.0) as f32,
-                    terminated,
-                    truncated: last && !terminated,
-                    success: terminated && rng.below(3) > 0,
-                    demo,
-                    taught: (!demo && rng.below(5) == 0)
-                        .then(|| Action::wrapping(rng.below(33) as usize)),
-                    next: next_obs(&mut rng),
-                });
-            }
-        }
-        out
-    }
-
     #[test]
     fn a_buffer_started_at_a_reset_past_its_oldest_state_is_the_one_every_record_makes() {
         for (capacity, self_imitation, hindsight) in
@@ -703,7 +704,7 @@ mod tests {
                 hindsight_aim_mm: hindsight,
             };
             for records in [30, 150, 401] {
-                let h = history(records, records as u64);
+                let h = test_history(records, records as u64, 12);
                 let mut whole = ReplayBuffer::new(cfg).unwrap_or_else(|e| panic!("{e}"));
                 feed(&mut whole, &h);
                 let oldest_state = records.saturating_sub(cfg.states());

@@ -59,26 +59,24 @@ pub fn rendered(steps: usize) -> Vec<Experience> {
     out
 }
 
-/// The resident set of this process, bytes (Linux's `/proc/self/status`), or 0.
-pub fn rss_bytes() -> u64 {
+/// A size line of this process's `/proc/self/status` (Linux), bytes, or 0.
+fn status_bytes(key: &str) -> u64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
         .and_then(|s| {
             s.lines()
-                .find(|l| l.starts_with("VmRSS:"))
+                .find(|l| l.starts_with(key))
                 .and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok())
         })
         .map_or(0, |kb| kb * 1024)
 }
 
+/// The resident set of this process, bytes (`VmRSS`), or 0.
+pub fn rss_bytes() -> u64 {
+    status_bytes("VmRSS:")
+}
+
 /// The peak resident set of this process, bytes (`VmHWM`), or 0.
 pub fn peak_rss_bytes() -> u64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok())
-        })
-        .map_or(0, |kb| kb * 1024)
+    status_bytes("VmHWM:")
 }

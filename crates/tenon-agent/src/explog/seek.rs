@@ -563,9 +563,6 @@ impl LogSurvey {
 mod tests {
     use super::*;
     use crate::explog::ExperienceLog;
-    use crate::network::{IMAGE_PIXELS, VECTOR_LEN};
-    use crate::replay::StoredObs;
-    use tenon_core::{Action, Rng};
 
     fn temp(name: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("tenon-seek-{}-{name}", std::process::id()));
@@ -574,41 +571,9 @@ mod tests {
         dir.join("experience.log")
     }
 
-    /// Episodes of 1 to 60 steps, the last one left open, images that compress (one grey
-    /// level and a gradient).
+    /// Episodes of 1 to 60 steps, the last one left open ([`crate::replay::test_history`]).
     fn history(records: usize) -> Vec<Experience> {
-        let mut rng = Rng::seed_from_u64(5);
-        let mut out = Vec::with_capacity(records);
-        let obs = |rng: &mut Rng| {
-            let level = rng.below(200) as u8;
-            StoredObs {
-                image: (0..IMAGE_PIXELS)
-                    .map(|i| level.wrapping_add((i % 100) as u8))
-                    .collect(),
-                vector: [rng.uniform() as f32; VECTOR_LEN],
-            }
-        };
-        while out.len() < records {
-            out.push(Experience::Reset(obs(&mut rng)));
-            let len = 1 + rng.below(60);
-            for k in 0..len {
-                if out.len() >= records {
-                    break;
-                }
-                let last = k + 1 == len;
-                out.push(Experience::Step {
-                    action: Action::wrapping(rng.below(33) as usize),
-                    reward: rng.uniform_range(-1.0, 1.0) as f32,
-                    terminated: last,
-                    truncated: false,
-                    success: last && rng.below(2) == 0,
-                    demo: false,
-                    taught: None,
-                    next: obs(&mut rng),
-                });
-            }
-        }
-        out
+        crate::replay::test_history(records, 5, 60)
     }
 
     fn write(path: &Path, records: &[Experience]) {
@@ -715,13 +680,7 @@ mod tests {
             let ended_after = after
                 .iter()
                 .filter(|r| {
-                    matches!(
-                        r,
-                        Experience::Step {
-                            terminated: true,
-                            ..
-                        }
-                    )
+                    matches!(r, Experience::Step { terminated, truncated, .. } if *terminated || *truncated)
                 })
                 .count();
             assert_eq!(w.steps_after, steps_after as u64);
