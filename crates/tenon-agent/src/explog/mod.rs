@@ -39,6 +39,12 @@
 //! records corrupt. A run that old never takes `Mz` (its network configuration has no `mz_scale`), so
 //! the 0 it reads back is never used.
 //!
+//! **Segments.** So that no file grows without bound, the writer closes a segment at the
+//! first reset once it holds [`SEGMENT_BYTES`] and goes on in the next file
+//! ([`segment_path`]: `experience.log`, then `experience.log.000001`, ...). Each segment is a
+//! whole log of its own, header (the run's id) and records, starting with a reset; the log is
+//! their records in order, and only the last segment may end in a torn record.
+//!
 //! **Seek points.** Beside the log, `experience.log.idx` names a reset record every
 //! [`SEEK_INTERVAL`] records or so, with what precedes it ([`SeekPoint`]). A resume surveys the log
 //! from the last point before the checkpoint's records end ([`LogSurvey`]) and rebuilds the
@@ -286,7 +292,7 @@ pub struct LogContents {
     pub records: Vec<Experience>,
     /// Bytes after the last whole record (a record torn by a crash); 0 for a clean log.
     pub torn_tail_bytes: u64,
-    /// Byte length of the whole records with the header.
+    /// Byte length of the last segment's whole records with its header.
     pub good_len: u64,
     /// The run id of the header (`None` in a version-1 log).
     pub run_id: Option<u64>,
@@ -294,6 +300,8 @@ pub struct LogContents {
     pub version: u32,
     /// Each whole record's CRC-32, in order (for [`LogContents::digest`]).
     pub record_crcs: Vec<u32>,
+    /// The log's files ([`segment_path`]); `good_len` and `torn_tail_bytes` are the last's.
+    pub segments: u32,
 }
 
 impl LogContents {
@@ -329,6 +337,63 @@ fn record_at(bytes: &[u8], at: usize) -> Option<(usize, u32, Experience)> {
     decode(payload).map(|r| (len, crc, r))
 }
 
+/// Reads the whole records of one segment's `bytes`, from byte `at`, onto `records` and
+/// `crcs`; returns where the whole records end. A torn tail is allowed in the `last` segment
+/// only.
+fn read_segment(
+    bytes: &[u8],
+    mut at: usize,
+    path: &Path,
+    last: bool,
+    records: &mut Vec<Experience>,
+    crcs: &mut Vec<u32>,
+) -> Result<u64, AgentError> {
+    while at < bytes.len() {
+        if let Some((len, crc, record)) = record_at(bytes, at) {
+            records.push(record);
+            crcs.push(crc);
+            at += 8 + len;
+            continue;
+        }
+        // Only the last record can be torn: a record a crash cut short is followed by
+        // nothing. Anything else is damage, and refusing it loses nothing: more than a whole
+        // record after it, or a whole good record right after where it says it ends
+        // (compact records are short, so a damaged one can have a good one inside the
+        // bound), or a later segment.
+        let tail = bytes.len() - at;
+        let declared = bytes
+            .get(at..at + 4)
+            .map(|h| u32::from_le_bytes([h[0], h[1], h[2], h[3]]) as usize);
+        let good_after = declared.is_some_and(|len| {
+            len > 0 && at + 8 + len < bytes.len() && record_at(bytes, at + 8 + len).is_some()
+        });
+        if tail > 8 + TAUGHT_STEP_LEN || good_after || !last {
+            return Err(AgentError::ExperienceLog(format!(
+                "{}: record {} at byte {at} is corrupt, with {tail} bytes after it",
+                path.display(),
+                records.len()
+            )));
+        }
+        break;
+    }
+    Ok(at as u64)
+}
+
+/// The file of segment `k` of the log whose first segment is `log`: `log` itself for 0, then
+/// its name with `.000001`, `.000002`, ... added.
+pub fn segment_path(log: &Path, k: u32) -> PathBuf {
+    if k == 0 {
+        return log.to_owned();
+    }
+    let mut name = log.as_os_str().to_owned();
+    name.push(format!(".{k:06}"));
+    PathBuf::from(name)
+}
+
+/// A segment is closed at the first reset once it holds this many bytes (about 230 000 of
+/// the main job's steps).
+pub const SEGMENT_BYTES: u64 = 1 << 30;
+
 /// An open log, appending.
 #[derive(Debug)]
 pub struct ExperienceLog {
@@ -337,8 +402,16 @@ pub struct ExperienceLog {
     records: u64,
     /// Step records among them.
     steps: u64,
-    /// The byte the next record starts at.
+    /// The segment being written, `file`.
+    segment: u32,
+    /// The byte of the segment the next record starts at.
     offset: u64,
+    /// Where the segment's records start (its header's length).
+    segment_start: u64,
+    /// A segment is closed at the first reset once it is this long.
+    segment_bytes: u64,
+    /// The run id, for each new segment's header (0: none).
+    run_id: u64,
     /// The running digest of every record appended or read.
     digest: crc32fast::Hasher,
     /// The seek points' side file.
@@ -376,6 +449,12 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<(usize, Option<u64>), Agent
 impl ExperienceLog {
     /// Creates a new, empty log of run `run_id`; an error if the file exists.
     pub fn create(path: &Path, run_id: u64) -> Result<Self, AgentError> {
+        if std::fs::symlink_metadata(segment_path(path, 1)).is_ok() {
+            return Err(AgentError::ExperienceLog(format!(
+                "{} is left of another log: remove it, or start the run in another folder",
+                segment_path(path, 1).display()
+            )));
+        }
         let mut file = OpenOptions::new()
             .write(true)
             .create_new(true)
@@ -393,7 +472,11 @@ impl ExperienceLog {
             file,
             records: 0,
             steps: 0,
+            segment: 0,
             offset: HEADER_LEN_V2 as u64,
+            segment_start: HEADER_LEN_V2 as u64,
+            segment_bytes: SEGMENT_BYTES,
+            run_id,
             digest: crc32fast::Hasher::new(),
             index: IndexWriter::create(path, Some(run_id), &[])?,
         })
@@ -410,55 +493,45 @@ impl ExperienceLog {
         Ok(parse_header(&header, path)?.1)
     }
 
-    /// Reads every whole record of the log at `path`. A torn tail is reported, not an error;
-    /// a bad header, or a bad record followed by more data, is.
+    /// Reads every whole record of the log at `path`, segment after segment, into memory. A
+    /// torn tail is reported, not an error; a bad header, a segment of another run, or a bad
+    /// record followed by more data (in its segment or a later one), is.
     pub fn read(path: &Path) -> Result<LogContents, AgentError> {
-        let bytes = read_input(path, "experience log", MAX_LOG_BYTES)?;
-        let (mut at, run_id) = parse_header(&bytes, path)?;
-        let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
-        let name = path.display();
         let mut records = Vec::new();
         let mut record_crcs = Vec::new();
-        while at < bytes.len() {
-            match record_at(&bytes, at) {
-                Some((len, crc, record)) => {
-                    records.push(record);
-                    record_crcs.push(crc);
-                    at += 8 + len;
-                }
-                None => {
-                    // Only the last record can be torn: a record a crash cut short is followed
-                    // by nothing. Anything else is damage, and refusing it loses nothing:
-                    // more than a whole record after it, or a whole good record right after
-                    // where it says it ends (compact records are short, so a damaged one can
-                    // have a good one inside the bound).
-                    let tail = bytes.len() - at;
-                    let declared = bytes
-                        .get(at..at + 4)
-                        .map(|h| u32::from_le_bytes([h[0], h[1], h[2], h[3]]) as usize);
-                    let good_after = declared.is_some_and(|len| {
-                        len > 0
-                            && at + 8 + len < bytes.len()
-                            && record_at(&bytes, at + 8 + len).is_some()
-                    });
-                    if tail > 8 + TAUGHT_STEP_LEN || good_after {
-                        return Err(AgentError::ExperienceLog(format!(
-                            "{name}: record {} at byte {at} is corrupt, with {tail} bytes after it",
-                            records.len()
-                        )));
-                    }
-                    break;
-                }
+        let mut total = 0u64;
+        let mut first = None;
+        let mut segment = 0;
+        loop {
+            let seg_path = segment_path(path, segment);
+            let bytes = read_input(&seg_path, "experience log", MAX_LOG_BYTES - total)?;
+            total += bytes.len() as u64;
+            let (at, seg_run_id) = parse_header(&bytes, &seg_path)?;
+            let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
+            let (run_id, version) = *first.get_or_insert((seg_run_id, version));
+            if seg_run_id.unwrap_or(0) != run_id.unwrap_or(0) {
+                return Err(AgentError::ExperienceLog(format!(
+                    "{} belongs to another run than {}",
+                    seg_path.display(),
+                    path.display()
+                )));
             }
+            let last = std::fs::symlink_metadata(segment_path(path, segment + 1)).is_err();
+            let good_len =
+                read_segment(&bytes, at, &seg_path, last, &mut records, &mut record_crcs)?;
+            if last {
+                return Ok(LogContents {
+                    records,
+                    torn_tail_bytes: bytes.len() as u64 - good_len,
+                    good_len,
+                    run_id,
+                    version,
+                    record_crcs,
+                    segments: segment + 1,
+                });
+            }
+            segment += 1;
         }
-        Ok(LogContents {
-            records,
-            torn_tail_bytes: (bytes.len() - at) as u64,
-            good_len: at as u64,
-            run_id,
-            version,
-            record_crcs,
-        })
     }
 
     /// Opens an existing log to append, cutting a torn tail; returns its records too (all of
@@ -474,46 +547,101 @@ impl ExperienceLog {
     /// here is a torn tail cut off, and the index rewritten when it was not the log's. Call it
     /// once everything else checked.
     pub fn open_for_append(path: &Path, contents: &LogSurvey) -> Result<Self, AgentError> {
+        let last = segment_path(path, contents.segment);
         let mut file = OpenOptions::new()
             .write(true)
-            .open(path)
-            .map_err(|e| AgentError::io(format!("opening {}", path.display()), e))?;
+            .open(&last)
+            .map_err(|e| AgentError::io(format!("opening {}", last.display()), e))?;
         if contents.torn_tail_bytes > 0 {
             tracing::warn!(
                 bytes = contents.torn_tail_bytes,
                 "cutting a torn record off the end of {}",
-                path.display()
+                last.display()
             );
             file.set_len(contents.good_len)
                 .and_then(|()| file.sync_all())
-                .map_err(|e| AgentError::io(format!("truncating {}", path.display()), e))?;
+                .map_err(|e| AgentError::io(format!("truncating {}", last.display()), e))?;
         }
         if (2..VERSION).contains(&contents.version) {
-            file.seek(SeekFrom::Start(8))
-                .and_then(|_| file.write_all(&VERSION.to_le_bytes()))
-                .and_then(|()| file.sync_all())
+            // The first segment's header is the one an older tenon reads.
+            OpenOptions::new()
+                .write(true)
+                .open(path)
+                .and_then(|mut f| {
+                    f.seek(SeekFrom::Start(8))?;
+                    f.write_all(&VERSION.to_le_bytes())?;
+                    f.sync_all()
+                })
                 .map_err(|e| AgentError::io(format!("upgrading {}", path.display()), e))?;
         }
         file.seek(SeekFrom::Start(contents.good_len))
-            .map_err(|e| AgentError::io(format!("seeking {}", path.display()), e))?;
+            .map_err(|e| AgentError::io(format!("seeking {}", last.display()), e))?;
         let index = if contents.index_current {
             IndexWriter::open(path, contents.points.last().copied())?
         } else {
             IndexWriter::create(path, contents.run_id, &contents.points)?
         };
+        let segment_start = if contents.segment == 0 && contents.version == 1 {
+            HEADER_LEN_V1
+        } else {
+            HEADER_LEN_V2
+        } as u64;
         Ok(Self {
             path: path.to_owned(),
             file,
             records: contents.records,
             steps: contents.steps,
+            segment: contents.segment,
             offset: contents.good_len,
+            segment_start,
+            segment_bytes: SEGMENT_BYTES,
+            run_id: contents.run_id.unwrap_or(0),
             digest: crc32fast::Hasher::new_with_initial(contents.digest),
             index,
         })
     }
 
+    /// Closes segments at `bytes` instead of [`SEGMENT_BYTES`] (tests and tools: a run's
+    /// segments are the default's).
+    pub fn set_segment_bytes(&mut self, bytes: u64) {
+        self.segment_bytes = bytes;
+    }
+
+    /// Closes the segment being written (synced) and starts the next, with its header.
+    fn next_segment(&mut self) -> Result<(), AgentError> {
+        self.sync()?;
+        let next = segment_path(&self.path, self.segment + 1);
+        let mut file = OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&next)
+            .map_err(|e| AgentError::io(format!("creating {}", next.display()), e))?;
+        let mut header = Vec::with_capacity(HEADER_LEN_V2);
+        header.extend_from_slice(MAGIC);
+        header.extend_from_slice(&VERSION.to_le_bytes());
+        header.extend_from_slice(&self.run_id.to_le_bytes());
+        file.write_all(&header)
+            .and_then(|()| file.sync_all())
+            .map_err(|e| AgentError::io(format!("writing {}", next.display()), e))?;
+        // The folder holds the new file's name.
+        if let Some(dir) = next.parent().filter(|d| !d.as_os_str().is_empty()) {
+            File::open(dir)
+                .and_then(|d| d.sync_all())
+                .map_err(|e| AgentError::io(format!("syncing {}", dir.display()), e))?;
+        }
+        self.file = file;
+        self.segment += 1;
+        self.offset = HEADER_LEN_V2 as u64;
+        self.segment_start = self.offset;
+        Ok(())
+    }
+
     /// Appends one record with a single write.
     pub fn append(&mut self, record: &Experience) -> Result<(), AgentError> {
+        let reset = matches!(record, Experience::Reset(_));
+        if reset && self.offset >= self.segment_bytes && self.offset > self.segment_start {
+            self.next_segment()?;
+        }
         let payload = encode(record);
         let mut buf = Vec::with_capacity(payload.len() + 8);
         // Payloads are 10 kB; the length always fits.
@@ -521,15 +649,16 @@ impl ExperienceLog {
         let crc = crc32fast::hash(&payload);
         buf.extend_from_slice(&crc.to_le_bytes());
         buf.extend_from_slice(&payload);
-        self.file
-            .write_all(&buf)
-            .map_err(|e| AgentError::io(format!("appending to {}", self.path.display()), e))?;
-        let reset = matches!(record, Experience::Reset(_));
-        if reset && due(self.index.last(), self.records) {
+        self.file.write_all(&buf).map_err(|e| {
+            let seg = segment_path(&self.path, self.segment);
+            AgentError::io(format!("appending to {}", seg.display()), e)
+        })?;
+        if reset && due(self.index.last(), self.records, self.segment) {
             // After the record: a point never names a byte the log does not have yet.
             self.index.add(SeekPoint {
                 record: self.records,
                 steps: self.steps,
+                segment: self.segment,
                 offset: self.offset,
                 digest: self.digest(),
             })?;

@@ -3,15 +3,20 @@
 //!
 //! ```text
 //! index = magic "TENONXI1" | version u32 LE (1) | run id u64 LE (0: a version-1 log) | point*
-//! point = record u64 LE | steps u64 LE | byte offset u64 LE | digest u32 LE
-//!         | CRC-32 of the 28 bytes before it u32 LE
+//! point = record u64 LE | steps u64 LE | segment u32 LE | byte offset u64 LE | digest u32 LE
+//!         | CRC-32 of the 32 bytes before it u32 LE | 0u32 (reserved)
 //! ```
 //!
-//! A point names a reset record of the log: its number, the step records before it, the byte
-//! it starts at, and the digest of the records before it ([`super::LogContents::digest`]). The
-//! writer puts one at the log's first reset and then at the first reset [`SEEK_INTERVAL`] or
-//! more records after the last point. The rule depends on the records alone, so a survey that
-//! rebuilds points from the log rebuilds the very ones the writer wrote.
+//! A point names a reset record of the log: its number, the step records before it, the
+//! segment and byte it starts at, and the digest of the records before it
+//! ([`super::LogContents::digest`]). The writer puts one at the first reset of each segment
+//! and then at the first reset [`SEEK_INTERVAL`] or more records after the last point. The
+//! rule depends on the records and the segments alone, so a survey that rebuilds points from
+//! the log rebuilds the very ones the writer wrote.
+//!
+//! A stream over the log reads its segments in turn ([`super::segment_path`]): each is a
+//! whole log file of its own, header and records, of the same run; only the last may end in a
+//! torn record.
 //!
 //! The side file (`experience.log.idx`) is derived; the log is the truth. A missing, foreign,
 //! torn or damaged index costs time, never data: its points up to the first bad one are kept
@@ -36,8 +41,8 @@ pub const SEEK_INTERVAL: u64 = 1024;
 const MAGIC: &[u8; 8] = b"TENONXI1";
 const VERSION: u32 = 1;
 const HEADER_LEN: usize = 20;
-const POINT_LEN: usize = 32;
-/// An index larger than this is not one tenon wrote (33 million points: 34 billion records).
+const POINT_LEN: usize = 40;
+/// An index larger than this is not one tenon wrote (27 million points: 27 billion records).
 const MAX_INDEX_BYTES: u64 = 1 << 30;
 /// The read buffer of a stream over the log.
 const STREAM_BUFFER: usize = 1 << 20;
@@ -49,7 +54,9 @@ pub struct SeekPoint {
     pub record: u64,
     /// Step records before it.
     pub steps: u64,
-    /// The byte of the log it starts at.
+    /// The segment it is in (0: the log's first file).
+    pub segment: u32,
+    /// The byte of its segment it starts at.
     pub offset: u64,
     /// The digest of the records before it.
     pub digest: u32,
@@ -60,31 +67,40 @@ impl SeekPoint {
         let mut b = [0; POINT_LEN];
         b[..8].copy_from_slice(&self.record.to_le_bytes());
         b[8..16].copy_from_slice(&self.steps.to_le_bytes());
-        b[16..24].copy_from_slice(&self.offset.to_le_bytes());
-        b[24..28].copy_from_slice(&self.digest.to_le_bytes());
-        let crc = crc32fast::hash(&b[..28]);
-        b[28..].copy_from_slice(&crc.to_le_bytes());
+        b[16..20].copy_from_slice(&self.segment.to_le_bytes());
+        b[20..28].copy_from_slice(&self.offset.to_le_bytes());
+        b[28..32].copy_from_slice(&self.digest.to_le_bytes());
+        let crc = crc32fast::hash(&b[..32]);
+        b[32..36].copy_from_slice(&crc.to_le_bytes());
         b
     }
 
     fn from_bytes(b: &[u8]) -> Option<Self> {
         let u64_at = |i: usize| Some(u64::from_le_bytes(b.get(i..i + 8)?.try_into().ok()?));
         let u32_at = |i: usize| Some(u32::from_le_bytes(b.get(i..i + 4)?.try_into().ok()?));
-        if crc32fast::hash(b.get(..28)?) != u32_at(28)? {
+        if b.len() != POINT_LEN || crc32fast::hash(b.get(..32)?) != u32_at(32)? || u32_at(36)? != 0
+        {
             return None;
         }
         Some(Self {
             record: u64_at(0)?,
             steps: u64_at(8)?,
-            offset: u64_at(16)?,
-            digest: u32_at(24)?,
+            segment: u32_at(16)?,
+            offset: u64_at(20)?,
+            digest: u32_at(28)?,
         })
+    }
+
+    /// Where it is in the log: segment, then byte.
+    fn place(&self) -> (u32, u64) {
+        (self.segment, self.offset)
     }
 }
 
-/// Whether the writer puts a point at a reset numbered `record`, `last` being the last point.
-pub(super) fn due(last: Option<&SeekPoint>, record: u64) -> bool {
-    last.is_none_or(|p| record >= p.record.saturating_add(SEEK_INTERVAL))
+/// Whether the writer puts a point at a reset numbered `record` in `segment`, `last` being the
+/// last point.
+pub(super) fn due(last: Option<&SeekPoint>, record: u64, segment: u32) -> bool {
+    last.is_none_or(|p| p.segment != segment || record >= p.record.saturating_add(SEEK_INTERVAL))
 }
 
 /// The index of the log at `log`: the same name with `.idx` added.
@@ -119,8 +135,13 @@ fn read_points(log: &Path, run_id: Option<u64>, first: u64) -> (Vec<SeekPoint>, 
             return (points, false);
         };
         let follows = match points.last() {
-            None => p.record == 0 && p.steps == 0 && p.offset == first && p.digest == 0,
-            Some(q) => due(Some(q), p.record) && p.steps >= q.steps && p.offset > q.offset,
+            None => p.place() == (0, first) && p.record == 0 && p.steps == 0 && p.digest == 0,
+            Some(q) => {
+                due(Some(q), p.record, p.segment)
+                    && p.record > q.record
+                    && p.steps >= q.steps
+                    && p.place() > q.place()
+            }
         };
         if !follows || p.steps > p.record {
             return (points, false);
@@ -199,33 +220,108 @@ impl IndexWriter {
     }
 }
 
-/// The log read forward from a byte, one record at a time, through a bounded buffer.
+/// The log read forward from a record, one record at a time, segment after segment, through a
+/// bounded buffer.
 struct Stream {
+    /// The log's first segment (its name).
+    base: PathBuf,
+    /// The run id every segment's header holds (0 for none).
+    run_id: u64,
+    segment: u32,
     name: String,
     reader: BufReader<File>,
-    /// The byte the next record starts at.
+    /// The byte of the segment the next record starts at.
     at: u64,
     len: u64,
+    /// Where the stream stops (a survey's end), if not at the last segment's end.
+    end: Option<(u32, u64)>,
     payload: Vec<u8>,
     /// Bytes after the last whole record, once the stream has ended at a torn one.
     torn: u64,
+    /// Where the record `next` gave last started: segment, then byte.
+    started: (u32, u64),
 }
 
 impl Stream {
-    fn open(path: &Path, at: u64) -> Result<Self, AgentError> {
-        let (file, len) = tenon_core::input::open_input(path, "experience log", u64::MAX)?;
+    /// The log whose first segment is `base` (of run `run_id`), from byte `at` of `segment`.
+    fn open(base: &Path, run_id: Option<u64>, segment: u32, at: u64) -> Result<Self, AgentError> {
+        let path = super::segment_path(base, segment);
+        let (file, len) = tenon_core::input::open_input(&path, "experience log", u64::MAX)?;
         let mut reader = BufReader::with_capacity(STREAM_BUFFER, file);
         reader
             .seek(SeekFrom::Start(at))
             .map_err(|e| AgentError::io(format!("seeking {}", path.display()), e))?;
         Ok(Self {
+            base: base.to_owned(),
+            run_id: run_id.unwrap_or(0),
+            segment,
             name: path.display().to_string(),
             reader,
             at,
             len,
+            end: None,
             payload: Vec::with_capacity(TAUGHT_STEP_LEN),
             torn: 0,
+            started: (segment, at),
         })
+    }
+
+    /// Stops the stream at byte `at` of `segment`.
+    fn stop_at(&mut self, segment: u32, at: u64) {
+        self.end = Some((segment, at));
+        if segment == self.segment {
+            self.len = self.len.min(at);
+        }
+    }
+
+    /// Where the next record starts: segment, then byte.
+    fn place(&self) -> (u32, u64) {
+        (self.segment, self.at)
+    }
+
+    /// Whether the log has a segment after this one that the stream may read.
+    fn has_next_segment(&self) -> bool {
+        self.end.is_none_or(|(s, _)| s > self.segment)
+            && std::fs::symlink_metadata(super::segment_path(&self.base, self.segment + 1)).is_ok()
+    }
+
+    /// Goes on to the next segment, checking its header; false when there is none.
+    fn advance(&mut self) -> Result<bool, AgentError> {
+        if !self.has_next_segment() {
+            return Ok(false);
+        }
+        let path = super::segment_path(&self.base, self.segment + 1);
+        let (file, len) = tenon_core::input::open_input(&path, "experience log", u64::MAX)?;
+        let mut reader = BufReader::with_capacity(STREAM_BUFFER, file);
+        let mut header = Vec::with_capacity(super::HEADER_LEN_V2);
+        reader
+            .by_ref()
+            .take(super::HEADER_LEN_V2 as u64)
+            .read_to_end(&mut header)
+            .map_err(|e| AgentError::io(format!("reading {}", path.display()), e))?;
+        let (first, id) = super::parse_header(&header, &path)?;
+        if id.unwrap_or(0) != self.run_id {
+            return Err(AgentError::ExperienceLog(format!(
+                "{} belongs to another run (id {:016x}, the log's first segment is {:016x})",
+                path.display(),
+                id.unwrap_or(0),
+                self.run_id
+            )));
+        }
+        reader
+            .seek(SeekFrom::Start(first as u64))
+            .map_err(|e| AgentError::io(format!("seeking {}", path.display()), e))?;
+        self.reader = reader;
+        self.segment += 1;
+        self.name = path.display().to_string();
+        self.at = first as u64;
+        self.len = len;
+        if let Some((s, e)) = self.end
+            && s == self.segment
+        {
+            self.len = self.len.min(e);
+        }
+        Ok(true)
     }
 
     fn io(&self, e: std::io::Error) -> AgentError {
@@ -237,9 +333,12 @@ impl Stream {
     /// `None` at the end of the log or at a torn last record; an error for damage, as
     /// [`super::ExperienceLog::read`] rules.
     fn next(&mut self, index: u64) -> Result<Option<(u32, &[u8])>, AgentError> {
-        if self.at >= self.len {
-            return Ok(None);
+        while self.at >= self.len {
+            if self.torn > 0 || !self.advance()? {
+                return Ok(None);
+            }
         }
+        self.started = self.place();
         if self.len - self.at >= 8 {
             let mut h = [0; 8];
             self.reader.read_exact(&mut h).map_err(|e| self.io(e))?;
@@ -265,13 +364,12 @@ impl Stream {
     /// The next whole record decoded; a record whose CRC holds but whose fields do not decode
     /// is damage.
     fn next_decoded(&mut self, index: u64) -> Result<Option<(u32, Experience)>, AgentError> {
-        let at = self.at;
         let Some((crc, payload)) = self.next(index)? else {
             return Ok(None);
         };
         match decode(payload) {
             Some(r) => Ok(Some((crc, r))),
-            None => Err(self.corrupt(index, at)),
+            None => Err(self.corrupt(index, self.started.1)),
         }
     }
 
@@ -301,7 +399,9 @@ impl Stream {
         let good_after = declared.is_some_and(|len| {
             len > 0 && 8 + len < bytes.len() && record_at(&bytes, 8 + len).is_some()
         });
-        if good_after {
+        // Only the last segment's last record can be torn: one the writer went on from is
+        // damage.
+        if good_after || self.has_next_segment() {
             return Err(self.corrupt(index, self.at));
         }
         self.torn = tail;
@@ -322,7 +422,9 @@ pub struct LogSurvey {
     pub records: u64,
     /// Step records among them.
     pub steps: u64,
-    /// Byte length of the whole records with the header.
+    /// The last segment (0: the log has one file), where records are appended.
+    pub segment: u32,
+    /// Byte length of the last segment's whole records with its header.
     pub good_len: u64,
     /// Bytes after the last whole record (a record torn by a crash); 0 for a clean log.
     pub torn_tail_bytes: u64,
@@ -355,11 +457,12 @@ pub struct Window {
     pub records_read: u64,
 }
 
-/// Whether the log has a whole reset record at `p`'s byte.
-fn bears_out(path: &Path, p: &SeekPoint) -> bool {
-    let Ok(mut s) = Stream::open(path, p.offset) else {
+/// Whether the log (first segment `path`, run `run_id`) has a whole reset record at `p`.
+fn bears_out(path: &Path, run_id: Option<u64>, p: &SeekPoint) -> bool {
+    let Ok(mut s) = Stream::open(path, run_id, p.segment, p.offset) else {
         return false;
     };
+    s.stop_at(p.segment, u64::MAX);
     matches!(s.next(p.record), Ok(Some((_, payload))) if payload[0] & 1 == 0)
 }
 
@@ -389,7 +492,7 @@ impl LogSurvey {
             .rposition(|p| p.record <= at)
             .map(|i| points[i])
         {
-            if bears_out(path, &p) {
+            if bears_out(path, run_id, &p) {
                 break;
             }
             points.retain(|q| q.record < p.record);
@@ -398,23 +501,25 @@ impl LogSurvey {
         let start = points.last().copied().unwrap_or(SeekPoint {
             record: 0,
             steps: 0,
+            segment: 0,
             offset: first,
             digest: 0,
         });
-        let mut stream = Stream::open(path, start.offset)?;
+        let mut stream = Stream::open(path, run_id, start.segment, start.offset)?;
         let (mut record, mut steps) = (start.record, start.steps);
         let mut digest = crc32fast::Hasher::new_with_initial(start.digest);
         let mut digest_at = (at == record).then_some(start.digest);
         loop {
-            let offset = stream.at;
             let Some((crc, payload)) = stream.next(record)? else {
                 break;
             };
             let reset = payload[0] & 1 == 0;
-            if reset && due(points.last(), record) {
+            if reset && due(points.last(), record, stream.segment) {
+                let (segment, offset) = stream.started;
                 points.push(SeekPoint {
                     record,
                     steps,
+                    segment,
                     offset,
                     digest: digest.clone().finalize(),
                 });
@@ -431,6 +536,7 @@ impl LogSurvey {
             run_id,
             records: record,
             steps,
+            segment: stream.segment,
             good_len: stream.at,
             torn_tail_bytes: stream.torn,
             digest: digest.finalize(),
@@ -493,8 +599,8 @@ impl LogSurvey {
             }
             return Ok(None);
         };
-        let mut stream = Stream::open(path, start.offset)?;
-        stream.len = self.good_len;
+        let mut stream = Stream::open(path, self.run_id, start.segment, start.offset)?;
+        stream.stop_at(self.segment, self.good_len);
         let mut replay = ReplayBuffer::starting_at(cfg, start.record, start.steps)?;
         let mut digest = crc32fast::Hasher::new_with_initial(start.digest);
         let (mut record, mut steps) = (start.record, start.steps);
@@ -502,18 +608,22 @@ impl LogSurvey {
         let mut tail_start = start.record;
         let (mut steps_after, mut episodes_after) = (0, 0);
         while record < self.records {
-            let here = SeekPoint {
-                record,
-                steps,
-                offset: stream.at,
-                digest: digest.clone().finalize(),
-            };
-            if record == self.scanned_from.record && here != self.scanned_from {
-                return Ok(None);
-            }
             let Some((crc, r)) = stream.next_decoded(record)? else {
                 return Ok(None);
             };
+            let (segment, offset) = stream.started;
+            if record == self.scanned_from.record {
+                let here = SeekPoint {
+                    record,
+                    steps,
+                    segment,
+                    offset,
+                    digest: digest.clone().finalize(),
+                };
+                if here != self.scanned_from {
+                    return Ok(None);
+                }
+            }
             let ended = match &r {
                 Experience::Reset(_) => {
                     tail.clear();
@@ -531,10 +641,9 @@ impl LogSurvey {
             }
             replay.push(&r).map_err(|e| {
                 AgentError::ExperienceLog(format!(
-                    "{}: record {record} at byte {} does not follow the records before it \
-                     ({e})",
-                    path.display(),
-                    here.offset
+                    "{}: record {record} at byte {offset} does not follow the records \
+                     before it ({e})",
+                    super::segment_path(path, segment).display()
                 ))
             })?;
             if let Some(ended) = ended {
@@ -824,5 +933,149 @@ mod tests {
                 .unwrap_or_default();
             assert!(e.contains("is corrupt"), "{e}");
         }
+    }
+
+    fn write_segmented(path: &Path, records: &[Experience], segment_bytes: u64) {
+        let mut log = ExperienceLog::create(path, 77).unwrap_or_else(|e| panic!("{e}"));
+        log.set_segment_bytes(segment_bytes);
+        for r in records {
+            log.append(r).unwrap_or_else(|e| panic!("{e}"));
+        }
+        log.sync().unwrap_or_else(|e| panic!("{e}"));
+    }
+
+    /// Every segment file's bytes, and the index's.
+    fn files(path: &Path) -> Vec<Vec<u8>> {
+        let mut out = vec![std::fs::read(index_path(path)).unwrap_or_default()];
+        let mut k = 0;
+        while let Ok(b) = std::fs::read(crate::explog::segment_path(path, k)) {
+            out.push(b);
+            k += 1;
+        }
+        out
+    }
+
+    #[test]
+    fn segments_read_survey_and_restore_as_one_log_and_a_reopened_log_writes_the_same_bytes() {
+        let path = temp("segments");
+        let h = history(5_000);
+        write_segmented(&path, &h, 40_000);
+        let segments = files(&path).len() - 1;
+        assert!(segments >= 4, "{segments} segments");
+        for k in 0..segments as u32 {
+            // Each segment is a log of its own, starting with a reset.
+            let alone = ExperienceLog::read(&crate::explog::segment_path(&path, k))
+                .unwrap_or_else(|e| panic!("{e}"));
+            assert!(matches!(alone.records.first(), Some(Experience::Reset(_))));
+            assert_eq!(alone.run_id, Some(77));
+        }
+        let contents = ExperienceLog::read(&path).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(contents.records, h);
+        assert_eq!(contents.segments as usize, segments);
+        let whole = survey(&path, 5_000, false);
+        let fast = survey(&path, 5_000, true);
+        assert!(fast.index_current);
+        assert!(!fast.read_whole_log());
+        assert_eq!(fast.points, whole.points);
+        assert_eq!(
+            (fast.records, fast.segment, fast.good_len, fast.digest_at),
+            (
+                5_000,
+                segments as u32 - 1,
+                contents.good_len,
+                contents.digest(5_000)
+            )
+        );
+        for k in 0..segments as u32 {
+            assert!(whole.points.iter().any(|p| p.segment == k), "segment {k}");
+        }
+        let mut all = ReplayBuffer::new(CFG).unwrap_or_else(|e| panic!("{e}"));
+        for r in &h {
+            all.push(r).unwrap_or_else(|e| panic!("{e}"));
+        }
+        let w = fast
+            .restore_window(&path, CFG, 5_000)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .unwrap_or_else(|| panic!("the index chains"));
+        assert_eq!(w.replay.held_view(), all.held_view());
+        assert!(w.records_read < 2_000);
+
+        // Written in two goes, reopened between: the same files.
+        let again = temp("segments-again");
+        write_segmented(&again, &h[..2_345], 40_000);
+        let s = survey(&again, u64::MAX, true);
+        let mut log = ExperienceLog::open_for_append(&again, &s).unwrap_or_else(|e| panic!("{e}"));
+        log.set_segment_bytes(40_000);
+        for r in &h[2_345..] {
+            log.append(r).unwrap_or_else(|e| panic!("{e}"));
+        }
+        log.sync().unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(files(&again), files(&path));
+    }
+
+    #[test]
+    fn a_torn_segment_before_the_last_or_one_of_another_run_is_refused() {
+        let path = temp("bad-segments");
+        write_segmented(&path, &history(3_000), 40_000);
+        let seg1 = crate::explog::segment_path(&path, 1);
+        let good = std::fs::read(&seg1).unwrap_or_default();
+        let refused = |what: &str| {
+            let read = ExperienceLog::read(&path).err().map(|e| e.to_string());
+            let surveyed = LogSurvey::new(&path, 3_000, false)
+                .err()
+                .map(|e| e.to_string());
+            assert!(
+                read.is_some() && surveyed.is_some(),
+                "{what}: {read:?} {surveyed:?}"
+            );
+            read.unwrap_or_default()
+        };
+        std::fs::write(&seg1, &good[..good.len() - 5]).unwrap_or_else(|e| panic!("{e}"));
+        assert!(refused("torn").contains("is corrupt"));
+        let mut foreign = good.clone();
+        foreign[12] ^= 1;
+        std::fs::write(&seg1, &foreign).unwrap_or_else(|e| panic!("{e}"));
+        assert!(refused("foreign").contains("another run"));
+        // A torn record at the end of the last segment is a torn tail, as in one file.
+        std::fs::write(&seg1, &good).unwrap_or_else(|e| panic!("{e}"));
+        let last = crate::explog::segment_path(&path, survey(&path, 0, false).segment);
+        let mut b = std::fs::read(&last).unwrap_or_default();
+        b.extend_from_slice(&[40, 0, 0, 0, 7]);
+        std::fs::write(&last, &b).unwrap_or_else(|e| panic!("{e}"));
+        let s = survey(&path, 3_000, true);
+        assert_eq!((s.records, s.torn_tail_bytes), (3_000, 5));
+    }
+
+    /// A crash between a new segment's header and its first record leaves it with its header
+    /// alone: the log goes on in it.
+    #[test]
+    fn a_segment_left_with_its_header_alone_is_written_on() {
+        let path = temp("header-only");
+        let h = history(3_000);
+        write_segmented(&path, &h[..2_000], 40_000);
+        let s = survey(&path, u64::MAX, true);
+        let header = std::fs::read(&path).unwrap_or_default()[..20].to_vec();
+        std::fs::write(crate::explog::segment_path(&path, s.segment + 1), header)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let s2 = survey(&path, u64::MAX, true);
+        assert_eq!(
+            (s2.records, s2.segment, s2.good_len),
+            (2_000, s.segment + 1, 20)
+        );
+        let mut log = ExperienceLog::open_for_append(&path, &s2).unwrap_or_else(|e| panic!("{e}"));
+        let from = h[2_000..]
+            .iter()
+            .position(|r| matches!(r, Experience::Reset(_)))
+            .map_or(3_000, |i| 2_000 + i);
+        // The records of the episode cut at 2 000 are left out: the log goes on at a reset.
+        for r in &h[from..] {
+            log.append(r).unwrap_or_else(|e| panic!("{e}"));
+        }
+        drop(log);
+        let back = ExperienceLog::read(&path).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(back.records[..2_000], h[..2_000]);
+        assert_eq!(back.records[2_000..], h[from..]);
+        let whole = survey(&path, u64::MAX, false);
+        assert_eq!(survey(&path, u64::MAX, true).points, whole.points);
     }
 }
