@@ -14,12 +14,22 @@ record may be compact (kind 2 or 3 instead of 0 or 1): its image is a zlib strea
 rows less the rows above them, which this reader inflates back to the same pixels. Reading never changes the file. As tenon does, a torn last
 record (a crash while writing it) is left out and reported in ``torn_tail_bytes``; a bad
 record with more data after it is damage, and an error.
+
+A long run's log is in segments: ``experience.log``, then ``experience.log.000001``, ... (each
+a whole log of its own, of the same run, starting with a reset; only the last may end torn).
+``read`` reads them all into memory; for a log larger than memory, ``chunks`` yields it a few
+thousand records at a time, each chunk whole episodes, and ``to_minari`` given a path writes
+the dataset chunk by chunk:
+
+    for part in chunks("train-run/experience.log", records=4096):
+        for ep in part.episodes(): ...
 """
 
 from __future__ import annotations
 
 import dataclasses
 import mmap
+import os
 import struct
 import zlib
 from typing import Iterator
@@ -111,43 +121,129 @@ class ExperienceLog:
             }
 
 
-def _records(buf, name: str) -> tuple[int, int | None, list[tuple[int, int]], int]:
-    """The header, each whole record's (payload offset, payload length), and the torn tail."""
+def _header(buf, name: str) -> tuple[int, int | None, int]:
+    """The header's version and run id, and where the records start."""
     if len(buf) < 12 or buf[:8] != MAGIC:
         raise ExperienceLogError(f"{name} is not a tenon experience log")
     (version,) = struct.unpack_from("<I", buf, 8)
     if version == 1:
-        at, run_id = 12, None
-    elif version in (2, 3, 4, 5, 6):
+        return version, None, 12
+    if version in (2, 3, 4, 5, 6):
         if len(buf) < 20:
             raise ExperienceLogError(f"{name}: the header is cut short")
         (run_id,) = struct.unpack_from("<Q", buf, 12)
-        at = 20
-    else:
-        raise ExperienceLogError(
-            f"{name} has format version {version}; this reads versions 1 to 6"
-        )
-    out = []
+        return version, run_id, 20
+    raise ExperienceLogError(f"{name} has format version {version}; this reads versions 1 to 6")
+
+
+def _scan(buf, name: str, at: int, last: bool, torn: list):
+    """Each whole record's (payload offset, payload length, payload in full form), from byte
+    ``at``; a torn tail (allowed in the ``last`` segment only) is appended to ``torn``."""
     n = len(buf)
+    count = 0
     while at < n:
         whole = _record_at(buf, at)
         if whole is None:
             # Only the last record can be torn; damage is more than a whole record after it,
-            # or a whole good record right after where it says it ends.
+            # a whole good record right after where it says it ends, or a later segment.
             tail = n - at
             good_after = False
             if at + 4 <= n:
                 (declared,) = struct.unpack_from("<I", buf, at)
                 after = at + 8 + declared
                 good_after = declared > 0 and after < n and _record_at(buf, after) is not None
-            if tail > 8 + TAUGHT_STEP_LEN or good_after:
+            if tail > 8 + TAUGHT_STEP_LEN or good_after or not last:
                 raise ExperienceLogError(
-                    f"{name}: record {len(out)} at byte {at} is corrupt, with {tail} bytes after it"
+                    f"{name}: record {count} at byte {at} is corrupt, with {tail} bytes after it"
                 )
-            return version, run_id, out, tail
-        out.append(whole[:2])
+            torn.append(tail)
+            return
+        yield whole
+        count += 1
         at = whole[0] + whole[1]
-    return version, run_id, out, 0
+
+
+def segments(path: str) -> list[str]:
+    """The files of the log whose first segment is ``path``: it, then ``path.000001``, ...
+    as long as they follow on."""
+    path = os.fspath(path)
+    out = [path]
+    while os.path.lexists(f"{path}.{len(out):06d}"):
+        out.append(f"{path}.{len(out):06d}")
+    return out
+
+
+class _Segment:
+    """One segment, opened and mapped: its header, checked against the first's run id."""
+
+    def __init__(self, path: str, budget: int, run_id=False):
+        self.path = path
+        self.file = open_input(path, "experience log", budget)
+        self.size = self.file.seek(0, 2)
+        if self.size == 0:
+            self.file.close()
+            raise ExperienceLogError(f"{path} is not a tenon experience log (empty)")
+        self.buf = mmap.mmap(self.file.fileno(), 0, access=mmap.ACCESS_READ)
+        self.version, self.run_id, self.first = _header(self.buf, path)
+        if run_id is not False and (self.run_id or 0) != (run_id or 0):
+            self.close()
+            raise ExperienceLogError(f"{path} belongs to another run than the log's first segment")
+
+    def close(self):
+        self.buf.close()
+        self.file.close()
+
+
+class _Rows:
+    """The arrays of ``n`` records, filled one full-form payload at a time."""
+
+    def __init__(self, n: int):
+        self.kind = np.zeros(n, np.uint8)
+        self.action = np.full(n, -1, np.int16)
+        self.reward = np.zeros(n, np.float32)
+        self.flags = np.zeros(n, np.uint8)
+        self.taught = np.full(n, -1, np.int16)
+        self.vector = np.zeros((n, VECTOR_LEN), np.float32)
+        self.image = np.zeros((n, 1, 100, 100), np.uint8)
+
+    def put(self, i: int, rec: bytes):
+        length = len(rec)
+        k = rec[0]
+        self.kind[i] = k
+        obs_at = 1
+        if k == 1:
+            self.action[i] = rec[1]
+            self.flags[i] = rec[2]
+            (self.reward[i],) = struct.unpack_from("<f", rec, 3)
+            obs_at = 7
+            if length == TAUGHT_STEP_LEN:
+                self.taught[i] = rec[7]
+                obs_at = 8
+        full = (RESET_LEN, STEP_LEN, TAUGHT_STEP_LEN)
+        floats = VECTOR_LEN if length in full else VECTOR_LEN - 1
+        self.vector[i, :floats] = np.frombuffer(rec, "<f4", floats, obs_at)
+        self.image[i, 0] = np.frombuffer(
+            rec, np.uint8, IMAGE_PIXELS, obs_at + 4 * floats
+        ).reshape(100, 100)
+
+    def log(self, version: int, run_id: int | None, torn: int) -> "ExperienceLog":
+        flags = self.flags
+        return ExperienceLog(
+            version=version,
+            run_id=run_id,
+            kind=self.kind,
+            action=self.action,
+            reward=self.reward,
+            terminated=(flags & 1) != 0,
+            truncated=(flags & 2) != 0,
+            success=(flags & SUCCESS) != 0,
+            demo=(flags & 4) != 0,
+            taught=self.taught,
+            image=self.image,
+            pose=self.vector[:, :6].copy(),
+            wrench=self.vector[:, 6:].copy(),
+            torn_tail_bytes=torn,
+        )
 
 
 def _inflate(stream) -> bytes | None:
@@ -218,97 +314,122 @@ def _record_at(buf, at: int):
 
 
 def read(path: str) -> ExperienceLog:
-    """Every whole record of the experience log at ``path``."""
-    with open_input(path, "experience log", MAX_LOG_BYTES) as f:
-        size = f.seek(0, 2)
-        if size == 0:
-            raise ExperienceLogError(f"{path} is not a tenon experience log (empty)")
-        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
-            version, run_id, recs, torn = _records(buf, str(path))
-            n = len(recs)
-            kind = np.zeros(n, np.uint8)
-            action = np.full(n, -1, np.int16)
-            reward = np.zeros(n, np.float32)
-            flags = np.zeros(n, np.uint8)
-            taught = np.full(n, -1, np.int16)
-            vector = np.zeros((n, VECTOR_LEN), np.float32)
-            image = np.zeros((n, 1, 100, 100), np.uint8)
-            for i, (at, length) in enumerate(recs):
-                # Checked whole by _records; a compact record's image is inflated again here.
-                rec = _full(buf[at : at + length])
-                length = len(rec)
-                k = rec[0]
-                kind[i] = k
-                obs_at = 1
-                if k == 1:
-                    action[i] = rec[1]
-                    flags[i] = rec[2]
-                    (reward[i],) = struct.unpack_from("<f", rec, 3)
-                    obs_at = 7
-                    if length == TAUGHT_STEP_LEN:
-                        taught[i] = rec[7]
-                        obs_at = 8
-                full = (RESET_LEN, STEP_LEN, TAUGHT_STEP_LEN)
-                floats = VECTOR_LEN if length in full else VECTOR_LEN - 1
-                vector[i, :floats] = np.frombuffer(rec, "<f4", floats, obs_at)
-                image[i, 0] = np.frombuffer(
-                    rec, np.uint8, IMAGE_PIXELS, obs_at + 4 * floats
-                ).reshape(100, 100)
-    return ExperienceLog(
-        version=version,
-        run_id=run_id,
-        kind=kind,
-        action=action,
-        reward=reward,
-        terminated=(flags & 1) != 0,
-        truncated=(flags & 2) != 0,
-        success=(flags & SUCCESS) != 0,
-        demo=(flags & 4) != 0,
-        taught=taught,
-        image=image,
-        pose=vector[:, :6].copy(),
-        wrench=vector[:, 6:].copy(),
-        torn_tail_bytes=torn,
-    )
+    """Every whole record of the experience log at ``path`` (all its segments), in memory."""
+    opened = []
+    try:
+        budget = MAX_LOG_BYTES
+        files = segments(path)
+        positions = []
+        torn = []
+        for k, p in enumerate(files):
+            seg = _Segment(p, budget, opened[0].run_id if opened else False)
+            opened.append(seg)
+            budget -= seg.size
+            last = k + 1 == len(files)
+            # Checked whole here; a compact record's image is inflated again when filled.
+            positions.append(
+                [w[:2] for w in _scan(seg.buf, p, seg.first, last, torn if last else [])]
+            )
+        rows = _Rows(sum(len(x) for x in positions))
+        i = 0
+        for seg, recs in zip(opened, positions):
+            for at, length in recs:
+                rows.put(i, _full(seg.buf[at : at + length]))
+                i += 1
+        return rows.log(opened[0].version, opened[0].run_id, torn[0] if torn else 0)
+    finally:
+        for seg in opened:
+            seg.close()
 
 
-def to_minari(log: ExperienceLog, dataset_id: str, *, include_open: bool = True, **kwargs):
+def chunks(path: str, records: int = 4096) -> Iterator[ExperienceLog]:
+    """The log at ``path`` (all its segments) a chunk at a time: each chunk whole episodes,
+    from a reset to the record before a later one, of at least ``records`` records where the
+    log goes on (an episode is never split; a chunk never spans two segments), so that a log
+    larger than memory can be read through. Damage raises when the reading reaches it; the
+    last chunk has the log's ``torn_tail_bytes``."""
+    if records < 1:
+        raise ValueError(f"records must be at least 1, not {records}")
+    files = segments(path)
+    run_id = False
+    for k, p in enumerate(files):
+        seg = _Segment(p, MAX_LOG_BYTES, run_id)
+        run_id = seg.run_id
+        last = k + 1 == len(files)
+        torn = []
+        try:
+            part = []
+            for whole in _scan(seg.buf, p, seg.first, last, torn):
+                full = whole[2]
+                if full[0] == 0 and len(part) >= records:
+                    yield _chunk(part, seg, 0)
+                    part = []
+                part.append(full)
+            if part or (last and torn):
+                yield _chunk(part, seg, torn[0] if torn else 0)
+        finally:
+            seg.close()
+
+
+def _chunk(fulls: list, seg: _Segment, torn: int) -> ExperienceLog:
+    rows = _Rows(len(fulls))
+    for i, rec in enumerate(fulls):
+        rows.put(i, rec)
+    return rows.log(seg.version, seg.run_id, torn)
+
+
+def to_minari(log, dataset_id: str, *, include_open: bool = True, chunk_records: int = 4096,
+              **kwargs):
     """The log's episodes as the Minari dataset ``dataset_id`` (``minari`` must be installed;
-    it is written where Minari keeps datasets, ``MINARI_DATASETS_PATH``). Observations are
-    ``tenon/PegInHole-v0``'s with ``Mz`` (``wrench`` of 6), stored without JPEG compression,
-    so they read back exactly. An episode a stopped training left open ends truncated
-    (``include_open=False`` leaves such episodes out). Other keyword arguments go to
-    ``minari.create_dataset_from_buffers`` (``algorithm_name``, ``author``, ...)."""
+    it is written where Minari keeps datasets, ``MINARI_DATASETS_PATH``). ``log`` is an
+    ``ExperienceLog`` read into memory, or the path of a log, which is then read and written
+    ``chunk_records`` records at a time (``chunks``), so that a log larger than memory
+    exports. Observations are ``tenon/PegInHole-v0``'s with ``Mz`` (``wrench`` of 6), stored
+    without JPEG compression, so they read back exactly. An episode a stopped training left
+    open ends truncated (``include_open=False`` leaves such episodes out). Other keyword
+    arguments go to ``minari.create_dataset_from_buffers`` (``algorithm_name``, ``author``,
+    ...)."""
     import minari
     from gymnasium import spaces
     from minari.data_collector import EpisodeBuffer
 
     from tenon.env import observation_space
 
-    buffers = []
-    for ep in log.episodes():
-        if len(ep["actions"]) == 0 or (not ep["ended"] and not include_open):
-            continue
-        truncations = ep["truncations"].copy()
-        if not ep["ended"]:
-            truncations[-1] = True
-        buffers.append(
-            EpisodeBuffer(
-                id=len(buffers),
-                observations={k: np.asarray(v) for k, v in ep["observations"].items()},
-                actions=ep["actions"],
-                rewards=ep["rewards"].astype(np.float64),
-                terminations=ep["terminations"],
-                truncations=truncations,
+    parts = [log] if isinstance(log, ExperienceLog) else chunks(log, chunk_records)
+    dataset = None
+    episodes = 0
+    for part in parts:
+        buffers = []
+        for ep in part.episodes():
+            if len(ep["actions"]) == 0 or (not ep["ended"] and not include_open):
+                continue
+            truncations = ep["truncations"].copy()
+            if not ep["ended"]:
+                truncations[-1] = True
+            buffers.append(
+                EpisodeBuffer(
+                    id=episodes,
+                    observations={k: np.asarray(v) for k, v in ep["observations"].items()},
+                    actions=ep["actions"],
+                    rewards=ep["rewards"].astype(np.float64),
+                    terminations=ep["terminations"],
+                    truncations=truncations,
+                )
             )
-        )
-    if not buffers:
+            episodes += 1
+        if not buffers:
+            continue
+        if dataset is None:
+            dataset = minari.create_dataset_from_buffers(
+                dataset_id=dataset_id,
+                buffer=buffers,
+                observation_space=observation_space(with_mz=True),
+                action_space=spaces.Discrete(33),
+                jpeg_encoding=False,
+                **kwargs,
+            )
+        else:
+            dataset.update_dataset_from_buffer(buffers)
+    if dataset is None:
         raise ValueError("the log has no episode with a step")
-    return minari.create_dataset_from_buffers(
-        dataset_id=dataset_id,
-        buffer=buffers,
-        observation_space=observation_space(with_mz=True),
-        action_space=spaces.Discrete(33),
-        jpeg_encoding=False,
-        **kwargs,
-    )
+    return dataset

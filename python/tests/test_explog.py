@@ -177,3 +177,105 @@ def test_a_version_6_log_of_compact_records_reads_as_the_same_records(tmp_path):
     path.write_bytes(bytes(damaged))
     with pytest.raises(ExperienceLogError, match="corrupt"):
         read(str(path))
+
+
+def _record_ends(data: bytes, at: int = 20) -> list[tuple[int, int]]:
+    """Each record's (start, end) in a log's bytes, and whether it is a reset."""
+    import struct
+
+    out = []
+    while at < len(data):
+        (length,) = struct.unpack_from("<I", data, at)
+        out.append((at, at + 8 + length, data[at + 8] in (0, 2)))
+        at += 8 + length
+    return out
+
+
+def _segmented(tmp_path, data: bytes, cut_at_resets: list[int]) -> pathlib.Path:
+    """The v6 fixture split into segments at the given resets (by record number), as tenon's
+    writer splits a long log: each segment a header and whole episodes."""
+    recs = _record_ends(data)
+    header = data[:20]
+    base = tmp_path / "experience.log"
+    bounds = [0, *cut_at_resets, len(recs)]
+    for k, (a, b) in enumerate(zip(bounds, bounds[1:])):
+        assert recs[a][2], f"record {a} is not a reset"
+        body = data[recs[a][0] : recs[b - 1][1]]
+        name = base if k == 0 else pathlib.Path(f"{base}.{k:06d}")
+        name.write_bytes(header + body)
+    return base
+
+
+def _resets(data: bytes) -> list[int]:
+    return [i for i, (_, _, reset) in enumerate(_record_ends(data)) if reset]
+
+
+def test_a_log_in_segments_reads_as_the_one_file(tmp_path):
+    from tenon.explog import segments
+
+    data = LOG_V6.read_bytes()
+    resets = _resets(data)
+    base = _segmented(tmp_path, data, resets[1:])
+    assert len(segments(str(base))) == len(resets)
+    whole, split = read(str(LOG_V6)), read(str(base))
+    for field in ("kind", "action", "reward", "terminated", "truncated", "demo", "taught",
+                  "image", "pose", "wrench"):
+        assert np.array_equal(getattr(split, field), getattr(whole, field)), field
+    # A torn record is damage in a segment the log goes on from; a segment of another run
+    # is refused.
+    first = base.read_bytes()
+    base.write_bytes(first[:-7])
+    with pytest.raises(ExperienceLogError, match="corrupt"):
+        read(str(base))
+    base.write_bytes(first)
+    seg1 = pathlib.Path(f"{base}.000001")
+    good = seg1.read_bytes()
+    seg1.write_bytes(good[:12] + bytes([good[12] ^ 1]) + good[13:])
+    with pytest.raises(ExperienceLogError, match="another run"):
+        read(str(base))
+    seg1.write_bytes(good)
+    # Torn at the end of the last segment: a torn tail, as in one file.
+    last = pathlib.Path(segments(str(base))[-1])
+    last.write_bytes(last.read_bytes() + b"\x28\x00\x00\x00\x01")
+    assert read(str(base)).torn_tail_bytes == 5
+
+
+def test_chunks_are_whole_episodes_and_together_the_log(tmp_path):
+    from tenon.explog import chunks
+
+    data = LOG_V6.read_bytes()
+    base = _segmented(tmp_path, data, _resets(data)[2:3])
+    whole = read(str(LOG_V6))
+    for size in (1, 4, 7, 1000):
+        parts = list(chunks(str(base), records=size))
+        assert all(p.kind[0] == 0 for p in parts)
+        assert sum(len(p) for p in parts) == len(whole)
+        for field in ("kind", "action", "reward", "image", "pose", "wrench", "taught"):
+            joined = np.concatenate([getattr(p, field) for p in parts])
+            assert np.array_equal(joined, getattr(whole, field)), (size, field)
+        eps = [len(e["actions"]) for p in parts for e in p.episodes()]
+        assert eps == [len(e["actions"]) for e in whole.episodes()]
+    with pytest.raises(ValueError, match="at least 1"):
+        list(chunks(str(base), records=0))
+
+
+def test_a_log_given_by_its_path_exports_to_minari_chunk_by_chunk(tmp_path, monkeypatch):
+    from conftest import need
+
+    minari = need("minari")
+    from tenon.explog import to_minari
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    data = LOG_V6.read_bytes()
+    base = _segmented(tmp_path, data, _resets(data)[1:2])
+    ds = to_minari(str(base), "tenon/tiny-run-chunked-v0", chunk_records=2)
+    assert ds.total_episodes == 3 and ds.total_steps == 12
+    back = minari.load_dataset("tenon/tiny-run-chunked-v0")
+    eps = list(read(str(LOG_V6)).episodes())
+    got = list(back.iterate_episodes())
+    assert [g.id for g in got] == [0, 1, 2]
+    for g, want in zip(got, eps):
+        assert np.array_equal(g.actions, want["actions"])
+        assert np.array_equal(g.observations["image"], want["observations"]["image"])
+        assert np.array_equal(g.observations["wrench"], want["observations"]["wrench"])
+    assert got[-1].truncations[-1]
