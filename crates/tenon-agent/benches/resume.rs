@@ -3,7 +3,7 @@
 //!
 //! For each length it writes a log of the main job's records (2 000 records of the
 //! `versatile` preset's render, each encoded once as the log encodes it and written over and
-//! over in its frame), then, each in a fresh process so that its peak resident set is its own:
+//! over in its frame, in segments as the writer makes them), then, each in a fresh process so that its peak resident set is its own:
 //! - the seek points rebuilt, as a resume that finds no index does (a survey of the whole
 //!   log, CRCs checked, nothing decoded);
 //! - the resume: the survey from the index, checked against the digest a checkpoint at the
@@ -24,7 +24,9 @@ use std::process::Command;
 use std::time::Instant;
 
 use common::{fail, peak_rss_bytes, rendered};
-use tenon_agent::explog::{ExperienceLog, LogSurvey, encode, index_path};
+use tenon_agent::explog::{
+    ExperienceLog, LogSurvey, SEGMENT_BYTES, encode, index_path, segment_path,
+};
 use tenon_agent::replay::{Experience, ReplayBuffer};
 use tenon_agent::trainer::TrainConfig;
 
@@ -42,13 +44,20 @@ fn write_log(path: &Path, pool: &[Experience], steps: u64) -> (u64, u32) {
             (matches!(r, Experience::Reset(_)), f)
         })
         .collect();
-    // The header as a new log has it, run id 1; the frames after it as `append` writes them.
+    // The header as a new log has it, run id 1; the frames after it as `append` writes them,
+    // a new segment at the first reset past `SEGMENT_BYTES`.
     drop(ExperienceLog::create(path, 1).unwrap_or_else(|e| fail(e)));
-    let file = std::fs::OpenOptions::new()
-        .append(true)
-        .open(path)
-        .unwrap_or_else(|e| fail(e));
-    let mut out = std::io::BufWriter::with_capacity(1 << 22, file);
+    let header = std::fs::read(path).unwrap_or_else(|e| fail(e));
+    let open = |k: u32| {
+        let file = std::fs::OpenOptions::new()
+            .append(true)
+            .create(true)
+            .open(segment_path(path, k))
+            .unwrap_or_else(|e| fail(e));
+        std::io::BufWriter::with_capacity(1 << 22, file)
+    };
+    let mut out = open(0);
+    let (mut segment, mut offset) = (0, header.len() as u64);
     let mut digest = crc32fast::Hasher::new();
     let (mut records, mut written) = (0u64, 0u64);
     'all: loop {
@@ -56,7 +65,15 @@ fn write_log(path: &Path, pool: &[Experience], steps: u64) -> (u64, u32) {
             if written >= steps && *reset {
                 break 'all;
             }
+            if *reset && offset >= SEGMENT_BYTES {
+                out.flush().unwrap_or_else(|e| fail(e));
+                segment += 1;
+                out = open(segment);
+                out.write_all(&header).unwrap_or_else(|e| fail(e));
+                offset = header.len() as u64;
+            }
             out.write_all(f).unwrap_or_else(|e| fail(e));
+            offset += f.len() as u64;
             digest.update(&f[4..8]);
             records += 1;
             written += u64::from(!reset);
@@ -64,6 +81,15 @@ fn write_log(path: &Path, pool: &[Experience], steps: u64) -> (u64, u32) {
     }
     out.flush().unwrap_or_else(|e| fail(e));
     (records, digest.finalize())
+}
+
+/// Removes the log at `path`: its segments and its index.
+fn remove_log(path: &Path) {
+    let _ = std::fs::remove_file(index_path(path));
+    let mut k = 0;
+    while std::fs::remove_file(segment_path(path, k)).is_ok() {
+        k += 1;
+    }
 }
 
 /// Runs this bench again as `args` and returns what it printed: one line of numbers.
@@ -167,12 +193,15 @@ fn main() {
     println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for steps in lengths {
         let path = dir.join("experience.log");
-        let _ = std::fs::remove_file(&path);
-        let _ = std::fs::remove_file(index_path(&path));
+        remove_log(&path);
         let t = Instant::now();
         let (records, digest) = write_log(&path, &pool, steps);
         let write_s = t.elapsed().as_secs_f64();
-        let log_gb = std::fs::metadata(&path).map_or(0, |m| m.len()) as f64 / 1e9;
+        let log_bytes: u64 = (0..)
+            .map_while(|k| std::fs::metadata(segment_path(&path, k)).ok())
+            .map(|m| m.len())
+            .sum();
+        let log_gb = log_bytes as f64 / 1e9;
         let child_args = |what: &str| {
             [
                 "--child",
@@ -205,8 +234,7 @@ fn main() {
             resume[3] / 1e9,
             (resume[1] - resume[3]) / 1e6,
         );
-        let _ = std::fs::remove_file(&path);
-        let _ = std::fs::remove_file(index_path(&path));
+        remove_log(&path);
     }
     let _ = std::fs::remove_dir(&dir);
 }
