@@ -77,7 +77,7 @@ pub struct EvalArgs {
 }
 
 /// `round:D` or `rectangular:XxY` (mm) as a peg.
-fn parse_peg(text: &str) -> Result<PegVariant, String> {
+pub(crate) fn parse_peg(text: &str) -> Result<PegVariant, String> {
     let bad = || format!("{text:?}: give round:DIAMETER or rectangular:XxY, in mm");
     let (shape, size) = text.split_once(':').ok_or_else(bad)?;
     let num = |t: &str| t.trim().parse::<f64>().map_err(|_| bad());
@@ -189,7 +189,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
 }
 
 /// A checkpoint's bytes, checked to load.
-fn read_checkpoint(path: Option<&Path>) -> Result<Option<Vec<u8>>> {
+pub(crate) fn read_checkpoint(path: Option<&Path>) -> Result<Option<Vec<u8>>> {
     let Some(path) = path else { return Ok(None) };
     let bytes =
         tenon_core::input::read_input(path, "checkpoint", tenon_core::input::MAX_CHECKPOINT_BYTES)?;
@@ -234,15 +234,92 @@ fn on_sim(
     checkpoint: Option<Vec<u8>>,
     rect_checkpoint: Option<Vec<u8>>,
 ) -> Result<(ProtocolReport, Vec<(String, String)>)> {
+    let mut setup = sim_setup(SimSettings {
+        checkpoint,
+        rect_checkpoint,
+        policy: args.policy,
+        peg: args.peg.as_ref(),
+        rect_chamfer_mm: args.rect_chamfer_mm,
+        shift: args.shift.as_deref(),
+        max_steps: args.max_steps,
+        seed: args.seed,
+    })?;
+    let rows = args.rows.clone().unwrap_or_else(|| Row::ALL.to_vec());
+    let jobs = args.jobs.map_or_else(
+        || std::thread::available_parallelism().map_or(1, usize::from),
+        usize::from,
+    );
+    let (report, ended) = run_rows(
+        args,
+        &mut setup.bench,
+        (&*setup.make, &*setup.make_untrained),
+        episodes,
+        jobs,
+        &rows,
+    );
+    ended.context("running the evaluation")?;
+    Ok((report, setup.changes))
+}
+
+/// What the simulator runs an evaluation's rows with, as `tenon eval`'s arguments give it
+/// (`tenon replay` gives the same).
+pub(crate) struct SimSettings<'a> {
+    /// The agent's checkpoint bytes, checked by [`read_checkpoint`]; `None` runs `policy`.
+    pub checkpoint: Option<Vec<u8>>,
+    /// The rectangular row's agent, if another.
+    pub rect_checkpoint: Option<Vec<u8>>,
+    /// The baseline without a checkpoint.
+    pub policy: PolicyArg,
+    /// `--peg`.
+    pub peg: Option<&'a PegVariant>,
+    /// `--rect-chamfer-mm`.
+    pub rect_chamfer_mm: Option<f64>,
+    /// `--shift`.
+    pub shift: Option<&'a Path>,
+    /// `--max-steps`.
+    pub max_steps: Option<u32>,
+    /// The protocol's base seed (the FNT row's untrained agent is seeded by it).
+    pub seed: u64,
+}
+
+/// Builds a policy for a row's task geometry.
+pub(crate) type PolicyMaker = Box<dyn Fn(&TaskGeometry) -> Box<dyn Policy> + Sync>;
+
+/// The simulator's bench and the policies of its rows.
+pub(crate) struct SimSetup {
+    /// The task and the simulated cell, shifted.
+    pub bench: SimBench,
+    /// The values `--shift` changed.
+    pub changes: Vec<(String, String)>,
+    /// The policy under test.
+    pub make: PolicyMaker,
+    /// The agent without training (the FNT row).
+    pub make_untrained: PolicyMaker,
+}
+
+impl SimSetup {
+    /// The policy `row` runs.
+    pub fn policy_for(&self, row: Row, g: &TaskGeometry) -> Box<dyn Policy> {
+        if row.untrained() {
+            (self.make_untrained)(g)
+        } else {
+            (self.make)(g)
+        }
+    }
+}
+
+/// The simulator's bench and policies from `s`; the peg, the chamfer and the shift are checked
+/// before anything runs (the shift's changes are printed).
+pub(crate) fn sim_setup(s: SimSettings<'_>) -> Result<SimSetup> {
     use tenon_task::cell::SimCellConfig;
     let mut cell = SimCellConfig::default();
-    if let Some(peg) = &args.peg {
+    if let Some(peg) = s.peg {
         peg.apply(
             &mut cell.sim.geometry,
             tenon_task::Randomization::default().peg_clearance_mm,
         );
     }
-    if let Some(w) = args.rect_chamfer_mm {
+    if let Some(w) = s.rect_chamfer_mm {
         cell.sim.geometry.rect_chamfer_width_mm = w;
     }
     // A bad geometry (a chamfer wider than the plate allows) is refused before any episode.
@@ -255,11 +332,11 @@ fn on_sim(
         c.to_params().context("--peg / --rect-chamfer-mm")?;
     }
     let mut env = EnvConfig {
-        max_steps: args.max_steps.unwrap_or(EnvConfig::default().max_steps),
+        max_steps: s.max_steps.unwrap_or(EnvConfig::default().max_steps),
         ..EnvConfig::default()
     };
     let mut changes = Vec::new();
-    if let Some(path) = &args.shift {
+    if let Some(path) = s.shift {
         let text = tenon_core::input::read_input_text(
             path,
             "shift file",
@@ -274,10 +351,10 @@ fn on_sim(
         println!();
         (env, cell, changes) = (shift.env, shift.cell, shift.changes);
     }
-    let policy = args.policy;
-    let seed = args.seed;
-    let fresh = checkpoint.clone();
+    let (policy, seed) = (s.policy, s.seed);
+    let fresh = s.checkpoint.clone();
     let make_untrained = move |_: &TaskGeometry| untrained(fresh.as_deref(), seed);
+    let (checkpoint, rect_checkpoint) = (s.checkpoint, s.rect_checkpoint);
     let make = move |g: &TaskGeometry| -> Box<dyn Policy> {
         // The rectangular row runs the rectangular-peg agent when one is given.
         let bytes = match &rect_checkpoint {
@@ -289,22 +366,12 @@ fn on_sim(
             None => policy.policy(g),
         }
     };
-    let rows = args.rows.clone().unwrap_or_else(|| Row::ALL.to_vec());
-    let mut bench = SimBench { env, cell };
-    let jobs = args.jobs.map_or_else(
-        || std::thread::available_parallelism().map_or(1, usize::from),
-        usize::from,
-    );
-    let (report, ended) = run_rows(
-        args,
-        &mut bench,
-        (&make, &make_untrained),
-        episodes,
-        jobs,
-        &rows,
-    );
-    ended.context("running the evaluation")?;
-    Ok((report, changes))
+    Ok(SimSetup {
+        bench: SimBench { env, cell },
+        changes,
+        make: Box::new(make),
+        make_untrained: Box::new(make_untrained),
+    })
 }
 
 /// The protocol's `rows` on `bench`, `episodes` each, with a progress bar.

@@ -18,6 +18,7 @@ mod eval;
 mod files;
 mod plot;
 mod progress;
+mod replay;
 mod stop;
 mod train;
 mod ur;
@@ -73,6 +74,11 @@ enum Command {
     /// and table 4 (round and rectangular peg); on a UR cell (--cell), the table-3 rows with
     /// the same episode seeds. 95% Wilson intervals on the success rates.
     Eval(eval::EvalArgs),
+    /// Play one episode of an evaluation row again on the simulator and draw it as an
+    /// animated GIF: the agent's camera crop, a side view of the peg in the hole (simulator
+    /// truth) and Fz and Mx on the TCS zones. With --traces (an evaluation's traces.csv) the
+    /// actions come from the trace and every step is checked against it.
+    Replay(replay::ReplayArgs),
     /// Run the UR emulator: RTDE (30004), dashboard (29999) and script (30003) servers on
     /// 127.0.0.1, backed by the contact simulator, until Ctrl-C.
     Ursim(ur::UrSimArgs),
@@ -279,6 +285,7 @@ fn main() -> ExitCode {
         }),
         Command::Train(args) => train::train(args),
         Command::Eval(args) => eval::eval(args),
+        Command::Replay(args) => replay::replay(args),
         Command::Ursim(args) => ur::ursim(args),
         Command::Run { .. } => Err(anyhow::anyhow!(
             "`tenon run` is gone: evaluate on a cell with `tenon eval --cell FILE` (`--row R` \

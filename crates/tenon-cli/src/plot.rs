@@ -30,7 +30,7 @@ const LINE: RGBColor = RGBColor(31, 90, 180);
 const SECOND: RGBColor = RGBColor(230, 120, 20);
 
 /// Registers the embedded font once; plotters draws every label with it.
-fn font() -> Result<()> {
+pub(crate) fn font() -> Result<()> {
     static ONCE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     let ok = ONCE.get_or_init(|| {
         plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular())
@@ -49,7 +49,7 @@ const MAX_CSV_BYTES: u64 = 4 << 30;
 
 /// Reads a CSV file with the `csv` crate (quoted fields stay one field); a row whose field
 /// count differs from the header's is an error.
-fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<String>>)> {
+pub(crate) fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<String>>)> {
     let mut r =
         csv::Reader::from_reader(tenon_core::input::open_input(path, "table", MAX_CSV_BYTES)?.0);
     let header: Vec<String> = r
@@ -66,7 +66,7 @@ fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<String>>)> {
     Ok((header, rows))
 }
 
-fn column(header: &[String], name: &str) -> Result<usize> {
+pub(crate) fn column(header: &[String], name: &str) -> Result<usize> {
     header
         .iter()
         .position(|h| h == name)
@@ -176,7 +176,7 @@ fn draw_png(
     )
 }
 
-fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
+pub(crate) fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
     anyhow::anyhow!("drawing: {e}")
 }
 
@@ -393,18 +393,20 @@ fn fig12(run: &Path, row: &str, fz: &[(f64, f64)], mx: &[(f64, f64)]) -> Result<
     draw_png(&path, |root| {
         let (l, r) = root.split_horizontally(W / 2);
         let fz_zones = (t.warning_force_n[2], t.dangerous_force_n[2]);
-        zone_panel(&l, row, x, fz, fz_zones, ("Fz", "Fz (N)"))?;
+        let subject = format!("{row}, episode 0");
+        zone_panel(&l, &subject, x, fz, fz_zones, ("Fz", "Fz (N)"))?;
         let mx_zones = (t.warning_torque_nm[0], t.dangerous_torque_nm[0]);
-        zone_panel(&r, row, x, mx, mx_zones, ("Mx", "Mx (N m)"))
+        zone_panel(&r, &subject, x, mx, mx_zones, ("Mx", "Mx (N m)"))
     })?;
     Ok(path)
 }
 
-/// One panel of fig12: `data` over the step axis `x`, on the bands of its warning and
-/// dangerous thresholds `(warn, danger)`, titled `(title, unit)`.
-fn zone_panel(
+/// One panel of fig12 (and of `tenon replay`'s frames): `data` over the step axis `x`, on the
+/// bands of its warning and dangerous thresholds `(warn, danger)`, titled `(title, unit)`
+/// after `subject` (the episode).
+pub(crate) fn zone_panel(
     area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
-    row: &str,
+    subject: &str,
     x: (f64, f64),
     data: &[(f64, f64)],
     (warn, danger): (f64, f64),
@@ -414,7 +416,7 @@ fn zone_panel(
     let hi = data.iter().map(|p| p.1).fold(1.2 * danger, f64::max);
     let mut chart = ChartBuilder::on(area)
         .caption(
-            format!("{row}, episode 0: {title} in the TCS zones"),
+            format!("{subject}: {title} in the TCS zones"),
             ("sans-serif", 20),
         )
         .margin(12)

@@ -10,7 +10,7 @@ use tenon_core::geometry::ShapeKind;
 use super::report::{ProtocolReport, summarize};
 use super::runner::{EpisodeRecord, Hooks, MakePolicy, StepTrace};
 use super::runner::{run_episodes_into, run_episodes_parallel};
-use crate::cell::{Cell, SimCellConfig};
+use crate::cell::{Cell, SimCell, SimCellConfig};
 use crate::env::{EnvConfig, PegInHoleEnv, StartMode, TaskGeometry};
 use crate::error::TaskError;
 
@@ -173,6 +173,30 @@ pub struct SimBench {
     pub cell: SimCellConfig,
 }
 
+impl SimBench {
+    /// The task and cell settings `row` runs its episodes with: the row's start mode, and its
+    /// peg shape for the table-4 rows.
+    pub fn row_settings(&self, row: Row) -> (EnvConfig, SimCellConfig) {
+        let cfg = EnvConfig {
+            start_mode: row.start_mode(),
+            ..self.env.clone()
+        };
+        let mut cell = self.cell.clone();
+        if let Some(shape) = row.shape() {
+            cell.sim.geometry.shape = shape;
+        }
+        (cfg, cell)
+    }
+
+    /// A fresh environment of `row`, for a run from the protocol's base seed `base`: the
+    /// one each of the row's workers starts with ([`crate::eval::watch_episode`] plays an
+    /// episode of the row on it).
+    pub fn row_env(&self, row: Row, base: u64) -> Result<PegInHoleEnv<SimCell>, TaskError> {
+        let (cfg, cell) = self.row_settings(row);
+        PegInHoleEnv::simulated(cfg, &cell, row.seed(base))
+    }
+}
+
 impl Bench for SimBench {
     fn check(&self, _row: Row) -> Result<(), TaskError> {
         Ok(())
@@ -183,14 +207,7 @@ impl Bench for SimBench {
         run: RowRun<'_, '_>,
         out: &mut Vec<EpisodeRecord>,
     ) -> Result<(), TaskError> {
-        let cfg = EnvConfig {
-            start_mode: run.row.start_mode(),
-            ..self.env.clone()
-        };
-        let mut cell = self.cell.clone();
-        if let Some(shape) = run.row.shape() {
-            cell.sim.geometry.shape = shape;
-        }
+        let (cfg, cell) = self.row_settings(run.row);
         let row_seed = run.row.seed(run.run.seed);
         let make_env = || PegInHoleEnv::simulated(cfg.clone(), &cell, row_seed);
         out.extend(run_episodes_parallel(

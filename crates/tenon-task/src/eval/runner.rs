@@ -1,14 +1,17 @@
 //! Running episodes: one policy on one environment, episode by episode ([`run_episodes_into`]),
 //! or a row's episodes spread over threads with the same records to the bit
 //! ([`run_episodes_parallel`]). What a run records is an [`EpisodeRecord`] per episode and,
-//! when asked, a [`StepTrace`] per step.
+//! when asked, a [`StepTrace`] per step; [`watch_episode`] plays one episode of a row again,
+//! as the row's run played it, showing each step to a watcher.
 
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 
 use serde::{Deserialize, Serialize};
 
+use tenon_core::Action;
+
 use crate::cell::Cell;
-use crate::env::{PegInHoleEnv, TaskGeometry};
+use crate::env::{Observation, PegInHoleEnv, StepResult, TaskGeometry};
 use crate::error::TaskError;
 use crate::policy::Policy;
 
@@ -121,61 +124,114 @@ where
             return Err(TaskError::Interrupted);
         }
         let s = seed.wrapping_add(u64::from(episode));
-        let mut obs = env.reset(s)?;
-        policy.reset(s);
-        policy.set_hole_estimate_error(env.hole_estimate_error_m());
-        policy.set_camera(env.cell().crop_rays().as_ref());
-        let mut rec = EpisodeRecord {
-            row: row.to_owned(),
-            policy: policy.name(),
-            episode,
-            seed: s,
-            steps: 0,
-            reward: 0.0,
-            success: false,
-            aborted: false,
-            truncated: false,
-            retreats: 0,
-            final_offset_mm: 0.0,
-        };
-        loop {
-            if stopped() {
-                return Err(TaskError::Interrupted);
-            }
-            let action = policy.act(&obs)?;
-            let r = env.step(action)?;
-            if let Some(t) = traces.as_deref_mut() {
-                t.push(StepTrace {
-                    row: row.to_owned(),
-                    episode,
-                    step: r.info.steps,
-                    action: action.index(),
-                    reward: r.reward,
-                    tcs_level: r.info.tcs_level,
-                    retreats: r.info.retreats,
-                    pose: r.observation.pose,
-                    wrench: r.observation.wrench,
-                });
-            }
-            rec.steps = r.info.steps;
-            rec.reward += r.reward;
-            rec.retreats += r.info.retreats;
-            rec.final_offset_mm = r.info.offset_m * 1e3;
-            obs = r.observation;
-            let cut = max_steps.is_some_and(|m| r.info.steps >= m);
-            if r.terminated || r.truncated || cut {
-                rec.success = r.info.success;
-                rec.aborted = r.info.aborted;
-                rec.truncated = r.truncated || (cut && !r.terminated);
-                break;
-            }
-        }
+        let mut trace =
+            |_: &PegInHoleEnv<C>, _: &Observation, step: Option<(Action, &StepResult)>| {
+                if let (Some(t), Some((action, r))) = (traces.as_deref_mut(), step) {
+                    t.push(StepTrace {
+                        row: row.to_owned(),
+                        episode,
+                        step: r.info.steps,
+                        action: action.index(),
+                        reward: r.reward,
+                        tcs_level: r.info.tcs_level,
+                        retreats: r.info.retreats,
+                        pose: r.observation.pose,
+                        wrench: r.observation.wrench,
+                    });
+                }
+            };
+        let rec = play_episode(
+            env,
+            policy,
+            (row, episode, s),
+            &stopped,
+            max_steps,
+            &mut trace,
+        )?;
         if let Some(f) = on_episode.as_deref_mut() {
             f(&rec);
         }
         out.push(rec);
     }
     Ok(())
+}
+
+/// What [`play_episode`] calls after the reset (`None`) and after each step (the action and
+/// its result), with the environment as the step left it and the observation it gave.
+pub type Watch<'a, C> =
+    &'a mut dyn FnMut(&PegInHoleEnv<C>, &Observation, Option<(Action, &StepResult)>);
+
+/// One episode, `(row, episode number, seed)`: reset, then the policy's actions until the
+/// episode ends or `max_steps`; `watch` sees every step.
+fn play_episode<C: Cell>(
+    env: &mut PegInHoleEnv<C>,
+    policy: &mut dyn Policy,
+    (row, episode, s): (&str, u32, u64),
+    stopped: &dyn Fn() -> bool,
+    max_steps: Option<u32>,
+    watch: Watch<'_, C>,
+) -> Result<EpisodeRecord, TaskError>
+where
+    TaskError: From<C::Error>,
+{
+    let mut obs = env.reset(s)?;
+    policy.reset(s);
+    policy.set_hole_estimate_error(env.hole_estimate_error_m());
+    policy.set_camera(env.cell().crop_rays().as_ref());
+    watch(env, &obs, None);
+    let mut rec = EpisodeRecord {
+        row: row.to_owned(),
+        policy: policy.name(),
+        episode,
+        seed: s,
+        steps: 0,
+        reward: 0.0,
+        success: false,
+        aborted: false,
+        truncated: false,
+        retreats: 0,
+        final_offset_mm: 0.0,
+    };
+    loop {
+        if stopped() {
+            return Err(TaskError::Interrupted);
+        }
+        let action = policy.act(&obs)?;
+        let r = env.step(action)?;
+        watch(env, &r.observation, Some((action, &r)));
+        rec.steps = r.info.steps;
+        rec.reward += r.reward;
+        rec.retreats += r.info.retreats;
+        rec.final_offset_mm = r.info.offset_m * 1e3;
+        obs = r.observation;
+        let cut = max_steps.is_some_and(|m| r.info.steps >= m);
+        if r.terminated || r.truncated || cut {
+            rec.success = r.info.success;
+            rec.aborted = r.info.aborted;
+            rec.truncated = r.truncated || (cut && !r.terminated);
+            return Ok(rec);
+        }
+    }
+}
+
+/// Episode `episode` of a row whose first episode has seed `row_seed`, exactly as a run of
+/// the row plays it ([`run_episodes_parallel`], any number of threads), on a fresh `env` of
+/// the row; `watch` sees the reset and every step. What `tenon replay` draws.
+pub fn watch_episode<C: Cell>(
+    env: &mut PegInHoleEnv<C>,
+    policy: &mut dyn Policy,
+    (row, episode, row_seed): (&str, u32, u64),
+    watch: Watch<'_, C>,
+) -> Result<EpisodeRecord, TaskError>
+where
+    TaskError: From<C::Error>,
+{
+    if episode != 0 {
+        // Tare as the serial run did, on the row's first episode.
+        env.reset(row_seed)?;
+    }
+    let s = row_seed.wrapping_add(u64::from(episode));
+    play_episode(env, policy, (row, episode, s), &|| false, None, watch)
 }
 
 /// Builds an environment for a row's episodes, on any thread.
