@@ -23,9 +23,9 @@ use tenon_task::TcsThresholds;
 
 const W: u32 = 1200;
 const H: u32 = 520;
-const SAFE: RGBColor = RGBColor(222, 242, 222);
-const WARNING: RGBColor = RGBColor(250, 230, 200);
-const DANGEROUS: RGBColor = RGBColor(250, 210, 210);
+pub(crate) const SAFE: RGBColor = RGBColor(222, 242, 222);
+pub(crate) const WARNING: RGBColor = RGBColor(250, 230, 200);
+pub(crate) const DANGEROUS: RGBColor = RGBColor(250, 210, 210);
 const LINE: RGBColor = RGBColor(31, 90, 180);
 const SECOND: RGBColor = RGBColor(230, 120, 20);
 
@@ -394,9 +394,9 @@ fn fig12(run: &Path, row: &str, fz: &[(f64, f64)], mx: &[(f64, f64)]) -> Result<
         let (l, r) = root.split_horizontally(W / 2);
         let fz_zones = (t.warning_force_n[2], t.dangerous_force_n[2]);
         let subject = format!("{row}, episode 0");
-        zone_panel(&l, &subject, x, fz, fz_zones, ("Fz", "Fz (N)"))?;
+        zone_panel(&l, &subject, x, fz, fz_zones, ("Fz", "Fz (N)"), true)?;
         let mx_zones = (t.warning_torque_nm[0], t.dangerous_torque_nm[0]);
-        zone_panel(&r, &subject, x, mx, mx_zones, ("Mx", "Mx (N m)"))
+        zone_panel(&r, &subject, x, mx, mx_zones, ("Mx", "Mx (N m)"), true)
     })?;
     Ok(path)
 }
@@ -411,6 +411,7 @@ pub(crate) fn zone_panel(
     data: &[(f64, f64)],
     (warn, danger): (f64, f64),
     (title, unit): (&str, &str),
+    with_legend: bool,
 ) -> Result<()> {
     let lo = data.iter().map(|p| p.1).fold(-1.2 * danger, f64::min);
     let hi = data.iter().map(|p| p.1).fold(1.2 * danger, f64::max);
@@ -461,7 +462,9 @@ pub(crate) fn zone_panel(
         .draw()
         .map_err(err)?;
     labelled_line(&mut chart, data, LINE, format!("{title} reading"))?;
-    legend(&mut chart)?;
+    if with_legend {
+        legend(&mut chart)?;
+    }
     Ok(())
 }
 

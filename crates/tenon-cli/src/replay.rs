@@ -77,10 +77,10 @@ pub struct ReplayArgs {
 
 /// The most frames an animation has by default.
 const MAX_FRAMES: usize = 240;
-/// The frame: three panels of 360 x 380 under a line of text.
+/// The frame: three panels of 360 x 384 under two lines of text.
 const W: u32 = 1080;
-const H: u32 = 420;
-const TOP: u32 = 40;
+const H: u32 = 440;
+const TOP: u32 = 56;
 const TRUTH: RGBColor = RGBColor(200, 40, 40);
 const STEEL: RGBColor = RGBColor(150, 155, 165);
 const PEG: RGBColor = RGBColor(70, 110, 190);
@@ -394,6 +394,7 @@ fn draw_gif(
                 ("sans-serif", 18).into_font(),
             ))
             .map_err(crate::plot::err)?;
+            zone_key(&head)?;
             let panels = body.split_evenly((1, 3));
             draw_crop(&panels[0], f)?;
             draw_side(&panels[1], f, &geometry)?;
@@ -409,6 +410,7 @@ fn draw_gif(
                 &upto(&fz),
                 (tcs.warning_force_n[2], tcs.dangerous_force_n[2]),
                 ("Fz", "Fz (N)"),
+                false,
             )?;
             crate::plot::zone_panel(
                 &lower,
@@ -417,6 +419,7 @@ fn draw_gif(
                 &upto(&mx),
                 (tcs.warning_torque_nm[0], tcs.dangerous_torque_nm[0]),
                 ("Mx", "Mx (N m)"),
+                false,
             )?;
             root.present().map_err(crate::plot::err)?;
         }
@@ -424,6 +427,28 @@ fn draw_gif(
     let bytes = std::fs::read(&tmp).with_context(|| format!("reading {}", tmp.display()));
     let _ = std::fs::remove_file(&tmp);
     bytes
+}
+
+/// The key of the TCS zones' colours, at the right of the second line above a frame.
+fn zone_key(head: &Area<'_>) -> Result<()> {
+    let (w, _) = head.dim_in_pixel();
+    let mut x = w as i32 - 330;
+    for (colour, name) in [
+        (crate::plot::SAFE, "safe"),
+        (crate::plot::WARNING, "warning"),
+        (crate::plot::DANGEROUS, "dangerous"),
+    ] {
+        head.draw(&Rectangle::new([(x, 34), (x + 18, 48)], colour.filled()))
+            .map_err(crate::plot::err)?;
+        head.draw(&Text::new(
+            name,
+            (x + 24, 33),
+            ("sans-serif", 15).into_font(),
+        ))
+        .map_err(crate::plot::err)?;
+        x += 100;
+    }
+    Ok(())
 }
 
 /// The line above a frame.

@@ -84,7 +84,7 @@ fn a_traced_episode_is_drawn_frame_by_frame_and_the_policy_draws_the_same_one() 
     );
     let said = String::from_utf8_lossy(&out.stdout);
     assert!(said.contains(&format!("{steps} steps")), "{said}");
-    assert_eq!(frames(&gif), (steps + 1, (1080, 420)));
+    assert_eq!(frames(&gif), (steps + 1, (1080, 440)));
     // The sighted search plays the same episode again from the base seed.
     let again = d.join("again.gif");
     run_ok(
