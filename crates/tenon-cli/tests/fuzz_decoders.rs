@@ -343,7 +343,70 @@ fn targets() -> Vec<Target> {
             seeds: vec![example("ursim.toml")],
             decode: Box::new(|b| tenon_ursim::UrSimConfig::from_toml(&text(b)).is_ok()),
         },
+        log_index(),
     ]
+}
+
+/// The experience log's index (seek points), as a resume reads it: whatever the index holds,
+/// the survey finds the log's own records, steps and digests (a wrong answer panics, and is
+/// counted); "accepted" is an index the survey could use as it was.
+fn log_index() -> Target {
+    use tenon_agent::explog::{ExperienceLog, LogSurvey, index_path};
+    use tenon_agent::replay::{Experience, StoredObs};
+    let dir = std::env::temp_dir().join(format!("tenon-fuzz-index-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("experience.log");
+    let mut log = ExperienceLog::create(&path, 9).unwrap();
+    let mut rng = Rng::seed_from_u64(3);
+    let obs = |tag: u8| StoredObs {
+        image: vec![tag; 10_000],
+        vector: [f32::from(tag) * 1e-3; tenon_agent::network::VECTOR_LEN],
+    };
+    let mut records = 0;
+    while records < 2_600 {
+        log.append(&Experience::Reset(obs(records as u8))).unwrap();
+        records += 1;
+        let len = 1 + rng.below(40);
+        for k in 0..len {
+            log.append(&Experience::Step {
+                action: tenon_core::Action::wrapping(rng.below(33) as usize),
+                reward: 0.1,
+                terminated: k + 1 == len,
+                truncated: false,
+                success: false,
+                demo: false,
+                taught: None,
+                next: obs(k as u8),
+            })
+            .unwrap();
+            records += 1;
+        }
+    }
+    log.sync().unwrap();
+    drop(log);
+    let truth = LogSurvey::new(&path, records, false).unwrap();
+    let good = std::fs::read(index_path(&path)).unwrap();
+    assert!(good.len() > 20 + 2 * 40, "the log has seek points");
+    Target {
+        name: "experience log index (seek points)",
+        seeds: vec![good],
+        decode: Box::new(move |b| {
+            std::fs::write(index_path(&path), b).unwrap();
+            let s = LogSurvey::checked(&path, records, Some(truth.digest)).unwrap();
+            assert_eq!(
+                (s.records, s.steps, s.good_len, s.digest, s.digest_at),
+                (
+                    truth.records,
+                    truth.steps,
+                    truth.good_len,
+                    truth.digest,
+                    truth.digest_at
+                )
+            );
+            !s.read_whole_log()
+        }),
+    }
 }
 
 #[test]
