@@ -608,7 +608,15 @@ impl LogSurvey {
         let mut tail_start = start.record;
         let (mut steps_after, mut episodes_after) = (0, 0);
         while record < self.records {
-            let Some((crc, r)) = stream.next_decoded(record)? else {
+            // Before the survey's point the records are read on the index's word alone: what
+            // goes wrong there says the index is wrong (a survey of the whole log then finds
+            // any damage in them).
+            let unverified = record < self.scanned_from.record;
+            let next = match stream.next_decoded(record) {
+                Err(_) if unverified => return Ok(None),
+                next => next?,
+            };
+            let Some((crc, r)) = next else {
                 return Ok(None);
             };
             let (segment, offset) = stream.started;
@@ -639,7 +647,11 @@ impl LogSurvey {
             if record == start.record && ended.is_some() {
                 return Ok(None);
             }
-            replay.push(&r).map_err(|e| {
+            let pushed = replay.push(&r);
+            if pushed.is_err() && unverified {
+                return Ok(None);
+            }
+            pushed.map_err(|e| {
                 AgentError::ExperienceLog(format!(
                     "{}: record {record} at byte {offset} does not follow the records \
                      before it ({e})",
@@ -908,6 +920,16 @@ mod tests {
                 .unwrap_or_else(|e| panic!("{e}"))
                 .is_none()
         );
+        // ... or at a byte that is no record's: not an error of the log. (A point past the
+        // next one's byte ends the index there, and the survey rebuilds the rest.)
+        for offset in [p.offset + 8, p.offset + 3, truth.good_len - 40] {
+            rewrite(1, SeekPoint { offset, ..p });
+            let s = survey(&path, 5_000, true);
+            let w = s
+                .restore_window(&path, CFG, p.record)
+                .unwrap_or_else(|e| panic!("offset {offset}: {e}"));
+            assert!(w.is_none() || s.read_whole_log(), "offset {offset}");
+        }
     }
 
     #[test]
