@@ -136,13 +136,15 @@ def _header(buf, name: str) -> tuple[int, int | None, int]:
     raise ExperienceLogError(f"{name} has format version {version}; this reads versions 1 to 6")
 
 
-def _scan(buf, name: str, at: int, last: bool, torn: list):
+def _scan(buf, name: str, at: int, last: bool, torn: list, inflate: bool = True):
     """Each whole record's (payload offset, payload length, payload in full form), from byte
-    ``at``; a torn tail (allowed in the ``last`` segment only) is appended to ``torn``."""
+    ``at``; a torn tail (allowed in the ``last`` segment only) is appended to ``torn``. With
+    ``inflate`` false, only each record's frame and CRC are checked, and no payload is given:
+    ``read`` inflates each record once, as it fills its arrays."""
     n = len(buf)
     count = 0
     while at < n:
-        whole = _record_at(buf, at)
+        whole = _record_at(buf, at) if inflate else _frame_at(buf, at)
         if whole is None:
             # Only the last record can be torn; damage is more than a whole record after it,
             # a whole good record right after where it says it ends, or a later segment.
@@ -226,22 +228,24 @@ class _Rows:
             rec, np.uint8, IMAGE_PIXELS, obs_at + 4 * floats
         ).reshape(100, 100)
 
-    def log(self, version: int, run_id: int | None, torn: int) -> "ExperienceLog":
-        flags = self.flags
+    def log(self, version: int, run_id: int | None, torn: int, n: int | None = None):
+        """The first ``n`` rows (all by default) as an ``ExperienceLog``."""
+        n = len(self.kind) if n is None else n
+        flags = self.flags[:n]
         return ExperienceLog(
             version=version,
             run_id=run_id,
-            kind=self.kind,
-            action=self.action,
-            reward=self.reward,
+            kind=self.kind[:n],
+            action=self.action[:n],
+            reward=self.reward[:n],
             terminated=(flags & 1) != 0,
             truncated=(flags & 2) != 0,
             success=(flags & SUCCESS) != 0,
             demo=(flags & 4) != 0,
-            taught=self.taught,
-            image=self.image,
-            pose=self.vector[:, :6].copy(),
-            wrench=self.vector[:, 6:].copy(),
+            taught=self.taught[:n],
+            image=self.image[:n],
+            pose=self.vector[:n, :6].copy(),
+            wrench=self.vector[:n, 6:].copy(),
             torn_tail_bytes=torn,
         )
 
@@ -277,9 +281,9 @@ def _full(payload) -> bytes | None:
     return bytes([kind - COMPACT]) + bytes(payload[1:head]) + image
 
 
-def _record_at(buf, at: int):
-    """(payload offset, payload length, the payload in full form) of the whole, well-formed
-    record at byte ``at``, or None."""
+def _frame_at(buf, at: int):
+    """(payload offset, payload length) of the record at byte ``at`` when its frame and CRC
+    hold and its kind is a record's, or None; the payload is not inflated."""
     n = len(buf)
     if at + 8 > n:
         return None
@@ -288,29 +292,42 @@ def _record_at(buf, at: int):
     if end > n or length == 0 or length > TAUGHT_STEP_LEN:
         return None
     payload = buf[at + 8 : end]
-    if zlib.crc32(payload) != crc:
+    if zlib.crc32(payload) != crc or payload[0] > 1 + COMPACT:
         return None
-    full = _full(payload)
-    if full is None:
-        return None
+    return at + 8, length
+
+
+def _well_formed(full) -> bool:
+    """Whether a payload in full form is a reset or a step as tenon writes them."""
     length = len(full)
-    ok = False
     if full[0] == 0:
-        ok = length in (RESET_LEN, RESET_LEN - OLD)
-    elif full[0] == 1:
-        flags = full[2]
-        labelled = flags & TAUGHT != 0
-        # The flag and the length agree, a label is an action, and a demonstration's step
-        # has none (its label is its action); success ends an episode.
-        ok = (
-            length in (STEP_LEN, STEP_LEN - OLD, TAUGHT_STEP_LEN)
-            and full[1] < 33
-            and flags <= 31
-            and not (flags & SUCCESS and not flags & 1)
-            and labelled == (length == TAUGHT_STEP_LEN)
-            and not (labelled and (flags & 4 or full[7] >= 33))
-        )
-    return (at + 8, end - at - 8, full) if ok else None
+        return length in (RESET_LEN, RESET_LEN - OLD)
+    if full[0] != 1:
+        return False
+    flags = full[2]
+    labelled = flags & TAUGHT != 0
+    # The flag and the length agree, a label is an action, and a demonstration's step has none
+    # (its label is its action); success ends an episode.
+    return (
+        length in (STEP_LEN, STEP_LEN - OLD, TAUGHT_STEP_LEN)
+        and full[1] < 33
+        and flags <= 31
+        and not (flags & SUCCESS and not flags & 1)
+        and labelled == (length == TAUGHT_STEP_LEN)
+        and not (labelled and (flags & 4 or full[7] >= 33))
+    )
+
+
+def _record_at(buf, at: int):
+    """(payload offset, payload length, the payload in full form) of the whole, well-formed
+    record at byte ``at``, or None."""
+    frame = _frame_at(buf, at)
+    if frame is None:
+        return None
+    full = _full(buf[frame[0] : frame[0] + frame[1]])
+    if full is None or not _well_formed(full):
+        return None
+    return (*frame, full)
 
 
 def read(path: str) -> ExperienceLog:
@@ -326,15 +343,26 @@ def read(path: str) -> ExperienceLog:
             opened.append(seg)
             budget -= seg.size
             last = k + 1 == len(files)
-            # Checked whole here; a compact record's image is inflated again when filled.
-            positions.append(
-                [w[:2] for w in _scan(seg.buf, p, seg.first, last, torn if last else [])]
-            )
-        rows = _Rows(sum(len(x) for x in positions))
+            # Framing and CRCs here; each record is inflated and checked once, as it is filled.
+            positions.append(list(_scan(seg.buf, p, seg.first, last, torn if last else [], False)))
+        n = sum(len(x) for x in positions)
+        rows = _Rows(n)
         i = 0
-        for seg, recs in zip(opened, positions):
-            for at, length in recs:
-                rows.put(i, _full(seg.buf[at : at + length]))
+        for k, (seg, recs) in enumerate(zip(opened, positions)):
+            for j, (at, length) in enumerate(recs):
+                full = _full(seg.buf[at : at + length])
+                if full is None or not _well_formed(full):
+                    if k + 1 == len(opened) and j + 1 == len(recs):
+                        # The log's last record, whole but not well formed: as tenon rules,
+                        # a torn tail.
+                        return rows.log(
+                            opened[0].version, opened[0].run_id, seg.size - (at - 8), n - 1
+                        )
+                    raise ExperienceLogError(
+                        f"{seg.path}: record {i} at byte {at - 8} is corrupt, with "
+                        f"{seg.size - (at - 8)} bytes after it"
+                    )
+                rows.put(i, full)
                 i += 1
         return rows.log(opened[0].version, opened[0].run_id, torn[0] if torn else 0)
     finally:

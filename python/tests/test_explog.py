@@ -279,3 +279,21 @@ def test_a_log_given_by_its_path_exports_to_minari_chunk_by_chunk(tmp_path, monk
         assert np.array_equal(g.observations["image"], want["observations"]["image"])
         assert np.array_equal(g.observations["wrench"], want["observations"]["wrench"])
     assert got[-1].truncations[-1]
+
+
+def test_a_last_record_whole_but_not_well_formed_is_a_torn_tail_as_tenon_rules(tmp_path):
+    """Its CRC holds and only the inflate can tell: the rest reads, the record is reported."""
+    import struct
+    import zlib
+
+    data = bytearray(LOG_V6.read_bytes())
+    start, end, _ = _record_ends(bytes(data))[-1]
+    assert data[start + 8] in (2, 3), "the last record is compact"
+    data[end - 5] ^= 0x5A
+    struct.pack_into("<I", data, start + 4, zlib.crc32(bytes(data[start + 8 : end])))
+    path = tmp_path / "experience.log"
+    path.write_bytes(bytes(data))
+    whole = read(str(LOG_V6))
+    got = read(str(path))
+    assert len(got) == len(whole) - 1 and got.torn_tail_bytes == end - start
+    assert np.array_equal(got.image, whole.image[:-1])
