@@ -156,7 +156,7 @@ where
     Ok(())
 }
 
-/// What [`play_episode`] calls after the reset (`None`) and after each step (the action and
+/// What [`watch_episode`] calls after the reset (`None`) and after each step (the action and
 /// its result), with the environment as the step left it and the observation it gave.
 pub type Watch<'a, C> =
     &'a mut dyn FnMut(&PegInHoleEnv<C>, &Observation, Option<(Action, &StepResult)>);
