@@ -692,7 +692,7 @@ mod tests {
     }
 
     #[test]
-    fn a_buffer_started_at_a_reset_past_its_oldest_state_is_the_one_every_record_makes() {
+    fn a_buffer_started_at_a_reset_before_its_oldest_state_is_the_one_every_record_makes() {
         for (capacity, self_imitation, hindsight) in
             [(40, true, Some(0.5)), (40, false, None), (7, true, None)]
         {

@@ -355,19 +355,8 @@ fn read_segment(
             at += 8 + len;
             continue;
         }
-        // Only the last record can be torn: a record a crash cut short is followed by
-        // nothing. Anything else is damage, and refusing it loses nothing: more than a whole
-        // record after it, or a whole good record right after where it says it ends
-        // (compact records are short, so a damaged one can have a good one inside the
-        // bound), or a later segment.
         let tail = bytes.len() - at;
-        let declared = bytes
-            .get(at..at + 4)
-            .map(|h| u32::from_le_bytes([h[0], h[1], h[2], h[3]]) as usize);
-        let good_after = declared.is_some_and(|len| {
-            len > 0 && at + 8 + len < bytes.len() && record_at(bytes, at + 8 + len).is_some()
-        });
-        if tail > 8 + TAUGHT_STEP_LEN || good_after || !last {
+        if !last || is_damage(&bytes[at..]) {
             return Err(AgentError::ExperienceLog(format!(
                 "{}: record {} at byte {at} is corrupt, with {tail} bytes after it",
                 path.display(),
@@ -377,6 +366,21 @@ fn read_segment(
         break;
     }
     Ok(at as u64)
+}
+
+/// Whether `tail`, the bytes of a log from a record that is not whole to the end, is damage
+/// rather than a record torn by a crash. Only the last record can be torn: a record a crash
+/// cut short is followed by nothing. Anything else is damage, and refusing it loses nothing:
+/// more than a whole record after it, or a whole good record right after where it says it
+/// ends (compact records are short, so a damaged one can have a good one inside the bound).
+/// (A torn record in a segment the log goes on from is damage too: the callers say so.)
+fn is_damage(tail: &[u8]) -> bool {
+    let declared = tail
+        .get(..4)
+        .map(|h| u32::from_le_bytes([h[0], h[1], h[2], h[3]]) as usize);
+    let good_after = declared
+        .is_some_and(|len| len > 0 && 8 + len < tail.len() && record_at(tail, 8 + len).is_some());
+    tail.len() > 8 + TAUGHT_STEP_LEN || good_after
 }
 
 /// The file of segment `k` of the log whose first segment is `log`: `log` itself for 0, then

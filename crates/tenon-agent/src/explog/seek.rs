@@ -31,7 +31,7 @@ use std::fs::{File, OpenOptions};
 use std::io::{BufReader, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
-use super::{TAUGHT_STEP_LEN, decode, record_at};
+use super::{TAUGHT_STEP_LEN, decode};
 use crate::error::AgentError;
 use crate::replay::{Experience, ReplayBuffer, ReplayConfig};
 
@@ -387,21 +387,14 @@ impl Stream {
         if tail > (8 + TAUGHT_STEP_LEN) as u64 {
             return Err(self.corrupt(index, self.at));
         }
-        // The tail is short: read it whole and rule on it as `read` does.
+        // The tail is short: read it whole and rule on it as `read` does. Only the last
+        // segment's last record can be torn: one the writer went on from is damage.
         let mut bytes = Vec::with_capacity(tail as usize);
         self.reader
             .seek(SeekFrom::Start(self.at))
             .and_then(|_| self.reader.by_ref().take(tail).read_to_end(&mut bytes))
             .map_err(|e| self.io(e))?;
-        let declared = bytes
-            .get(..4)
-            .map(|h| u32::from_le_bytes([h[0], h[1], h[2], h[3]]) as usize);
-        let good_after = declared.is_some_and(|len| {
-            len > 0 && 8 + len < bytes.len() && record_at(&bytes, 8 + len).is_some()
-        });
-        // Only the last segment's last record can be torn: one the writer went on from is
-        // damage.
-        if good_after || self.has_next_segment() {
+        if super::is_damage(&bytes) || self.has_next_segment() {
             return Err(self.corrupt(index, self.at));
         }
         self.torn = tail;
