@@ -25,7 +25,7 @@ use std::time::Instant;
 
 use common::{fail, peak_rss_bytes, rendered};
 use tenon_agent::explog::{
-    ExperienceLog, LogSurvey, SEGMENT_BYTES, encode, index_path, segment_path,
+    ExperienceLog, LogSurvey, SEGMENT_BYTES, frame, index_path, segment_path,
 };
 use tenon_agent::replay::{Experience, ReplayBuffer};
 use tenon_agent::trainer::TrainConfig;
@@ -35,14 +35,7 @@ use tenon_agent::trainer::TrainConfig;
 fn write_log(path: &Path, pool: &[Experience], steps: u64) -> (u64, u32) {
     let frames: Vec<(bool, Vec<u8>)> = pool
         .iter()
-        .map(|r| {
-            let payload = encode(r);
-            let mut f = Vec::with_capacity(payload.len() + 8);
-            f.extend_from_slice(&(payload.len() as u32).to_le_bytes());
-            f.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
-            f.extend_from_slice(&payload);
-            (matches!(r, Experience::Reset(_)), f)
-        })
+        .map(|r| (matches!(r, Experience::Reset(_)), frame(r).0))
         .collect();
     // The header as a new log has it, run id 1; the frames after it as `append` writes them,
     // a new segment at the first reset past `SEGMENT_BYTES`.

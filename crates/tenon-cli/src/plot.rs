@@ -73,7 +73,7 @@ pub(crate) fn column(header: &[String], name: &str) -> Result<usize> {
         .with_context(|| format!("no column {name}"))
 }
 
-fn num(v: &str) -> Result<f64> {
+pub(crate) fn num(v: &str) -> Result<f64> {
     v.parse::<f64>()
         .with_context(|| format!("not a number: {v:?}"))
 }

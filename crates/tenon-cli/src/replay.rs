@@ -162,10 +162,8 @@ fn read_traced(traces: &Path, row: Row, episode: u32) -> Result<(u64, Vec<Traced
         .iter()
         .filter(|r| r[t_row] == row.name() && r[t_ep] == ep)
     {
-        let num = |i: usize| -> Result<f64> {
-            r[i].parse::<f64>()
-                .with_context(|| format!("{}: {:?} is not a number", traces.display(), r[i]))
-        };
+        let num =
+            |i: usize| crate::plot::num(&r[i]).with_context(|| format!("{}", traces.display()));
         let step: usize = r[t_step].parse().unwrap_or(0);
         if step != steps.len() + 1 {
             bail!(

@@ -368,6 +368,18 @@ fn read_segment(
     Ok(at as u64)
 }
 
+/// One record as the log holds it (its payload's length, its CRC, the payload), and the CRC.
+pub fn frame(record: &Experience) -> (Vec<u8>, u32) {
+    let payload = encode(record);
+    let mut buf = Vec::with_capacity(payload.len() + 8);
+    // Payloads are 10 kB; the length always fits.
+    buf.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    let crc = crc32fast::hash(&payload);
+    buf.extend_from_slice(&crc.to_le_bytes());
+    buf.extend_from_slice(&payload);
+    (buf, crc)
+}
+
 /// Whether `tail`, the bytes of a log from a record that is not whole to the end, is damage
 /// rather than a record torn by a crash. Only the last record can be torn: a record a crash
 /// cut short is followed by nothing. Anything else is damage, and refusing it loses nothing:
@@ -646,13 +658,7 @@ impl ExperienceLog {
         if reset && self.offset >= self.segment_bytes && self.offset > self.segment_start {
             self.next_segment()?;
         }
-        let payload = encode(record);
-        let mut buf = Vec::with_capacity(payload.len() + 8);
-        // Payloads are 10 kB; the length always fits.
-        buf.extend_from_slice(&(payload.len() as u32).to_le_bytes());
-        let crc = crc32fast::hash(&payload);
-        buf.extend_from_slice(&crc.to_le_bytes());
-        buf.extend_from_slice(&payload);
+        let (buf, crc) = frame(record);
         self.file.write_all(&buf).map_err(|e| {
             let seg = segment_path(&self.path, self.segment);
             AgentError::io(format!("appending to {}", seg.display()), e)
