@@ -12,14 +12,17 @@ use crate::backend::{Backend, Learner};
 use crate::checkpoint;
 use crate::error::AgentError;
 use crate::learner::QLearner;
+use crate::learner::greedy;
 use crate::replay::StoredObs;
-use crate::trainer::{CheckpointMeta, greedy_action};
+use crate::trainer::CheckpointMeta;
 
 /// Greedy action of a trained network.
 #[derive(Debug)]
 pub struct GreedyAgent<L: QLearner = Learner> {
     learner: L,
     name: String,
+    /// The Q-values of the last action chosen ([`Policy::values`]).
+    last_values: Vec<f32>,
 }
 
 impl GreedyAgent<Learner> {
@@ -47,6 +50,7 @@ impl GreedyAgent<Learner> {
                 "agent ({} preset, {} steps)",
                 meta.config.preset, meta.counters.env_steps
             ),
+            last_values: Vec::new(),
         })
     }
 }
@@ -63,6 +67,7 @@ impl GreedyAgent<Learner> {
         Ok(Self {
             learner: Backend::Cpu.learner(cfg.clone(), seed)?,
             name: format!("untrained agent ({architecture} network, seed {seed})"),
+            last_values: Vec::new(),
         })
     }
 
@@ -79,6 +84,7 @@ impl<L: QLearner> GreedyAgent<L> {
         Self {
             learner,
             name: name.into(),
+            last_values: Vec::new(),
         }
     }
 
@@ -90,13 +96,22 @@ impl<L: QLearner> GreedyAgent<L> {
 }
 
 impl<L: QLearner> Policy for GreedyAgent<L> {
-    fn reset(&mut self, _seed: u64) {}
+    fn reset(&mut self, _seed: u64) {
+        self.last_values.clear();
+    }
 
     fn act(&mut self, observation: &Observation) -> Result<Action, TaskError> {
-        greedy_action(&self.learner, observation)
+        self.last_values = self
+            .q_values(observation)
+            .map_err(|e| TaskError::because("policy", e))?;
+        Ok(greedy(&self.last_values))
     }
 
     fn name(&self) -> String {
         self.name.clone()
+    }
+
+    fn values(&self) -> Option<&[f32]> {
+        (!self.last_values.is_empty()).then_some(self.last_values.as_slice())
     }
 }

@@ -31,6 +31,8 @@ pub trait FrameSource {
 pub struct RoiCamera {
     source: Box<dyn FrameSource + Send>,
     roi_px: [[f64; 2]; 4],
+    /// The frame of the last [`RoiCamera::capture`] (kept, not copied).
+    last: Option<Frame>,
 }
 
 impl std::fmt::Debug for RoiCamera {
@@ -49,7 +51,11 @@ impl RoiCamera {
         roi_px: [[f64; 2]; 4],
     ) -> Result<Self, CameraError> {
         tenon_core::image::check_quad(&roi_px)?;
-        Ok(Self { source, roi_px })
+        Ok(Self {
+            source,
+            roi_px,
+            last: None,
+        })
     }
 
     /// The agent's 100x100 view of the next frame.
@@ -58,7 +64,19 @@ impl RoiCamera {
         // The frame's size is known only now: a region of interest off it is an error, not
         // a crop of the frame's clamped border.
         tenon_core::image::check_quad_in(&self.roi_px, frame.image.width, frame.image.height)?;
-        Ok(tenon_core::image::crop(&frame.image, &self.roi_px)?)
+        let crop = tenon_core::image::crop(&frame.image, &self.roi_px)?;
+        self.last = Some(frame);
+        Ok(crop)
+    }
+
+    /// The full frame the last [`RoiCamera::capture`] cropped, if there was one.
+    pub fn last_frame(&self) -> Option<&Frame> {
+        self.last.as_ref()
+    }
+
+    /// The region of interest's corners in the full frame, pixels.
+    pub fn roi_px(&self) -> [[f64; 2]; 4] {
+        self.roi_px
     }
 
     /// The next full frame, uncropped (to choose the ROI).

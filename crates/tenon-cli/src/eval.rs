@@ -8,12 +8,14 @@ use anyhow::{Context, Result, bail};
 use tenon_task::cell::PegVariant;
 use tenon_task::env::{EnvConfig, TaskGeometry};
 use tenon_task::eval::{
-    Bench, CellBench, EpisodeRecord, ProtocolReport, ProtocolRun, Row, SimBench, format_table3,
-    format_table4, records_csv, run_protocol,
+    Bench, CellBench, EpisodeRecord, ProtocolReport, ProtocolRun, Row, SimBench, StepView,
+    format_table3, format_table4, records_csv, run_protocol,
 };
 use tenon_task::shift::Shift;
 use tenon_task::{Policy, RandomPolicy, SpiralPolicy};
 use tenon_ur::UrCellConfig;
+
+use crate::record::Recorder;
 
 /// What `tenon eval` runs.
 #[derive(Debug, Clone, clap::Args)]
@@ -74,6 +76,8 @@ pub struct EvalArgs {
     /// `[camera]` keys that replace the defaults (see the README's "Under changed conditions").
     #[arg(long, conflicts_with = "cell")]
     shift: Option<PathBuf>,
+    #[command(flatten)]
+    rerun: crate::record::RerunArgs,
 }
 
 /// `round:D` or `rectangular:XxY` (mm) as a peg.
@@ -249,15 +253,19 @@ fn on_sim(
         || std::thread::available_parallelism().map_or(1, usize::from),
         usize::from,
     );
+    let mut recorder = Recorder::open(&args.rerun, "tenon eval", &setup.bench.env.tcs)?;
     let (report, ended) = run_rows(
         args,
         &mut setup.bench,
         (&*setup.make, &*setup.make_untrained),
-        episodes,
-        jobs,
+        (episodes, jobs),
         &rows,
+        recorder.as_mut(),
     );
     ended.context("running the evaluation")?;
+    if let Some(r) = recorder {
+        r.finish()?;
+    }
     Ok((report, setup.changes))
 }
 
@@ -379,9 +387,9 @@ fn run_rows(
     args: &EvalArgs,
     bench: &mut dyn Bench,
     policies: tenon_task::eval::RowPolicies<'_>,
-    episodes: u32,
-    jobs: usize,
+    (episodes, jobs): (u32, usize),
     rows: &[Row],
+    recorder: Option<&mut Recorder>,
 ) -> (ProtocolReport, Result<(), tenon_task::TaskError>) {
     let planned = u64::from(episodes) * tenon_task::eval::in_protocol_order(rows).len() as u64;
     let mut bar = crate::progress::Progress::new("eval", planned, "episodes");
@@ -392,17 +400,26 @@ fn run_rows(
         with_traces: args.traces,
         jobs,
     };
-    let out = run_protocol(bench, policies, run, rows, &mut |r: &EpisodeRecord| {
-        done += 1;
-        ok += u64::from(r.success);
-        bar.set(
-            done,
-            &format!(
-                "row {} | {ok}/{done} successes, last {} steps",
-                r.row, r.steps
-            ),
-        );
-    });
+    let mut record = recorder.map(|r| move |v: &StepView<'_>| r.moment(v));
+    let on_step = record.as_mut().map(|f| f as &mut dyn FnMut(&StepView<'_>));
+    let out = run_protocol(
+        bench,
+        policies,
+        run,
+        rows,
+        &mut |r: &EpisodeRecord| {
+            done += 1;
+            ok += u64::from(r.success);
+            bar.set(
+                done,
+                &format!(
+                    "row {} | {ok}/{done} successes, last {} steps",
+                    r.row, r.steps
+                ),
+            );
+        },
+        on_step,
+    );
     bar.finish();
     out
 }
@@ -422,6 +439,8 @@ fn on_cell(
         tenon_task::eval::check_on_cell(row).context("--rows")?;
     }
     let geometry = cfg.geometry()?;
+    // The recording's file is made before the robot is contacted.
+    let mut recorder = Recorder::open(&args.rerun, "tenon eval", &cfg.env.tcs)?;
     let stop = crate::stop::interrupt_flag()?;
     let mut cell = crate::ur::connect(&cfg)?;
     cell.set_interrupt(stop.clone());
@@ -441,10 +460,14 @@ fn on_cell(
         args,
         &mut bench,
         (&make, &make_untrained),
-        episodes,
-        1,
+        (episodes, 1),
         &rows,
+        recorder.as_mut(),
     );
+    // What was recorded up to a stop or a fault is written too.
+    if let Some(r) = recorder {
+        r.finish()?;
+    }
     let planned = u64::from(episodes) * tenon_task::eval::in_protocol_order(&rows).len() as u64;
     match ended {
         Ok(()) => Ok((report, None)),

@@ -18,6 +18,7 @@ mod eval;
 mod files;
 mod plot;
 mod progress;
+mod record;
 mod replay;
 mod stop;
 mod train;

@@ -11,6 +11,8 @@ use tenon_agent::trainer::{Counters, Stop, TrainConfig, Trainer, TrainerBuilder,
 use tenon_task::env::PegInHoleEnv;
 use tenon_ur::UrCellConfig;
 
+use crate::record::Recorder;
+
 /// What `tenon train` does.
 #[derive(Debug, Clone, clap::Args)]
 pub struct TrainArgs {
@@ -60,6 +62,8 @@ pub struct TrainArgs {
     /// `cuda` (burn on a GPU; a build with `--features cuda`).
     #[arg(long, default_value = "cpu")]
     device: String,
+    #[command(flatten)]
+    rerun: crate::record::RerunArgs,
 }
 
 /// Runs `tenon train`: one path for the simulator and a cell, which differ only in the
@@ -114,6 +118,8 @@ pub fn train(args: &TrainArgs) -> Result<()> {
         }
     };
     let builder = builder.device(device);
+    // The recording's file is made before the run's folder or the robot.
+    let recorder = Recorder::open(&args.rerun, "tenon train", &builder.config().env.tcs)?;
     let doing = match &args.resume {
         Some(_) => "resuming",
         None => "starting",
@@ -123,14 +129,14 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     match &cell {
         None => {
             let mut t = builder.on_sim().with_context(context)?;
-            go(&mut t, args, &dir, cell_path, &stop)
+            go(&mut t, args, (&dir, cell_path), &stop, recorder)
         }
         Some((_, cfg, geometry)) => {
             let mut robot = crate::ur::connect(cfg)?;
             robot.set_interrupt(stop.clone());
             let env = PegInHoleEnv::new(robot, builder.config().env.clone(), *geometry)?;
             let mut t = builder.on_cell(env).with_context(context)?;
-            go(&mut t, args, &dir, cell_path, &stop)
+            go(&mut t, args, (&dir, cell_path), &stop, recorder)
         }
     }
 }
@@ -140,9 +146,9 @@ pub fn train(args: &TrainArgs) -> Result<()> {
 fn go<C: tenon_task::Cell>(
     trainer: &mut Trainer<C>,
     args: &TrainArgs,
-    dir: &Path,
-    cell_path: Option<&Path>,
+    (dir, cell_path): (&Path, Option<&Path>),
     stop: &Arc<AtomicBool>,
+    recorder: Option<Recorder>,
 ) -> Result<()>
 where
     tenon_task::TaskError: From<C::Error>,
@@ -168,7 +174,7 @@ where
         ),
         None => format!("tenon train --resume {}", dir.display()),
     };
-    drive(trainer, dir, stop, &resume)
+    drive(trainer, dir, stop, &resume, recorder)
 }
 
 /// The line a resume prints.
@@ -278,10 +284,14 @@ fn drive<C: tenon_task::Cell>(
     dir: &Path,
     stop: &Arc<AtomicBool>,
     resume_command: &str,
+    recorder: Option<Recorder>,
 ) -> Result<()>
 where
     tenon_task::TaskError: From<C::Error>,
 {
+    if let Some(r) = &recorder {
+        trainer.set_on_step(r.sink());
+    }
     crate::progress::log_to_file(&dir.join("tenon.log"))?;
     let start = trainer.counters().env_steps;
     let mut bar = crate::progress::Progress::new("training", trainer.config().total_steps, "steps");
@@ -304,6 +314,11 @@ where
         bar.set(p.env_steps, &msg);
     });
     bar.finish();
+    // The recording ends with the run, however it ended: what it holds is written.
+    drop(trainer.take_on_step());
+    if let Some(r) = recorder {
+        r.finish()?;
+    }
     let stopped = outcome.context("training")?;
     if stopped == Stop::Finished {
         println!(

@@ -90,6 +90,41 @@ pub trait Cell: Send {
     fn protective_stop(&self) -> bool {
         false
     }
+
+    /// The camera's whole frame at the last [`Cell::capture`], with the corners of the crop in
+    /// it, for a recording of the episode; `None` for a cell without a camera or one that
+    /// cannot give it (the default). It changes nothing the episode sees.
+    fn full_frame(&self) -> Option<FullFrame> {
+        None
+    }
+
+    /// What only a simulator knows of the cell's state (where the peg is in the true hole,
+    /// its contacts), for a recording, marked there as simulator truth; `None` on a real cell
+    /// (the default).
+    fn truth(&self) -> Option<SimTruth> {
+        None
+    }
+}
+
+/// A camera's whole frame and where the agent's crop is in it ([`Cell::full_frame`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FullFrame {
+    /// The frame.
+    pub image: GrayImage,
+    /// The crop's corners in the frame, pixels: top-left, top-right, bottom-right,
+    /// bottom-left.
+    pub roi_px: [[f64; 2]; 4],
+}
+
+/// A simulated cell's state as only the simulator knows it ([`Cell::truth`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimTruth {
+    /// The peg and its hole.
+    pub geometry: tenon_core::geometry::PegHole,
+    /// The peg's frame (at its tip's centre, along its axis) in the true hole's frame.
+    pub hole_from_peg: Pose,
+    /// The points in contact: position in the hole's frame (m) and normal force (N).
+    pub contacts: Vec<([f64; 3], f64)>,
 }
 
 /// Domain randomisation of a simulated cell, drawn anew for every episode. Every range is
@@ -535,6 +570,29 @@ impl Cell for SimCell {
 
     fn protective_stop(&self) -> bool {
         self.stopped
+    }
+
+    fn full_frame(&self) -> Option<FullFrame> {
+        // A copy of the camera, so that its noise stream, and with it the episode, is the
+        // one without a recording.
+        let mut camera = self.camera.clone()?;
+        Some(FullFrame {
+            image: camera.render_full(&self.sim),
+            roi_px: camera.roi_px(),
+        })
+    }
+
+    fn truth(&self) -> Option<SimTruth> {
+        Some(SimTruth {
+            geometry: self.sim.params().geometry,
+            hole_from_peg: self.sim.hole_from_peg(),
+            contacts: self
+                .sim
+                .contact_points()
+                .into_iter()
+                .map(|(_, x, _, force, _)| ([x.x, x.y, x.z], force))
+                .collect(),
+        })
     }
 
     fn begin_episode(

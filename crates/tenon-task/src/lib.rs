@@ -22,7 +22,7 @@ pub mod sight;
 pub mod tcs;
 pub mod vec_env;
 
-pub use cell::{Cell, PollAction, Randomization, SimCell};
+pub use cell::{Cell, FullFrame, PollAction, Randomization, SimCell, SimTruth};
 pub use env::{EnvConfig, Observation, PegInHoleEnv, StartMode, StepResult};
 pub use error::TaskError;
 pub use policy::{Guidance, Policy, RandomPolicy, SpiralPolicy};

@@ -31,6 +31,12 @@ pub trait Policy {
     /// (`Cell::crop_rays`). Only a policy that reads the image geometrically uses it; the
     /// default ignores it.
     fn set_camera(&mut self, _rays: Option<&CropRays>) {}
+    /// The action values the last [`Policy::act`] chose by, in action-index order (an agent's
+    /// 33 Q-values), for a recording of the episode; `None` for a policy without values
+    /// (the default).
+    fn values(&self) -> Option<&[f32]> {
+        None
+    }
 }
 
 /// Uniform over the 33 actions.

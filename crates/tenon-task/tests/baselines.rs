@@ -91,8 +91,14 @@ fn the_paper_protocol_fills_both_tables() {
         with_traces: true,
         jobs: 1,
     };
-    let (report, ended) =
-        tenon_task::eval::run_protocol(&mut bench, (&make, &random), run, &Row::ALL, &mut |_| {});
+    let (report, ended) = tenon_task::eval::run_protocol(
+        &mut bench,
+        (&make, &random),
+        run,
+        &Row::ALL,
+        &mut |_| {},
+        None,
+    );
     ended.unwrap();
     // One trace row per step of every episode.
     let steps: u32 = report.records.iter().map(|r| r.steps).sum();
@@ -154,6 +160,7 @@ fn protocol_runs_agree(cfg: &EnvConfig) {
             },
             &Row::ALL,
             &mut |r| seen.push((r.row.clone(), r.episode)),
+            None,
         );
         ended.unwrap();
         seen.sort();

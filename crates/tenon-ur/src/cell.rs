@@ -309,6 +309,23 @@ impl Cell for UrCell {
         Ok(Some(cam.camera.render_roi(&cam.scene)))
     }
 
+    fn full_frame(&self) -> Option<tenon_task::FullFrame> {
+        if let Some(cam) = self.real_camera.as_ref() {
+            return cam.last_frame().map(|f| tenon_task::FullFrame {
+                image: f.image.clone(),
+                roi_px: cam.roi_px(),
+            });
+        }
+        // The emulator's rendered camera: a copy draws the frame, so that its noise stream is
+        // the one without a recording.
+        let cam = self.camera.as_ref()?;
+        let mut camera = cam.camera.clone();
+        Some(tenon_task::FullFrame {
+            image: camera.render_full(&cam.scene),
+            roi_px: camera.roi_px(),
+        })
+    }
+
     fn crop_rays(&self) -> Option<tenon_core::image::CropRays> {
         // The emulator's rendered camera knows its calibration; a real camera's is not
         // measured yet.

@@ -43,12 +43,25 @@ fn spiral_through_the_emulator_matches_the_in_process_simulator() {
         env: EnvConfig::default(),
         cell: SimCellConfig::default(),
     };
-    let (reference, ended) =
-        run_protocol(&mut in_process, (&make, &random), run, &rows, &mut |_| {});
+    let (reference, ended) = run_protocol(
+        &mut in_process,
+        (&make, &random),
+        run,
+        &rows,
+        &mut |_| {},
+        None,
+    );
     ended.unwrap();
     let cell = UrCell::connect(&cell_cfg).unwrap();
     let mut emulated = CellBench::new(cell, EnvConfig::default(), geometry, None);
-    let (report, ended) = run_protocol(&mut emulated, (&make, &random), run, &rows, &mut |_| {});
+    let (report, ended) = run_protocol(
+        &mut emulated,
+        (&make, &random),
+        run,
+        &rows,
+        &mut |_| {},
+        None,
+    );
     ended.unwrap();
     assert_eq!(report.table3.len(), 2);
     for (got, want) in report.table3.iter().zip(&reference.table3) {

@@ -33,10 +33,7 @@ impl<'a, L: QLearner> Greedy<'a, L> {
 }
 
 /// The greedy action of `learner` on `observation`.
-pub(crate) fn greedy_action<L: QLearner>(
-    learner: &L,
-    observation: &Observation,
-) -> Result<Action, TaskError> {
+fn greedy_action<L: QLearner>(learner: &L, observation: &Observation) -> Result<Action, TaskError> {
     let obs =
         StoredObs::from_observation(observation).map_err(|e| TaskError::because("policy", e))?;
     let q = learner

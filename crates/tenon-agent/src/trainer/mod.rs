@@ -61,7 +61,6 @@ pub use crate::learner::greedy;
 pub use build::TrainerBuilder;
 pub use config::{DemoPolicy, EpsilonConfig, TrainConfig};
 pub use evaluate::Greedy;
-pub(crate) use evaluate::greedy_action;
 pub use state::{CheckpointMeta, Counters, EpisodeProgress, EvalSummary, run_id};
 pub use warm::{InitSource, WarmStart};
 
@@ -130,7 +129,14 @@ pub struct Trainer<C: Cell = SimCell, L: QLearner = Learner> {
     overlap: bool,
     /// Moves that ran beside gradient updates in this process.
     overlapped_steps: u64,
+    /// Sees every reset and step this process makes (a recording); `None` builds no view.
+    on_step: Option<OnStepBox>,
+    /// The Q-values of the step's greedy action, kept only for `on_step`.
+    last_values: Option<Vec<f32>>,
 }
+
+/// What [`Trainer::set_on_step`] takes.
+pub type OnStepBox = Box<dyn FnMut(&tenon_task::eval::StepView<'_>) + Send>;
 
 /// The parts of a trainer that a new run and a resumed one build differently.
 struct Parts<C: Cell, L> {
@@ -364,6 +370,8 @@ where
             last_save: Instant::now(),
             overlap: true,
             overlapped_steps: 0,
+            on_step: None,
+            last_values: None,
         })
     }
 
@@ -443,6 +451,17 @@ where
     /// its updates (for profiling, or to compare).
     pub fn set_overlap(&mut self, on: bool) {
         self.overlap = on;
+    }
+
+    /// Calls `f` after every reset and every step this process makes, with what the step
+    /// chose by (a recording: `tenon train --rerun`). It changes nothing the run does.
+    pub fn set_on_step(&mut self, f: OnStepBox) {
+        self.on_step = Some(f);
+    }
+
+    /// Takes back what [`Trainer::set_on_step`] gave.
+    pub fn take_on_step(&mut self) -> Option<OnStepBox> {
+        self.on_step.take()
     }
 
     /// How many moves ran beside gradient updates in this process (not kept by checkpoints).

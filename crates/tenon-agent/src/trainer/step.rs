@@ -28,7 +28,8 @@ use std::sync::atomic::Ordering;
 
 use tenon_core::{Action, NUM_ACTIONS, Rng};
 use tenon_task::cell::Cell;
-use tenon_task::{Policy, StepResult, TaskError};
+use tenon_task::eval::StepView;
+use tenon_task::{Observation, Policy, StepResult, TaskError};
 
 use super::{CELL_CHECKPOINT_S, CELL_CHECKPOINT_STEPS, EpisodeProgress, Trainer};
 use crate::error::AgentError;
@@ -188,6 +189,7 @@ where
             log_start: self.log.records(),
             demo,
         });
+        self.watch(seed, &first, None);
         self.task_obs = Some(first);
         self.record(&Experience::Reset(obs))
     }
@@ -209,8 +211,13 @@ where
                     .replay
                     .current_observation()
                     .ok_or_else(lost_open_state)?;
+                let q = self.learner.q_values(&obs.to_batch())?;
+                let action = greedy(&q);
+                if self.on_step.is_some() {
+                    self.last_values = Some(q);
+                }
                 Ok(Choice {
-                    action: greedy(&self.learner.q_values(&obs.to_batch())?),
+                    action,
                     demo,
                     taught,
                     epsilon,
@@ -310,7 +317,29 @@ where
             ep.steps += 1;
             ep.reward += result.reward;
         }
+        if self.on_step.is_some() {
+            let seed = self.episode.as_ref().map_or(0, |e| e.seed);
+            self.watch(seed, &result.observation, Some((choice.action, &result)));
+        }
         Ok(result)
+    }
+
+    /// Shows a reset (`step` `None`) or a step to `on_step`, if set, with the Q-values its
+    /// greedy action was chosen by (none for a drawn or taught action).
+    fn watch(&mut self, seed: u64, obs: &Observation, step: Option<(Action, &StepResult)>) {
+        let values = self.last_values.take();
+        let Some(f) = self.on_step.as_mut() else {
+            return;
+        };
+        let episode = u32::try_from(self.counters.episodes).unwrap_or(u32::MAX);
+        let view = StepView::of(
+            &self.env,
+            ("train", episode, seed),
+            obs,
+            step,
+            values.as_deref().filter(|_| step.is_some()),
+        );
+        f(&view);
     }
 
     /// Phase 4: when the step ended the episode, the counters and its metrics.

@@ -22,6 +22,6 @@ pub use report::{
     records_csv, summarize, traces_csv, wilson_interval,
 };
 pub use runner::{
-    EpisodeRecord, Hooks, MakeEnv, MakePolicy, StepTrace, Watch, run_episodes, run_episodes_into,
-    run_episodes_parallel, watch_episode,
+    EpisodeRecord, Hooks, MakeEnv, MakePolicy, OnStep, StepTrace, StepView, Watch, run_episodes,
+    run_episodes_into, run_episodes_parallel, watch_episode,
 };

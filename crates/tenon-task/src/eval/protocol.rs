@@ -8,7 +8,7 @@ use std::sync::atomic::AtomicBool;
 use tenon_core::geometry::ShapeKind;
 
 use super::report::{ProtocolReport, summarize};
-use super::runner::{EpisodeRecord, Hooks, MakePolicy, StepTrace};
+use super::runner::{EpisodeRecord, Hooks, MakePolicy, OnStep, StepTrace};
 use super::runner::{run_episodes_into, run_episodes_parallel};
 use crate::cell::{Cell, SimCell, SimCellConfig};
 use crate::env::{EnvConfig, PegInHoleEnv, StartMode, TaskGeometry};
@@ -146,6 +146,8 @@ pub struct RowRun<'a, 'b> {
     pub traces: Option<&'b mut Vec<StepTrace>>,
     /// Called with each finished episode (a progress display).
     pub on_episode: &'b mut dyn FnMut(&EpisodeRecord),
+    /// Called after every reset and step (a recording): the row then runs on one thread.
+    pub on_step: Option<OnStep<'b>>,
 }
 
 /// Where the protocol's rows run: the simulator ([`SimBench`]) or one robot cell
@@ -219,6 +221,7 @@ impl Bench for SimBench {
             run.run.jobs,
             run.traces,
             run.on_episode,
+            run.on_step,
         )?);
         Ok(())
     }
@@ -301,6 +304,7 @@ where
                 stop: self.stop.as_deref(),
                 on_episode: Some(run.on_episode),
                 max_steps: None,
+                on_step: run.on_step.map(|f| f as OnStep<'_>),
             },
             out,
         );
@@ -316,7 +320,8 @@ pub fn in_protocol_order(rows: &[Row]) -> Vec<Row> {
 
 /// Runs the paper's protocol on `bench`: the rows asked for (each once, in the protocol's
 /// order, each with its own seeds), `run.episodes` each, the FNT row with the untrained agent
-/// and the others with the policy under test, calling `on_episode` with each finished episode.
+/// and the others with the policy under test, calling `on_episode` with each finished episode and `on_step`, when given, after every reset
+/// and step.
 /// Every row is checked against the bench before any runs. Returns the report of what ran, and
 /// how the run ended: after an error or a stop, the report holds every episode that finished
 /// before it (a robot run keeps what it measured).
@@ -326,6 +331,7 @@ pub fn run_protocol(
     run: ProtocolRun,
     rows: &[Row],
     on_episode: &mut dyn FnMut(&EpisodeRecord),
+    mut on_step: Option<OnStep<'_>>,
 ) -> (ProtocolReport, Result<(), TaskError>) {
     let mut report = ProtocolReport::default();
     if let Some(e) = rows.iter().find_map(|&r| bench.check(r).err()) {
@@ -344,6 +350,7 @@ pub fn run_protocol(
                 run,
                 traces: run.with_traces.then_some(&mut report.traces),
                 on_episode: &mut *on_episode,
+                on_step: on_step.as_deref_mut().map(|f| f as OnStep<'_>),
             },
             &mut out,
         );
@@ -422,6 +429,7 @@ mod tests {
             run,
             &[Row::Ft, Row::Rectangular],
             &mut |_| {},
+            None,
         );
         assert!(ended.is_err() && report.records.is_empty());
         assert_eq!(bench.0, 0);
@@ -431,6 +439,7 @@ mod tests {
             run,
             &[Row::Ft, Row::Rt, Row::Ft],
             &mut |_| {},
+            None,
         );
         assert!(ended.is_ok());
         assert_eq!(bench.0, 2, "each row once");

@@ -66,6 +66,65 @@ pub struct StepTrace {
     pub wrench: [f64; 6],
 }
 
+/// One moment of an episode as a recording sees it ([`Hooks::on_step`]): after the reset
+/// (`step` `None`) or after a step, with what the policy chose by and what the cell shows
+/// beyond the observation.
+pub struct StepView<'a> {
+    /// Row of the table.
+    pub row: &'a str,
+    /// Episode number within the row.
+    pub episode: u32,
+    /// The episode's seed.
+    pub seed: u64,
+    /// The observation the reset or the step gave.
+    pub observation: &'a Observation,
+    /// The step's action and result; `None` after the reset.
+    pub step: Option<(Action, &'a StepResult)>,
+    /// The values the policy chose the step's action by ([`Policy::values`]).
+    pub values: Option<&'a [f32]>,
+    /// The episode's AASM turn of the wrist, radians (0 without AASM).
+    pub aasm_turn_rad: f64,
+    /// The episode's hole-estimate error: the estimate less the taught (on the simulator,
+    /// the true) hole centre, metres, in the axes the pose is observed in.
+    pub hole_estimate_error_m: [f64; 2],
+    /// The estimate's yaw error, radians ([`PegInHoleEnv::hole_estimate_yaw_error_rad`]).
+    pub hole_estimate_yaw_error_rad: f64,
+    /// The camera's whole frame ([`Cell::full_frame`]).
+    pub frame: Option<crate::cell::FullFrame>,
+    /// Simulator truth ([`Cell::truth`]).
+    pub truth: Option<crate::cell::SimTruth>,
+}
+
+/// What [`Hooks::on_step`] is called with.
+pub type OnStep<'a> = &'a mut dyn FnMut(&StepView<'_>);
+
+impl<'a> StepView<'a> {
+    /// The view of `env` as a reset (`step` `None`) or a step of episode `(row, episode,
+    /// seed)` left it, `observation` what it gave; `values` those the step's action was
+    /// chosen by.
+    pub fn of<C: Cell>(
+        env: &PegInHoleEnv<C>,
+        (row, episode, seed): (&'a str, u32, u64),
+        observation: &'a Observation,
+        step: Option<(Action, &'a StepResult)>,
+        values: Option<&'a [f32]>,
+    ) -> Self {
+        Self {
+            row,
+            episode,
+            seed,
+            observation,
+            step,
+            values,
+            aasm_turn_rad: env.aasm_turn_rad(),
+            hole_estimate_error_m: env.hole_estimate_error_m(),
+            hole_estimate_yaw_error_rad: env.hole_estimate_yaw_error_rad(),
+            frame: env.cell().full_frame(),
+            truth: env.cell().truth(),
+        }
+    }
+}
+
 /// Runs `episodes` episodes of `policy`; episode `i` uses seed `seed + i`.
 pub fn run_episodes<C: Cell>(
     env: &mut PegInHoleEnv<C>,
@@ -95,6 +154,9 @@ pub struct Hooks<'a> {
     /// An episode is cut after this many steps, as a truncation (a greedy policy can stall
     /// far inside the environment's own limit); `None` leaves only the environment's.
     pub max_steps: Option<u32>,
+    /// Called after every reset and every step (a recording); `None` builds no
+    /// [`StepView`] at all.
+    pub on_step: Option<OnStep<'a>>,
 }
 
 /// [`run_episodes`] with [`Hooks`], pushing each finished episode onto `out` as it
@@ -117,6 +179,7 @@ where
         stop,
         mut on_episode,
         max_steps,
+        mut on_step,
     } = hooks;
     let stopped = || stop.is_some_and(|s| s.load(Ordering::Relaxed));
     for episode in 0..episodes {
@@ -147,6 +210,7 @@ where
             &stopped,
             max_steps,
             &mut trace,
+            on_step.as_deref_mut().map(|f| f as OnStep<'_>),
         )?;
         if let Some(f) = on_episode.as_deref_mut() {
             f(&rec);
@@ -170,6 +234,7 @@ fn play_episode<C: Cell>(
     stopped: &dyn Fn() -> bool,
     max_steps: Option<u32>,
     watch: Watch<'_, C>,
+    mut on_step: Option<OnStep<'_>>,
 ) -> Result<EpisodeRecord, TaskError>
 where
     TaskError: From<C::Error>,
@@ -179,6 +244,9 @@ where
     policy.set_hole_estimate_error(env.hole_estimate_error_m());
     policy.set_camera(env.cell().crop_rays().as_ref());
     watch(env, &obs, None);
+    if let Some(f) = on_step.as_deref_mut() {
+        f(&StepView::of(env, (row, episode, s), &obs, None, None));
+    }
     let mut rec = EpisodeRecord {
         row: row.to_owned(),
         policy: policy.name(),
@@ -199,6 +267,16 @@ where
         let action = policy.act(&obs)?;
         let r = env.step(action)?;
         watch(env, &r.observation, Some((action, &r)));
+        if let Some(f) = on_step.as_deref_mut() {
+            let view = StepView::of(
+                env,
+                (row, episode, s),
+                &r.observation,
+                Some((action, &r)),
+                policy.values(),
+            );
+            f(&view);
+        }
         rec.steps = r.info.steps;
         rec.reward += r.reward;
         rec.retreats += r.info.retreats;
@@ -231,7 +309,7 @@ where
         env.reset(row_seed)?;
     }
     let s = row_seed.wrapping_add(u64::from(episode));
-    play_episode(env, policy, (row, episode, s), &|| false, None, watch)
+    play_episode(env, policy, (row, episode, s), &|| false, None, watch, None)
 }
 
 /// Builds an environment for a row's episodes, on any thread.
@@ -248,8 +326,9 @@ pub type MakePolicy<'a> = &'a (dyn Fn(&TaskGeometry) -> Box<dyn Policy> + Sync);
 /// only `on_episode` sees them in the order they finish. One thing an environment keeps across
 /// episodes is the F/T tare of its first reset (`TareMode::Once`, as the paper's F_start); a
 /// worker that does not start with the first episode resets on that episode's seed first, so
-/// that it tares as the serial run did. `jobs` of 1 (or 0) is [`run_episodes_into`] itself. The
-/// first error, by episode, is returned once every worker has stopped.
+/// that it tares as the serial run did. `jobs` of 1 (or 0) is [`run_episodes_into`] itself, and
+/// so is a run with `on_step` (a recording sees the steps in order, on one thread). The first
+/// error, by episode, is returned once every worker has stopped.
 #[allow(clippy::too_many_arguments)]
 pub fn run_episodes_parallel<C: Cell>(
     make_env: MakeEnv<'_, C>,
@@ -260,11 +339,16 @@ pub fn run_episodes_parallel<C: Cell>(
     jobs: usize,
     traces: Option<&mut Vec<StepTrace>>,
     on_episode: &mut dyn FnMut(&EpisodeRecord),
+    on_step: Option<OnStep<'_>>,
 ) -> Result<Vec<EpisodeRecord>, TaskError>
 where
     TaskError: From<C::Error>,
 {
-    let jobs = jobs.clamp(1, episodes.max(1) as usize);
+    let jobs = if on_step.is_some() {
+        1
+    } else {
+        jobs.clamp(1, episodes.max(1) as usize)
+    };
     let mut out = Vec::with_capacity(episodes.min(1 << 16) as usize);
     if jobs == 1 {
         let mut env = make_env()?;
@@ -274,6 +358,7 @@ where
             stop: None,
             on_episode: Some(on_episode),
             max_steps: None,
+            on_step: on_step.map(|f| f as OnStep<'_>),
         };
         run_episodes_into(
             &mut env,
