@@ -2,7 +2,8 @@
 # The project's test command: formatting, lints and the whole test suite.
 # Installs what it needs: the Rust toolchain (rustup, rustfmt, clippy) if missing, and a Python
 # venv with the peer tools the tests check against (TensorBoard reads our event files; the
-# unmodified ur_rtde library drives the UR emulator; minimalmodbus reads the FT 300 emulator, netft the Net F/T one),
+# unmodified ur_rtde library drives the UR emulator; minimalmodbus reads the FT 300 emulator, netft the Net F/T one;
+# rerun-sdk reads back the `--rerun` recordings),
 # and a second venv for the Python package's tests (pytest, Gymnasium, numpy, PyTorch with
 # safetensors, Stable-Baselines3, Minari).
 set -euo pipefail
@@ -30,7 +31,8 @@ fi
 if [ ! -x .venv-peers/bin/python ]; then
   python3 -m venv .venv-peers
 fi
-.venv-peers/bin/pip install --quiet --disable-pip-version-check tensorboard==2.22.0 ur-rtde==1.6.5 minimalmodbus==2.1.1 pyserial==3.5 netft==2.0.1
+.venv-peers/bin/pip install --quiet --disable-pip-version-check tensorboard==2.22.0 ur-rtde==1.6.5 minimalmodbus==2.1.1 pyserial==3.5 netft==2.0.1 \
+  rerun-sdk==0.36.3
 export TENON_PEER_PYTHON="$PWD/.venv-peers/bin/python"
 # A clean checkout gains nothing from incremental compilation, which took 7 GB of a target
 # folder that repeated runs had grown to 24 GB; set CARGO_INCREMENTAL=1 to keep it for
@@ -46,10 +48,12 @@ cargo fmt --all -- --check
 python3 scripts/check_module_cycles.py --self-test
 python3 scripts/check_module_cycles.py
 cargo clippy --workspace --all-targets -- -D warnings
-cargo clippy -p tenon-cli -p tenon-camera --features tenon-cli/v4l,tenon-camera/v4l --all-targets -- -D warnings
+cargo clippy -p tenon-cli -p tenon-camera --features tenon-cli/v4l,tenon-cli/rerun,tenon-camera/v4l --all-targets -- -D warnings
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
 cargo test --workspace
 cargo test -p tenon-camera --features v4l
+# `--rerun` recordings (the rerun SDK, not in the default build), read back by rerun-sdk.
+cargo test -p tenon-cli --features rerun --test rerun_cli
 # The Python package (python/): built by pip (maturin, from PyPI) into a venv of its own, as a
 # user installs it, and its tests run on the installed package from outside the source tree.
 if [ ! -x .venv-py/bin/python ]; then
