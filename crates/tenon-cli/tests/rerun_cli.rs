@@ -165,3 +165,61 @@ fn a_recorded_training_run_reads_back_with_every_step() {
     assert_eq!(value(&found, "steps"), "40", "{found}");
     assert!(value(&found, "episodes").parse::<u32>().unwrap_or(0) >= 1);
 }
+
+#[test]
+fn a_recorded_evaluation_on_the_emulated_cell_reads_back_without_simulator_truth() {
+    let sim = tenon_ursim::UrSim::start(&tenon_ursim::UrSimConfig {
+        time_scale: 10.0,
+        ..tenon_ursim::UrSimConfig::on_free_ports()
+    })
+    .unwrap_or_else(|e| panic!("{e}"));
+    let mut cell_cfg = common::cell_config(&sim);
+    // The emulator's scene through the simulator's renderer: a camera with a whole frame.
+    cell_cfg.camera.kind = tenon_ur::CameraKind::Sim;
+    let d = dir("cell");
+    let cell = d.join("cell.toml");
+    std::fs::write(
+        &cell,
+        toml::to_string(&cell_cfg).unwrap_or_else(|e| panic!("{e}")),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let rrd = d.join("cell.rrd");
+    run_ok(
+        tenon()
+            .args([
+                "eval",
+                "--rows",
+                "FT",
+                "--episodes",
+                "1",
+                "--max-steps",
+                "8",
+            ])
+            .arg("--checkpoint")
+            .arg(fixture("main-job-agent.ckpt"))
+            .arg("--cell")
+            .arg(&cell)
+            .args(["--traces", "--out"])
+            .arg(d.join("out"))
+            .arg("--rerun")
+            .arg(&rrd),
+    );
+    let traces = String::from_utf8(read(&d.join("out/traces.csv"))).unwrap_or_default();
+    let steps = traces.lines().count() - 1;
+    let Some(found) = read_back(&rrd) else {
+        return;
+    };
+    assert_eq!(value(&found, "steps"), steps.to_string(), "{found}");
+    for entity in [
+        "/camera/crop",
+        "/camera/frame",
+        "/world/tcp",
+        "/wrench/Fz/value",
+    ] {
+        assert_eq!(value(&found, entity), (steps + 1).to_string(), "{entity}");
+    }
+    assert!(
+        !found.contains("/world/truth"),
+        "a cell has no simulator truth:\n{found}"
+    );
+}
