@@ -47,13 +47,14 @@ export TMPDIR="$TENON_TEST_TMP"
 cargo fmt --all -- --check
 python3 scripts/check_module_cycles.py --self-test
 python3 scripts/check_module_cycles.py
-cargo clippy --workspace --all-targets -- -D warnings
-cargo clippy -p tenon-cli -p tenon-camera --features tenon-cli/v4l,tenon-cli/rerun,tenon-camera/v4l --all-targets -- -D warnings
+# The `rerun` feature (the rerun SDK for `--rerun` recordings, not in the default build) is on
+# in the workspace's lint and test runs, so that its crates are built once; the v4l line lints
+# tenon-cli without it.
+cargo clippy --workspace --all-targets --features tenon-cli/rerun -- -D warnings
+cargo clippy -p tenon-cli -p tenon-camera --features tenon-cli/v4l,tenon-camera/v4l --all-targets -- -D warnings
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
-cargo test --workspace
+cargo test --workspace --features tenon-cli/rerun
 cargo test -p tenon-camera --features v4l
-# `--rerun` recordings (the rerun SDK, not in the default build), read back by rerun-sdk.
-cargo test -p tenon-cli --features rerun --test rerun_cli
 # The Python package (python/): built by pip (maturin, from PyPI) into a venv of its own, as a
 # user installs it, and its tests run on the installed package from outside the source tree.
 if [ ! -x .venv-py/bin/python ]; then
