@@ -253,14 +253,14 @@ fn on_sim(
         || std::thread::available_parallelism().map_or(1, usize::from),
         usize::from,
     );
-    let mut recorder = Recorder::open(&args.rerun, "tenon eval", &setup.bench.env.tcs)?;
+    let recorder = Recorder::open(&args.rerun, "tenon eval", &setup.bench.env.tcs)?;
     let (report, ended) = run_rows(
         args,
         &mut setup.bench,
         (&*setup.make, &*setup.make_untrained),
         (episodes, jobs),
         &rows,
-        recorder.as_mut(),
+        recorder.as_ref(),
     );
     ended.context("running the evaluation")?;
     if let Some(r) = recorder {
@@ -389,7 +389,7 @@ fn run_rows(
     policies: tenon_task::eval::RowPolicies<'_>,
     (episodes, jobs): (u32, usize),
     rows: &[Row],
-    recorder: Option<&mut Recorder>,
+    recorder: Option<&Recorder>,
 ) -> (ProtocolReport, Result<(), tenon_task::TaskError>) {
     let planned = u64::from(episodes) * tenon_task::eval::in_protocol_order(rows).len() as u64;
     let mut bar = crate::progress::Progress::new("eval", planned, "episodes");
@@ -400,8 +400,11 @@ fn run_rows(
         with_traces: args.traces,
         jobs,
     };
-    let mut record = recorder.map(|r| move |v: &StepView<'_>| r.moment(v));
-    let on_step = record.as_mut().map(|f| f as &mut dyn FnMut(&StepView<'_>));
+    // The sink is dropped with this call, before the caller finishes the recording.
+    let mut sink = recorder.map(Recorder::sink);
+    let on_step = sink
+        .as_deref_mut()
+        .map(|f| f as &mut dyn FnMut(&StepView<'_>));
     let out = run_protocol(
         bench,
         policies,
@@ -440,7 +443,7 @@ fn on_cell(
     }
     let geometry = cfg.geometry()?;
     // The recording's file is made before the robot is contacted.
-    let mut recorder = Recorder::open(&args.rerun, "tenon eval", &cfg.env.tcs)?;
+    let recorder = Recorder::open(&args.rerun, "tenon eval", &cfg.env.tcs)?;
     let stop = crate::stop::interrupt_flag()?;
     let mut cell = crate::ur::connect(&cfg)?;
     cell.set_interrupt(stop.clone());
@@ -462,7 +465,7 @@ fn on_cell(
         (&make, &make_untrained),
         (episodes, 1),
         &rows,
-        recorder.as_mut(),
+        recorder.as_ref(),
     );
     // What was recorded up to a stop or a fault is written too.
     if let Some(r) = recorder {

@@ -110,7 +110,7 @@ impl Moment {
     }
 }
 
-/// A recording in progress: [`Recorder::moment`] for each moment, then [`Recorder::finish`].
+/// A recording in progress: a [`Recorder::sink`] sees each moment, then [`Recorder::finish`].
 pub struct Recorder {
     inner: imp::Inner,
     path: PathBuf,
@@ -146,14 +146,9 @@ impl Recorder {
         }))
     }
 
-    /// Hands a moment to the recording thread; never waits on it.
-    pub fn moment(&mut self, view: &StepView<'_>) {
-        self.inner.send(Moment::of(view));
-    }
-
-    /// [`Recorder::moment`] as a closure of its own, for a loop that owns its watcher (the
-    /// trainer's). Drop it before [`Recorder::finish`]: the recording ends when every sink
-    /// is gone.
+    /// What hands each moment to the recording thread, as an owned copy, never waiting on
+    /// it: the watcher of an evaluation's runner or of the trainer. Drop it before
+    /// [`Recorder::finish`]: the recording ends when every sink is gone.
     pub fn sink(&self) -> Box<dyn FnMut(&StepView<'_>) + Send> {
         let tx = self.inner.sender();
         Box::new(move |view| {
@@ -196,10 +191,6 @@ mod imp {
                 "--rerun: this tenon was built without the rerun SDK; build it with \
                  `cargo build --release -p tenon-cli --features rerun`"
             )
-        }
-
-        pub(super) fn send(&mut self, _: Moment) {
-            match *self {}
         }
 
         pub(super) fn sender(&self) -> Option<std::sync::mpsc::Sender<Moment>> {
@@ -267,13 +258,6 @@ mod imp {
                 tx: Some(tx),
                 thread: Some(thread),
             })
-        }
-
-        pub(super) fn send(&mut self, m: Moment) {
-            // A thread that stopped on an error says so in `finish`.
-            if let Some(tx) = &self.tx {
-                let _ = tx.send(m);
-            }
         }
 
         pub(super) fn sender(&self) -> Option<mpsc::Sender<Moment>> {
