@@ -2,7 +2,7 @@
 //! the rerun SDK (`re_sdk`, the SDK part of the `rerun` crate without its viewer, server and
 //! catalog client: the same recordings, 76 crates and a C TLS library fewer to build).
 //!
-//! The loop that runs the episodes hands each moment to [`Recorder::moment`] as an owned copy
+//! The loop that runs the episodes hands each moment to a [`Recorder::sink`] as an owned copy
 //! ([`Moment`]) over a channel, and returns: a thread of the recorder's own turns it into
 //! rerun's archetypes and logs them, and the SDK's file sink batches and writes on threads of
 //! its own. A cell's control loop thus never waits on the encoding or on the disk. What is
@@ -61,8 +61,7 @@ pub struct Moment {
     step: Option<StepDone>,
     values: Option<Vec<f32>>,
     aasm_turn_rad: f64,
-    estimate_error_m: [f64; 2],
-    estimate_yaw_error_rad: f64,
+    observed_from_hole: tenon_core::Pose,
     truth: Option<SimTruth>,
 }
 
@@ -103,8 +102,7 @@ impl Moment {
             }),
             values: view.values.map(<[f32]>::to_vec),
             aasm_turn_rad: view.aasm_turn_rad,
-            estimate_error_m: view.hole_estimate_error_m,
-            estimate_yaw_error_rad: view.hole_estimate_yaw_error_rad,
+            observed_from_hole: view.observed_from_hole,
             truth: view.truth.clone(),
         }
     }
@@ -476,15 +474,7 @@ mod imp {
     /// The simulator's truth, in the estimated hole frame: the true hole's frame is where the
     /// estimate's error and turn put it.
     fn log_truth(rec: &RecordingStream, m: &Moment, t: &SimTruth) -> Result<()> {
-        // The observed axes are the true hole's turned by the yaw error and AASM's turn; the
-        // true centre is the estimate less its error.
-        let turn = m.estimate_yaw_error_rad + m.aasm_turn_rad;
-        let [ex, ey] = m.estimate_error_m;
-        rec.log(
-            "world/truth",
-            &Transform3D::from_translation([-ex as f32, -ey as f32, 0.0])
-                .with_quaternion(RotationQuat::from(quat_of_rotvec([0.0, 0.0, turn]))),
-        )?;
+        rec.log("world/truth", &transform(&m.observed_from_hole))?;
         let g = t.geometry;
         if m.step.is_none() {
             // The hole's mouth and the plate, once an episode (they do not move).
@@ -514,19 +504,7 @@ mod imp {
                 .with_fill_mode(FillMode::Solid),
             )?;
         }
-        let peg = t.hole_from_peg;
-        let q = peg.rotation.quaternion();
-        rec.log(
-            "world/truth/peg",
-            &Transform3D::from_translation([
-                peg.translation_m.x as f32,
-                peg.translation_m.y as f32,
-                peg.translation_m.z as f32,
-            ])
-            .with_quaternion(RotationQuat::from(Quaternion::from_xyzw([
-                q.i as f32, q.j as f32, q.k as f32, q.w as f32,
-            ]))),
-        )?;
+        rec.log("world/truth/peg", &transform(&t.hole_from_peg))?;
         let length = g.peg.length_m as f32;
         match g.peg.shape {
             PegShape::Round { radius_m } => rec.log(
@@ -612,6 +590,16 @@ mod imp {
             )
             .context("encoding a camera frame as JPEG")?;
         Ok(EncodedImage::from_file_contents(bytes).with_media_type(MediaType::jpeg()))
+    }
+
+    /// A pose as rerun's transform of a child entity in its parent's frame.
+    fn transform(pose: &tenon_core::Pose) -> Transform3D {
+        let (t, q) = (pose.translation_m, pose.rotation.quaternion());
+        Transform3D::from_translation([t.x as f32, t.y as f32, t.z as f32]).with_quaternion(
+            RotationQuat::from(Quaternion::from_xyzw([
+                q.i as f32, q.j as f32, q.k as f32, q.w as f32,
+            ])),
+        )
     }
 
     /// The unit quaternion of a rotation vector, `[x, y, z, w]`.

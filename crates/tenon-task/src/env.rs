@@ -464,6 +464,19 @@ impl<C: Cell> PegInHoleEnv<C> {
         self.yaw_error_rad
     }
 
+    /// Where the true hole's frame (on a cell, the taught one) is in the frame the pose is
+    /// observed in: at the estimate's error back, turned about the hole axis by the yaw error
+    /// and AASM's turn (the turn the observed pose's axes carry). For a
+    /// recording's simulator truth; the agent never sees it.
+    pub fn observed_from_hole(&self) -> Pose {
+        let [ex, ey] = self.hole_estimate_error_m();
+        let turn = self.yaw_error_rad + self.aasm_turn_rad;
+        Pose::new(
+            Vector3::new(-ex, -ey, 0.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn),
+        )
+    }
+
     /// Whether the open episode's peg is round.
     pub fn round_peg(&self) -> bool {
         self.symmetry == PegSymmetry::Round

@@ -84,11 +84,9 @@ pub struct StepView<'a> {
     pub values: Option<&'a [f32]>,
     /// The episode's AASM turn of the wrist, radians (0 without AASM).
     pub aasm_turn_rad: f64,
-    /// The episode's hole-estimate error: the estimate less the taught (on the simulator,
-    /// the true) hole centre, metres, in the axes the pose is observed in.
-    pub hole_estimate_error_m: [f64; 2],
-    /// The estimate's yaw error, radians ([`PegInHoleEnv::hole_estimate_yaw_error_rad`]).
-    pub hole_estimate_yaw_error_rad: f64,
+    /// The true (on a cell, the taught) hole's frame in the frame the pose is observed in
+    /// ([`PegInHoleEnv::observed_from_hole`]).
+    pub observed_from_hole: tenon_core::Pose,
     /// The camera's whole frame ([`Cell::full_frame`]).
     pub frame: Option<crate::cell::FullFrame>,
     /// Simulator truth ([`Cell::truth`]).
@@ -117,8 +115,7 @@ impl<'a> StepView<'a> {
             step,
             values,
             aasm_turn_rad: env.aasm_turn_rad(),
-            hole_estimate_error_m: env.hole_estimate_error_m(),
-            hole_estimate_yaw_error_rad: env.hole_estimate_yaw_error_rad(),
+            observed_from_hole: env.observed_from_hole(),
             frame: env.cell().full_frame(),
             truth: env.cell().truth(),
         }
