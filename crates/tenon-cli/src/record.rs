@@ -219,7 +219,9 @@ mod imp {
     };
     use re_sdk_types::components::{FillMode, MediaType, RotationQuat};
     use re_sdk_types::datatypes::Quaternion;
+    use tenon_core::Vector3;
     use tenon_core::geometry::{HoleShape, PegShape};
+    use tenon_core::pose::rotation_from_rotvec;
     use tenon_task::{Level, SimTruth, TcsThresholds};
 
     use crate::record::Moment;
@@ -379,11 +381,11 @@ mod imp {
             )?;
         }
         let p = m.pose;
-        rec.log(
-            "world/tcp",
-            &Transform3D::from_translation([p[0] as f32, p[1] as f32, p[2] as f32])
-                .with_quaternion(RotationQuat::from(quat_of_rotvec([p[3], p[4], p[5]]))),
-        )?;
+        let tcp = tenon_core::Pose::new(
+            Vector3::new(p[0], p[1], p[2]),
+            rotation_from_rotvec(&Vector3::new(p[3], p[4], p[5])),
+        );
+        rec.log("world/tcp", &transform(&tcp))?;
         if let Some(t) = &m.truth {
             log_truth(rec, m, t)?;
         }
@@ -600,20 +602,5 @@ mod imp {
                 q.i as f32, q.j as f32, q.k as f32, q.w as f32,
             ])),
         )
-    }
-
-    /// The unit quaternion of a rotation vector, `[x, y, z, w]`.
-    fn quat_of_rotvec(v: [f64; 3]) -> Quaternion {
-        let angle = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-        if angle < 1e-12 {
-            return Quaternion::from_xyzw([0.0, 0.0, 0.0, 1.0]);
-        }
-        let s = (angle / 2.0).sin() / angle;
-        Quaternion::from_xyzw([
-            (v[0] * s) as f32,
-            (v[1] * s) as f32,
-            (v[2] * s) as f32,
-            (angle / 2.0).cos() as f32,
-        ])
     }
 }
