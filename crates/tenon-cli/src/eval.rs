@@ -12,6 +12,7 @@ use tenon_task::eval::{
     format_table3, format_table4, records_csv, run_protocol,
 };
 use tenon_task::shift::Shift;
+use tenon_task::stall::{Escaping, StallEscape};
 use tenon_task::{Policy, RandomPolicy, SpiralPolicy};
 use tenon_ur::UrCellConfig;
 
@@ -76,6 +77,11 @@ pub struct EvalArgs {
     /// `[camera]` keys that replace the defaults (see the README's "Under changed conditions").
     #[arg(long, conflicts_with = "cell")]
     shift: Option<PathBuf>,
+    /// Run the agent purely greedily: no random moves when it stalls (by default a trained or
+    /// untrained agent that has moved less than 0.3 mm and 0.3 deg in 50 steps takes 5
+    /// random moves, `tenon_task::stall`; baselines never do).
+    #[arg(long)]
+    no_stall_escape: bool,
     #[command(flatten)]
     rerun: crate::record::RerunArgs,
 }
@@ -202,19 +208,38 @@ pub(crate) fn read_checkpoint(path: Option<&Path>) -> Result<Option<Vec<u8>>> {
     Ok(Some(bytes))
 }
 
-/// The agent of checkpoint bytes already checked by [`read_checkpoint`].
-fn agent(bytes: &[u8]) -> Box<dyn Policy> {
+/// The agent of checkpoint bytes already checked by [`read_checkpoint`], escaping its
+/// stalls as `escape` says (never, for `None`).
+fn agent(bytes: &[u8], escape: Option<StallEscape>) -> Box<dyn Policy> {
     match tenon_agent::policy::GreedyAgent::from_bytes(bytes) {
-        Ok(agent) => Box::new(agent),
+        Ok(agent) => escaping(agent, escape),
         // Decoded once already; should it ever fail, every action reports it.
         Err(e) => Box::new(Broken(tenon_core::error::chain(&e))),
     }
 }
 
+/// `agent`, escaping its stalls as `escape` says.
+fn escaping<P: Policy + 'static>(agent: P, escape: Option<StallEscape>) -> Box<dyn Policy> {
+    let Some(cfg) = escape else {
+        return Box::new(agent);
+    };
+    match Escaping::new(agent, cfg) {
+        Ok(p) => Box::new(p),
+        // The settings are the built-in ones or checked by the caller; should they ever be
+        // refused, every action reports it.
+        Err(e) => Box::new(Broken(tenon_core::error::chain(&e))),
+    }
+}
+
+/// The stall escape `tenon eval`'s arguments ask for.
+pub(crate) fn stall_escape(off: bool) -> Option<StallEscape> {
+    (!off).then(StallEscape::default)
+}
+
 /// The agent without training of the FNT row: a freshly initialised network of the evaluated
 /// checkpoint's architecture (the `fast` preset's when a baseline is evaluated), seeded by the
 /// evaluation's base seed, acting greedily.
-fn untrained(checkpoint: Option<&[u8]>, seed: u64) -> Box<dyn Policy> {
+fn untrained(checkpoint: Option<&[u8]>, seed: u64, escape: Option<StallEscape>) -> Box<dyn Policy> {
     use tenon_agent::policy::GreedyAgent;
     let agent = match checkpoint {
         Some(bytes) => GreedyAgent::untrained_like(bytes, seed),
@@ -225,7 +250,7 @@ fn untrained(checkpoint: Option<&[u8]>, seed: u64) -> Box<dyn Policy> {
         ),
     };
     match agent {
-        Ok(agent) => Box::new(agent),
+        Ok(agent) => escaping(agent, escape),
         Err(e) => Box::new(Broken(tenon_core::error::chain(&e))),
     }
 }
@@ -247,6 +272,7 @@ fn on_sim(
         shift: args.shift.as_deref(),
         max_steps: args.max_steps,
         seed: args.seed,
+        stall_escape: stall_escape(args.no_stall_escape),
     })?;
     let rows = args.rows.clone().unwrap_or_else(|| Row::ALL.to_vec());
     let jobs = args.jobs.map_or_else(
@@ -288,6 +314,8 @@ pub(crate) struct SimSettings<'a> {
     pub max_steps: Option<u32>,
     /// The protocol's base seed (the FNT row's untrained agent is seeded by it).
     pub seed: u64,
+    /// How the agents (trained and untrained) escape their stalls; `None`: never.
+    pub stall_escape: Option<StallEscape>,
 }
 
 /// Builds a policy for a row's task geometry.
@@ -359,9 +387,9 @@ pub(crate) fn sim_setup(s: SimSettings<'_>) -> Result<SimSetup> {
         println!();
         (env, cell, changes) = (shift.env, shift.cell, shift.changes);
     }
-    let (policy, seed) = (s.policy, s.seed);
+    let (policy, seed, escape) = (s.policy, s.seed, s.stall_escape);
     let fresh = s.checkpoint.clone();
-    let make_untrained = move |_: &TaskGeometry| untrained(fresh.as_deref(), seed);
+    let make_untrained = move |_: &TaskGeometry| untrained(fresh.as_deref(), seed, escape);
     let (checkpoint, rect_checkpoint) = (s.checkpoint, s.rect_checkpoint);
     let make = move |g: &TaskGeometry| -> Box<dyn Policy> {
         // The rectangular row runs the rectangular-peg agent when one is given.
@@ -370,7 +398,7 @@ pub(crate) fn sim_setup(s: SimSettings<'_>) -> Result<SimSetup> {
             _ => checkpoint.as_ref(),
         };
         match bytes {
-            Some(bytes) => agent(bytes),
+            Some(bytes) => agent(bytes, escape),
             None => policy.policy(g),
         }
     };
@@ -452,11 +480,11 @@ fn on_cell(
         ..cfg.env.clone()
     };
     let mut bench = CellBench::new(cell, env, geometry, Some(stop));
-    let seed = args.seed;
-    let make_untrained = move |_: &TaskGeometry| untrained(checkpoint, seed);
+    let (seed, escape) = (args.seed, stall_escape(args.no_stall_escape));
+    let make_untrained = move |_: &TaskGeometry| untrained(checkpoint, seed, escape);
     let policy = args.policy;
     let make = move |g: &TaskGeometry| match checkpoint {
-        Some(bytes) => agent(bytes),
+        Some(bytes) => agent(bytes, escape),
         None => policy.policy(g),
     };
     let (report, ended) = run_rows(

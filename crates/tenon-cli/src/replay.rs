@@ -54,6 +54,9 @@ pub struct ReplayArgs {
     /// As `tenon eval --max-steps`.
     #[arg(long)]
     max_steps: Option<u32>,
+    /// As `tenon eval --no-stall-escape`.
+    #[arg(long)]
+    no_stall_escape: bool,
     /// As `tenon eval --peg`.
     #[arg(long, value_parser = parse_peg)]
     peg: Option<PegVariant>,
@@ -220,6 +223,7 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
         shift: args.shift.as_deref(),
         max_steps: args.max_steps,
         seed: args.seed,
+        stall_escape: crate::eval::stall_escape(args.no_stall_escape),
     })?;
     // The row's first seed: the evaluation's base seed's, or the traced episode's less its
     // number.

@@ -426,3 +426,56 @@ fn the_example_shift_files_run() {
         );
     }
 }
+
+/// An agent that stalls takes the stall escape's random moves, the same ones at every run of
+/// the same seed; `--no-stall-escape` runs it purely greedily, and the baselines never escape.
+#[test]
+fn an_agent_escapes_its_stalls_unless_told_not_to() {
+    let dir = std::env::temp_dir().join(format!("tenon-eval-stall-{}", std::process::id()));
+    let ckpt = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/main-job-agent.ckpt");
+    let traces = |name: &str, extra: &[&str]| {
+        let out = dir.join(name);
+        run_ok(
+            tenon()
+                .args([
+                    "eval",
+                    "--rows",
+                    "FNT",
+                    "--episodes",
+                    "1",
+                    "--max-steps",
+                    "300",
+                ])
+                .args(["--seed", "10000"])
+                .args(extra)
+                .args(["--traces", "--out"])
+                .arg(&out),
+        );
+        std::fs::read_to_string(out.join("traces.csv")).unwrap()
+    };
+    // The untrained network of the main job's architecture, seed 10 000: it presses on the
+    // plate for the whole episode, purely greedy.
+    let agent = ckpt.to_str().unwrap();
+    let escaping = traces("on", &["--checkpoint", agent]);
+    let greedy = traces("off", &["--checkpoint", agent, "--no-stall-escape"]);
+    assert_eq!(escaping, traces("on-again", &["--checkpoint", agent]));
+    assert_ne!(escaping, greedy);
+    // The purely greedy untrained agent repeats itself: few distinct actions.
+    let actions = |t: &str| {
+        t.lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(3).unwrap().to_owned())
+            .collect::<std::collections::BTreeSet<_>>()
+            .len()
+    };
+    assert!(actions(&escaping) > actions(&greedy), "{escaping}");
+    // A baseline is the same with or without the flag.
+    let spiral = ["--policy", "spiral", "--rows", "RT"];
+    let spiral_off = ["--policy", "spiral", "--rows", "RT", "--no-stall-escape"];
+    assert_eq!(
+        traces("s-on", &spiral[..]),
+        traces("s-off", &spiral_off[..])
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

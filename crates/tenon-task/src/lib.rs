@@ -19,6 +19,7 @@ pub mod policy;
 pub mod settings;
 pub mod shift;
 pub mod sight;
+pub mod stall;
 pub mod tcs;
 pub mod vec_env;
 
