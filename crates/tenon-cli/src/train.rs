@@ -54,7 +54,9 @@ pub struct TrainArgs {
     init: Option<PathBuf>,
     /// Train on the simulator changed by this shift file (the format of `tenon eval --shift`:
     /// `[env]`, `[sim.*]`, `[sensor]`, `[camera]`), standing in for a real cell: with `--init`,
-    /// fine-tuning measured before robot time is spent. The run keeps the change in its
+    /// fine-tuning measured before robot time is spent. As a cell is one cell, the preset's
+    /// and --config's per-episode draws are off but the pegs (the file's own
+    /// `[env.randomization]` draws). The run keeps the change in its
     /// config.toml (`[cell]`), so `--resume` trains on the same cell.
     #[arg(long, conflicts_with_all = ["resume", "cell"])]
     shift: Option<PathBuf>,
@@ -217,7 +219,8 @@ fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
 }
 
 /// `--shift`'s file, checked as an evaluation's (both pegs built on the shifted cell), onto
-/// `cfg`: its `[env]` into the task settings, the rest into `cell` with a relative
+/// `cfg`: the configuration's per-episode draws but its pegs turned off
+/// ([`tenon_task::Randomization::pegs_only`]), its `[env]` into the task settings, the rest into `cell` with a relative
 /// photograph's path made absolute, so that the run's config.toml names the same file from
 /// any working folder.
 fn apply_shift(path: &Path, cfg: &mut TrainConfig) -> Result<()> {
@@ -229,6 +232,17 @@ fn apply_shift(path: &Path, cfg: &mut TrainConfig) -> Result<()> {
     let dir = path.parent();
     let mut table: toml::Table =
         toml::from_str(&text).map_err(|e| tenon_task::TaskError::because("shift file", e))?;
+    // The shifted simulator stands in for a cell, whose camera and physics are its own: the
+    // preset's per-episode draws of them (its appearances) would train on other cells.
+    let held = cfg.env.randomization.pegs_only();
+    if held != cfg.env.randomization {
+        eprintln!(
+            "the {} preset's per-episode draws of appearance and physics are off: the shifted \
+             cell is one cell (its shift file's [env.randomization] may draw)",
+            cfg.preset
+        );
+        cfg.env.randomization = held;
+    }
     let shift = tenon_task::shift::Shift::apply_table(
         &table,
         &cfg.env,

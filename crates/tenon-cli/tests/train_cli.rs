@@ -236,6 +236,48 @@ fn a_bad_config_file_is_a_clear_error_and_a_run_is_never_overwritten() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("already holds a run"));
 }
 
+/// The shifted simulator stands in for one cell: the configuration's per-episode draws of the
+/// camera and the physics are off (its pegs stay: the peg the cell holds), and only the shift
+/// file's own draws go on.
+#[test]
+fn a_shifted_cell_draws_only_its_pegs_and_its_own_ranges() {
+    let d = fresh("shift-draws");
+    let config = format!(
+        "{TINY}\n[env.randomization]\ngrasp_offset_mm = 0.2\nfriction = [0.3, 0.5]\n\
+         pegs = [{{ shape = \"round\", diameter_mm = 16.0 }}]\n\
+         [env.randomization.camera]\nnoise = [0.01, 0.02]\nmount_jitter_mm = 0.5\n"
+    );
+    std::fs::write(d.join("draws.toml"), config).unwrap_or_else(|e| panic!("{e}"));
+    let shift = "[env.randomization.camera]\nexposure_gain = [0.9, 1.1]\n";
+    std::fs::write(d.join("cell.toml"), shift).unwrap_or_else(|e| panic!("{e}"));
+    let out = run_ok(
+        tenon()
+            .args(["train", "--preset", "fast", "--steps", "20", "--config"])
+            .arg(d.join("draws.toml"))
+            .arg("--shift")
+            .arg(d.join("cell.toml"))
+            .arg("--out")
+            .arg(d.join("run")),
+    );
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        said.contains("per-episode draws of appearance and physics are off"),
+        "{said}"
+    );
+    let cfg: toml::Table = toml::from_str(
+        &std::fs::read_to_string(d.join("run/config.toml")).unwrap_or_else(|e| panic!("{e}")),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let r = &cfg["env"]["randomization"];
+    assert_eq!(r["pegs"][0]["diameter_mm"].as_float(), Some(16.0), "{r}");
+    assert_eq!(r["grasp_offset_mm"].as_float(), Some(0.0), "{r}");
+    assert!(r.get("friction").is_none(), "{r}");
+    let camera = &r["camera"];
+    assert!(camera.get("noise").is_none(), "{camera}");
+    assert!(camera.get("mount_jitter_mm").is_none(), "{camera}");
+    assert_eq!(camera["exposure_gain"][1].as_float(), Some(1.1), "{camera}");
+}
+
 #[test]
 fn a_run_trains_on_the_cell_of_its_shift_file_and_resumes_on_it() {
     let d = fresh("shift");

@@ -270,6 +270,18 @@ fn draw(rng: &mut Rng, range: Option<[f64; 2]>, base: f64) -> f64 {
 }
 
 impl Randomization {
+    /// These draws as a cell has them: only the pegs (the one a cell holds, or the
+    /// simulator's choice among them), with every other draw off, since a cell's camera,
+    /// physics and grasp are what they are. `tenon train --shift`, whose shifted simulator
+    /// stands in for a cell, trains on these plus the shift file's own draws.
+    pub fn pegs_only(&self) -> Self {
+        Self {
+            pegs: self.pegs.clone(),
+            peg_clearance_mm: self.peg_clearance_mm,
+            ..Self::default()
+        }
+    }
+
     /// Checks the ranges.
     pub fn validate(&self) -> Result<(), SimError> {
         let mut rows = Vec::new();
