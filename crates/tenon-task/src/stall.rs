@@ -222,7 +222,11 @@ mod tests {
         }
         fn act(&mut self, _: &Observation) -> Result<Action, TaskError> {
             self.acts += 1;
-            Ok(Action::wrapping(if self.acts.is_multiple_of(2) { 6 } else { 9 }))
+            Ok(Action::wrapping(if self.acts.is_multiple_of(2) {
+                6
+            } else {
+                9
+            }))
         }
         fn name(&self) -> String {
             "dither".into()
