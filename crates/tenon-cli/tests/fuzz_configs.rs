@@ -24,7 +24,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use tenon_core::{Action, NUM_ACTIONS, Rng};
+use tenon_core::{Action, Rng};
 use tenon_task::PegInHoleEnv;
 use tenon_task::cell::SimCellConfig;
 use tenon_task::env::EnvConfig;
@@ -63,7 +63,7 @@ fn episode(env: EnvConfig, cell: &SimCellConfig, seed: u64) -> Outcome {
     }
     let mut rng = Rng::derive(seed, "fuzz-actions");
     for _ in 0..STEPS {
-        let a = Action::wrapping(rng.below(NUM_ACTIONS as u64) as usize);
+        let a = Action::uniform(&mut rng);
         match e.step(a) {
             Ok(r) if !(r.terminated || r.truncated) => {}
             _ => break,

@@ -121,6 +121,12 @@ impl Action {
         Action((index % NUM_ACTIONS) as u8)
     }
 
+    /// One of the 33 drawn uniformly from `rng` (one draw below 33): the random policy's,
+    /// epsilon-greedy exploration's and a stall escape's move.
+    pub fn uniform(rng: &mut crate::Rng) -> Self {
+        Self::wrapping(rng.below(NUM_ACTIONS as u64) as usize)
+    }
+
     /// All 33 actions in index order.
     pub fn all() -> impl Iterator<Item = Action> {
         (0..NUM_ACTIONS as u8).map(Action)

@@ -8,7 +8,7 @@
 use std::sync::Arc;
 
 use tenon_core::image::CropRays;
-use tenon_core::{Action, NUM_ACTIONS, Rng};
+use tenon_core::{Action, Rng};
 
 use crate::env::Observation;
 use crate::error::TaskError;
@@ -59,7 +59,7 @@ impl Policy for RandomPolicy {
     }
 
     fn act(&mut self, _: &Observation) -> Result<Action, TaskError> {
-        Ok(Action::wrapping(self.rng.below(NUM_ACTIONS as u64) as usize))
+        Ok(Action::uniform(&mut self.rng))
     }
 
     fn name(&self) -> String {

@@ -26,7 +26,7 @@
 
 use std::sync::atomic::Ordering;
 
-use tenon_core::{Action, NUM_ACTIONS, Rng};
+use tenon_core::{Action, Rng};
 use tenon_task::cell::Cell;
 use tenon_task::eval::StepView;
 use tenon_task::{Observation, Policy, StepResult, TaskError};
@@ -255,8 +255,7 @@ where
                 a
             }
             _ if self.explore_rng.uniform() < epsilon => {
-                // A draw below 33 (`NUM_ACTIONS` fits in a u64).
-                let a = Action::wrapping(self.explore_rng.below(NUM_ACTIONS as u64) as usize);
+                let a = Action::uniform(&mut self.explore_rng);
                 if let Some(mu) = self.cfg.explore_repeat_exponent {
                     let n = zeta_duration(mu, self.cfg.explore_repeat_max, &mut self.explore_rng);
                     self.counters.repeat = Some((a, n - 1));
