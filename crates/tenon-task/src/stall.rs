@@ -20,7 +20,7 @@
 use serde::{Deserialize, Serialize};
 use tenon_core::check::{Limit, check_all};
 use tenon_core::image::CropRays;
-use tenon_core::{Action, NUM_ACTIONS, Rng};
+use tenon_core::{Action, Rng};
 
 use crate::env::Observation;
 use crate::error::TaskError;
@@ -133,23 +133,15 @@ impl<P: Policy> Escaping<P> {
         if self.window.len() < self.cfg.window_steps as usize {
             return false;
         }
-        let spans = [
-            self.cfg.span_mm * 1e-3,
-            self.cfg.span_mm * 1e-3,
-            self.cfg.span_mm * 1e-3,
-            self.cfg.span_deg.to_radians(),
-            self.cfg.span_deg.to_radians(),
-            self.cfg.span_deg.to_radians(),
-        ];
-        (0..6).all(|k| {
-            let (lo, hi) = self
-                .window
-                .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-                    (lo.min(p[k]), hi.max(p[k]))
-                });
-            hi - lo < spans[k]
-        })
+        let (mut lo, mut hi) = ([f64::INFINITY; 6], [f64::NEG_INFINITY; 6]);
+        for pose in &self.window {
+            for k in 0..6 {
+                lo[k] = lo[k].min(pose[k]);
+                hi[k] = hi[k].max(pose[k]);
+            }
+        }
+        let (span_m, span_rad) = (self.cfg.span_mm * 1e-3, self.cfg.span_deg.to_radians());
+        (0..6).all(|k| hi[k] - lo[k] < if k < 3 { span_m } else { span_rad })
     }
 }
 
@@ -179,7 +171,7 @@ impl<P: Policy> Policy for Escaping<P> {
                 // The policy acts again, judged on a window of its own moves.
                 self.window.clear();
             }
-            return Ok(Action::wrapping(self.rng.below(NUM_ACTIONS as u64) as usize));
+            return Ok(Action::uniform(&mut self.rng));
         }
         self.inner.act(observation)
     }
@@ -209,6 +201,7 @@ impl<P: Policy> Policy for Escaping<P> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tenon_core::NUM_ACTIONS;
 
     /// Alternates two actions and counts what it was asked.
     struct Dither {
