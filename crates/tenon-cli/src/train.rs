@@ -220,9 +220,9 @@ fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
 
 /// `--shift`'s file, checked as an evaluation's (both pegs built on the shifted cell), onto
 /// `cfg`: the configuration's per-episode draws but its pegs turned off
-/// ([`tenon_task::Randomization::pegs_only`]), its `[env]` into the task settings, the rest into `cell` with a relative
-/// photograph's path made absolute, so that the run's config.toml names the same file from
-/// any working folder.
+/// ([`tenon_task::Randomization::pegs_only`]), its `[env]` into the task settings, the rest
+/// into `cell` with a relative photograph's path made absolute, so that the run's config.toml
+/// names the same file from any working folder.
 fn apply_shift(path: &Path, cfg: &mut TrainConfig) -> Result<()> {
     let text = tenon_core::input::read_input_text(
         path,
@@ -233,12 +233,13 @@ fn apply_shift(path: &Path, cfg: &mut TrainConfig) -> Result<()> {
     let mut table: toml::Table =
         toml::from_str(&text).map_err(|e| tenon_task::TaskError::because("shift file", e))?;
     // The shifted simulator stands in for a cell, whose camera and physics are its own: the
-    // preset's per-episode draws of them (its appearances) would train on other cells.
+    // preset's and --config's per-episode draws of them would train on other cells.
     let held = cfg.env.randomization.pegs_only();
     if held != cfg.env.randomization {
         eprintln!(
-            "the {} preset's per-episode draws of appearance and physics are off: the shifted \
-             cell is one cell (its shift file's [env.randomization] may draw)",
+            "the run's per-episode draws of appearance and physics are off (the {} preset's and \
+             --config's): the shifted cell is one cell (its shift file's [env.randomization] may \
+             draw)",
             cfg.preset
         );
         cfg.env.randomization = held;

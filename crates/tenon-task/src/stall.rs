@@ -6,7 +6,8 @@
 //! episode's step limit, which on a robot is minutes of its time. During training the agent's
 //! exploring steps shake it out of such places; measured on the composite realistic cell, the
 //! README agent inserts 206 of 248 rectangular pegs acting greedily and 277 of 301 with 5%
-//! random moves, and most greedy failures are such stalls (docs/training.md).
+//! random moves, and most greedy failures are such stalls (docs/evaluation.md, "How an agent
+//! acts").
 //!
 //! [`Escaping`] wraps a policy and watches only the poses it is given (the observation's TCP
 //! pose relative to the estimate): when a window of steps has moved the TCP less than a small
