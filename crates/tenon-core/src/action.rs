@@ -123,7 +123,7 @@ impl Action {
 
     /// One of the 33 drawn uniformly from `rng` (one draw below 33): the random policy's,
     /// epsilon-greedy exploration's and a stall escape's move.
-    pub fn uniform(rng: &mut crate::Rng) -> Self {
+    pub fn uniform(rng: &mut crate::rng::Rng) -> Self {
         Self::wrapping(rng.below(NUM_ACTIONS as u64) as usize)
     }
 
