@@ -44,17 +44,23 @@ export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
 TENON_TEST_TMP="$(mktemp -d "${TMPDIR:-/tmp}/tenon-test.XXXXXX")"
 trap 'rm -rf "$TENON_TEST_TMP"' EXIT
 export TMPDIR="$TENON_TEST_TMP"
+# Each step's time goes to the log, so that a slow CI run says where its minutes went.
+step() {
+  local start=$SECONDS
+  "$@"
+  echo "== $((SECONDS - start)) s: $*" >&2
+}
 cargo fmt --all -- --check
 python3 scripts/check_module_cycles.py --self-test
 python3 scripts/check_module_cycles.py
 # The `rerun` feature (the rerun SDK for `--rerun` recordings, not in the default build) is on
 # in the workspace's lint and test runs, so that its crates are built once; the v4l line lints
 # tenon-cli without it.
-cargo clippy --workspace --all-targets --features tenon-cli/rerun -- -D warnings
-cargo clippy -p tenon-cli -p tenon-camera --features tenon-cli/v4l,tenon-camera/v4l --all-targets -- -D warnings
-RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
-cargo test --workspace --features tenon-cli/rerun
-cargo test -p tenon-camera --features v4l
+step cargo clippy --workspace --all-targets --features tenon-cli/rerun -- -D warnings
+step cargo clippy -p tenon-cli -p tenon-camera --features tenon-cli/v4l,tenon-camera/v4l --all-targets -- -D warnings
+step env RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
+step cargo test --workspace --features tenon-cli/rerun
+step cargo test -p tenon-camera --features v4l
 # The Python package (python/): built by pip (maturin, from PyPI) into a venv of its own, as a
 # user installs it, and its tests run on the installed package from outside the source tree.
 if [ ! -x .venv-py/bin/python ]; then
@@ -64,5 +70,5 @@ fi
 # nothing): it is installed once, with the rest, into this one venv.
 .venv-py/bin/pip install --quiet --disable-pip-version-check pytest==9.2.0 gymnasium==1.4.0 numpy==2.4.6 \
   torch==2.13.0 safetensors==0.8.0 stable-baselines3==2.9.2 minari==0.5.4 h5py==3.16.0 pillow==13.0.0
-.venv-py/bin/pip install --quiet --disable-pip-version-check ./python
+step .venv-py/bin/pip install --quiet --disable-pip-version-check ./python
 (cd "$(mktemp -d)" && TENON_PY_TESTS_NEED_ALL=1 "$OLDPWD/.venv-py/bin/pytest" -q -p no:cacheprovider "$OLDPWD/python/tests")
