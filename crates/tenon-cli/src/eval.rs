@@ -185,6 +185,25 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         println!("Table 4 (random starts)\n");
         println!("{}", format_table4(&report.table4));
     }
+    let escaped: Vec<String> = report
+        .table3
+        .iter()
+        .chain(&report.table4)
+        .filter(|r| r.escapes > 0)
+        .map(|r| {
+            format!(
+                "{} in {} of {} episodes ({} escapes)",
+                r.row, r.escaped_episodes, r.attempts, r.escapes
+            )
+        })
+        .collect();
+    if !escaped.is_empty() {
+        println!(
+            "Stall escapes (a few random moves where the agent had stopped moving; \
+             --no-stall-escape runs it purely greedy): {}\n",
+            escaped.join(", ")
+        );
+    }
     if let Some(dir) = &args.out {
         write_report(dir, &report, args.traces, &changes)?;
     }

@@ -589,6 +589,7 @@ mod tests {
                 truncated: k == 3,
                 retreats: 0,
                 final_offset_mm: 0.01,
+                escapes: 0,
             })
             .collect();
         let text = records_csv(&records).unwrap_or_else(|e| panic!("{e}"));

@@ -470,12 +470,34 @@ fn an_agent_escapes_its_stalls_unless_told_not_to() {
             .len()
     };
     assert!(actions(&escaping) > actions(&greedy), "{escaping}");
-    // A baseline is the same with or without the flag.
+    // episodes.csv counts the escapes, and report.json sums them for the row.
+    let escapes = |name: &str| {
+        let text = std::fs::read_to_string(dir.join(name).join("episodes.csv")).unwrap();
+        let mut csv = csv::Reader::from_reader(text.as_bytes());
+        let col = csv.headers().unwrap().iter().position(|h| h == "escapes");
+        let col = col.unwrap();
+        let report = std::fs::read_to_string(dir.join(name).join("report.json")).unwrap();
+        let report: serde_json::Value = serde_json::from_str(&report).unwrap();
+        let rows = report["table3"].as_array().unwrap();
+        let summed: u64 = rows.iter().map(|r| r["escapes"].as_u64().unwrap()).sum();
+        let counted: u64 = csv
+            .records()
+            .map(|r| r.unwrap()[col].parse::<u64>().unwrap())
+            .sum();
+        assert_eq!(summed, counted, "{name}: report.json against episodes.csv");
+        counted
+    };
+    // 300 steps pressing on the plate: a stall judged over 50 steps, five random moves, and
+    // again, several times.
+    assert!(escapes("on") >= 2, "{}", escapes("on"));
+    assert_eq!(escapes("off"), 0);
+    // A baseline is the same with or without the flag, and never escapes.
     let spiral = ["--policy", "spiral", "--rows", "RT"];
     let spiral_off = ["--policy", "spiral", "--rows", "RT", "--no-stall-escape"];
     assert_eq!(
         traces("s-on", &spiral[..]),
         traces("s-off", &spiral_off[..])
     );
+    assert_eq!(escapes("s-on"), 0);
     let _ = std::fs::remove_dir_all(&dir);
 }

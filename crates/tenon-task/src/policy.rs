@@ -37,6 +37,12 @@ pub trait Policy {
     fn values(&self) -> Option<&[f32]> {
         None
     }
+    /// Stall escapes taken since the last [`Policy::reset`] ([`crate::stall::Escaping`]:
+    /// runs of random moves, not the policy's own choice), for the episode's record; 0 for a
+    /// policy that never escapes (the default).
+    fn escapes(&self) -> u32 {
+        0
+    }
 }
 
 /// Uniform over the 33 actions.

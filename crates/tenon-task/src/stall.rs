@@ -124,11 +124,6 @@ impl<P: Policy> Escaping<P> {
         })
     }
 
-    /// Escapes taken in the episode so far.
-    pub fn escapes(&self) -> u32 {
-        self.escapes
-    }
-
     /// Whether the window is full and spans less than the stall's spans on every axis.
     fn stalled(&self) -> bool {
         if self.window.len() < self.cfg.window_steps as usize {
@@ -196,6 +191,10 @@ impl<P: Policy> Policy for Escaping<P> {
         } else {
             self.inner.values()
         }
+    }
+
+    fn escapes(&self) -> u32 {
+        self.escapes
     }
 }
 

@@ -26,6 +26,12 @@ pub struct RowSummary {
     pub success_interval: (f64, f64),
     /// Average steps of the successful episodes (none if no success).
     pub mean_completion_steps: Option<f64>,
+    /// Episodes in which the policy took a stall escape ([`EpisodeRecord::escapes`]).
+    #[serde(default)]
+    pub escaped_episodes: u32,
+    /// Stall escapes over all the row's episodes.
+    #[serde(default)]
+    pub escapes: u32,
 }
 
 /// The 95% Wilson score interval of `successes` out of `n`.
@@ -63,6 +69,8 @@ pub fn summarize(records: &[EpisodeRecord]) -> RowSummary {
         success_interval: wilson_interval(successes, attempts),
         mean_completion_steps: (!done.is_empty())
             .then(|| done.iter().sum::<f64>() / done.len() as f64),
+        escaped_episodes: records.iter().filter(|r| r.escapes > 0).count() as u32,
+        escapes: records.iter().map(|r| r.escapes).sum(),
     }
 }
 
@@ -149,7 +157,7 @@ pub const TRACES_HEADER: [&str; 19] = [
 ];
 
 /// The header of `episodes.csv`.
-pub const EPISODES_HEADER: [&str; 11] = [
+pub const EPISODES_HEADER: [&str; 12] = [
     "row",
     "policy",
     "episode",
@@ -161,6 +169,7 @@ pub const EPISODES_HEADER: [&str; 11] = [
     "truncated",
     "retreats",
     "final_offset_mm",
+    "escapes",
 ];
 
 /// Every step of the traced episodes as CSV (`traces.csv`).
@@ -200,6 +209,7 @@ pub fn records_csv(records: &[EpisodeRecord]) -> Result<String, TaskError> {
                 u8::from(r.truncated).to_string(),
                 r.retreats.to_string(),
                 format!("{:.4}", r.final_offset_mm),
+                r.escapes.to_string(),
             ]
         }),
     )
@@ -237,18 +247,23 @@ mod tests {
             truncated: false,
             retreats: 0,
             final_offset_mm: 0.0123,
+            escapes: 2,
         };
         let text = records_csv(&[rec.clone(), rec]).unwrap_or_else(|e| panic!("{e}"));
         let mut r = csv::Reader::from_reader(text.as_bytes());
-        assert_eq!(r.headers().unwrap_or_else(|e| panic!("{e}")).len(), 11);
+        assert_eq!(
+            r.headers().unwrap_or_else(|e| panic!("{e}")).len(),
+            EPISODES_HEADER.len()
+        );
         let rows: Vec<csv::StringRecord> = r
             .records()
             .map(|x| x.unwrap_or_else(|e| panic!("{e}")))
             .collect();
         assert_eq!(rows.len(), 2);
         for row in rows {
-            assert_eq!(row.len(), 11);
+            assert_eq!(row.len(), EPISODES_HEADER.len());
             assert_eq!(&row[1], "agent (fast preset, 22500 steps)");
+            assert_eq!(&row[11], "2");
             assert_eq!(&row[4], "29");
             assert_eq!(&row[5], "1.739100");
         }
@@ -282,6 +297,7 @@ mod tests {
             truncated: !success,
             retreats: 0,
             final_offset_mm: 0.0,
+            escapes: 0,
         };
         let s = summarize(&[
             rec(true, 10, 1.0),

@@ -40,6 +40,10 @@ pub struct EpisodeRecord {
     pub retreats: u32,
     /// Distance of the peg's bottom centre from the estimated hole centre at the end, mm.
     pub final_offset_mm: f64,
+    /// Stall escapes over the episode ([`Policy::escapes`]): each a few random moves, taken
+    /// because the policy had stopped moving. 0 in records written before the count.
+    #[serde(default)]
+    pub escapes: u32,
 }
 
 /// One step of an evaluated episode, for traces and plots (the paper's fig. 12 plots the F/T
@@ -256,6 +260,7 @@ where
         truncated: false,
         retreats: 0,
         final_offset_mm: 0.0,
+        escapes: 0,
     };
     loop {
         if stopped() {
@@ -278,6 +283,7 @@ where
         rec.reward += r.reward;
         rec.retreats += r.info.retreats;
         rec.final_offset_mm = r.info.offset_m * 1e3;
+        rec.escapes = policy.escapes();
         obs = r.observation;
         let cut = max_steps.is_some_and(|m| r.info.steps >= m);
         if r.terminated || r.truncated || cut {
