@@ -112,7 +112,9 @@ pub struct ReplayConfig {
     pub gamma: f64,
     /// Self-imitation: when an episode ends in success, the agent's own actions in it become
     /// their steps' labels for the large-margin loss, as a teacher's would (a step the
-    /// teacher took or labelled keeps the teacher's). What a run without a teacher, on a
+    /// teacher took or labelled keeps the teacher's), except the steps of its loops: a run of
+    /// steps that brought the TCP back to where it was (a dither, a press that moved
+    /// nothing) is not taught, since it achieved nothing. What a run without a teacher, on a
     /// cell, learns its greedy policy from besides the returns. Default off (and then not
     /// written out).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
@@ -450,30 +452,70 @@ impl ReplayBuffer {
     /// went in (hindsight aim) when it was off by more than the tolerance, and otherwise its
     /// own action (self-imitation), as configured.
     fn label_successful_episode(&mut self, inserted: u64) {
-        let s = slot(inserted, self.state_capacity);
-        let hole = [
-            f64::from(self.vectors[s * VECTOR_LEN]),
-            f64::from(self.vectors[s * VECTOR_LEN + 1]),
-        ];
-        for g in self.episode_first.max(self.oldest)..self.transitions_written {
+        let hole = self.pose(inserted);
+        let hole = [hole[0], hole[1]];
+        let first = self.episode_first.max(self.oldest);
+        let on_path = self.loop_free(first, inserted);
+        for (g, on_path) in (first..self.transitions_written).zip(on_path) {
             let t = slot(g, self.cfg.capacity);
             if self.t_flags[t] & DEMO != 0 || self.t_taught[t] != UNTAUGHT {
                 continue;
             }
             let aim = self.cfg.hindsight_aim_mm.and_then(|tolerance_mm| {
-                let v = slot(self.t_state[t], self.state_capacity) * VECTOR_LEN;
-                let mut pose = [0.0; 6];
-                for (p, x) in pose.iter_mut().zip(&self.vectors[v..v + 6]) {
-                    *p = f64::from(*x);
-                }
-                tenon_task::policy::aim_at(&pose, hole, tolerance_mm * 1e-3)
+                tenon_task::policy::aim_at(&self.pose(self.t_state[t]), hole, tolerance_mm * 1e-3)
             });
             match aim {
                 Some(a) => self.t_taught[t] = u8::from(a),
-                None if self.cfg.self_imitation => self.t_taught[t] = self.t_action[t],
+                None if self.cfg.self_imitation && on_path => self.t_taught[t] = self.t_action[t],
                 None => {}
             }
         }
+    }
+
+    /// The TCP pose (m, rad) of state `id`: the first six values of its vector.
+    fn pose(&self, id: u64) -> [f64; 6] {
+        let v = slot(id, self.state_capacity) * VECTOR_LEN;
+        let mut pose = [0.0; 6];
+        for (p, x) in pose.iter_mut().zip(&self.vectors[v..v + 6]) {
+            *p = f64::from(*x);
+        }
+        pose
+    }
+
+    /// Which of the transitions from `first` to the last written lie on the episode's path
+    /// with its loops erased: a run of steps that brings the TCP back to where it was (a
+    /// dither, +y then -y; a stall pressing on the plate; a turn and its undoing) achieved
+    /// nothing, so self-imitation does not teach it. Of a place visited more than once, the
+    /// step that left it last is the one kept. Two poses are one place when every coordinate
+    /// is within half the smallest move (0.05 mm, 0.025 deg).
+    fn loop_free(&self, first: u64, end: u64) -> Vec<bool> {
+        const SAME_M: f64 = 0.05e-3;
+        const SAME_RAD: f64 = 0.025 * std::f64::consts::PI / 180.0;
+        let same = |a: &[f64; 6], b: &[f64; 6]| {
+            (0..6).all(|k| (a[k] - b[k]).abs() < if k < 3 { SAME_M } else { SAME_RAD })
+        };
+        let n = usize::try_from(self.transitions_written - first).unwrap_or(0);
+        let poses: Vec<[f64; 6]> = (first..self.transitions_written)
+            .map(|g| self.pose(self.t_state[slot(g, self.cfg.capacity)]))
+            .chain(std::iter::once(self.pose(end)))
+            .collect();
+        // The loop-erased path as indices into `poses`; its last is always the pose just
+        // taken, so each entry but the last is left by the step of its own index.
+        let mut path: Vec<usize> = Vec::with_capacity(n + 1);
+        for (i, pose) in poses.iter().enumerate() {
+            match path.iter().rposition(|&j| same(&poses[j], pose)) {
+                Some(k) => {
+                    path.truncate(k);
+                    path.push(i);
+                }
+                None => path.push(i),
+            }
+        }
+        let mut on_path = vec![false; n];
+        for &j in &path[..path.len().saturating_sub(1)] {
+            on_path[j] = true;
+        }
+        on_path
     }
 
     /// The n-step window from transition `g`: (return, bootstrap discount, bootstrap state).
@@ -953,6 +995,45 @@ mod tests {
             };
             assert!(cfg.validate().is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn self_imitation_skips_the_loops_of_a_successful_episode() {
+        // From x = 3 mm: +y and -y back (a dither), a press that moves nothing, then -x twice
+        // and a smaller -x that inserts. The dither and the press achieved nothing and keep no label; of
+        // the start, visited three times, the step that left it last (-x) is labelled.
+        let at = |x_mm: f32, y_mm: f32| {
+            let mut o = obs(1);
+            o.vector = [0.0; VECTOR_LEN];
+            o.vector[0] = x_mm * 1e-3;
+            o.vector[1] = y_mm * 1e-3;
+            o
+        };
+        let own = |action: usize, next: StoredObs, terminated: bool| Experience::Step {
+            action: Action::wrapping(action),
+            reward: 0.0,
+            terminated,
+            truncated: false,
+            success: terminated,
+            demo: false,
+            taught: None,
+            next,
+        };
+        let records = vec![
+            Experience::Reset(at(3.0, 0.0)),
+            own(8, at(3.0, 0.5), false),
+            own(7, at(3.0, 0.0), false),
+            own(0, at(3.0, 0.02), false),
+            own(5, at(2.0, 0.0), false),
+            own(5, at(1.0, 0.0), false),
+            own(4, at(0.5, 0.0), true),
+        ];
+        let mut b = buffer(16, 1, 0.9);
+        b.cfg.self_imitation = true;
+        feed(&mut b, &records);
+        let labels: Vec<u8> = (0..b.len()).map(|t| b.t_taught[t]).collect();
+        let u = UNTAUGHT;
+        assert_eq!(labels, vec![u, u, u, 5, 5, 4]);
     }
 
     #[test]
