@@ -684,6 +684,15 @@ mod tests {
         }
     }
 
+    /// An observation with the TCP at (x, y) mm in the plate's plane, the rest zero.
+    fn at(x_mm: f32, y_mm: f32) -> StoredObs {
+        let mut o = obs(1);
+        o.vector = [0.0; VECTOR_LEN];
+        o.vector[0] = x_mm * 1e-3;
+        o.vector[1] = y_mm * 1e-3;
+        o
+    }
+
     fn step(tag: u8, reward: f32, terminated: bool, truncated: bool) -> Experience {
         Experience::Step {
             action: Action::wrapping(usize::from(tag)),
@@ -948,13 +957,6 @@ mod tests {
         // (0, 0): the first three take the move toward it that does not overshoot (-x 1 mm,
         // -x 1 mm, -x 0.5 mm); the one within 0.5 mm keeps no label, or its own action with
         // self-imitation. A failed episode is never labelled.
-        let at = |x_mm: f32, y_mm: f32| {
-            let mut o = obs(1);
-            o.vector = [0.0; VECTOR_LEN];
-            o.vector[0] = x_mm * 1e-3;
-            o.vector[1] = y_mm * 1e-3;
-            o
-        };
         let own =
             |action: usize, next: StoredObs, terminated: bool, success: bool| Experience::Step {
                 action: Action::wrapping(action),
@@ -1000,15 +1002,8 @@ mod tests {
     #[test]
     fn self_imitation_skips_the_loops_of_a_successful_episode() {
         // From x = 3 mm: +y and -y back (a dither), a press that moves nothing, then -x twice
-        // and a smaller -x that inserts. The dither and the press achieved nothing and keep no label; of
-        // the start, visited three times, the step that left it last (-x) is labelled.
-        let at = |x_mm: f32, y_mm: f32| {
-            let mut o = obs(1);
-            o.vector = [0.0; VECTOR_LEN];
-            o.vector[0] = x_mm * 1e-3;
-            o.vector[1] = y_mm * 1e-3;
-            o
-        };
+        // and a smaller -x that inserts. The dither and the press achieved nothing and keep
+        // no label; of the start, held three times, the step that left it last is labelled.
         let own = |action: usize, next: StoredObs, terminated: bool| Experience::Step {
             action: Action::wrapping(action),
             reward: 0.0,
