@@ -450,13 +450,20 @@ impl ReplayBuffer {
     /// Labels the episode that just succeeded, in state `inserted`: each of its transitions
     /// still held, neither the teacher's nor labelled by it, takes the move over where the peg
     /// went in (hindsight aim) when it was off by more than the tolerance, and otherwise its
-    /// own action (self-imitation), as configured.
+    /// own action (self-imitation) when it lies on the episode's loop-erased path
+    /// ([`Self::loop_free`]), as configured.
     fn label_successful_episode(&mut self, inserted: u64) {
         let hole = self.pose(inserted);
         let hole = [hole[0], hole[1]];
         let first = self.episode_first.max(self.oldest);
-        let on_path = self.loop_free(first, inserted);
-        for (g, on_path) in (first..self.transitions_written).zip(on_path) {
+        // The path is only for self-imitation: hindsight aim alone labels by pose.
+        let on_path = if self.cfg.self_imitation {
+            self.loop_free(first, inserted)
+        } else {
+            Vec::new()
+        };
+        for (i, g) in (first..self.transitions_written).enumerate() {
+            let on_path = on_path.get(i).copied().unwrap_or(false);
             let t = slot(g, self.cfg.capacity);
             if self.t_flags[t] & DEMO != 0 || self.t_taught[t] != UNTAUGHT {
                 continue;
@@ -494,14 +501,15 @@ impl ReplayBuffer {
         let same = |a: &[f64; 6], b: &[f64; 6]| {
             (0..6).all(|k| (a[k] - b[k]).abs() < if k < 3 { SAME_M } else { SAME_RAD })
         };
-        let n = usize::try_from(self.transitions_written - first).unwrap_or(0);
         let poses: Vec<[f64; 6]> = (first..self.transitions_written)
             .map(|g| self.pose(self.t_state[slot(g, self.cfg.capacity)]))
             .chain(std::iter::once(self.pose(end)))
             .collect();
         // The loop-erased path as indices into `poses`; its last is always the pose just
-        // taken, so each entry but the last is left by the step of its own index.
-        let mut path: Vec<usize> = Vec::with_capacity(n + 1);
+        // taken, so each entry but the last is left by the step of its own index. Each pose
+        // is compared with the path so far: quadratic in the episode's length at worst, once
+        // per successful episode.
+        let mut path: Vec<usize> = Vec::with_capacity(poses.len());
         for (i, pose) in poses.iter().enumerate() {
             match path.iter().rposition(|&j| same(&poses[j], pose)) {
                 Some(k) => {
@@ -511,8 +519,8 @@ impl ReplayBuffer {
                 None => path.push(i),
             }
         }
-        let mut on_path = vec![false; n];
-        for &j in &path[..path.len().saturating_sub(1)] {
+        let mut on_path = vec![false; poses.len() - 1];
+        for &j in &path[..path.len() - 1] {
             on_path[j] = true;
         }
         on_path

@@ -283,13 +283,13 @@ where
         rec.reward += r.reward;
         rec.retreats += r.info.retreats;
         rec.final_offset_mm = r.info.offset_m * 1e3;
-        rec.escapes = policy.escapes();
         obs = r.observation;
         let cut = max_steps.is_some_and(|m| r.info.steps >= m);
         if r.terminated || r.truncated || cut {
             rec.success = r.info.success;
             rec.aborted = r.info.aborted;
             rec.truncated = r.truncated || (cut && !r.terminated);
+            rec.escapes = policy.escapes();
             return Ok(rec);
         }
     }
