@@ -3,7 +3,7 @@
 //! sub-step, the peg held where it is), then semismooth Newton with full trust-limited steps,
 //! then a guarded variant (backtracking, relaxation through the spring, a few forced steps)
 //! from the best iterate; points found to have crossed into contact join and the solve goes
-//! on. Nothing is committed here.
+//! on, from the predictor if that is better with them. Nothing is committed here.
 
 use std::cell::RefCell;
 
@@ -156,6 +156,7 @@ impl ContactSim {
         // for a steadily loaded, blocked peg); the peg held where it is. Start from the best.
         let (mut delta, mut eval) =
             self.predict(&nominal, base_from_tcp, extrapolated, &mut cur, &mut trial);
+        let predicted = delta;
         let mut iterations = 0;
         let mut rounds = 0;
         loop {
@@ -178,6 +179,18 @@ impl ContactSim {
             cur.resize(self.ws.candidates.len(), PointState::default());
             trial.resize(self.ws.candidates.len(), PointState::default());
             eval = self.evaluate(&nominal, &delta, &mut cur);
+            // Without the points that hold it, Newton may have let the peg fall far (0.4 mm
+            // in a sub-step of 1 um, pushing a corner of a turned rectangular peg deep into a
+            // pocket wall): from that penetration its penalty forces run to 1e4 N and more, and
+            // the solves that follow fling the peg metres away. The points joined because
+            // they were clear at the predictor, so start again from there when it is better.
+            let again = self.evaluate(&nominal, &predicted, &mut trial);
+            if again.merit() < eval.merit() {
+                (delta, eval) = (predicted, again);
+                std::mem::swap(&mut cur, &mut trial);
+                pl = self.placement(&nominal, &delta);
+                moved = self.motion_bound(&prev, &pl);
+            }
             rounds += 1;
             if rounds >= MAX_CONTACT_ROUNDS || self.cut_short() {
                 break;
