@@ -15,6 +15,7 @@
 //! the experience log rebuilds it exactly on resume.
 
 use serde::{Deserialize, Serialize};
+use tenon_core::action::same_place;
 use tenon_core::{Action, Rng};
 
 use crate::error::AgentError;
@@ -494,13 +495,8 @@ impl ReplayBuffer {
     /// dither, +y then -y; a stall pressing on the plate; a turn and its undoing) achieved
     /// nothing, so self-imitation does not teach it. Of a place visited more than once, the
     /// step that left it last is the one kept. Two poses are one place when every coordinate
-    /// is within half the smallest move (0.05 mm, 0.025 deg).
+    /// is within half the smallest move ([`same_place`]: 0.05 mm, 0.025 deg).
     fn loop_free(&self, first: u64, end: u64) -> Vec<bool> {
-        const SAME_M: f64 = 0.05e-3;
-        const SAME_RAD: f64 = 0.025 * std::f64::consts::PI / 180.0;
-        let same = |a: &[f64; 6], b: &[f64; 6]| {
-            (0..6).all(|k| (a[k] - b[k]).abs() < if k < 3 { SAME_M } else { SAME_RAD })
-        };
         let poses: Vec<[f64; 6]> = (first..self.transitions_written)
             .map(|g| self.pose(self.t_state[slot(g, self.cfg.capacity)]))
             .chain(std::iter::once(self.pose(end)))
@@ -511,7 +507,7 @@ impl ReplayBuffer {
         // per successful episode.
         let mut path: Vec<usize> = Vec::with_capacity(poses.len());
         for (i, pose) in poses.iter().enumerate() {
-            match path.iter().rposition(|&j| same(&poses[j], pose)) {
+            match path.iter().rposition(|&j| same_place(&poses[j], pose)) {
                 Some(k) => {
                     path.truncate(k);
                     path.push(i);

@@ -78,8 +78,9 @@ pub struct EvalArgs {
     #[arg(long, conflicts_with = "cell")]
     shift: Option<PathBuf>,
     /// Run the agent purely greedily: no random moves when it stalls (by default a trained or
-    /// untrained agent that has moved less than 0.3 mm and 0.3 deg in 50 steps takes 5
-    /// random moves, `tenon_task::stall`; baselines never do).
+    /// untrained agent that has moved less than 0.3 mm and 0.3 deg in 50 steps, or gone round
+    /// a loop of at most 4 places, takes 5 random moves, `tenon_task::stall`; baselines never
+    /// do).
     #[arg(long)]
     no_stall_escape: bool,
     #[command(flatten)]

@@ -177,6 +177,17 @@ impl Action {
     }
 }
 
+/// Whether two observed TCP poses (`[x, y, z]` in metres, then the rotation vector in radians)
+/// are one place: every coordinate within half the smallest move (0.05 mm, 0.025 deg), so
+/// that no single action leads from one to the other. A stall's loop
+/// (`tenon_task::stall`) and self-imitation's loop erasure (`tenon_agent::replay`) both count
+/// places this way.
+pub fn same_place(a: &[f64; 6], b: &[f64; 6]) -> bool {
+    let half_m = TRANSLATION_STEPS_M[0] / 2.0;
+    let half_rad = ROTATION_STEPS_DEG[0].to_radians() / 2.0;
+    (0..6).all(|k| (a[k] - b[k]).abs() < if k < 3 { half_m } else { half_rad })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -246,6 +257,23 @@ mod tests {
         );
         assert_eq!(Action::new(14).unwrap().label(), "-z 1mm");
         assert_eq!(Action::new(15).unwrap().label(), "+Rx 0.05deg");
+    }
+
+    #[test]
+    fn one_place_is_closer_than_the_smallest_move() {
+        let origin = [0.0; 6];
+        for a in Action::all() {
+            let mut moved = origin;
+            match a.kind() {
+                ActionKind::Translate { axis, distance_m } => moved[axis.index()] = distance_m,
+                ActionKind::Rotate { axis, angle_rad } => moved[3 + axis.index()] = angle_rad,
+            }
+            assert!(!same_place(&origin, &moved), "{} stays in place", a.label());
+            if a.size() == 0 {
+                let short = moved.map(|v| v * 0.4);
+                assert!(same_place(&origin, &short), "0.4 of {}", a.label());
+            }
+        }
     }
 
     #[test]

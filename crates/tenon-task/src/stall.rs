@@ -9,9 +9,10 @@
 //! random moves, and most greedy failures are such stalls (docs/evaluation.md, "How an agent
 //! acts").
 //!
-//! [`Escaping`] wraps a policy and watches only the poses it is given (the observation's TCP
-//! pose relative to the estimate): when a window of steps has moved the TCP less than a small
-//! span along every axis and about every axis, it takes a few random moves, drawn as the
+//! [`Escaping`] wraps a policy and watches only what it is given (the observation's TCP pose
+//! relative to the estimate, and its force): when a window of steps has moved the TCP less
+//! than a small span along every axis and about every axis, or has gone round a loop of a few
+//! places (+x 0.5 mm, -x 0.5 mm: wider than the spans), it takes a few random moves, drawn as the
 //! trainer's exploration draws them (uniform over the 33 actions, from a stream of the
 //! episode's seed), and then lets the policy act again with the window started anew. A policy
 //! that keeps making progress is never touched; nothing about the hole is read.
@@ -19,6 +20,7 @@
 //! Written by hand: a ring of poses and a handful of draws.
 
 use serde::{Deserialize, Serialize};
+use tenon_core::action::same_place;
 use tenon_core::check::{Limit, check_all};
 use tenon_core::image::CropRays;
 use tenon_core::{Action, Rng};
@@ -39,6 +41,16 @@ pub struct StallEscape {
     pub span_mm: f64,
     /// ... and its rotation vector's components each within this span, deg. Default 0.3.
     pub span_deg: f64,
+    /// A window is also a stall when its steps fall in at most this many places, however
+    /// far apart those are: the policy going round a loop, such as +x 0.5 mm then -x 0.5 mm
+    /// in the air, which the spans above miss. Two steps are one place when their poses are
+    /// within half the smallest move of each other ([`same_place`]) and their forces within
+    /// `place_force_n`: a peg wiggling in a jam while the force on it relaxes, and sinking
+    /// as it does, is making progress. Default 4; 0 turns this test off.
+    pub places: u32,
+    /// ... and each force component within this, N. Default 0.5 (several times an F/T
+    /// sensor's noise).
+    pub place_force_n: f64,
     /// Random moves taken once stalled, before the policy acts again. Default 5.
     pub moves: u32,
 }
@@ -49,6 +61,8 @@ impl Default for StallEscape {
             window_steps: 50,
             span_mm: 0.3,
             span_deg: 0.3,
+            places: 4,
+            place_force_n: 0.5,
             moves: 5,
         }
     }
@@ -74,6 +88,21 @@ impl StallEscape {
                 Limit::closed(0.0, 10.0, "deg", "a span of a few degrees at most"),
             ),
             (
+                "stall_escape.places",
+                f64::from(self.places),
+                Limit::closed(
+                    0.0,
+                    f64::from(self.window_steps),
+                    "places",
+                    "0 (off) up to the window's steps",
+                ),
+            ),
+            (
+                "stall_escape.place_force_n",
+                self.place_force_n,
+                Limit::above(0.0, 100.0, "N", "a force tolerance above zero"),
+            ),
+            (
                 "stall_escape.moves",
                 f64::from(self.moves),
                 Limit::closed(1.0, 1000.0, "moves", "at least one random move"),
@@ -88,8 +117,8 @@ pub struct Escaping<P> {
     inner: P,
     cfg: StallEscape,
     rng: Rng,
-    /// The last `window_steps` poses, oldest first.
-    window: std::collections::VecDeque<[f64; 6]>,
+    /// The last `window_steps` poses and forces, oldest first.
+    window: std::collections::VecDeque<([f64; 6], [f64; 3])>,
     /// Random moves left of the escape in progress.
     left: u32,
     /// Escapes taken this episode.
@@ -130,14 +159,38 @@ impl<P: Policy> Escaping<P> {
             return false;
         }
         let (mut lo, mut hi) = ([f64::INFINITY; 6], [f64::NEG_INFINITY; 6]);
-        for pose in &self.window {
+        for (pose, _) in &self.window {
             for k in 0..6 {
                 lo[k] = lo[k].min(pose[k]);
                 hi[k] = hi[k].max(pose[k]);
             }
         }
         let (span_m, span_rad) = (self.cfg.span_mm * 1e-3, self.cfg.span_deg.to_radians());
-        (0..6).all(|k| hi[k] - lo[k] < if k < 3 { span_m } else { span_rad })
+        (0..6).all(|k| hi[k] - lo[k] < if k < 3 { span_m } else { span_rad }) || self.looping()
+    }
+
+    /// Whether the window's steps fall in at most `places` places. Each step joins the first
+    /// place found that it is one place with, or starts one: at most `places + 1`
+    /// comparisons a step, a window at most.
+    fn looping(&self) -> bool {
+        let most = self.cfg.places as usize;
+        if most == 0 {
+            return false;
+        }
+        let tol_n = self.cfg.place_force_n;
+        let one = |a: &([f64; 6], [f64; 3]), b: &([f64; 6], [f64; 3])| {
+            same_place(&a.0, &b.0) && (0..3).all(|k| (a.1[k] - b.1[k]).abs() < tol_n)
+        };
+        let mut places: Vec<&([f64; 6], [f64; 3])> = Vec::with_capacity(most + 1);
+        for step in &self.window {
+            if !places.iter().any(|p| one(p, step)) {
+                places.push(step);
+                if places.len() > most {
+                    return false;
+                }
+            }
+        }
+        true
     }
 }
 
@@ -155,7 +208,9 @@ impl<P: Policy> Policy for Escaping<P> {
         if self.window.len() == self.cfg.window_steps as usize {
             self.window.pop_front();
         }
-        self.window.push_back(observation.pose);
+        let w = &observation.wrench;
+        self.window
+            .push_back((observation.pose, [w[0], w[1], w[2]]));
         if self.left == 0 && self.stalled() {
             self.left = self.cfg.moves;
             self.escapes += 1;
@@ -244,17 +299,28 @@ mod tests {
         }
     }
 
-    /// Actions and whether each had values, for `steps` steps of poses from `pose_at`.
+    /// Actions and whether each had values, for `steps` steps of poses from `pose_at` and
+    /// no force.
     fn run(
         p: &mut Escaping<Dither>,
         seed: u64,
         steps: usize,
         pose_at: impl Fn(usize) -> [f64; 6],
     ) -> Vec<(usize, bool)> {
+        run_with(p, seed, steps, |t| at(pose_at(t)))
+    }
+
+    /// As [`run`], of whole observations.
+    fn run_with(
+        p: &mut Escaping<Dither>,
+        seed: u64,
+        steps: usize,
+        obs_at: impl Fn(usize) -> Observation,
+    ) -> Vec<(usize, bool)> {
         p.reset(seed);
         (0..steps)
             .map(|t| {
-                let a = p.act(&at(pose_at(t))).unwrap();
+                let a = p.act(&obs_at(t)).unwrap();
                 (a.index(), p.values().is_some())
             })
             .collect()
@@ -288,6 +354,70 @@ mod tests {
         assert_eq!(p.escapes(), 2);
         // Two windows of its own moves, and the two steps after the second escape.
         assert_eq!(p.inner.acts as usize, 2 * w);
+    }
+
+    #[test]
+    fn a_loop_wider_than_the_spans_is_a_stall_by_its_places() {
+        // +x 0.5 mm, -x 0.5 mm (a span of 0.5 mm, over the 0.3), and a 1 mm square.
+        let loops: [(Box<dyn Fn(usize) -> [f64; 6]>, usize); 2] = [
+            (
+                Box::new(|t| [5e-4 * (t % 2) as f64, 3e-3, 41e-3, 0.0, 0.0, 0.0]),
+                2,
+            ),
+            (
+                Box::new(|t| {
+                    let (x, y) = [(0.0, 0.0), (1e-3, 0.0), (1e-3, 1e-3), (0.0, 1e-3)][t % 4];
+                    [x, y, 41e-3, 0.0, 0.0, 0.0]
+                }),
+                4,
+            ),
+        ];
+        let w = StallEscape::default().window_steps as usize;
+        for (k, (pose_at, places)) in loops.iter().enumerate() {
+            let mut p = Escaping::new(dither(), StallEscape::default()).unwrap();
+            let out = run(&mut p, 7, w, pose_at);
+            assert!(out[..w - 1].iter().all(|&(_, v)| v), "loop {k}");
+            assert!(!out[w - 1].1, "loop {k}: no escape once the window is full");
+            assert_eq!(p.escapes(), 1, "loop {k}");
+            // One place fewer than the loop has is not a stall, nor is the test turned off.
+            for fewer in [*places as u32 - 1, 0] {
+                let cfg = StallEscape {
+                    places: fewer,
+                    ..StallEscape::default()
+                };
+                let mut p = Escaping::new(dither(), cfg).unwrap();
+                run(&mut p, 7, 5 * w, pose_at);
+                assert_eq!(p.escapes(), 0, "loop {k} with {fewer} places");
+            }
+        }
+    }
+
+    #[test]
+    fn a_wiggle_in_a_jam_whose_force_relaxes_is_progress() {
+        // +Rz/-Rz 0.1 deg in turn, pressed into a jam: the force eases by 0.05 N a step
+        // from 2.5 N, and once it has (every 40 steps) a -z 1 mm move goes through and
+        // presses again. Two poses a level; the force makes them many places.
+        let jam = |t: usize| {
+            let (level, since) = (t / 40, t % 40);
+            let rz = if t % 2 == 0 { -0.3f64 } else { -0.4 }.to_radians();
+            let mut o = at([2.7e-3, -1.6e-3, 36e-3 - 1e-3 * level as f64, 0.0, 0.0, rz]);
+            o.wrench[2] = -2.5 + 0.05 * since as f64;
+            o
+        };
+        let mut p = Escaping::new(dither(), StallEscape::default()).unwrap();
+        let out = run_with(&mut p, 7, 400, jam);
+        assert!(out.iter().all(|&(_, v)| v));
+        assert_eq!(p.escapes(), 0);
+        // Were the force the same at every step, the same poses would be a loop (of four
+        // places a window: the spans miss it, for the 1 mm sinks).
+        let stuck = |t: usize| {
+            let mut o = jam(t);
+            o.wrench[2] = -2.5;
+            o
+        };
+        let mut p = Escaping::new(dither(), StallEscape::default()).unwrap();
+        run_with(&mut p, 7, 400, stuck);
+        assert!(p.escapes() > 0);
     }
 
     #[test]
@@ -354,6 +484,20 @@ mod tests {
                     ..StallEscape::default()
                 },
                 "moves",
+            ),
+            (
+                StallEscape {
+                    places: 51,
+                    ..StallEscape::default()
+                },
+                "places",
+            ),
+            (
+                StallEscape {
+                    place_force_n: 0.0,
+                    ..StallEscape::default()
+                },
+                "place_force_n",
             ),
         ] {
             let e = Escaping::new(dither(), cfg).unwrap_err();
