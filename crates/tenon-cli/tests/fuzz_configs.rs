@@ -214,6 +214,7 @@ fn targets() -> Vec<Target> {
          { shape = \"rectangular\", sides_mm = [20.0, 12.0] }]\n"
             .to_owned(),
         example("finetune.toml"),
+        example("finetune-rectangular.toml"),
         "[env.tcs]\nwarning_force_n = 10.0\ndangerous_force_n = 30.0\n[epsilon]\nstart = 0.5\n"
             .to_owned(),
     ];
