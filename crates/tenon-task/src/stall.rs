@@ -356,10 +356,13 @@ mod tests {
         assert_eq!(p.inner.acts as usize, 2 * w);
     }
 
+    /// Poses by step, and how many places they fall in.
+    type Loop = (Box<dyn Fn(usize) -> [f64; 6]>, usize);
+
     #[test]
     fn a_loop_wider_than_the_spans_is_a_stall_by_its_places() {
         // +x 0.5 mm, -x 0.5 mm (a span of 0.5 mm, over the 0.3), and a 1 mm square.
-        let loops: [(Box<dyn Fn(usize) -> [f64; 6]>, usize); 2] = [
+        let loops: [Loop; 2] = [
             (
                 Box::new(|t| [5e-4 * (t % 2) as f64, 3e-3, 41e-3, 0.0, 0.0, 0.0]),
                 2,
@@ -399,7 +402,7 @@ mod tests {
         // presses again. Two poses a level; the force makes them many places.
         let jam = |t: usize| {
             let (level, since) = (t / 40, t % 40);
-            let rz = if t % 2 == 0 { -0.3f64 } else { -0.4 }.to_radians();
+            let rz = if t.is_multiple_of(2) { -0.3f64 } else { -0.4 }.to_radians();
             let mut o = at([2.7e-3, -1.6e-3, 36e-3 - 1e-3 * level as f64, 0.0, 0.0, rz]);
             o.wrench[2] = -2.5 + 0.05 * since as f64;
             o
