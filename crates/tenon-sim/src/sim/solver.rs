@@ -182,8 +182,9 @@ impl ContactSim {
             // Without the points that hold it, Newton may have let the peg fall far (0.4 mm
             // in a sub-step of 1 um, pushing a corner of a turned rectangular peg deep into a
             // pocket wall): from that penetration its penalty forces run to 1e4 N and more, and
-            // the solves that follow fling the peg metres away. The points joined because
-            // they were clear at the predictor, so start again from there when it is better.
+            // the solves that follow fling the peg metres away. The points that joined were
+            // culled as clear of the margin at the sub-step's start, which the predictor is
+            // near: where its residual with them is smaller, start again from it.
             let again = self.evaluate(&nominal, &predicted, &mut trial);
             if again.merit() < eval.merit() {
                 (delta, eval) = (predicted, again);
