@@ -636,10 +636,29 @@ impl<C: Cell> PegInHoleEnv<C> {
             .z
     }
 
+    /// CBP (the peg's bottom centre) in the base frame, metres.
+    fn cbp_in_base(&self) -> Vector3<f64> {
+        self.cell.base_from_tcp().transform_point(&Vector3::new(
+            0.0,
+            0.0,
+            self.geometry.action.z_peg_m,
+        ))
+    }
+
+    /// Height of CBP (the peg's bottom centre) above the plate's top, metres: negative in the
+    /// bore.
+    fn bottom_height_m(&self) -> f64 {
+        let cbp = self.cbp_in_base();
+        self.geometry
+            .base_from_hole
+            .inverse()
+            .transform_point(&cbp)
+            .z
+    }
+
     /// Distance of CBP from the estimated hole centre in the plate's plane, metres.
     fn offset_m(&self) -> f64 {
-        let tcp = self.cell.base_from_tcp();
-        let cbp = tcp.transform_point(&Vector3::new(0.0, 0.0, self.geometry.action.z_peg_m));
+        let cbp = self.cbp_in_base();
         let rel = self
             .geometry
             .base_from_hole
@@ -744,6 +763,30 @@ impl<C: Cell> PegInHoleEnv<C> {
         Ok(retreat)
     }
 
+    /// The retreat's waypoints to the Latest Safe Pose: up from here along the plate's normal
+    /// (the hole frame's z: the taught one on a robot), over to the pose raised as much, down
+    /// onto it ([`TcsThresholds::retreat_lift_mm`]). With no lift, or with the peg's bottom (as
+    /// commanded) further below the plate's top than the lift (in the bore, where a lift would
+    /// pull against a jam; or pressed harder than the lift could relieve), the pose alone.
+    fn retreat_path(&self) -> Vec<Pose> {
+        let safe = self.tcs.latest_safe_pose();
+        let lift_m = self.tcs.thresholds().retreat_lift_mm * 1e-3;
+        if lift_m == 0.0 {
+            return vec![safe];
+        }
+        let here = self.cell.base_from_tcp();
+        if self.bottom_height_m() < -lift_m {
+            // In the bore deeper than the lift: its walls guide the peg back.
+            return vec![safe];
+        }
+        let up = self.geometry.base_from_hole.rotation * Vector3::z() * lift_m;
+        vec![
+            Pose::new(here.translation_m + up, here.rotation),
+            Pose::new(safe.translation_m + up, safe.rotation),
+            safe,
+        ]
+    }
+
     /// Back to the Latest Safe Pose, judged all the way; only an abort interrupts it (and an
     /// abort before it, a protective stop included, skips it).
     fn retreat(&mut self, f_start: Wrench, info: &mut StepInfo) -> Result<(), TaskError>
@@ -752,20 +795,24 @@ impl<C: Cell> PegInHoleEnv<C> {
     {
         if !info.aborted {
             info.retreats += 1;
-            let safe = self.tcs.latest_safe_pose();
-            let tcs = &mut self.tcs;
-            self.cell.move_guarded(&safe, &mut |pose, w| {
-                let v = tcs.assess(&(*w - f_start), pose);
-                info.penalty += v.penalty;
-                info.tcs_level = v.level;
-                info.polls.push((v.level, true));
-                if v.decision == Decision::Abort {
-                    info.aborted = true;
-                    PollAction::Stop
-                } else {
-                    PollAction::Continue
+            for way in self.retreat_path() {
+                if info.aborted {
+                    break;
                 }
-            })?;
+                let tcs = &mut self.tcs;
+                self.cell.move_guarded(&way, &mut |pose, w| {
+                    let v = tcs.assess(&(*w - f_start), pose);
+                    info.penalty += v.penalty;
+                    info.tcs_level = v.level;
+                    info.polls.push((v.level, true));
+                    if v.decision == Decision::Abort {
+                        info.aborted = true;
+                        PollAction::Stop
+                    } else {
+                        PollAction::Continue
+                    }
+                })?;
+            }
         }
         if self.cell.protective_stop() && !info.aborted {
             // It stopped during the retreat.

@@ -79,6 +79,21 @@ pub struct TcsThresholds {
     pub dangerous_torque_nm: [f64; 3],
     /// Consecutive Dangerous readings that abort the episode. Default 10.
     pub abort_after: u32,
+    /// How far a retreat lifts the TCP along the plate's normal before it travels back to the
+    /// Latest Safe Pose, mm: it rises by this, moves over to the pose raised as much, and
+    /// lowers onto it. Default 1 (20 N of press at the default 20 N/mm is relieved by it).
+    /// 0 is the paper's straight line back, which drags a pressed peg along the plate: the
+    /// friction that holds its compliant tip off to one side keeps every reading on the way
+    /// Dangerous, and ten of them abort the episode ([`TcsThresholds::abort_after`]). Written
+    /// only when it differs from the default, so a run from before it keeps its id.
+    #[serde(skip_serializing_if = "is_default_lift")]
+    pub retreat_lift_mm: f64,
+}
+
+const DEFAULT_RETREAT_LIFT_MM: f64 = 1.0;
+
+fn is_default_lift(v: &f64) -> bool {
+    *v == DEFAULT_RETREAT_LIFT_MM
 }
 
 impl Default for TcsThresholds {
@@ -89,6 +104,7 @@ impl Default for TcsThresholds {
             warning_torque_nm: [0.3, 0.3, 0.89],
             dangerous_torque_nm: [0.6, 0.6, 1.78],
             abort_after: 10,
+            retreat_lift_mm: DEFAULT_RETREAT_LIFT_MM,
         }
     }
 }
@@ -127,6 +143,8 @@ impl TcsThresholds {
             "Dangerous readings in a row that abort",
         )
         .check("tcs.abort_after", f64::from(self.abort_after))?;
+        Limit::closed(0.0, 20.0, "mm", "a lift clear of the plate, within reach")
+            .check("tcs.retreat_lift_mm", self.retreat_lift_mm)?;
         Ok(())
     }
 

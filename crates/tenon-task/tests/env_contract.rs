@@ -6,7 +6,7 @@ use proptest::prelude::*;
 use tenon_core::{Action, Rng};
 use tenon_task::cell::SimCellConfig;
 use tenon_task::env::{EnvConfig, StartMode, StepResult};
-use tenon_task::{Cell, Level, PegInHoleEnv, SimCell, TaskError};
+use tenon_task::{Cell, Level, PegInHoleEnv, SimCell, TaskError, TcsThresholds};
 
 fn env(cfg: EnvConfig) -> PegInHoleEnv<tenon_task::SimCell> {
     PegInHoleEnv::simulated(cfg, &SimCellConfig::default(), 1).unwrap()
@@ -252,17 +252,33 @@ fn a_jump_to_dangerous_retreats_to_the_latest_safe_pose() {
         poll_rate_hz: 10.0,
         ..SimCellConfig::default()
     };
-    let mut e = PegInHoleEnv::simulated(EnvConfig::default(), &cell, 1).unwrap();
+    // The press ends 1 mm below the plate's top (as commanded): a lift of 2 mm clears it, up
+    // 2 mm, over 1 mm (the Latest Safe Pose is 1 mm higher) and down 2 mm, a reading a
+    // millimetre.
+    for (lift_mm, retreat_polls) in [(0.0, 1), (2.0, 5)] {
+        let cfg = EnvConfig {
+            tcs: TcsThresholds {
+                retreat_lift_mm: lift_mm,
+                ..TcsThresholds::default()
+            },
+            ..EnvConfig::default()
+        };
+        jump_to_dangerous(cfg, &cell, retreat_polls);
+    }
+}
+
+/// Two steps down onto the plate; the second retreats in `retreat_polls` Safe readings.
+fn jump_to_dangerous(cfg: EnvConfig, cell: &SimCellConfig, retreat_polls: usize) {
+    let mut e = PegInHoleEnv::simulated(cfg, cell, 1).unwrap();
     e.reset(0).unwrap();
     let down = Action::new(14).unwrap();
     let first = e.step(down).unwrap(); // ends touching the plate
     assert_eq!(first.info.polls, vec![(Level::Safe, false)]);
     let touching = e.cell().base_from_tcp();
     let second = e.step(down).unwrap(); // 1 mm into the plate: about 20 N
-    assert_eq!(
-        second.info.polls,
-        vec![(Level::Dangerous, false), (Level::Safe, true)]
-    );
+    let mut polls = vec![(Level::Dangerous, false)];
+    polls.extend(std::iter::repeat_n((Level::Safe, true), retreat_polls));
+    assert_eq!(second.info.polls, polls);
     assert_eq!(second.info.retreats, 1);
     assert_eq!(second.info.penalty, tenon_task::tcs::PENALTY_TO_DANGEROUS);
     assert!(
@@ -462,6 +478,26 @@ fn nonsense_task_settings_are_named_errors() {
                 ..Default::default()
             },
             "env.max_steps",
+        ),
+        (
+            EnvConfig {
+                tcs: TcsThresholds {
+                    retreat_lift_mm: -1.0,
+                    ..TcsThresholds::default()
+                },
+                ..Default::default()
+            },
+            "tcs.retreat_lift_mm",
+        ),
+        (
+            EnvConfig {
+                tcs: TcsThresholds {
+                    retreat_lift_mm: f64::NAN,
+                    ..TcsThresholds::default()
+                },
+                ..Default::default()
+            },
+            "tcs.retreat_lift_mm",
         ),
     ] {
         let e = tenon_core::error::chain(&cfg.validate().unwrap_err());
