@@ -13,28 +13,17 @@
 //! abort, 4.4 mm off the hole.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
+mod common;
+
 use tenon_core::Action;
-use tenon_core::geometry::ShapeKind;
 use tenon_task::PegInHoleEnv;
-use tenon_task::cell::SimCellConfig;
-use tenon_task::env::{EnvConfig, StartMode};
 
 const ACTIONS: &str = "2 8 2 13 13 14 32 9 29 29 29 29 29 9 29 29 29 29 29 0 29 9 29 29 29 29 29 \
                        5 0 0 5 14 14 14 14 14";
 
 #[test]
 fn a_turned_rectangular_peg_pushed_along_the_pocket_mouth_stays_on_the_plate() {
-    let mut cell = SimCellConfig::default();
-    cell.sim.geometry.shape = ShapeKind::Rectangular;
-    cell.sim.contact.friction = 0.45;
-    cell.sim.grasp.offset_mm = [0.3, 0.0, 0.0];
-    cell.sim.grasp.tilt_rpy_deg = [0.0, 0.3, 0.0];
-    cell.camera = None;
-    let cfg = EnvConfig {
-        start_mode: StartMode::Random,
-        hole_estimate_error_mm: [3.5, 4.5],
-        ..Default::default()
-    };
+    let (cell, cfg) = common::remounted_rectangular();
     let mut env = PegInHoleEnv::simulated(cfg, &cell, 14000).unwrap();
     env.reset(14038).unwrap();
     let hole = env.cell().sim().base_from_hole();

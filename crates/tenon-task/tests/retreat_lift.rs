@@ -11,11 +11,11 @@
 //! retreat reads Safe and the episode goes on.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
+mod common;
+
 use tenon_core::Action;
-use tenon_core::geometry::ShapeKind;
 use tenon_task::PegInHoleEnv;
-use tenon_task::cell::SimCellConfig;
-use tenon_task::env::{EnvConfig, StartMode, StepResult};
+use tenon_task::env::StepResult;
 use tenon_task::tcs::{Level, TcsThresholds};
 
 const ACTIONS: &str = "8 8 8 5 8 5 4 13 13 14 2 3 3 29 2 3 3 29 2 3 3 3 12 2 3 3 3 2 3 3 29 3 2 3 \
@@ -23,21 +23,8 @@ const ACTIONS: &str = "8 8 8 5 8 5 4 13 13 14 2 3 3 29 2 3 3 29 2 3 3 3 12 2 3 3
 
 /// Plays the episode with the given lift; the last step's result and the steps before it.
 fn play(retreat_lift_mm: f64) -> (StepResult, Vec<StepResult>) {
-    let mut cell = SimCellConfig::default();
-    cell.sim.geometry.shape = ShapeKind::Rectangular;
-    cell.sim.contact.friction = 0.45;
-    cell.sim.grasp.offset_mm = [0.3, 0.0, 0.0];
-    cell.sim.grasp.tilt_rpy_deg = [0.0, 0.3, 0.0];
-    cell.camera = None;
-    let cfg = EnvConfig {
-        start_mode: StartMode::Random,
-        hole_estimate_error_mm: [3.5, 4.5],
-        tcs: TcsThresholds {
-            retreat_lift_mm,
-            ..TcsThresholds::default()
-        },
-        ..Default::default()
-    };
+    let (cell, mut cfg) = common::remounted_rectangular();
+    cfg.tcs.retreat_lift_mm = retreat_lift_mm;
     let mut env = PegInHoleEnv::simulated(cfg, &cell, 14000).unwrap();
     env.reset(14014).unwrap();
     let mut before = Vec::new();
