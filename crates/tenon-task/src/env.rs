@@ -629,10 +629,15 @@ impl<C: Cell> PegInHoleEnv<C> {
 
     /// Height of the TCP above the plate (along the hole axis), metres: the paper's `P_z`.
     fn height_m(&self) -> f64 {
+        self.above_plate_m(&self.cell.base_from_tcp().translation_m)
+    }
+
+    /// Height of a base-frame point above the plate's top (the hole frame's z), metres.
+    fn above_plate_m(&self, p_in_base: &Vector3<f64>) -> f64 {
         self.geometry
             .base_from_hole
             .inverse()
-            .transform_point(&self.cell.base_from_tcp().translation_m)
+            .transform_point(p_in_base)
             .z
     }
 
@@ -648,12 +653,7 @@ impl<C: Cell> PegInHoleEnv<C> {
     /// Height of CBP (the peg's bottom centre) above the plate's top, metres: negative in the
     /// bore.
     fn bottom_height_m(&self) -> f64 {
-        let cbp = self.cbp_in_base();
-        self.geometry
-            .base_from_hole
-            .inverse()
-            .transform_point(&cbp)
-            .z
+        self.above_plate_m(&self.cbp_in_base())
     }
 
     /// Distance of CBP from the estimated hole centre in the plate's plane, metres.
@@ -771,14 +771,10 @@ impl<C: Cell> PegInHoleEnv<C> {
     fn retreat_path(&self) -> Vec<Pose> {
         let safe = self.tcs.latest_safe_pose();
         let lift_m = self.tcs.thresholds().retreat_lift_mm * 1e-3;
-        if lift_m == 0.0 {
+        if lift_m == 0.0 || self.bottom_height_m() < -lift_m {
             return vec![safe];
         }
         let here = self.cell.base_from_tcp();
-        if self.bottom_height_m() < -lift_m {
-            // In the bore deeper than the lift: its walls guide the peg back.
-            return vec![safe];
-        }
         let up = self.geometry.base_from_hole.rotation * Vector3::z() * lift_m;
         vec![
             Pose::new(here.translation_m + up, here.rotation),
