@@ -82,9 +82,9 @@ pub struct TcsThresholds {
     /// How far a retreat lifts the TCP along the plate's normal before it travels back to the
     /// Latest Safe Pose, mm: it rises by this, moves over to the pose raised as much, and
     /// lowers onto it. Default 1 (20 N of press at the default 20 N/mm is relieved by it).
-    /// 0 is the paper's straight line back, which drags a pressed peg along the plate: the
-    /// friction that holds its compliant tip off to one side keeps every reading on the way
-    /// Dangerous, and ten of them abort the episode ([`TcsThresholds::abort_after`]). Written
+    /// 0 is the paper's straight line back, which drags a pressed peg along the plate: every
+    /// reading on the way can stay Dangerous (6-8 N sideways in the traced episodes), and ten
+    /// of them abort the episode ([`TcsThresholds::abort_after`]). Written
     /// only when it differs from the default, so a run from before it keeps its id.
     #[serde(skip_serializing_if = "is_default_lift")]
     pub retreat_lift_mm: f64,

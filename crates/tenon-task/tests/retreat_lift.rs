@@ -5,7 +5,7 @@
 //! physics (friction 0.45, a grasp 0.3 mm off and tilted 0.3 deg, a hole estimate 3.5-4.5 mm
 //! off; its camera changes nothing here). The agent presses the peg on the plate at about 8.5 N
 //! (Warning: the move goes on, and the Latest Safe Pose stays where the press began) and walks
-//! it 5 mm along +x; at step 55 a move of +y 1 mm meets the pocket's edge and reads Dangerous.
+//! it about 7 mm along +x; at step 55 a move of +y 1 mm reads Dangerous (7 N and 6 N sideways).
 //! Straight back to the Latest Safe Pose, the pressed peg is dragged along the plate and every
 //! reading on the way stays Dangerous: the tenth aborts the episode. Lifted 1 mm first, the
 //! retreat reads Safe and the episode goes on.
